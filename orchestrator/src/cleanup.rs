@@ -1,0 +1,125 @@
+//! Leaving /dev/shm and /tmp/iceoryx2 as we found them.
+//!
+//! iceoryx2 removes a node's resources when the node is dropped, and a new node cleans up dead
+//! ones; but a SIGKILLed process leaves its files until someone removes them, and even a clean
+//! exit leaves one `global_mgmt` file per prefix. Every domain has its own prefix
+//! (`cel_<domain>_`), so the supervisor can remove exactly its own files once its processes
+//! are gone.
+
+use iceoryx2::config::Config;
+use iceoryx2::prelude::*;
+use shared_types::Domain;
+use std::path::{Path, PathBuf};
+
+/// Where iceoryx2 keeps its files on Linux.
+pub const SHM_DIR: &str = "/dev/shm";
+/// iceoryx2's root path (the `root_path` of the default configuration).
+pub fn iceoryx_root(config: &Config) -> PathBuf {
+    PathBuf::from(config.global.root_path().to_string())
+}
+
+/// Counts of what a cleanup removed.
+#[derive(Debug, Default, Clone, Copy, PartialEq, Eq)]
+pub struct CleanupReport {
+    pub dead_nodes: usize,
+    pub files: usize,
+}
+
+/// Nodes of `domain` by state: (alive, dead).
+pub fn node_counts(config: &Config) -> (usize, usize) {
+    let (mut alive, mut dead) = (0, 0);
+    let _ = Node::<ipc::Service>::list(config, |state| {
+        match state {
+            NodeState::Alive(_) => alive += 1,
+            NodeState::Dead(_) => dead += 1,
+            _ => {}
+        }
+        CallbackProgression::Continue
+    });
+    (alive, dead)
+}
+
+/// Removes the stale resources of every dead node of the domain.
+pub fn remove_dead_nodes(config: &Config) -> usize {
+    let mut dead = Vec::new();
+    let _ = Node::<ipc::Service>::list(config, |state| {
+        if let NodeState::Dead(view) = state {
+            dead.push(view);
+        }
+        CallbackProgression::Continue
+    });
+    dead.into_iter()
+        .filter(|view| view.clone().try_remove_stale_resources().is_ok())
+        .count()
+}
+
+/// Removes every file of `domain` under /dev/shm and the iceoryx2 root. Call only when no node
+/// of the domain is alive; the caller checks that.
+pub fn remove_domain_files(domain: &Domain, config: &Config) -> usize {
+    let prefix = domain.file_prefix();
+    let mut removed = remove_prefixed(Path::new(SHM_DIR), &prefix, false);
+    removed += remove_prefixed(&iceoryx_root(config), &prefix, true);
+    removed
+}
+
+fn remove_prefixed(dir: &Path, prefix: &str, recurse: bool) -> usize {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return 0;
+    };
+    let mut removed = 0;
+    for entry in entries.flatten() {
+        let path = entry.path();
+        let name = entry.file_name();
+        let name = name.to_string_lossy();
+        let Ok(kind) = entry.file_type() else {
+            continue;
+        };
+        if kind.is_dir() {
+            if recurse {
+                let n = remove_prefixed(&path, prefix, true);
+                removed += n;
+                // A node's own directory (named by its id) that held only our files.
+                if n > 0 && name.chars().all(|c| c.is_ascii_digit()) {
+                    let _ = std::fs::remove_dir(&path);
+                }
+            }
+        } else if name.starts_with(prefix) && std::fs::remove_file(&path).is_ok() {
+            removed += 1;
+        }
+    }
+    removed
+}
+
+/// Files of `domain` still present (for tests and `cel clean --check`).
+pub fn domain_files(domain: &Domain, config: &Config) -> Vec<PathBuf> {
+    let prefix = domain.file_prefix();
+    let mut found = Vec::new();
+    collect_prefixed(Path::new(SHM_DIR), &prefix, false, &mut found);
+    collect_prefixed(&iceoryx_root(config), &prefix, true, &mut found);
+    found
+}
+
+fn collect_prefixed(dir: &Path, prefix: &str, recurse: bool, out: &mut Vec<PathBuf>) {
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return;
+    };
+    for entry in entries.flatten() {
+        let path = entry.path();
+        match entry.file_type() {
+            Ok(k) if k.is_dir() => {
+                if recurse {
+                    collect_prefixed(&path, prefix, true, out)
+                }
+            }
+            Ok(_) if entry.file_name().to_string_lossy().starts_with(prefix) => out.push(path),
+            _ => {}
+        }
+    }
+}
+
+/// Full cleanup of a domain whose processes have all ended.
+pub fn clean_domain(domain: &Domain, config: &Config) -> CleanupReport {
+    let dead_nodes = remove_dead_nodes(config);
+    let files = remove_domain_files(domain, config);
+    CleanupReport { dead_nodes, files }
+}

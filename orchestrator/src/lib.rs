@@ -1,0 +1,9 @@
+//! The `cel` supervisor as a library: pipeline files, process supervision, runs, metrics,
+//! status and cleanup. The binary in `main.rs` is only its command line.
+
+pub mod cleanup;
+pub mod metrics;
+pub mod pipeline;
+pub mod run;
+pub mod status;
+pub mod supervisor;

@@ -1,0 +1,349 @@
+//! `cel`: the CEL pipeline's command line and supervisor.
+
+use cel_orchestrator::pipeline::Pipeline;
+use cel_orchestrator::run::{render_summary, run, RunOptions, TimeMode};
+use cel_orchestrator::{cleanup, status};
+use clap::{Parser, Subcommand};
+use shared_types::Domain;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::Duration;
+
+/// Exit codes of `cel`.
+mod code {
+    pub const OK: u8 = 0;
+    /// The run started but failed (a stage gave up, a contract mismatch, ...).
+    pub const RUN_FAILED: u8 = 1;
+    /// Bad input: pipeline file, scenario, flags.
+    pub const BAD_INPUT: u8 = 2;
+    /// Interrupted by Ctrl-C or SIGTERM (128 + SIGINT).
+    pub const INTERRUPTED: u8 = 130;
+}
+
+#[derive(Parser)]
+#[command(
+    name = "cel",
+    version,
+    about = "Cognitive Embodied Learning pipeline: supervisor and tools",
+    long_about = "Runs the CEL anomaly active target tracking pipeline: simulator, perception (SFC), \
+memory (SCM), cognition (ACM/RRM/AEM) and policy as separate processes on iceoryx2 shared memory."
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Option<Command>,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run episodes of a pipeline on a scenario and report SR, RPL and latency.
+    Run(RunArgs),
+    /// List the live stages and services of a domain.
+    Status {
+        /// The domain to inspect.
+        #[arg(long)]
+        domain: String,
+        /// Print JSON instead of a table.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Remove what a crashed run left of a domain in /dev/shm and /tmp/iceoryx2.
+    Clean {
+        #[arg(long)]
+        domain: String,
+    },
+    /// Check a pipeline file without running it.
+    Check {
+        /// Pipeline file.
+        pipeline: PathBuf,
+    },
+}
+
+#[derive(clap::Args)]
+struct RunArgs {
+    /// Pipeline file (which program runs each stage).
+    #[arg(long, default_value = "orchestrator/pipelines/cel-rules.toml")]
+    pipeline: PathBuf,
+    /// Scenario file.
+    #[arg(long, default_value = "scenarios/test-1.toml")]
+    scenario: PathBuf,
+    /// Number of episodes.
+    #[arg(long, default_value_t = 10)]
+    episodes: u32,
+    /// realtime: 30 fps camera, late actions are deadline misses; lockstep: as fast as the
+    /// pipeline goes, deterministic.
+    #[arg(long, value_enum, default_value = "lockstep")]
+    mode: TimeMode,
+    /// Write the summary as JSON here (it is also in the run directory).
+    #[arg(long)]
+    json: Option<PathBuf>,
+    /// Seed of the first episode; episode i uses seed + i.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Step limit per episode; 0 uses the scenario's.
+    #[arg(long, default_value_t = 0)]
+    max_steps: u32,
+    /// Lockstep: how long the simulator waits for an action before counting a miss.
+    #[arg(long, default_value_t = 1000)]
+    lockstep_timeout_ms: u32,
+    /// Domain (isolates this run's services); default: a fresh one per run.
+    #[arg(long)]
+    domain: Option<String>,
+    /// Run directory (summary, logs, stage configs); default: runs/<time>-<pipeline>.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Replace one stage's command: NAME=COMMAND [ARGS...]. Repeatable.
+    #[arg(long = "stage", value_name = "NAME=COMMAND")]
+    stage_overrides: Vec<String>,
+    /// Log level passed to every stage.
+    #[arg(long, default_value = "info")]
+    log_level: String,
+    /// Seconds a stage may take to report ready.
+    #[arg(long, default_value_t = 20)]
+    startup_timeout_s: u64,
+    /// Seconds one episode may take before it is aborted.
+    #[arg(long, default_value_t = 600)]
+    episode_timeout_s: u64,
+    /// Milliseconds between SIGTERM and SIGKILL when stopping.
+    #[arg(long, default_value_t = 3000)]
+    stop_grace_ms: u64,
+    /// No per-episode progress lines.
+    #[arg(long)]
+    quiet: bool,
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let command = cli.command.unwrap_or_else(|| {
+        // `cel` alone runs the default agent on the default scenario.
+        let Cli { command } = Cli::parse_from(["cel", "run"]);
+        command.unwrap_or_else(|| unreachable!("parse_from always yields run"))
+    });
+    match command {
+        Command::Run(args) => cmd_run(args),
+        Command::Status { domain, json } => cmd_status(&domain, json),
+        Command::Clean { domain } => cmd_clean(&domain),
+        Command::Check { pipeline } => match Pipeline::load(&pipeline) {
+            Ok(p) => {
+                println!("{}: pipeline '{}' is valid", pipeline.display(), p.name);
+                for s in &p.stages {
+                    println!("  {:<11} {}", s.role.name(), s.program.display());
+                }
+                ExitCode::from(code::OK)
+            }
+            Err(e) => {
+                eprintln!("cel: {e}");
+                ExitCode::from(code::BAD_INPUT)
+            }
+        },
+    }
+}
+
+fn bad_input(message: impl std::fmt::Display) -> ExitCode {
+    eprintln!("cel: {message}");
+    ExitCode::from(code::BAD_INPUT)
+}
+
+fn parse_domain(name: &str) -> Result<Domain, ExitCode> {
+    Domain::new(name).map_err(|e| bad_input(format!("--domain: {e}")))
+}
+
+fn cmd_run(args: RunArgs) -> ExitCode {
+    let mut pipeline = match Pipeline::load(&args.pipeline) {
+        Ok(p) => p,
+        Err(e) => return bad_input(e),
+    };
+    for spec in &args.stage_overrides {
+        if let Err(e) = pipeline.override_stage(spec) {
+            return bad_input(e);
+        }
+    }
+    if !args.scenario.is_file() {
+        return bad_input(format!(
+            "{}: scenario file not found",
+            args.scenario.display()
+        ));
+    }
+    if args.episodes == 0 {
+        return bad_input("--episodes must be at least 1");
+    }
+    let domain = match &args.domain {
+        Some(d) => match parse_domain(d) {
+            Ok(d) => d,
+            Err(code) => return code,
+        },
+        None => match Domain::new(&format!("run{}", std::process::id())) {
+            Ok(d) => d,
+            Err(e) => return bad_input(e),
+        },
+    };
+    let run_dir = args
+        .out
+        .clone()
+        .unwrap_or_else(|| default_run_dir(&pipeline.name));
+    let opts = RunOptions {
+        pipeline,
+        scenario: args.scenario.clone(),
+        episodes: args.episodes,
+        mode: args.mode,
+        seed: args.seed,
+        max_steps: args.max_steps,
+        lockstep_timeout_ms: args.lockstep_timeout_ms,
+        domain,
+        run_dir: run_dir.clone(),
+        log_level: args.log_level.clone(),
+        startup_timeout: Duration::from_secs(args.startup_timeout_s),
+        episode_timeout: Duration::from_secs(args.episode_timeout_s),
+        stop_grace: Duration::from_millis(args.stop_grace_ms),
+        progress: !args.quiet,
+    };
+    let summary = match run(&opts) {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("cel: {e}");
+            return ExitCode::from(code::RUN_FAILED);
+        }
+    };
+    let json = serde_json::to_string_pretty(&summary).unwrap_or_default();
+    let text = render_summary(&summary);
+    let _ = std::fs::write(run_dir.join("summary.json"), &json);
+    let _ = std::fs::write(run_dir.join("summary.txt"), &text);
+    if let Some(path) = &args.json {
+        if let Err(e) = std::fs::write(path, &json) {
+            eprintln!("cel: cannot write {}: {e}", path.display());
+            return ExitCode::from(code::RUN_FAILED);
+        }
+    }
+    print!("{text}");
+    if summary.interrupted {
+        ExitCode::from(code::INTERRUPTED)
+    } else if summary.failure.is_some() {
+        ExitCode::from(code::RUN_FAILED)
+    } else {
+        ExitCode::from(code::OK)
+    }
+}
+
+fn default_run_dir(pipeline: &str) -> PathBuf {
+    let secs = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs())
+        .unwrap_or(0);
+    let slug: String = pipeline
+        .chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() {
+                c.to_ascii_lowercase()
+            } else {
+                '-'
+            }
+        })
+        .collect();
+    Path::new("runs").join(format!(
+        "{}-{}-{}",
+        utc_stamp(secs),
+        slug.trim_matches('-'),
+        std::process::id()
+    ))
+}
+
+/// YYYYMMDD-HHMMSS in UTC, without a date crate.
+fn utc_stamp(secs: u64) -> String {
+    let days = (secs / 86_400) as i64;
+    let rem = secs % 86_400;
+    // Civil-from-days (Howard Hinnant's algorithm).
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z - era * 146_097;
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let d = doy - (153 * mp + 2) / 5 + 1;
+    let m = if mp < 10 { mp + 3 } else { mp - 9 };
+    let y = yoe + era * 400 + i64::from(m <= 2);
+    format!(
+        "{y:04}{m:02}{d:02}-{:02}{:02}{:02}",
+        rem / 3600,
+        (rem / 60) % 60,
+        rem % 60
+    )
+}
+
+fn cmd_status(domain: &str, json: bool) -> ExitCode {
+    let domain = match parse_domain(domain) {
+        Ok(d) => d,
+        Err(code) => return code,
+    };
+    let (nodes, services) = match status::collect(&domain) {
+        Ok(v) => v,
+        Err(e) => {
+            eprintln!("cel: {e}");
+            return ExitCode::from(code::RUN_FAILED);
+        }
+    };
+    if json {
+        let v =
+            serde_json::json!({ "domain": domain.as_str(), "nodes": nodes, "services": services });
+        println!("{}", serde_json::to_string_pretty(&v).unwrap_or_default());
+        return ExitCode::from(code::OK);
+    }
+    if nodes.is_empty() && services.is_empty() {
+        println!("domain '{domain}': no stages and no services");
+        return ExitCode::from(code::OK);
+    }
+    println!(
+        "domain '{domain}': {} nodes, {} services",
+        nodes.len(),
+        services.len()
+    );
+    println!("  {:<16} {:>8}  {:<6}  executable", "node", "pid", "state");
+    for n in &nodes {
+        println!(
+            "  {:<16} {:>8}  {:<6}  {}",
+            n.name,
+            n.pid.map(|p| p.to_string()).unwrap_or_else(|| "?".into()),
+            n.state,
+            n.executable
+        );
+    }
+    println!(
+        "  {:<28} {:<18} {:<24} {:>8} {:>6}",
+        "service", "pattern", "type", "bytes", "nodes"
+    );
+    for s in &services {
+        println!(
+            "  {:<28} {:<18} {:<24} {:>8} {:>6}",
+            s.name,
+            s.pattern,
+            s.payload_type,
+            if s.payload_size > 0 {
+                s.payload_size.to_string()
+            } else {
+                String::new()
+            },
+            s.nodes.map(|n| n.to_string()).unwrap_or_default()
+        );
+    }
+    ExitCode::from(code::OK)
+}
+
+fn cmd_clean(domain: &str) -> ExitCode {
+    let domain = match parse_domain(domain) {
+        Ok(d) => d,
+        Err(code) => return code,
+    };
+    let config = match domain.iceoryx_config() {
+        Ok(c) => c,
+        Err(e) => return bad_input(e),
+    };
+    let (alive, _) = cleanup::node_counts(&config);
+    if alive > 0 {
+        eprintln!("cel: domain '{domain}' has {alive} live nodes; stop them first (cel status --domain {domain})");
+        return ExitCode::from(code::RUN_FAILED);
+    }
+    let report = cleanup::clean_domain(&domain, &config);
+    println!(
+        "domain '{domain}': removed {} dead nodes and {} files",
+        report.dead_nodes, report.files
+    );
+    ExitCode::from(code::OK)
+}

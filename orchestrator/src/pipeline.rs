@@ -1,0 +1,423 @@
+//! Pipeline files: which command runs each stage, with its arguments, environment, restart
+//! policy and configuration.
+//!
+//! ```toml
+//! name = "CEL(Rules)"
+//! [stages.perception]
+//! command = "cel-perception"      # bare name: next to `cel`, then $PATH; with a '/': relative
+//! args = ["--threads", "1"]       # to this file
+//! env = { MY_VAR = "1" }
+//! restart = "on-failure"          # never | on-failure | always
+//! max_restarts = 3
+//! heartbeat_timeout_ms = 3000
+//! [stages.perception.config]      # written to the stage's --config file
+//! threshold = 0.6
+//! ```
+
+use serde::Deserialize;
+use shared_types::StageId;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+/// When a stage that ended is started again.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Default, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum RestartPolicy {
+    Never,
+    #[default]
+    OnFailure,
+    Always,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct PipelineFile {
+    name: Option<String>,
+    description: Option<String>,
+    #[serde(default)]
+    stages: BTreeMap<toml::Spanned<String>, toml::Spanned<StageFile>>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct StageFile {
+    command: Option<String>,
+    #[serde(default)]
+    args: Vec<String>,
+    #[serde(default)]
+    env: BTreeMap<String, String>,
+    #[serde(default)]
+    restart: RestartPolicy,
+    #[serde(default = "default_max_restarts")]
+    max_restarts: u32,
+    #[serde(default = "default_heartbeat_timeout_ms")]
+    heartbeat_timeout_ms: u64,
+    #[serde(default)]
+    config: toml::Table,
+}
+
+fn default_max_restarts() -> u32 {
+    3
+}
+fn default_heartbeat_timeout_ms() -> u64 {
+    3000
+}
+
+/// One stage of a loaded pipeline, its command resolved.
+#[derive(Debug, Clone)]
+pub struct StageSpec {
+    pub role: StageId,
+    /// The command as written in the file.
+    pub command_text: String,
+    /// The executable that runs.
+    pub program: PathBuf,
+    pub args: Vec<String>,
+    pub env: BTreeMap<String, String>,
+    pub restart: RestartPolicy,
+    pub max_restarts: u32,
+    pub heartbeat_timeout_ms: u64,
+    pub config: toml::Table,
+}
+
+/// A loaded, checked pipeline.
+#[derive(Debug, Clone)]
+pub struct Pipeline {
+    pub path: PathBuf,
+    pub name: String,
+    pub description: String,
+    /// In data-flow order: simulator, perception, memory, cognition, policy.
+    pub stages: Vec<StageSpec>,
+}
+
+/// A problem with a pipeline file, located by line, column and field.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{}{}: {}{message}", path.display(), location(*line, *column), field.as_deref().map(|f| format!("{f}: ")).unwrap_or_default())]
+pub struct PipelineError {
+    pub path: PathBuf,
+    pub line: Option<usize>,
+    pub column: Option<usize>,
+    pub field: Option<String>,
+    pub message: String,
+}
+
+fn location(line: Option<usize>, column: Option<usize>) -> String {
+    match (line, column) {
+        (Some(l), Some(c)) => format!(":{l}:{c}"),
+        (Some(l), None) => format!(":{l}"),
+        _ => String::new(),
+    }
+}
+
+/// 1-based line and column of byte `offset` in `text`.
+fn line_col(text: &str, offset: usize) -> (usize, usize) {
+    let offset = offset.min(text.len());
+    let before = &text[..offset];
+    let line = before.matches('\n').count() + 1;
+    let column = before.rfind('\n').map(|i| offset - i).unwrap_or(offset + 1);
+    (line, column)
+}
+
+/// The dotted field at byte `offset`: the innermost `[table]` header above it and the key on
+/// its line.
+fn field_at(text: &str, offset: usize) -> Option<String> {
+    let offset = offset.min(text.len());
+    let line_start = text[..offset].rfind('\n').map(|i| i + 1).unwrap_or(0);
+    let line_end = text[offset..]
+        .find('\n')
+        .map(|i| offset + i)
+        .unwrap_or(text.len());
+    let line = text[line_start..line_end].trim();
+    let table = text[..line_start]
+        .lines()
+        .rev()
+        .map(str::trim)
+        .find(|l| l.starts_with('['))
+        .map(|l| l.trim_matches(|c| c == '[' || c == ']').trim().to_string());
+    if line.starts_with('[') {
+        return Some(
+            line.trim_matches(|c| c == '[' || c == ']')
+                .trim()
+                .to_string(),
+        );
+    }
+    let key = line
+        .split('=')
+        .next()
+        .map(|k| k.trim().trim_matches('"').to_string())
+        .filter(|k| !k.is_empty());
+    match (table, key) {
+        (Some(t), Some(k)) => Some(format!("{t}.{k}")),
+        (None, Some(k)) => Some(k),
+        (Some(t), None) => Some(t),
+        (None, None) => None,
+    }
+}
+
+impl Pipeline {
+    /// Reads, parses and checks `path`; resolves every command. Nothing is spawned.
+    pub fn load(path: &Path) -> Result<Pipeline, PipelineError> {
+        let text = std::fs::read_to_string(path).map_err(|e| PipelineError {
+            path: path.to_path_buf(),
+            line: None,
+            column: None,
+            field: None,
+            message: format!("cannot read pipeline file: {e}"),
+        })?;
+        Self::parse(path, &text)
+    }
+
+    /// Parses pipeline text as if it were the file `path`.
+    pub fn parse(path: &Path, text: &str) -> Result<Pipeline, PipelineError> {
+        let err_at = |offset: Option<usize>, field: Option<String>, message: String| {
+            let (line, column) = match offset {
+                Some(o) => {
+                    let (l, c) = line_col(text, o);
+                    (Some(l), Some(c))
+                }
+                None => (None, None),
+            };
+            PipelineError {
+                path: path.to_path_buf(),
+                line,
+                column,
+                field,
+                message,
+            }
+        };
+        let file: PipelineFile = toml::from_str(text).map_err(|e| {
+            let offset = e.span().map(|s| s.start);
+            let field = offset.and_then(|o| field_at(text, o));
+            err_at(offset, field, e.message().trim().to_string())
+        })?;
+        let base_dir = path.parent().unwrap_or(Path::new(".")).to_path_buf();
+        let mut stages = Vec::new();
+        for (name, stage) in &file.stages {
+            let role = StageId::from_name(name.get_ref())
+                .filter(|r| *r != StageId::Supervisor)
+                .ok_or_else(|| {
+                    err_at(
+                        Some(name.span().start),
+                        Some(format!("stages.{}", name.get_ref())),
+                        format!(
+                            "unknown stage '{}'; the stages are simulator, perception, memory, cognition, policy",
+                            name.get_ref()
+                        ),
+                    )
+                })?;
+            let spec = stage.get_ref();
+            let field = format!("stages.{}.command", name.get_ref());
+            let command = spec.command.as_deref().map(str::trim).unwrap_or("");
+            if command.is_empty() {
+                return Err(err_at(
+                    Some(stage.span().start),
+                    Some(field),
+                    "missing command: say which program runs this stage".into(),
+                ));
+            }
+            let program = resolve_command(command, &base_dir).ok_or_else(|| {
+                err_at(
+                    Some(stage.span().start),
+                    Some(field.clone()),
+                    format!(
+                        "command '{command}' not found (looked {})",
+                        if command.contains('/') {
+                            format!("relative to {}", base_dir.display())
+                        } else {
+                            "next to the cel binary and on $PATH".into()
+                        }
+                    ),
+                )
+            })?;
+            stages.push(StageSpec {
+                role,
+                command_text: command.to_string(),
+                program,
+                args: spec.args.clone(),
+                env: spec.env.clone(),
+                restart: spec.restart,
+                max_restarts: spec.max_restarts,
+                heartbeat_timeout_ms: spec.heartbeat_timeout_ms.max(100),
+                config: spec.config.clone(),
+            });
+        }
+        for role in StageId::PIPELINE {
+            if !stages.iter().any(|s| s.role == role) {
+                return Err(err_at(
+                    None,
+                    Some(format!("stages.{}", role.name())),
+                    format!(
+                        "missing stage: the pipeline needs a [stages.{}] table",
+                        role.name()
+                    ),
+                ));
+            }
+        }
+        stages.sort_by_key(|s| s.role);
+        let name = file.name.clone().unwrap_or_else(|| {
+            path.file_stem()
+                .map(|s| s.to_string_lossy().into_owned())
+                .unwrap_or_else(|| "pipeline".into())
+        });
+        Ok(Pipeline {
+            path: path.to_path_buf(),
+            name,
+            description: file.description.clone().unwrap_or_default(),
+            stages,
+        })
+    }
+
+    /// Replaces the command of one stage (`--stage NAME=COMMAND [ARGS...]`).
+    pub fn override_stage(&mut self, spec: &str) -> Result<(), String> {
+        let (name, command) = spec
+            .split_once('=')
+            .ok_or_else(|| format!("--stage '{spec}': expected NAME=COMMAND"))?;
+        let role = StageId::from_name(name.trim())
+            .filter(|r| *r != StageId::Supervisor)
+            .ok_or_else(|| format!("--stage '{spec}': unknown stage '{name}'"))?;
+        let mut words = command.split_whitespace();
+        let program_text = words
+            .next()
+            .ok_or_else(|| format!("--stage '{spec}': missing command"))?;
+        let program = resolve_command(program_text, Path::new("."))
+            .ok_or_else(|| format!("--stage '{spec}': command '{program_text}' not found"))?;
+        let stage = self
+            .stages
+            .iter_mut()
+            .find(|s| s.role == role)
+            .ok_or_else(|| format!("--stage '{spec}': the pipeline has no stage '{name}'"))?;
+        stage.command_text = command.to_string();
+        stage.program = program;
+        stage.args = words.map(str::to_string).collect();
+        Ok(())
+    }
+}
+
+/// Finds the executable for `command`: a path with '/' relative to `base_dir` (or absolute); a
+/// bare name next to the running `cel` binary, then on `$PATH`.
+pub fn resolve_command(command: &str, base_dir: &Path) -> Option<PathBuf> {
+    let is_file = |p: &Path| p.is_file();
+    if command.contains('/') {
+        let p = Path::new(command);
+        let p = if p.is_absolute() {
+            p.to_path_buf()
+        } else {
+            base_dir.join(p)
+        };
+        return is_file(&p).then_some(p);
+    }
+    if let Some(dir) = std::env::current_exe()
+        .ok()
+        .and_then(|e| e.parent().map(Path::to_path_buf))
+    {
+        let p = dir.join(command);
+        if is_file(&p) {
+            return Some(p);
+        }
+        // Test binaries run from target/<profile>/deps; the stage binaries sit one level up.
+        if let Some(up) = dir.parent() {
+            let p = up.join(command);
+            if dir.ends_with("deps") && is_file(&p) {
+                return Some(p);
+            }
+        }
+    }
+    std::env::var_os("PATH").and_then(|paths| {
+        std::env::split_paths(&paths)
+            .map(|d| d.join(command))
+            .find(|p| is_file(p))
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn parse(text: &str) -> Result<Pipeline, PipelineError> {
+        Pipeline::parse(Path::new("p.toml"), text)
+    }
+
+    const SH: &str = "/bin/sh";
+
+    fn full() -> String {
+        StageId::PIPELINE
+            .iter()
+            .map(|r| format!("[stages.{}]\ncommand = \"{SH}\"\n", r.name()))
+            .collect()
+    }
+
+    #[test]
+    fn a_complete_pipeline_loads_in_data_flow_order() {
+        let p = parse(&full()).expect("loads");
+        let roles: Vec<_> = p.stages.iter().map(|s| s.role).collect();
+        assert_eq!(roles, StageId::PIPELINE.to_vec());
+        assert_eq!(p.stages[0].restart, RestartPolicy::OnFailure);
+    }
+
+    #[test]
+    fn a_syntax_error_names_line_and_column() {
+        let text = format!("{}\n[stages.policy\n", full());
+        let e = parse(&text).unwrap_err();
+        assert_eq!(e.line, Some(12), "{e}");
+        assert!(e.to_string().starts_with("p.toml:12:"), "{e}");
+    }
+
+    #[test]
+    fn an_unknown_key_names_its_field_and_line() {
+        let text = full().replace("[stages.memory]\ncommand", "[stages.memory]\ncomand");
+        let e = parse(&text).unwrap_err();
+        assert_eq!(e.line, Some(6), "{e}");
+        assert_eq!(e.field.as_deref(), Some("stages.memory.comand"), "{e}");
+        assert!(e.message.contains("unknown field"), "{e}");
+    }
+
+    #[test]
+    fn an_unknown_stage_is_refused_with_its_line() {
+        let text = format!("{}[stages.planner]\ncommand = \"{SH}\"\n", full());
+        let e = parse(&text).unwrap_err();
+        assert_eq!(e.line, Some(11), "{e}");
+        assert!(e.message.contains("unknown stage 'planner'"), "{e}");
+    }
+
+    #[test]
+    fn a_missing_command_is_refused() {
+        let text = full().replace(
+            &format!("[stages.cognition]\ncommand = \"{SH}\"\n"),
+            "[stages.cognition]\nargs = []\n",
+        );
+        let e = parse(&text).unwrap_err();
+        assert_eq!(e.field.as_deref(), Some("stages.cognition.command"), "{e}");
+        assert!(e.message.contains("missing command"), "{e}");
+        assert_eq!(e.line, Some(7), "{e}");
+    }
+
+    #[test]
+    fn a_command_that_does_not_exist_is_refused() {
+        let text = full().replace(
+            &format!("[stages.policy]\ncommand = \"{SH}\""),
+            "[stages.policy]\ncommand = \"no-such-program-cel\"",
+        );
+        let e = parse(&text).unwrap_err();
+        assert!(e.message.contains("not found"), "{e}");
+    }
+
+    #[test]
+    fn a_missing_stage_is_refused() {
+        let text = full().replace(&format!("[stages.memory]\ncommand = \"{SH}\"\n"), "");
+        let e = parse(&text).unwrap_err();
+        assert!(e.message.contains("missing stage"), "{e}");
+    }
+
+    #[test]
+    fn a_wrong_type_names_the_field() {
+        let text = full().replace(
+            "[stages.policy]\n",
+            "[stages.policy]\nmax_restarts = \"three\"\n",
+        );
+        let e = parse(&text).unwrap_err();
+        assert_eq!(
+            e.field.as_deref(),
+            Some("stages.policy.max_restarts"),
+            "{e}"
+        );
+    }
+}

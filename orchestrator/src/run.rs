@@ -1,0 +1,675 @@
+//! `cel run`: start the pipeline, run the episodes through `control`, account them from
+//! `truth`, stop everything and report.
+
+use crate::cleanup;
+use crate::metrics::{mean_sd, percentiles, stage_name, EpisodeResult, LatencyStats, Percentiles};
+use crate::pipeline::Pipeline;
+use crate::supervisor::{StageEvent, Supervisor};
+use cel_stage::{Input, Output, Wakeable};
+use iceoryx2::prelude::*;
+use iceoryx2::waitset::WaitSetRunResult;
+use shared_types::*;
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+/// Time mode of a run (DESIGN.md, Time).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum TimeMode {
+    Realtime,
+    Lockstep,
+}
+
+impl TimeMode {
+    fn wire(self) -> u32 {
+        match self {
+            TimeMode::Realtime => time_mode::REALTIME,
+            TimeMode::Lockstep => time_mode::LOCKSTEP,
+        }
+    }
+}
+
+/// Everything a run needs.
+#[derive(Debug, Clone)]
+pub struct RunOptions {
+    pub pipeline: Pipeline,
+    pub scenario: PathBuf,
+    pub episodes: u32,
+    pub mode: TimeMode,
+    pub seed: u64,
+    /// 0: the scenario's own step limit.
+    pub max_steps: u32,
+    pub lockstep_timeout_ms: u32,
+    pub domain: Domain,
+    pub run_dir: PathBuf,
+    pub log_level: String,
+    pub startup_timeout: Duration,
+    pub episode_timeout: Duration,
+    pub stop_grace: Duration,
+    /// Print a line per episode on stderr.
+    pub progress: bool,
+}
+
+/// Why a run could not be carried out.
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    #[error("{0}")]
+    Setup(String),
+    #[error(transparent)]
+    Spawn(#[from] crate::supervisor::SpawnError),
+}
+
+/// Per-stage lines of the summary.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct StageSummary {
+    pub stage: String,
+    pub command: String,
+    pub starts: u32,
+    pub restarts: u32,
+    pub cpu_seconds: f64,
+    /// CPU time over the run's wall time, in % of one core.
+    pub cpu_percent: f64,
+    pub latency_us: Percentiles,
+    pub exits: Vec<crate::supervisor::ExitRecord>,
+    pub recovery_ms: Vec<f64>,
+    pub gave_up: Option<String>,
+    pub log: String,
+}
+
+/// One hop's latency.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct HopSummary {
+    pub from: String,
+    pub to: String,
+    pub latency_us: Percentiles,
+}
+
+/// The summary `cel run` prints and writes as JSON.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct RunSummary {
+    pub pipeline: String,
+    pub pipeline_file: String,
+    pub scenario: String,
+    pub mode: TimeMode,
+    pub domain: String,
+    pub run_id: u64,
+    pub run_dir: String,
+    pub episodes: usize,
+    pub episodes_requested: u32,
+    pub successes: usize,
+    pub success_rate: f64,
+    pub rpl_mean: Option<f64>,
+    pub rpl_sd: Option<f64>,
+    pub frames: u64,
+    pub e2e_ms_p50: f64,
+    pub e2e_ms_p99: f64,
+    pub e2e_ms: Percentiles,
+    pub deadline_misses: u64,
+    pub rejected_actions: u64,
+    pub restarts: u32,
+    pub wall_s: f64,
+    pub interrupted: bool,
+    /// Set when the run could not go on (a stage gave up, a contract mismatch, ...).
+    pub failure: Option<String>,
+    pub hops: Vec<HopSummary>,
+    pub stages: Vec<StageSummary>,
+    pub episode_results: Vec<EpisodeResult>,
+    pub cleanup: CleanupSummary,
+}
+
+#[derive(Debug, Clone, Copy, serde::Serialize)]
+pub struct CleanupSummary {
+    pub killed_after_grace: usize,
+    pub dead_nodes_removed: usize,
+    pub files_removed: usize,
+    pub files_left: usize,
+}
+
+enum Phase {
+    WaitingForStages { since: Instant },
+    Episode { index: u32, started: Instant },
+    Done,
+}
+
+fn setup<E: std::fmt::Display>(what: &str) -> impl Fn(E) -> RunError + '_ {
+    move |e| RunError::Setup(format!("{what}: {e}"))
+}
+
+/// A fresh run id: time and pid, so two runs never share one.
+fn new_run_id() -> u64 {
+    monotonic_ns() ^ ((std::process::id() as u64) << 40)
+}
+
+/// Runs the pipeline. Returns the summary even when the run failed or was interrupted; the
+/// error is for what stopped it from starting at all.
+pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
+    let config = opts
+        .domain
+        .iceoryx_config()
+        .map_err(setup("iceoryx2 config"))?;
+    let run_id = new_run_id();
+    let started = Instant::now();
+
+    // The supervisor's node and ports. Creating every service first fixes its QoS to the
+    // contract's before any stage (or a replacement) opens it.
+    let node = NodeBuilder::new()
+        .name(
+            &"cel-supervisor"
+                .try_into()
+                .map_err(|e| RunError::Setup(format!("{e:?}")))?,
+        )
+        .config(&config)
+        .create::<ipc::Service>()
+        .map_err(|e| RunError::Setup(format!("cannot create the supervisor node: {e:?}")))?;
+    let services = open_all_services(&node, &opts.domain)?;
+    let control: Output<Control> =
+        Output::open(&node, &opts.domain, StageId::Supervisor).map_err(setup("control"))?;
+    let truth: Input<Truth> =
+        Input::open_standalone(&node, &opts.domain).map_err(setup("truth"))?;
+    let heartbeats: Input<Heartbeat> =
+        Input::open_standalone(&node, &opts.domain).map_err(setup("heartbeat"))?;
+
+    let scenario = opts
+        .scenario
+        .canonicalize()
+        .unwrap_or_else(|_| opts.scenario.clone());
+    let mut run_section = toml::Table::new();
+    run_section.insert("run_id".into(), toml::Value::String(run_id.to_string()));
+    run_section.insert(
+        "scenario".into(),
+        toml::Value::String(scenario.display().to_string()),
+    );
+    run_section.insert(
+        "mode".into(),
+        toml::Value::String(format!("{:?}", opts.mode).to_lowercase()),
+    );
+    run_section.insert("seed".into(), toml::Value::Integer(opts.seed as i64));
+    run_section.insert(
+        "pipeline".into(),
+        toml::Value::String(opts.pipeline.name.clone()),
+    );
+    let subs = vec![
+        ("scenario".to_string(), scenario.display().to_string()),
+        ("run_dir".to_string(), opts.run_dir.display().to_string()),
+        ("domain".to_string(), opts.domain.to_string()),
+    ];
+    let mut sup = Supervisor::new(
+        &opts.pipeline.stages,
+        opts.domain.as_str(),
+        &opts.run_dir,
+        &opts.log_level,
+        run_section,
+        subs,
+    )?;
+    sup.startup_timeout = opts.startup_timeout;
+    sup.spawn_all()?;
+
+    let waitset = WaitSetBuilder::new()
+        .create::<ipc::Service>()
+        .map_err(|e| RunError::Setup(format!("wait set: {e:?}")))?;
+    let g_truth = waitset
+        .attach_notification(truth.listener())
+        .map_err(|e| RunError::Setup(format!("wait set: {e:?}")))?;
+    let g_heartbeat = waitset
+        .attach_notification(heartbeats.listener())
+        .map_err(|e| RunError::Setup(format!("wait set: {e:?}")))?;
+    let tick = waitset
+        .attach_interval(Duration::from_millis(50))
+        .map_err(|e| RunError::Setup(format!("wait set: {e:?}")))?;
+
+    let mut phase = Phase::WaitingForStages {
+        since: Instant::now(),
+    };
+    let mut results: Vec<EpisodeResult> = Vec::new();
+    let mut stats = LatencyStats::default();
+    let mut failure: Option<String> = None;
+    let mut interrupted = false;
+    let mut last_cpu_sample = Instant::now();
+    let mut max_rejected_this_episode = 0u32;
+    let seed_of = |episode: u32| opts.seed.wrapping_add(episode as u64);
+
+    let start_episode = |index: u32| -> Result<(), String> {
+        let header = Header {
+            run_id,
+            episode: index,
+            capture_ns: monotonic_ns(),
+            ..Header::default()
+        };
+        control
+            .publish(header, None, |c| {
+                c.command = command::START_EPISODE;
+                c.time_mode = opts.mode.wire();
+                c.seed = seed_of(index);
+                c.max_steps = opts.max_steps;
+                c.lockstep_timeout_ms = opts.lockstep_timeout_ms;
+            })
+            .map(|_| ())
+            .map_err(|e| e.to_string())
+    };
+
+    while !matches!(phase, Phase::Done) {
+        let (mut got_truth, mut got_heartbeat, mut got_tick) = (false, false, false);
+        let waited = waitset.wait_and_process_once(|id| {
+            got_truth |= id.has_event_from(&g_truth);
+            got_heartbeat |= id.has_event_from(&g_heartbeat);
+            got_tick |= id.has_event_from(&tick);
+            CallbackProgression::Continue
+        });
+        match waited {
+            Ok(WaitSetRunResult::TerminationRequest) | Ok(WaitSetRunResult::Interrupt) => {
+                interrupted = true;
+                if let Phase::Episode { index, started } = phase {
+                    results.push(EpisodeResult::aborted(
+                        index,
+                        seed_of(index),
+                        "interrupted",
+                        started.elapsed().as_secs_f64(),
+                    ));
+                }
+                break;
+            }
+            Ok(_) => {}
+            Err(e) => {
+                failure = Some(format!("wait set failed: {e:?}"));
+                break;
+            }
+        }
+        if got_heartbeat {
+            heartbeats.drain_events();
+            let mut beats = Vec::new();
+            let _ = heartbeats.take_all(|hb| beats.push(*hb));
+            for hb in beats {
+                if let Some(role) = sup.on_heartbeat(&hb) {
+                    if opts.progress {
+                        eprintln!("cel: {} ready (pid {})", role.name(), hb.pid);
+                    }
+                }
+            }
+        }
+        if got_truth {
+            truth.drain_events();
+            let mut finals = Vec::new();
+            let _ = truth.take_all(|t| {
+                if t.header.run_id != run_id {
+                    return;
+                }
+                stats.record(&t);
+                if let Phase::Episode { index, .. } = phase {
+                    if t.header.episode == index {
+                        max_rejected_this_episode =
+                            max_rejected_this_episode.max(t.rejected_actions);
+                        if t.episode_status != episode_status::RUNNING {
+                            finals.push(*t);
+                        }
+                    }
+                }
+            });
+            if let (Some(t), Phase::Episode { index, started }) = (finals.first(), &phase) {
+                let result = EpisodeResult::from_final_truth(
+                    t,
+                    seed_of(*index),
+                    started.elapsed().as_secs_f64(),
+                );
+                if opts.progress {
+                    eprintln!(
+                        "cel: episode {}/{}: {}, {} steps{} ({:.1} s)",
+                        index + 1,
+                        opts.episodes,
+                        result.status,
+                        result.steps,
+                        result
+                            .rpl
+                            .map(|r| format!(", RPL {r:.2}"))
+                            .unwrap_or_default(),
+                        result.wall_s
+                    );
+                }
+                results.push(result);
+                max_rejected_this_episode = 0;
+                phase = next_episode(*index + 1, opts.episodes);
+                if let Phase::Episode { index, .. } = phase {
+                    if let Err(e) = start_episode(index) {
+                        failure = Some(format!("cannot send control: {e}"));
+                        break;
+                    }
+                }
+            }
+        }
+        if got_tick {
+            if last_cpu_sample.elapsed() >= Duration::from_millis(500) {
+                sup.sample_cpu();
+                last_cpu_sample = Instant::now();
+            }
+            for event in sup.poll() {
+                match &event {
+                    StageEvent::GaveUp { role, reason } => {
+                        failure = Some(format!("stage {} failed: {reason}", role.name()));
+                    }
+                    StageEvent::Exited {
+                        role,
+                        record_index,
+                        restarting,
+                    } => {
+                        let stage = sup.stages.iter().find(|s| s.spec.role == *role);
+                        if let Some(rec) = stage.and_then(|s| s.exits.get(*record_index)) {
+                            eprintln!(
+                                "cel: {} (pid {}) {}{}{}",
+                                role.name(),
+                                rec.pid,
+                                rec.reason,
+                                if rec.last_log_line.is_empty() {
+                                    String::new()
+                                } else {
+                                    format!(": {}", rec.last_log_line)
+                                },
+                                if *restarting { "; restarting" } else { "" }
+                            );
+                        }
+                        // The episode in flight dies with the simulator; the next one
+                        // starts once a new simulator is ready.
+                        if *role == StageId::Simulator {
+                            if let Phase::Episode { index, started } = phase {
+                                results.push(EpisodeResult::aborted(
+                                    index,
+                                    seed_of(index),
+                                    "simulator ended",
+                                    started.elapsed().as_secs_f64(),
+                                ));
+                                phase = Phase::WaitingForStages {
+                                    since: Instant::now(),
+                                };
+                            }
+                        }
+                    }
+                    StageEvent::Hung { role } => {
+                        eprintln!("cel: {} hung; killing it", role.name());
+                    }
+                    StageEvent::Restarted { role, pid } => {
+                        eprintln!("cel: {} restarted (pid {pid})", role.name());
+                    }
+                    StageEvent::Ready { .. } => {}
+                }
+            }
+            if failure.is_some() {
+                break;
+            }
+            match phase {
+                Phase::WaitingForStages { since } => {
+                    if sup.all_ready() || (!results.is_empty() && sup.is_ready(StageId::Simulator))
+                    {
+                        let index = results.len() as u32;
+                        phase = next_episode(index, opts.episodes);
+                        if let Phase::Episode { index, .. } = phase {
+                            if let Err(e) = start_episode(index) {
+                                failure = Some(format!("cannot send control: {e}"));
+                                break;
+                            }
+                        }
+                    } else if since.elapsed() > opts.startup_timeout + Duration::from_secs(5) {
+                        let missing: Vec<_> = sup
+                            .stages
+                            .iter()
+                            .filter(|s| !s.ready)
+                            .map(|s| s.spec.role.name())
+                            .collect();
+                        failure = Some(format!("stages not ready: {}", missing.join(", ")));
+                        break;
+                    }
+                }
+                Phase::Episode { index, started } if started.elapsed() > opts.episode_timeout => {
+                    results.push(EpisodeResult::aborted(
+                        index,
+                        seed_of(index),
+                        "episode timeout",
+                        started.elapsed().as_secs_f64(),
+                    ));
+                    let header = Header {
+                        run_id,
+                        episode: index,
+                        ..Header::default()
+                    };
+                    let _ = control.publish(header, None, |c| c.command = command::STOP_EPISODE);
+                    phase = next_episode(index + 1, opts.episodes);
+                    if let Phase::Episode { index, .. } = phase {
+                        if let Err(e) = start_episode(index) {
+                            failure = Some(format!("cannot send control: {e}"));
+                            break;
+                        }
+                    }
+                }
+                _ => {}
+            }
+        }
+    }
+
+    // Stop everything, then leave the shared memory as we found it.
+    let wall_s = started.elapsed().as_secs_f64();
+    let killed = sup.stop_all(opts.stop_grace);
+    drop(g_truth);
+    drop(g_heartbeat);
+    drop(tick);
+    drop(waitset);
+    drop(control);
+    drop(truth);
+    drop(heartbeats);
+    drop(services);
+    drop(node);
+    let report = cleanup::clean_domain(&opts.domain, &config);
+    let files_left = cleanup::domain_files(&opts.domain, &config).len();
+
+    Ok(summarize(
+        opts,
+        run_id,
+        wall_s,
+        &sup,
+        &stats,
+        results,
+        interrupted,
+        failure,
+        CleanupSummary {
+            killed_after_grace: killed.len(),
+            dead_nodes_removed: report.dead_nodes,
+            files_removed: report.files,
+            files_left,
+        },
+    ))
+}
+
+fn next_episode(index: u32, total: u32) -> Phase {
+    if index < total {
+        Phase::Episode {
+            index,
+            started: Instant::now(),
+        }
+    } else {
+        Phase::Done
+    }
+}
+
+/// Keeps every service of the domain open (and so created with the contract's QoS) for the
+/// whole run, so a restarted stage finds it as it was.
+struct ServiceHandles(#[allow(dead_code)] Vec<Box<dyn std::any::Any>>);
+
+fn open_all_services(
+    node: &Node<ipc::Service>,
+    domain: &Domain,
+) -> Result<ServiceHandles, RunError> {
+    fn both<T: Message>(
+        node: &Node<ipc::Service>,
+        domain: &Domain,
+        out: &mut Vec<Box<dyn std::any::Any>>,
+    ) -> Result<(), RunError> {
+        let ps = open_publish_subscribe::<T>(node, domain)
+            .map_err(|e| RunError::Setup(e.to_string()))?;
+        let ev = open_event::<T>(node, domain).map_err(|e| RunError::Setup(e.to_string()))?;
+        out.push(Box::new(ps));
+        out.push(Box::new(ev));
+        Ok(())
+    }
+    let mut v = Vec::new();
+    both::<Frame>(node, domain, &mut v)?;
+    both::<Templates>(node, domain, &mut v)?;
+    both::<SimilarityMap>(node, domain, &mut v)?;
+    both::<FusedState>(node, domain, &mut v)?;
+    both::<Decision>(node, domain, &mut v)?;
+    both::<Action>(node, domain, &mut v)?;
+    both::<Truth>(node, domain, &mut v)?;
+    both::<WorldMap>(node, domain, &mut v)?;
+    both::<Heartbeat>(node, domain, &mut v)?;
+    both::<Control>(node, domain, &mut v)?;
+    Ok(ServiceHandles(v))
+}
+
+#[allow(clippy::too_many_arguments)]
+fn summarize(
+    opts: &RunOptions,
+    run_id: u64,
+    wall_s: f64,
+    sup: &Supervisor,
+    stats: &LatencyStats,
+    results: Vec<EpisodeResult>,
+    interrupted: bool,
+    failure: Option<String>,
+    cleanup: CleanupSummary,
+) -> RunSummary {
+    let successes = results.iter().filter(|r| r.success).count();
+    let rpls: Vec<f64> = results.iter().filter_map(|r| r.rpl).collect();
+    let (rpl_mean, rpl_sd) = mean_sd(&rpls);
+    let e2e = percentiles(&stats.e2e_ns, 1e6);
+    let order = |id: u32| {
+        StageId::from_u32(id)
+            .and_then(|s| StageId::PIPELINE.iter().position(|p| *p == s))
+            .unwrap_or(99)
+    };
+    let mut hops: Vec<_> = stats.hops.iter().collect();
+    hops.sort_by_key(|((from, to), _)| (order(*from), order(*to)));
+    let stages = sup
+        .stages
+        .iter()
+        .enumerate()
+        .map(|(i, s)| StageSummary {
+            stage: s.spec.role.name().to_string(),
+            command: s.spec.command_text.clone(),
+            starts: s.starts,
+            restarts: s.restarts,
+            cpu_seconds: sup.cpu_seconds(i),
+            cpu_percent: if wall_s > 0.0 {
+                100.0 * sup.cpu_seconds(i) / wall_s
+            } else {
+                0.0
+            },
+            latency_us: stats
+                .stage_ns
+                .get(&(s.spec.role as u32))
+                .map(|v| percentiles(v, 1e3))
+                .unwrap_or_default(),
+            exits: s.exits.clone(),
+            recovery_ms: s.recovery_ms.clone(),
+            gave_up: s.gave_up.clone(),
+            log: s.log_path.display().to_string(),
+        })
+        .collect();
+    RunSummary {
+        pipeline: opts.pipeline.name.clone(),
+        pipeline_file: opts.pipeline.path.display().to_string(),
+        scenario: opts.scenario.display().to_string(),
+        mode: opts.mode,
+        domain: opts.domain.to_string(),
+        run_id,
+        run_dir: opts.run_dir.display().to_string(),
+        episodes: results.len(),
+        episodes_requested: opts.episodes,
+        successes,
+        success_rate: if results.is_empty() {
+            0.0
+        } else {
+            successes as f64 / results.len() as f64
+        },
+        rpl_mean,
+        rpl_sd,
+        frames: stats.applied + stats.missed + stats.rejected,
+        e2e_ms_p50: e2e.p50,
+        e2e_ms_p99: e2e.p99,
+        e2e_ms: e2e,
+        deadline_misses: stats.missed,
+        rejected_actions: results.iter().map(|r| r.rejected_actions as u64).sum(),
+        restarts: sup.stages.iter().map(|s| s.restarts).sum(),
+        wall_s,
+        interrupted,
+        failure,
+        hops: hops
+            .into_iter()
+            .map(|((from, to), v)| HopSummary {
+                from: stage_name(*from),
+                to: stage_name(*to),
+                latency_us: percentiles(v, 1e3),
+            })
+            .collect(),
+        stages,
+        episode_results: results,
+        cleanup,
+    }
+}
+
+/// The human-readable summary.
+pub fn render_summary(s: &RunSummary) -> String {
+    use std::fmt::Write;
+    let mut out = String::new();
+    let _ = writeln!(
+        out,
+        "CEL run: {} on {} ({:?}, domain {})",
+        s.pipeline, s.scenario, s.mode, s.domain
+    );
+    let _ = writeln!(
+        out,
+        "  episodes {} of {}   success rate {:.3}   RPL {}",
+        s.episodes,
+        s.episodes_requested,
+        s.success_rate,
+        match (s.rpl_mean, s.rpl_sd) {
+            (Some(m), Some(sd)) => format!("{m:.2} ± {sd:.2}"),
+            _ => "n/a (no successful episode)".into(),
+        }
+    );
+    let _ = writeln!(
+        out,
+        "  frames {}   end-to-end latency p50 {:.3} ms  p99 {:.3} ms   deadline misses {}   rejected actions {}   restarts {}",
+        s.frames, s.e2e_ms_p50, s.e2e_ms_p99, s.deadline_misses, s.rejected_actions, s.restarts
+    );
+    if !s.hops.is_empty() {
+        let _ = writeln!(out, "  per hop (p50 / p99 us):");
+        for h in &s.hops {
+            let _ = writeln!(
+                out,
+                "    {:>10} -> {:<10} {:>9.1} / {:>9.1}",
+                h.from, h.to, h.latency_us.p50, h.latency_us.p99
+            );
+        }
+    }
+    let _ = writeln!(
+        out,
+        "  per stage (processing p50 us, CPU % of a core, restarts):"
+    );
+    for st in &s.stages {
+        let _ = writeln!(
+            out,
+            "    {:<11} {:>9.1} us  {:>6.2} %  {}{}",
+            st.stage,
+            st.latency_us.p50,
+            st.cpu_percent,
+            st.restarts,
+            st.gave_up
+                .as_ref()
+                .map(|g| format!("  FAILED: {g}"))
+                .unwrap_or_default()
+        );
+    }
+    if let Some(f) = &s.failure {
+        let _ = writeln!(out, "  run failed: {f}");
+    }
+    if s.interrupted {
+        let _ = writeln!(out, "  interrupted");
+    }
+    let _ = writeln!(out, "  run directory: {}", s.run_dir);
+    out
+}

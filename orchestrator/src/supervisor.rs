@@ -1,0 +1,503 @@
+//! The process side of the supervisor: spawning stages as children that die with it, watching
+//! their exits and heartbeats, restarting them by policy, and stopping them in order.
+
+use crate::pipeline::{RestartPolicy, StageSpec};
+use shared_types::{stage_state, Heartbeat, StageId};
+use std::io::Write;
+use std::os::unix::process::{CommandExt, ExitStatusExt};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+/// Exit code a stage uses when a service exists with another type (see `cel_stage::exit_code`).
+pub const EXIT_CONTRACT: i32 = 3;
+
+/// How one incarnation of a stage ended.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct ExitRecord {
+    pub pid: u32,
+    pub code: Option<i32>,
+    pub signal: Option<i32>,
+    /// Seconds since the supervisor started.
+    pub at_s: f64,
+    /// Why: "exited", "crashed", "killed: heartbeat timeout", ...
+    pub reason: String,
+    /// Last line the stage wrote to its log.
+    pub last_log_line: String,
+}
+
+/// One supervised stage.
+#[derive(Debug)]
+pub struct ManagedStage {
+    pub spec: StageSpec,
+    pub log_path: PathBuf,
+    pub config_path: PathBuf,
+    child: Option<Child>,
+    pub pid: Option<u32>,
+    pub starts: u32,
+    pub restarts: u32,
+    pub ready: bool,
+    last_heartbeat: Option<Instant>,
+    spawned_at: Instant,
+    next_start: Option<Instant>,
+    killed_for: Option<String>,
+    pub gave_up: Option<String>,
+    pub exits: Vec<ExitRecord>,
+    /// CPU time of ended incarnations, and the last reading of the current one (clock ticks).
+    cpu_ticks_done: u64,
+    cpu_ticks_current: u64,
+    /// When the stage last went down, for the recovery time once it is ready again.
+    down_since: Option<Instant>,
+    pub recovery_ms: Vec<f64>,
+}
+
+/// Something that happened to a stage, for the run loop to act on and report.
+#[derive(Debug, Clone, PartialEq)]
+pub enum StageEvent {
+    Exited {
+        role: StageId,
+        record_index: usize,
+        restarting: bool,
+    },
+    Hung {
+        role: StageId,
+    },
+    Restarted {
+        role: StageId,
+        pid: u32,
+    },
+    Ready {
+        role: StageId,
+    },
+    GaveUp {
+        role: StageId,
+        reason: String,
+    },
+}
+
+/// Why stages could not be started.
+#[derive(Debug, thiserror::Error)]
+pub enum SpawnError {
+    #[error("cannot start {role} ({program}): {source}")]
+    Spawn {
+        role: &'static str,
+        program: String,
+        source: std::io::Error,
+    },
+    #[error("cannot write {path}: {source}")]
+    File {
+        path: String,
+        source: std::io::Error,
+    },
+}
+
+/// The set of supervised stages of one run.
+pub struct Supervisor {
+    pub domain: String,
+    pub run_dir: PathBuf,
+    pub log_level: String,
+    pub stages: Vec<ManagedStage>,
+    started: Instant,
+    stopping: bool,
+    /// Startup allowance before a stage that never reported ready counts as hung.
+    pub startup_timeout: Duration,
+    substitutions: Vec<(String, String)>,
+}
+
+impl Supervisor {
+    /// Prepares the run directory (logs/, config/) and the stages; spawns nothing yet.
+    /// `run_section` is written as `[run]` into every stage's configuration file.
+    pub fn new(
+        stages: &[StageSpec],
+        domain: &str,
+        run_dir: &Path,
+        log_level: &str,
+        run_section: toml::Table,
+        substitutions: Vec<(String, String)>,
+    ) -> Result<Self, SpawnError> {
+        let logs = run_dir.join("logs");
+        let configs = run_dir.join("config");
+        for dir in [&logs, &configs] {
+            std::fs::create_dir_all(dir).map_err(|source| SpawnError::File {
+                path: dir.display().to_string(),
+                source,
+            })?;
+        }
+        let mut managed = Vec::new();
+        for spec in stages {
+            let name = spec.role.name();
+            let config_path = configs.join(format!("{name}.toml"));
+            let mut table = toml::Table::new();
+            table.insert("run".into(), toml::Value::Table(run_section.clone()));
+            table.insert("stage".into(), toml::Value::Table(spec.config.clone()));
+            let text = toml::to_string(&table).unwrap_or_default();
+            std::fs::write(&config_path, text).map_err(|source| SpawnError::File {
+                path: config_path.display().to_string(),
+                source,
+            })?;
+            managed.push(ManagedStage {
+                spec: spec.clone(),
+                log_path: logs.join(format!("{name}.log")),
+                config_path,
+                child: None,
+                pid: None,
+                starts: 0,
+                restarts: 0,
+                ready: false,
+                last_heartbeat: None,
+                spawned_at: Instant::now(),
+                next_start: None,
+                killed_for: None,
+                gave_up: None,
+                exits: Vec::new(),
+                cpu_ticks_done: 0,
+                cpu_ticks_current: 0,
+                down_since: None,
+                recovery_ms: Vec::new(),
+            });
+        }
+        Ok(Supervisor {
+            domain: domain.to_string(),
+            run_dir: run_dir.to_path_buf(),
+            log_level: log_level.to_string(),
+            stages: managed,
+            started: Instant::now(),
+            stopping: false,
+            startup_timeout: Duration::from_secs(20),
+            substitutions,
+        })
+    }
+
+    /// Spawns every stage.
+    pub fn spawn_all(&mut self) -> Result<(), SpawnError> {
+        for i in 0..self.stages.len() {
+            self.spawn(i)?;
+        }
+        Ok(())
+    }
+
+    fn spawn(&mut self, index: usize) -> Result<(), SpawnError> {
+        let domain = self.domain.clone();
+        let log_level = self.log_level.clone();
+        let subs = self.substitutions.clone();
+        let stage = &mut self.stages[index];
+        let role = stage.spec.role.name();
+        let open_log = || {
+            std::fs::OpenOptions::new()
+                .create(true)
+                .append(true)
+                .open(&stage.log_path)
+                .map_err(|source| SpawnError::File {
+                    path: stage.log_path.display().to_string(),
+                    source,
+                })
+        };
+        let mut log = open_log()?;
+        let args: Vec<String> = stage
+            .spec
+            .args
+            .iter()
+            .map(|a| {
+                subs.iter()
+                    .fold(a.clone(), |acc, (k, v)| acc.replace(&format!("{{{k}}}"), v))
+            })
+            .collect();
+        let _ = writeln!(
+            log,
+            "--- cel: start #{} of {role}: {} {}",
+            stage.starts + 1,
+            stage.spec.program.display(),
+            args.join(" ")
+        );
+        let stderr_log = open_log()?;
+        let mut cmd = Command::new(&stage.spec.program);
+        cmd.args(&args)
+            .arg("--domain")
+            .arg(&domain)
+            .arg("--config")
+            .arg(&stage.config_path)
+            .arg("--log-level")
+            .arg(&log_level)
+            .envs(&stage.spec.env)
+            .env("CEL_DOMAIN", &domain)
+            .stdin(Stdio::null())
+            .stdout(Stdio::from(log))
+            .stderr(Stdio::from(stderr_log));
+        let parent = std::process::id() as libc::pid_t;
+        // SAFETY: the closure runs in the child between fork and exec and only makes
+        // async-signal-safe calls (setpgid, prctl, getppid, _exit).
+        unsafe {
+            cmd.pre_exec(move || {
+                // Own process group: a terminal's Ctrl-C reaches only the supervisor, which
+                // then stops the stages in order; and signals can reach a stage's children.
+                libc::setpgid(0, 0);
+                // Die with the supervisor, even when it is SIGKILLed.
+                libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL as libc::c_ulong);
+                if libc::getppid() != parent {
+                    libc::_exit(1);
+                }
+                Ok(())
+            });
+        }
+        let child = cmd.spawn().map_err(|source| SpawnError::Spawn {
+            role,
+            program: stage.spec.program.display().to_string(),
+            source,
+        })?;
+        stage.pid = Some(child.id());
+        stage.child = Some(child);
+        stage.starts += 1;
+        stage.ready = false;
+        stage.last_heartbeat = None;
+        stage.spawned_at = Instant::now();
+        stage.next_start = None;
+        stage.killed_for = None;
+        stage.cpu_ticks_current = 0;
+        Ok(())
+    }
+
+    /// Seconds since the supervisor started.
+    pub fn elapsed_s(&self) -> f64 {
+        self.started.elapsed().as_secs_f64()
+    }
+
+    /// Takes a heartbeat; returns the stage that just became ready, if any.
+    pub fn on_heartbeat(&mut self, hb: &Heartbeat) -> Option<StageId> {
+        let stage = self
+            .stages
+            .iter_mut()
+            .find(|s| s.spec.role as u32 == hb.stage && s.pid == Some(hb.pid))?;
+        stage.last_heartbeat = Some(Instant::now());
+        if hb.state == stage_state::READY && !stage.ready {
+            stage.ready = true;
+            if let Some(down) = stage.down_since.take() {
+                stage.recovery_ms.push(down.elapsed().as_secs_f64() * 1e3);
+            }
+            return Some(stage.spec.role);
+        }
+        None
+    }
+
+    pub fn all_ready(&self) -> bool {
+        self.stages.iter().all(|s| s.ready)
+    }
+
+    pub fn is_ready(&self, role: StageId) -> bool {
+        self.stages.iter().any(|s| s.spec.role == role && s.ready)
+    }
+
+    /// Checks exits, hangs and pending restarts.
+    pub fn poll(&mut self) -> Vec<StageEvent> {
+        let mut events = Vec::new();
+        let now = Instant::now();
+        let elapsed = self.elapsed_s();
+        let stopping = self.stopping;
+        let startup_timeout = self.startup_timeout;
+        for i in 0..self.stages.len() {
+            let stage = &mut self.stages[i];
+            let role = stage.spec.role;
+            // An exit?
+            let exited = match stage.child.as_mut().map(|c| c.try_wait()) {
+                Some(Ok(Some(status))) => Some(status),
+                _ => None,
+            };
+            if let Some(status) = exited {
+                let pid = stage.pid.unwrap_or(0);
+                stage.child = None;
+                stage.ready = false;
+                stage.cpu_ticks_done += stage.cpu_ticks_current;
+                stage.cpu_ticks_current = 0;
+                stage.down_since = Some(now);
+                let code = status.code();
+                let signal = status.signal();
+                let reason = match (&stage.killed_for, code, signal) {
+                    (Some(why), _, _) => format!("killed: {why}"),
+                    (None, Some(0), _) => "exited".to_string(),
+                    (None, Some(EXIT_CONTRACT), _) => "contract mismatch".to_string(),
+                    (None, Some(c), _) => format!("failed with exit code {c}"),
+                    (None, None, Some(s)) => format!("killed by signal {s}"),
+                    (None, None, None) => "ended".to_string(),
+                };
+                let success = code == Some(0) && stage.killed_for.is_none();
+                stage.exits.push(ExitRecord {
+                    pid,
+                    code,
+                    signal,
+                    at_s: elapsed,
+                    reason: reason.clone(),
+                    last_log_line: last_log_line(&stage.log_path),
+                });
+                let allowed = match stage.spec.restart {
+                    RestartPolicy::Never => false,
+                    RestartPolicy::OnFailure => !success,
+                    RestartPolicy::Always => true,
+                };
+                let contract = code == Some(EXIT_CONTRACT);
+                let restarting =
+                    !stopping && !contract && allowed && stage.restarts < stage.spec.max_restarts;
+                if restarting {
+                    let backoff = Duration::from_millis(100 << stage.restarts.min(4));
+                    stage.next_start = Some(now + backoff);
+                } else if !stopping {
+                    let why = if contract {
+                        format!(
+                            "{reason}: {}",
+                            stage
+                                .exits
+                                .last()
+                                .map(|e| e.last_log_line.as_str())
+                                .unwrap_or("")
+                        )
+                    } else if allowed {
+                        format!("{reason}; gave up after {} restarts", stage.restarts)
+                    } else {
+                        format!("{reason}; restart policy {:?}", stage.spec.restart)
+                    };
+                    stage.gave_up = Some(why.clone());
+                    events.push(StageEvent::GaveUp { role, reason: why });
+                }
+                events.push(StageEvent::Exited {
+                    role,
+                    record_index: stage.exits.len() - 1,
+                    restarting,
+                });
+                continue;
+            }
+            // A hang: no heartbeat for too long, or never ready.
+            if let (Some(_), false) = (stage.child.as_ref(), stopping) {
+                let limit = Duration::from_millis(stage.spec.heartbeat_timeout_ms);
+                let silent = match stage.last_heartbeat {
+                    Some(t) => stage.ready && now.duration_since(t) > limit,
+                    None => now.duration_since(stage.spawned_at) > startup_timeout,
+                };
+                if silent && stage.killed_for.is_none() {
+                    stage.killed_for = Some(if stage.last_heartbeat.is_some() {
+                        format!("no heartbeat for {} ms", stage.spec.heartbeat_timeout_ms)
+                    } else {
+                        format!("not ready after {} s", startup_timeout.as_secs())
+                    });
+                    if let Some(pid) = stage.pid {
+                        signal_group(pid, libc::SIGKILL);
+                    }
+                    events.push(StageEvent::Hung { role });
+                }
+            }
+            // A restart that is due.
+            if stage.next_start.is_some_and(|t| now >= t) && !stopping {
+                self.stages[i].restarts += 1;
+                match self.spawn(i) {
+                    Ok(()) => events.push(StageEvent::Restarted {
+                        role,
+                        pid: self.stages[i].pid.unwrap_or(0),
+                    }),
+                    Err(e) => {
+                        let reason = e.to_string();
+                        self.stages[i].gave_up = Some(reason.clone());
+                        self.stages[i].next_start = None;
+                        events.push(StageEvent::GaveUp { role, reason });
+                    }
+                }
+            }
+        }
+        events
+    }
+
+    /// Reads each live stage's CPU time from /proc.
+    pub fn sample_cpu(&mut self) {
+        for stage in &mut self.stages {
+            if let Some(ticks) = stage
+                .pid
+                .filter(|_| stage.child.is_some())
+                .and_then(proc_cpu_ticks)
+            {
+                stage.cpu_ticks_current = ticks;
+            }
+        }
+    }
+
+    /// CPU seconds a stage used, over all its incarnations.
+    pub fn cpu_seconds(&self, index: usize) -> f64 {
+        let s = &self.stages[index];
+        let hz = clock_ticks_per_second();
+        (s.cpu_ticks_done + s.cpu_ticks_current) as f64 / hz
+    }
+
+    /// Stops every stage: SIGTERM, up to `grace` to exit, then SIGKILL. Returns the roles
+    /// that had to be killed.
+    pub fn stop_all(&mut self, grace: Duration) -> Vec<StageId> {
+        self.stopping = true;
+        self.sample_cpu();
+        for stage in &mut self.stages {
+            stage.next_start = None;
+            if let (Some(pid), Some(_)) = (stage.pid, stage.child.as_ref()) {
+                signal_group(pid, libc::SIGTERM);
+            }
+        }
+        let deadline = Instant::now() + grace;
+        while Instant::now() < deadline && self.stages.iter().any(|s| s.child.is_some()) {
+            self.reap();
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        let mut killed = Vec::new();
+        for stage in &mut self.stages {
+            if let (Some(pid), Some(_)) = (stage.pid, stage.child.as_ref()) {
+                signal_group(pid, libc::SIGKILL);
+                killed.push(stage.spec.role);
+                stage.killed_for = Some(format!("ignored SIGTERM for {} ms", grace.as_millis()));
+            }
+        }
+        while self.stages.iter().any(|s| s.child.is_some()) {
+            self.reap();
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        killed
+    }
+
+    fn reap(&mut self) {
+        let _ = self.poll();
+    }
+}
+
+/// Sends `signal` to a stage's process group (its pid: stages lead their own group).
+fn signal_group(pid: u32, signal: i32) {
+    // SAFETY: kill has no memory-safety preconditions.
+    unsafe {
+        libc::kill(-(pid as libc::pid_t), signal);
+        libc::kill(pid as libc::pid_t, signal);
+    }
+}
+
+/// utime + stime of a process, in clock ticks.
+pub fn proc_cpu_ticks(pid: u32) -> Option<u64> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    // Fields after the command name, which is in parentheses and may contain spaces.
+    let rest = &stat[stat.rfind(')')? + 2..];
+    let fields: Vec<&str> = rest.split_whitespace().collect();
+    let utime: u64 = fields.get(11)?.parse().ok()?;
+    let stime: u64 = fields.get(12)?.parse().ok()?;
+    Some(utime + stime)
+}
+
+/// The kernel's clock tick rate for /proc times.
+pub fn clock_ticks_per_second() -> f64 {
+    // SAFETY: sysconf has no preconditions.
+    let hz = unsafe { libc::sysconf(libc::_SC_CLK_TCK) };
+    if hz > 0 {
+        hz as f64
+    } else {
+        100.0
+    }
+}
+
+/// The last non-empty line of a log file (for reports).
+pub fn last_log_line(path: &Path) -> String {
+    std::fs::read_to_string(path)
+        .ok()
+        .and_then(|t| {
+            t.lines()
+                .rev()
+                .find(|l| !l.trim().is_empty() && !l.starts_with("--- cel:"))
+                .map(str::to_string)
+        })
+        .unwrap_or_default()
+}

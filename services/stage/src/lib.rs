@@ -1,0 +1,654 @@
+//! The runtime every CEL stage process shares.
+//!
+//! A stage binary parses [`CommonArgs`], creates a [`Stage`], opens its [`Input`]s and
+//! [`Output`]s, and hands a handler to [`Stage::run`]: a WaitSet loop woken only by events on
+//! its inputs and by the heartbeat tick (nothing busy-polls), that returns on SIGTERM or
+//! SIGINT. Inputs are latest-wins: a stage that falls behind takes only the newest sample and
+//! counts what it skipped. Outputs stamp the frame's trace. The algorithm itself lives in the
+//! stage's `lib.rs`; `main.rs` only wires it here.
+
+pub mod log;
+
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use iceoryx2::sample::Sample;
+use iceoryx2::waitset::WaitSetRunResult;
+use shared_types::{
+    monotonic_ns, open_event, open_publish_subscribe, stage_state, Domain, Header, Heartbeat,
+    Message, ServiceError, StageId, TraceStamp,
+};
+use std::cell::Cell;
+use std::path::PathBuf;
+use std::rc::Rc;
+use std::time::Duration;
+
+/// Exit codes shared by every stage (and checked by the supervisor).
+pub mod exit_code {
+    /// Clean stop (SIGTERM, SIGINT, or the work is done).
+    pub const OK: i32 = 0;
+    /// A runtime failure.
+    pub const RUNTIME: i32 = 1;
+    /// Bad command line or configuration.
+    pub const USAGE: i32 = 2;
+    /// A service exists with another type or QoS than this stage's contract.
+    pub const CONTRACT: i32 = 3;
+}
+
+/// The flags every stage takes.
+#[derive(Debug, Clone, clap::Args)]
+pub struct CommonArgs {
+    /// Domain whose services this stage joins (isolates runs on one machine).
+    #[arg(long, env = "CEL_DOMAIN", default_value = "default")]
+    pub domain: String,
+    /// Stage configuration file (TOML); the supervisor writes one per stage.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Log level.
+    #[arg(long, value_enum, default_value = "info", env = "CEL_LOG_LEVEL")]
+    pub log_level: log::Level,
+    /// Heartbeat period in milliseconds.
+    #[arg(long, default_value_t = 100)]
+    pub heartbeat_ms: u64,
+}
+
+/// Why a stage could not start or run.
+#[derive(Debug, thiserror::Error)]
+pub enum StageError {
+    #[error(transparent)]
+    Domain(#[from] shared_types::DomainError),
+    #[error(transparent)]
+    Service(#[from] ServiceError),
+    #[error("cannot create iceoryx2 node '{name}': {detail}")]
+    Node { name: String, detail: String },
+    #[error("cannot create a {port} on service '{service}': {detail}")]
+    Port {
+        port: &'static str,
+        service: String,
+        detail: String,
+    },
+    #[error("cannot send on '{service}': {detail}")]
+    Send { service: String, detail: String },
+    #[error("cannot receive on '{service}': {detail}")]
+    Receive { service: String, detail: String },
+    #[error("wait set: {0}")]
+    WaitSet(String),
+    #[error("{path}: {detail}")]
+    Config { path: String, detail: String },
+}
+
+impl StageError {
+    /// The process exit code this error maps to.
+    pub fn exit_code(&self) -> i32 {
+        match self {
+            StageError::Service(ServiceError::TypeMismatch { .. })
+            | StageError::Service(ServiceError::QosMismatch { .. }) => exit_code::CONTRACT,
+            StageError::Domain(_) | StageError::Config { .. } => exit_code::USAGE,
+            _ => exit_code::RUNTIME,
+        }
+    }
+}
+
+/// Counters a stage reports in its heartbeat.
+#[derive(Debug, Default)]
+pub struct Counters {
+    pub processed: Cell<u64>,
+    pub skipped: Cell<u64>,
+    pub errors: Cell<u64>,
+    pub last_frame_id: Cell<u64>,
+}
+
+impl Counters {
+    fn add(cell: &Cell<u64>, n: u64) {
+        cell.set(cell.get().wrapping_add(n));
+    }
+}
+
+/// One stage process: its node, domain, configuration and heartbeat.
+pub struct Stage {
+    id: StageId,
+    name: String,
+    domain: Domain,
+    node: Node<ipc::Service>,
+    config: toml::Table,
+    config_path: Option<PathBuf>,
+    heartbeat: Output<Heartbeat>,
+    heartbeat_period: Duration,
+    heartbeat_seq: Cell<u64>,
+    run_id: Cell<u64>,
+    counters: Rc<Counters>,
+}
+
+/// What woke the handler.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Wake {
+    /// Input number `n` (in the order passed to [`Stage::run`]) has new samples.
+    Input(usize),
+    /// The stage's periodic tick (the heartbeat period); useful for timeouts.
+    Tick,
+    /// The stage's own timer (see [`Stage::run`]), e.g. a 30 fps capture clock.
+    Timer,
+}
+
+/// What the handler wants next.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Flow {
+    Continue,
+    /// Leave the loop and exit cleanly.
+    Stop,
+}
+
+/// Why [`Stage::run`] returned.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StopReason {
+    Terminated,
+    Interrupted,
+    Requested,
+}
+
+impl Stage {
+    /// Creates the stage's node in `args.domain`, loads its configuration and opens its
+    /// heartbeat. `name` is the node name (a user stage may pick its own).
+    pub fn start(id: StageId, name: &str, args: &CommonArgs) -> Result<Self, StageError> {
+        log::init(name, args.log_level);
+        let domain = Domain::new(&args.domain)?;
+        let (config, config_path) = match &args.config {
+            Some(path) => (load_config(path)?, Some(path.clone())),
+            None => (toml::Table::new(), None),
+        };
+        let iox_config = domain.iceoryx_config()?;
+        let node_name: NodeName = name.try_into().map_err(|e| StageError::Node {
+            name: name.to_string(),
+            detail: format!("{e:?}"),
+        })?;
+        let node = NodeBuilder::new()
+            .name(&node_name)
+            .config(&iox_config)
+            .create::<ipc::Service>()
+            .map_err(|e| StageError::Node {
+                name: name.to_string(),
+                detail: format!("{e:?}"),
+            })?;
+        let counters = Rc::new(Counters::default());
+        let heartbeat = Output::open(&node, &domain, id)?;
+        let stage = Stage {
+            id,
+            name: name.to_string(),
+            domain,
+            node,
+            config,
+            config_path,
+            heartbeat,
+            heartbeat_period: Duration::from_millis(args.heartbeat_ms.max(1)),
+            heartbeat_seq: Cell::new(0),
+            run_id: Cell::new(0),
+            counters,
+        };
+        stage.send_heartbeat(stage_state::STARTING)?;
+        Ok(stage)
+    }
+
+    pub fn id(&self) -> StageId {
+        self.id
+    }
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+    pub fn domain(&self) -> &Domain {
+        &self.domain
+    }
+    pub fn node(&self) -> &Node<ipc::Service> {
+        &self.node
+    }
+    pub fn counters(&self) -> &Counters {
+        &self.counters
+    }
+
+    /// The stage's configuration table (empty without `--config`).
+    pub fn config(&self) -> &toml::Table {
+        &self.config
+    }
+
+    /// The `[section]` of the configuration as `C`; a missing section gives `C::default()`.
+    /// Unknown keys are the caller's to refuse (`#[serde(deny_unknown_fields)]`).
+    pub fn config_section<C: serde::de::DeserializeOwned + Default>(
+        &self,
+        section: &str,
+    ) -> Result<C, StageError> {
+        match self.config.get(section) {
+            None => Ok(C::default()),
+            Some(value) => {
+                value
+                    .clone()
+                    .try_into()
+                    .map_err(|e: toml::de::Error| StageError::Config {
+                        path: self
+                            .config_path
+                            .as_ref()
+                            .map(|p| p.display().to_string())
+                            .unwrap_or_else(|| "<no config>".into()),
+                        detail: format!("[{section}]: {e}"),
+                    })
+            }
+        }
+    }
+
+    /// Opens a latest-wins input on `T`'s service.
+    pub fn input<T: Message>(&self) -> Result<Input<T>, StageError> {
+        Input::open(&self.node, &self.domain, self.counters.clone())
+    }
+
+    /// Opens an output on `T`'s service that stamps this stage into the trace.
+    pub fn output<T: Message>(&self) -> Result<Output<T>, StageError> {
+        Output::open(&self.node, &self.domain, self.id)
+    }
+
+    /// Remembers the run id seen on inputs, for the heartbeat.
+    pub fn note_run(&self, run_id: u64) {
+        self.run_id.set(run_id);
+    }
+
+    fn send_heartbeat(&self, state: u32) -> Result<(), StageError> {
+        let seq = self.heartbeat_seq.get() + 1;
+        self.heartbeat_seq.set(seq);
+        let c = &self.counters;
+        let header = Header {
+            run_id: self.run_id.get(),
+            ..Header::default()
+        };
+        self.heartbeat.publish(header, None, |hb| {
+            hb.stage = self.id as u32;
+            hb.pid = std::process::id();
+            hb.seq = seq;
+            hb.time_ns = monotonic_ns();
+            hb.state = state;
+            hb.processed = c.processed.get();
+            hb.skipped = c.skipped.get();
+            hb.errors = c.errors.get();
+            hb.last_frame_id = c.last_frame_id.get();
+        })?;
+        Ok(())
+    }
+
+    /// Runs the event loop until SIGTERM, SIGINT or [`Flow::Stop`].
+    ///
+    /// `inputs` are the inputs whose samples wake the loop; `handler` is called with
+    /// [`Wake::Input`] for each one that has news (its event queue already drained) and with
+    /// [`Wake::Tick`] once per heartbeat period, and with [`Wake::Timer`] every `timer` period
+    /// when one is given. A handler error is logged and counted; the
+    /// loop goes on, since one bad message must not stop a stage. Errors of the loop itself end
+    /// it.
+    pub fn run<F>(
+        &self,
+        inputs: &[&dyn Wakeable],
+        timer: Option<Duration>,
+        mut handler: F,
+    ) -> Result<StopReason, StageError>
+    where
+        F: FnMut(Wake) -> Result<Flow, StageError>,
+    {
+        let waitset = WaitSetBuilder::new()
+            .create::<ipc::Service>()
+            .map_err(|e| StageError::WaitSet(format!("{e:?}")))?;
+        let mut guards = Vec::with_capacity(inputs.len());
+        for input in inputs {
+            guards.push(
+                waitset
+                    .attach_notification(input.listener())
+                    .map_err(|e| StageError::WaitSet(format!("{e:?}")))?,
+            );
+        }
+        let tick = waitset
+            .attach_interval(self.heartbeat_period)
+            .map_err(|e| StageError::WaitSet(format!("{e:?}")))?;
+        let timer_guard = match timer {
+            Some(period) => Some(
+                waitset
+                    .attach_interval(period)
+                    .map_err(|e| StageError::WaitSet(format!("{e:?}")))?,
+            ),
+            None => None,
+        };
+        self.send_heartbeat(stage_state::READY)?;
+        crate::info!("ready in domain '{}'", self.domain);
+
+        let mut stop = false;
+        let mut fatal: Option<StageError> = None;
+        let result = waitset.wait_and_process(|id| {
+            let wake = if id.has_event_from(&tick) {
+                if let Err(e) = self.send_heartbeat(stage_state::READY) {
+                    crate::warn!("heartbeat: {e}");
+                }
+                Some(Wake::Tick)
+            } else if timer_guard.as_ref().is_some_and(|t| id.has_event_from(t)) {
+                Some(Wake::Timer)
+            } else {
+                guards.iter().position(|g| id.has_event_from(g)).map(|i| {
+                    inputs[i].drain_events();
+                    Wake::Input(i)
+                })
+            };
+            if let Some(wake) = wake {
+                match handler(wake) {
+                    Ok(Flow::Continue) => {}
+                    Ok(Flow::Stop) => stop = true,
+                    Err(e) => {
+                        Counters::add(&self.counters.errors, 1);
+                        if matches!(e, StageError::Service(_)) {
+                            fatal = Some(e);
+                            stop = true;
+                        } else {
+                            crate::warn!("{e}");
+                        }
+                    }
+                }
+            }
+            if stop {
+                CallbackProgression::Stop
+            } else {
+                CallbackProgression::Continue
+            }
+        });
+        let _ = self.send_heartbeat(stage_state::STOPPING);
+        if let Some(e) = fatal {
+            return Err(e);
+        }
+        match result {
+            Ok(WaitSetRunResult::TerminationRequest) => Ok(StopReason::Terminated),
+            Ok(WaitSetRunResult::Interrupt) => Ok(StopReason::Interrupted),
+            Ok(_) => Ok(StopReason::Requested),
+            Err(e) => Err(StageError::WaitSet(format!("{e:?}"))),
+        }
+    }
+}
+
+fn load_config(path: &std::path::Path) -> Result<toml::Table, StageError> {
+    let text = std::fs::read_to_string(path).map_err(|e| StageError::Config {
+        path: path.display().to_string(),
+        detail: e.to_string(),
+    })?;
+    text.parse::<toml::Table>().map_err(|e| StageError::Config {
+        path: path.display().to_string(),
+        detail: e.to_string(),
+    })
+}
+
+/// Something whose events wake a stage.
+pub trait Wakeable {
+    fn listener(&self) -> &Listener<ipc::Service>;
+    /// Consumes pending wake-up events so the wait set does not fire again for them.
+    fn drain_events(&self) {
+        let _ = self.listener().try_wait(|_| {});
+    }
+}
+
+/// A received sample and when this stage took it.
+pub struct Received<T: Message> {
+    sample: Sample<ipc::Service, T, ()>,
+    /// CLOCK_MONOTONIC ns when the sample was taken.
+    pub recv_ns: u64,
+}
+
+impl<T: Message> core::ops::Deref for Received<T> {
+    type Target = T;
+    fn deref(&self) -> &T {
+        self.sample.payload()
+    }
+}
+
+/// A latest-wins subscription with its wake-up listener.
+pub struct Input<T: Message> {
+    service: String,
+    subscriber: Subscriber<ipc::Service, T, ()>,
+    listener: Listener<ipc::Service>,
+    counters: Rc<Counters>,
+    received: Cell<u64>,
+    skipped: Cell<u64>,
+}
+
+impl<T: Message> Input<T> {
+    /// Opens an input outside a [`Stage`] (the supervisor's own ports).
+    pub fn open_standalone(node: &Node<ipc::Service>, domain: &Domain) -> Result<Self, StageError> {
+        Self::open(node, domain, Rc::new(Counters::default()))
+    }
+
+    fn open(
+        node: &Node<ipc::Service>,
+        domain: &Domain,
+        counters: Rc<Counters>,
+    ) -> Result<Self, StageError> {
+        let service = domain.service_name(T::SERVICE);
+        let ps = open_publish_subscribe::<T>(node, domain)?;
+        let ev = open_event::<T>(node, domain)?;
+        let subscriber = ps
+            .subscriber_builder()
+            .create()
+            .map_err(|e| StageError::Port {
+                port: "subscriber",
+                service: service.clone(),
+                detail: format!("{e:?}"),
+            })?;
+        let listener = ev
+            .listener_builder()
+            .create()
+            .map_err(|e| StageError::Port {
+                port: "listener",
+                service: service.clone(),
+                detail: format!("{e:?}"),
+            })?;
+        Ok(Input {
+            service,
+            subscriber,
+            listener,
+            counters,
+            received: Cell::new(0),
+            skipped: Cell::new(0),
+        })
+    }
+
+    /// The newest sample waiting, if any; older ones are released and counted as skipped.
+    pub fn take_latest(&self) -> Result<Option<Received<T>>, StageError> {
+        let mut latest: Option<Sample<ipc::Service, T, ()>> = None;
+        loop {
+            match self.subscriber.receive() {
+                Ok(Some(sample)) => {
+                    if latest.replace(sample).is_some() {
+                        Counters::add(&self.skipped, 1);
+                        Counters::add(&self.counters.skipped, 1);
+                    }
+                }
+                Ok(None) => break,
+                Err(e) => {
+                    return Err(StageError::Receive {
+                        service: self.service.clone(),
+                        detail: format!("{e:?}"),
+                    })
+                }
+            }
+        }
+        Ok(latest.map(|sample| {
+            Counters::add(&self.received, 1);
+            Counters::add(&self.counters.processed, 1);
+            self.counters
+                .last_frame_id
+                .set(sample.payload().header().frame_id);
+            Received {
+                sample,
+                recv_ns: monotonic_ns(),
+            }
+        }))
+    }
+
+    /// Every sample waiting, oldest first (for inputs where nothing may be skipped).
+    pub fn take_all(&self, mut f: impl FnMut(Received<T>)) -> Result<usize, StageError> {
+        let mut n = 0;
+        loop {
+            match self.subscriber.receive() {
+                Ok(Some(sample)) => {
+                    n += 1;
+                    Counters::add(&self.received, 1);
+                    f(Received {
+                        sample,
+                        recv_ns: monotonic_ns(),
+                    });
+                }
+                Ok(None) => return Ok(n),
+                Err(e) => {
+                    return Err(StageError::Receive {
+                        service: self.service.clone(),
+                        detail: format!("{e:?}"),
+                    })
+                }
+            }
+        }
+    }
+
+    /// Samples taken so far, and samples skipped because a newer one was waiting.
+    pub fn stats(&self) -> (u64, u64) {
+        (self.received.get(), self.skipped.get())
+    }
+
+    pub fn service(&self) -> &str {
+        &self.service
+    }
+}
+
+impl<T: Message> Wakeable for Input<T> {
+    fn listener(&self) -> &Listener<ipc::Service> {
+        &self.listener
+    }
+}
+
+/// A publisher with its wake-up notifier.
+pub struct Output<T: Message> {
+    service: String,
+    stage: StageId,
+    publisher: Publisher<ipc::Service, T, ()>,
+    notifier: Notifier<ipc::Service>,
+    sent: Cell<u64>,
+}
+
+impl<T: Message> Output<T> {
+    /// Opens an output for `stage` without a [`Stage`] (the supervisor's own ports).
+    pub fn open(
+        node: &Node<ipc::Service>,
+        domain: &Domain,
+        stage: StageId,
+    ) -> Result<Self, StageError> {
+        let service = domain.service_name(T::SERVICE);
+        let ps = open_publish_subscribe::<T>(node, domain)?;
+        let ev = open_event::<T>(node, domain)?;
+        let publisher = ps
+            .publisher_builder()
+            .create()
+            .map_err(|e| StageError::Port {
+                port: "publisher",
+                service: service.clone(),
+                detail: format!("{e:?}"),
+            })?;
+        let notifier = ev
+            .notifier_builder()
+            .create()
+            .map_err(|e| StageError::Port {
+                port: "notifier",
+                service: service.clone(),
+                detail: format!("{e:?}"),
+            })?;
+        Ok(Output {
+            service,
+            stage,
+            publisher,
+            notifier,
+            sent: Cell::new(0),
+        })
+    }
+
+    /// Loans a sample, lets `write` fill it in place, sets `header`, appends this stage's trace
+    /// stamp (when `recv_ns` is given: the time the input was taken), sends and notifies.
+    /// Returns the send time stamped.
+    ///
+    /// `write` sees a zero-filled message for small types ([`Message::ZERO_ON_LOAN`]); for the
+    /// image types it sees the slot's previous contents and must set every field it sends.
+    pub fn publish(
+        &self,
+        header: Header,
+        recv_ns: Option<u64>,
+        write: impl FnOnce(&mut T),
+    ) -> Result<u64, StageError> {
+        let mut sample = self.publisher.loan_uninit().map_err(|e| StageError::Send {
+            service: self.service.clone(),
+            detail: format!("loan: {e:?}"),
+        })?;
+        let ptr = sample.payload_mut().as_mut_ptr();
+        // SAFETY: `ptr` points to a loaned, properly aligned slot of `size_of::<T>()` bytes in
+        // the data segment. `T: Message` guarantees every bit pattern is a valid `T`, and the
+        // segment's bytes are always initialised (zero-filled by the kernel, then overwritten
+        // by earlier samples), so viewing the slot as `&mut T` is sound. Zero-filling first
+        // gives small messages a clean default.
+        let message = unsafe {
+            if T::ZERO_ON_LOAN {
+                core::ptr::write_bytes(ptr, 0, 1);
+            }
+            &mut *ptr
+        };
+        write(message);
+        let send_ns = monotonic_ns();
+        let h = message.header_mut();
+        *h = header;
+        if let Some(recv_ns) = recv_ns {
+            h.trace.push(TraceStamp {
+                stage: self.stage as u32,
+                _reserved: 0,
+                recv_ns,
+                send_ns,
+            });
+        }
+        // SAFETY: the payload was initialised above (see the comment on `message`).
+        let sample = unsafe { sample.assume_init() };
+        sample.send().map_err(|e| StageError::Send {
+            service: self.service.clone(),
+            detail: format!("{e:?}"),
+        })?;
+        self.sent.set(self.sent.get() + 1);
+        self.notifier.notify().map_err(|e| StageError::Send {
+            service: self.service.clone(),
+            detail: format!("notify: {e:?}"),
+        })?;
+        Ok(send_ns)
+    }
+
+    /// Publishes a message derived from `input`: same header and trace, plus this stage's
+    /// stamp.
+    pub fn publish_derived<I: Message>(
+        &self,
+        input: &Received<I>,
+        write: impl FnOnce(&mut T),
+    ) -> Result<u64, StageError> {
+        self.publish(*input.header(), Some(input.recv_ns), write)
+    }
+
+    /// Messages sent so far.
+    pub fn sent(&self) -> u64 {
+        self.sent.get()
+    }
+
+    pub fn service(&self) -> &str {
+        &self.service
+    }
+}
+
+/// Runs a stage's `main`: prints the error of a failed start or run and exits with its code.
+pub fn exit_with(result: Result<StopReason, StageError>) -> ! {
+    match result {
+        Ok(reason) => {
+            crate::info!("stopped ({reason:?})");
+            std::process::exit(exit_code::OK)
+        }
+        Err(e) => {
+            crate::error!("{e}");
+            std::process::exit(e.exit_code())
+        }
+    }
+}
