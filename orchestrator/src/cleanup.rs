@@ -106,20 +106,24 @@ fn collect_prefixed(dir: &Path, prefix: &str, recurse: bool, out: &mut Vec<PathB
     for entry in entries.flatten() {
         let path = entry.path();
         match entry.file_type() {
-            Ok(k) if k.is_dir() => {
-                if recurse {
-                    collect_prefixed(&path, prefix, true, out)
-                }
-            }
+            Ok(k) if k.is_dir() && recurse => collect_prefixed(&path, prefix, true, out),
+            Ok(k) if k.is_dir() => {}
             Ok(_) if entry.file_name().to_string_lossy().starts_with(prefix) => out.push(path),
             _ => {}
         }
     }
 }
 
-/// Full cleanup of a domain whose processes have all ended.
+/// Cleanup of a domain: the stale resources of its dead nodes, and, once no node of the
+/// domain is alive any more, every file left with its prefix. While some process outside the
+/// supervisor (an observer, a user's stage) is still alive in the domain, its files stay.
 pub fn clean_domain(domain: &Domain, config: &Config) -> CleanupReport {
     let dead_nodes = remove_dead_nodes(config);
-    let files = remove_domain_files(domain, config);
+    let (alive, _) = node_counts(config);
+    let files = if alive == 0 {
+        remove_domain_files(domain, config)
+    } else {
+        0
+    };
     CleanupReport { dead_nodes, files }
 }

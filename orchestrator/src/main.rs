@@ -113,6 +113,8 @@ struct RunArgs {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    // iceoryx2's own log: errors only, unless the stages are asked for debug output.
+    iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Error);
     let command = cli.command.unwrap_or_else(|| {
         // `cel` alone runs the default agent on the default scenario.
         let Cli { command } = Cli::parse_from(["cel", "run"]);

@@ -14,7 +14,10 @@ use iceoryx2::service::port_factory::{event as event_factory, publish_subscribe 
 /// Quality of service of one publish-subscribe service.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Qos {
-    /// Samples a subscriber buffers before the oldest is overwritten (safe overflow).
+    /// Largest buffer a subscriber may ask for (the service's limit; it sizes shared memory).
+    pub subscriber_max_buffer: usize,
+    /// Buffer a stage's latest-wins input uses: samples kept before the oldest is overwritten
+    /// (safe overflow). Observers that must see everything ask for `subscriber_max_buffer`.
     pub subscriber_buffer: usize,
     /// Samples a late subscriber receives on connecting.
     pub history: usize,
@@ -27,6 +30,7 @@ pub struct Qos {
 
 /// A latest-wins stream: a small buffer that overwrites the oldest sample.
 const STREAM: Qos = Qos {
+    subscriber_max_buffer: 64,
     subscriber_buffer: 2,
     history: 0,
     max_subscribers: 6,
@@ -82,11 +86,21 @@ macro_rules! message {
     };
 }
 
-message!(Frame, "frame", STREAM, false);
+// Frames are 900 KB: no deep buffers (6 subscribers x 2 x 900 KB is already 11 MB).
+message!(
+    Frame,
+    "frame",
+    Qos {
+        subscriber_max_buffer: 2,
+        ..STREAM
+    },
+    false
+);
 message!(
     Templates,
     "templates",
     Qos {
+        subscriber_max_buffer: 1,
         subscriber_buffer: 1,
         history: 1,
         ..STREAM
@@ -110,6 +124,7 @@ message!(
     Truth,
     "truth",
     Qos {
+        subscriber_max_buffer: 256,
         subscriber_buffer: 256,
         max_borrowed: 4,
         ..STREAM
@@ -120,6 +135,7 @@ message!(
     WorldMap,
     "world",
     Qos {
+        subscriber_max_buffer: 1,
         subscriber_buffer: 1,
         history: 1,
         ..STREAM
@@ -140,6 +156,7 @@ message!(
     Control,
     "control",
     Qos {
+        subscriber_max_buffer: 8,
         subscriber_buffer: 8,
         ..STREAM
     },
@@ -229,7 +246,7 @@ impl core::fmt::Display for Domain {
 pub enum ServiceError {
     #[error("'{0}' is not a valid iceoryx2 name")]
     BadName(String),
-    #[error("service '{service}' carries type '{existing}' but this process expects '{expected}' (size and alignment must match too: {existing_size} vs {expected_size} bytes)")]
+    #[error("service '{service}' carries type '{existing}' ({existing_size} bytes) but this process expects '{expected}' ({expected_size} bytes)")]
     TypeMismatch {
         service: String,
         expected: String,
@@ -270,7 +287,7 @@ pub fn open_publish_subscribe<T: Message>(
     let qos = T::QOS;
     node.service_builder(&name)
         .publish_subscribe::<T>()
-        .subscriber_max_buffer_size(qos.subscriber_buffer)
+        .subscriber_max_buffer_size(qos.subscriber_max_buffer)
         .history_size(qos.history)
         .max_subscribers(qos.max_subscribers)
         .max_publishers(qos.max_publishers)

@@ -1,1 +1,238 @@
+//! Helpers for the multi-process integration tests: unique domains, the real binaries, a
+//! child process that is always ended, and the shared-memory cleanliness check.
 
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::atomic::{AtomicU32, Ordering};
+use std::time::{Duration, Instant};
+
+/// A domain name no other test or run uses.
+pub fn unique_domain(tag: &str) -> String {
+    static COUNTER: AtomicU32 = AtomicU32::new(0);
+    let n = COUNTER.fetch_add(1, Ordering::Relaxed);
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.subsec_nanos())
+        .unwrap_or(0);
+    format!("t-{tag}-{}-{n}-{nanos:x}", std::process::id())
+}
+
+/// Directory holding the workspace's binaries (`cel`, the stand-ins) for this test build.
+pub fn bin_dir() -> PathBuf {
+    let exe = std::env::current_exe().expect("current exe");
+    let deps = exe.parent().expect("deps dir");
+    let dir = if deps.ends_with("deps") {
+        deps.parent().expect("profile dir").to_path_buf()
+    } else {
+        deps.to_path_buf()
+    };
+    assert!(
+        dir.join("cel").is_file(),
+        "{}/cel is missing: build the workspace first (the README's test command does)",
+        dir.display()
+    );
+    dir
+}
+
+/// Path of a workspace binary.
+pub fn bin(name: &str) -> PathBuf {
+    bin_dir().join(name)
+}
+
+/// The workspace root (for pipelines and scenarios).
+pub fn workspace() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("workspace root")
+        .to_path_buf()
+}
+
+/// A scratch directory for one test, removed on drop.
+pub struct Scratch(pub PathBuf);
+
+impl Scratch {
+    pub fn new(tag: &str) -> Self {
+        let dir = std::env::temp_dir().join(format!("cel-test-{}", unique_domain(tag)));
+        std::fs::create_dir_all(&dir).expect("scratch dir");
+        Scratch(dir)
+    }
+    pub fn path(&self, name: &str) -> PathBuf {
+        self.0.join(name)
+    }
+}
+
+impl Drop for Scratch {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+/// A spawned process that is killed (and reaped) when dropped, so no test leaves one behind.
+pub struct Proc {
+    pub child: Option<Child>,
+    pub stdout: PathBuf,
+    pub stderr: PathBuf,
+}
+
+impl Proc {
+    /// Spawns `program args` with output to files in `scratch`.
+    pub fn spawn(program: &Path, args: &[&str], scratch: &Scratch, tag: &str) -> Proc {
+        let stdout = scratch.path(&format!("{tag}.stdout"));
+        let stderr = scratch.path(&format!("{tag}.stderr"));
+        let child = Command::new(program)
+            .args(args)
+            .stdin(Stdio::null())
+            .stdout(std::fs::File::create(&stdout).expect("stdout file"))
+            .stderr(std::fs::File::create(&stderr).expect("stderr file"))
+            .spawn()
+            .unwrap_or_else(|e| panic!("cannot spawn {}: {e}", program.display()));
+        Proc {
+            child: Some(child),
+            stdout,
+            stderr,
+        }
+    }
+
+    pub fn pid(&self) -> u32 {
+        self.child.as_ref().map(|c| c.id()).unwrap_or(0)
+    }
+
+    /// Waits up to `timeout` for the process to end.
+    pub fn wait_timeout(&mut self, timeout: Duration) -> Option<ExitStatus> {
+        let end = Instant::now() + timeout;
+        while Instant::now() < end {
+            if let Some(child) = self.child.as_mut() {
+                if let Ok(Some(status)) = child.try_wait() {
+                    self.child = None;
+                    return Some(status);
+                }
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        None
+    }
+
+    pub fn signal(&self, signal: i32) {
+        if let Some(c) = &self.child {
+            // SAFETY: kill has no memory-safety preconditions.
+            unsafe { libc::kill(c.id() as libc::pid_t, signal) };
+        }
+    }
+
+    pub fn stdout_text(&self) -> String {
+        std::fs::read_to_string(&self.stdout).unwrap_or_default()
+    }
+
+    pub fn stderr_text(&self) -> String {
+        std::fs::read_to_string(&self.stderr).unwrap_or_default()
+    }
+
+    /// Waits until `stderr` contains `needle` (or the process ends, or the timeout passes).
+    pub fn wait_for_stderr(&mut self, needle: &str, timeout: Duration) -> bool {
+        let end = Instant::now() + timeout;
+        while Instant::now() < end {
+            if self.stderr_text().contains(needle) {
+                return true;
+            }
+            if let Some(c) = self.child.as_mut() {
+                if let Ok(Some(_)) = c.try_wait() {
+                    return self.stderr_text().contains(needle);
+                }
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        false
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        if let Some(mut c) = self.child.take() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+/// Runs `cel` to completion with a timeout; returns (status, stdout, stderr).
+pub fn run_cel(
+    args: &[&str],
+    scratch: &Scratch,
+    tag: &str,
+    timeout: Duration,
+) -> (ExitStatus, String, String) {
+    let mut p = Proc::spawn(&bin("cel"), args, scratch, tag);
+    let status = p.wait_timeout(timeout).unwrap_or_else(|| {
+        panic!(
+            "cel {args:?} did not finish in {timeout:?}; stderr:\n{}",
+            p.stderr_text()
+        )
+    });
+    (status, p.stdout_text(), p.stderr_text())
+}
+
+/// Files of `domain` left in /dev/shm and /tmp/iceoryx2.
+pub fn leftovers(domain: &str) -> Vec<PathBuf> {
+    let d = shared_types::Domain::new(domain).expect("domain");
+    let config = d.iceoryx_config().expect("config");
+    cel_orchestrator::cleanup::domain_files(&d, &config)
+}
+
+/// Asserts that `domain` left nothing behind.
+pub fn assert_clean(domain: &str) {
+    let left = leftovers(domain);
+    assert!(
+        left.is_empty(),
+        "domain {domain} left files behind: {left:#?}"
+    );
+}
+
+/// Whether a process id is alive (and not a zombie).
+pub fn pid_alive(pid: u32) -> bool {
+    match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
+        Ok(stat) => stat
+            .rfind(')')
+            .and_then(|i| stat[i + 1..].split_whitespace().next())
+            .is_some_and(|state| state != "Z" && state != "X"),
+        Err(_) => false,
+    }
+}
+
+/// The direct children of a process.
+pub fn children_of(pid: u32) -> Vec<u32> {
+    let mut out = Vec::new();
+    if let Ok(tasks) = std::fs::read_dir(format!("/proc/{pid}/task")) {
+        for t in tasks.flatten() {
+            if let Ok(text) = std::fs::read_to_string(t.path().join("children")) {
+                out.extend(
+                    text.split_whitespace()
+                        .filter_map(|s| s.parse::<u32>().ok()),
+                );
+            }
+        }
+    }
+    out
+}
+
+/// Writes a copy of the stand-in loop pipeline with `edit` applied to its text.
+pub fn loop_pipeline(scratch: &Scratch, name: &str, edit: impl Fn(String) -> String) -> PathBuf {
+    let text =
+        std::fs::read_to_string(workspace().join("tests/pipelines/loop.toml")).expect("loop.toml");
+    let path = scratch.path(name);
+    std::fs::write(&path, edit(text)).expect("write pipeline");
+    path
+}
+
+/// The stand-in scenario file.
+pub fn stand_in_scenario() -> String {
+    workspace()
+        .join("tests/scenarios/stand-in.toml")
+        .display()
+        .to_string()
+}
+
+/// Reads a summary JSON file.
+pub fn read_json(path: &Path) -> serde_json::Value {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}

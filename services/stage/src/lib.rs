@@ -237,7 +237,23 @@ impl Stage {
 
     /// Opens a latest-wins input on `T`'s service.
     pub fn input<T: Message>(&self) -> Result<Input<T>, StageError> {
-        Input::open(&self.node, &self.domain, self.counters.clone())
+        Input::open(
+            &self.node,
+            &self.domain,
+            self.counters.clone(),
+            T::QOS.subscriber_buffer,
+        )
+    }
+
+    /// Opens an input with the deepest buffer the service allows, for observers (recorders,
+    /// monitors) that should see every sample rather than the latest.
+    pub fn observer_input<T: Message>(&self) -> Result<Input<T>, StageError> {
+        Input::open(
+            &self.node,
+            &self.domain,
+            self.counters.clone(),
+            T::QOS.subscriber_max_buffer,
+        )
     }
 
     /// Opens an output on `T`'s service that stamps this stage into the trace.
@@ -411,19 +427,26 @@ pub struct Input<T: Message> {
 impl<T: Message> Input<T> {
     /// Opens an input outside a [`Stage`] (the supervisor's own ports).
     pub fn open_standalone(node: &Node<ipc::Service>, domain: &Domain) -> Result<Self, StageError> {
-        Self::open(node, domain, Rc::new(Counters::default()))
+        Self::open(
+            node,
+            domain,
+            Rc::new(Counters::default()),
+            T::QOS.subscriber_max_buffer,
+        )
     }
 
     fn open(
         node: &Node<ipc::Service>,
         domain: &Domain,
         counters: Rc<Counters>,
+        buffer: usize,
     ) -> Result<Self, StageError> {
         let service = domain.service_name(T::SERVICE);
         let ps = open_publish_subscribe::<T>(node, domain)?;
         let ev = open_event::<T>(node, domain)?;
         let subscriber = ps
             .subscriber_builder()
+            .buffer_size(buffer)
             .create()
             .map_err(|e| StageError::Port {
                 port: "subscriber",

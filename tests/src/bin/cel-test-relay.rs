@@ -6,6 +6,7 @@
 
 use cel_stage::{exit_with, CommonArgs, Flow, Input, Output, Received, Stage, StageError, Wake};
 use clap::{Parser, ValueEnum};
+use iceoryx2::prelude::ZeroCopySend;
 use shared_types::*;
 
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
@@ -38,6 +39,32 @@ struct Args {
     /// Exit with code 1 before creating anything (a crash at start).
     #[arg(long)]
     crash_at_start: bool,
+    /// Publish the role's output as an older, differently sized type version (a stage built
+    /// against another contract).
+    #[arg(long)]
+    wrong_type: bool,
+}
+
+/// A made-up earlier version of the similarity map: same service, other name and size.
+#[derive(Debug, ZeroCopySend)]
+#[type_name("cel::SimilarityMap/v0")]
+#[repr(C)]
+struct SimilarityMapV0 {
+    header: Header,
+    values: [f32; 100],
+}
+
+// SAFETY: only integers and floats.
+unsafe impl Message for SimilarityMapV0 {
+    const SERVICE: &'static str = SimilarityMap::SERVICE;
+    const QOS: Qos = SimilarityMap::QOS;
+    const ZERO_ON_LOAN: bool = true;
+    fn header(&self) -> &Header {
+        &self.header
+    }
+    fn header_mut(&mut self) -> &mut Header {
+        &mut self.header
+    }
 }
 
 fn main() {
@@ -67,13 +94,8 @@ fn run(args: &Args) -> Result<cel_stage::StopReason, StageError> {
         Role::Policy => StageId::Policy,
     };
     let stage = Stage::start(id, id.name(), &args.common)?;
-    if args.ignore_sigterm {
-        // SAFETY: installing SIG_IGN for SIGTERM has no preconditions.
-        unsafe { libc::signal(libc::SIGTERM, libc::SIG_IGN) };
-        // Never enter the WaitSet (which would install iceoryx2's handler again): just sleep.
-        loop {
-            std::thread::sleep(std::time::Duration::from_secs(1));
-        }
+    if args.wrong_type {
+        return relay::<Frame, SimilarityMapV0>(&stage, args, |_, _| {});
     }
     match args.role {
         Role::Perception => relay::<Frame, SimilarityMap>(&stage, args, |f, m| {
@@ -106,6 +128,11 @@ fn relay<I: Message, O: Message>(
     let output: Output<O> = stage.output()?;
     let mut count = 0u64;
     stage.run(&[&input], None, |wake| {
+        if args.ignore_sigterm {
+            // iceoryx2 installs its SIGTERM handler at the first wait; replace it afterwards.
+            // SAFETY: installing SIG_IGN has no preconditions.
+            unsafe { libc::signal(libc::SIGTERM, libc::SIG_IGN) };
+        }
         if wake != Wake::Input(0) {
             return Ok(Flow::Continue);
         }

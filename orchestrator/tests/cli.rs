@@ -1,0 +1,144 @@
+//! The `cel` command line on bad input: clear messages, exit code 2, nothing spawned.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn cel() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_cel"))
+}
+
+fn workspace() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .unwrap()
+        .to_path_buf()
+}
+
+fn scratch(tag: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("cel-cli-{tag}-{}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// A pipeline whose five stages all run /bin/true.
+fn valid_pipeline() -> String {
+    ["simulator", "perception", "memory", "cognition", "policy"]
+        .iter()
+        .map(|s| format!("[stages.{s}]\ncommand = \"/bin/true\"\n"))
+        .collect()
+}
+
+/// Runs `cel run` on a pipeline with `text`; returns (code, stderr, run dir existed).
+fn run_with_pipeline(tag: &str, text: &str) -> (Option<i32>, String, bool) {
+    let dir = scratch(tag);
+    let pipeline = dir.join("bad.toml");
+    std::fs::write(&pipeline, text).unwrap();
+    let out = dir.join("run");
+    let o = cel()
+        .args(["run", "--pipeline"])
+        .arg(&pipeline)
+        .args(["--scenario"])
+        .arg(workspace().join("tests/scenarios/stand-in.toml"))
+        .args([
+            "--domain",
+            &format!("cli-{tag}-{}", std::process::id()),
+            "--out",
+        ])
+        .arg(&out)
+        .output()
+        .unwrap();
+    let existed = out.exists();
+    let _ = std::fs::remove_dir_all(&dir);
+    (
+        o.status.code(),
+        String::from_utf8_lossy(&o.stderr).into_owned(),
+        existed,
+    )
+}
+
+#[test]
+fn a_pipeline_with_a_syntax_error_exits_2_naming_file_and_line() {
+    let (code, err, spawned) =
+        run_with_pipeline("syntax", &format!("{}[stages.policy\n", valid_pipeline()));
+    assert_eq!(code, Some(2), "{err}");
+    assert!(err.contains("bad.toml:11:"), "{err}");
+    assert!(!spawned, "nothing may be started");
+}
+
+#[test]
+fn a_pipeline_with_an_unknown_key_exits_2_naming_the_field() {
+    let text = valid_pipeline().replace("[stages.memory]\ncommand", "[stages.memory]\ncomand");
+    let (code, err, spawned) = run_with_pipeline("key", &text);
+    assert_eq!(code, Some(2), "{err}");
+    assert!(
+        err.contains("bad.toml:6:1: stages.memory.comand: unknown field"),
+        "{err}"
+    );
+    assert!(!spawned);
+}
+
+#[test]
+fn a_pipeline_with_an_unknown_stage_exits_2() {
+    let text = format!(
+        "{}[stages.tracker]\ncommand = \"/bin/true\"\n",
+        valid_pipeline()
+    );
+    let (code, err, spawned) = run_with_pipeline("stage", &text);
+    assert_eq!(code, Some(2), "{err}");
+    assert!(
+        err.contains("bad.toml:11:") && err.contains("stages.tracker: unknown stage 'tracker'"),
+        "{err}"
+    );
+    assert!(!spawned);
+}
+
+#[test]
+fn a_pipeline_with_a_missing_command_exits_2() {
+    let text = valid_pipeline().replace(
+        "[stages.policy]\ncommand = \"/bin/true\"",
+        "[stages.policy]\nargs = [\"-v\"]",
+    );
+    let (code, err, spawned) = run_with_pipeline("command", &text);
+    assert_eq!(code, Some(2), "{err}");
+    assert!(
+        err.contains("stages.policy.command: missing command"),
+        "{err}"
+    );
+    assert!(!spawned);
+}
+
+#[test]
+fn a_missing_scenario_file_exits_2() {
+    let o = cel()
+        .args(["run", "--pipeline"])
+        .arg(workspace().join("tests/pipelines/loop.toml"))
+        .args(["--scenario", "/no/such/scenario.toml"])
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr)
+        .contains("/no/such/scenario.toml: scenario file not found"));
+}
+
+#[test]
+fn a_bad_domain_name_exits_2() {
+    let o = cel().args(["status", "--domain", "a_b"]).output().unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("may hold only ASCII letters, digits and '-'")
+    );
+}
+
+#[test]
+fn status_of_an_empty_domain_says_so() {
+    let o = cel()
+        .args([
+            "status",
+            "--domain",
+            &format!("empty-{}", std::process::id()),
+        ])
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(0));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("no stages and no services"));
+}

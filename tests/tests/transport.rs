@@ -1,0 +1,412 @@
+//! The transport and the supervisor, end to end: real `cel`, real stage processes (the
+//! test-only stand-ins), one unique domain per test.
+
+use cel_integration_tests::*;
+use std::time::Duration;
+
+const MIN: Duration = Duration::from_secs(60);
+
+fn run_loop(domain: &str, scratch: &Scratch, extra: &[&str]) -> serde_json::Value {
+    let json = scratch.path("summary.json");
+    let out = scratch.path("run");
+    let pipeline = workspace().join("tests/pipelines/loop.toml");
+    let scenario = stand_in_scenario();
+    let mut args = vec![
+        "run",
+        "--pipeline",
+        pipeline.to_str().unwrap(),
+        "--scenario",
+        &scenario,
+        "--domain",
+        domain,
+        "--out",
+        out.to_str().unwrap(),
+        "--json",
+        json.to_str().unwrap(),
+    ];
+    args.extend_from_slice(extra);
+    let (status, stdout, stderr) = run_cel(&args, scratch, "cel", MIN);
+    assert!(status.success(), "cel failed: {status}\n{stdout}\n{stderr}");
+    read_json(&json)
+}
+
+#[test]
+fn frames_flow_in_order_through_five_processes() {
+    let domain = unique_domain("order");
+    let scratch = Scratch::new("order");
+    // An observer outside the pipeline records every action it sees.
+    let record = scratch.path("actions.txt");
+    let mut sink = Proc::spawn(
+        &bin("cel-test-sink"),
+        &["--domain", &domain, "--out", record.to_str().unwrap()],
+        &scratch,
+        "sink",
+    );
+    assert!(
+        sink.wait_for_stderr("ready", MIN),
+        "sink never ready: {}",
+        sink.stderr_text()
+    );
+
+    let s = run_loop(
+        &domain,
+        &scratch,
+        &["--episodes", "3", "--max-steps", "40", "--mode", "lockstep"],
+    );
+    assert_eq!(s["episodes"], 3);
+    assert_eq!(s["frames"], 120, "{s:#}");
+    assert_eq!(s["deadline_misses"], 0);
+    assert_eq!(s["rejected_actions"], 0);
+
+    sink.signal(libc::SIGTERM);
+    assert!(
+        sink.wait_timeout(Duration::from_secs(10)).is_some(),
+        "sink ignored SIGTERM"
+    );
+    let lines: Vec<(u64, u32, u64, u32)> = std::fs::read_to_string(&record)
+        .unwrap()
+        .lines()
+        .map(|l| {
+            let f: Vec<&str> = l.split_whitespace().collect();
+            (
+                f[0].parse().unwrap(),
+                f[1].parse().unwrap(),
+                f[2].parse().unwrap(),
+                f[3].parse().unwrap(),
+            )
+        })
+        .collect();
+    assert_eq!(lines.len(), 120, "the observer saw {} actions", lines.len());
+    let expected: Vec<(u32, u64)> = (0..3).flat_map(|e| (0..40).map(move |f| (e, f))).collect();
+    let seen: Vec<(u32, u64)> = lines.iter().map(|l| (l.1, l.2)).collect();
+    assert_eq!(seen, expected, "actions out of order");
+    // Each action went through simulator, perception, memory, cognition and policy.
+    assert!(
+        lines.iter().all(|l| l.3 == 5),
+        "trace lengths: {:?}",
+        lines.iter().map(|l| l.3).collect::<Vec<_>>()
+    );
+    assert!(lines.iter().all(|l| l.0 == s["run_id"].as_u64().unwrap()));
+
+    // The observer is gone: cel clean removes what remains of the domain.
+    let (status, _, stderr) = run_cel(&["clean", "--domain", &domain], &scratch, "clean", MIN);
+    assert!(status.success(), "{stderr}");
+    assert_clean(&domain);
+}
+
+#[test]
+fn the_trace_yields_each_hops_latency() {
+    let domain = unique_domain("trace");
+    let scratch = Scratch::new("trace");
+    let s = run_loop(&domain, &scratch, &["--episodes", "2", "--max-steps", "25"]);
+    let hops: Vec<(String, String, u64, f64)> = s["hops"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|h| {
+            (
+                h["from"].as_str().unwrap().to_string(),
+                h["to"].as_str().unwrap().to_string(),
+                h["latency_us"]["count"].as_u64().unwrap(),
+                h["latency_us"]["p50"].as_f64().unwrap(),
+            )
+        })
+        .collect();
+    let pairs: Vec<(&str, &str)> = hops.iter().map(|h| (h.0.as_str(), h.1.as_str())).collect();
+    assert_eq!(
+        pairs,
+        vec![
+            ("simulator", "perception"),
+            ("perception", "memory"),
+            ("memory", "cognition"),
+            ("cognition", "policy"),
+            ("policy", "simulator"),
+        ]
+    );
+    for h in &hops {
+        assert_eq!(h.2, 50, "hop {}->{} has {} samples", h.0, h.1, h.2);
+        assert!(h.3 > 0.0, "hop {}->{} p50 is zero", h.0, h.1);
+    }
+    // The end-to-end latency is the sum of the hops and the stages' work, so at least the
+    // largest hop.
+    let largest = hops.iter().map(|h| h.3).fold(0.0, f64::max);
+    assert!(s["e2e_ms_p50"].as_f64().unwrap() * 1e3 >= largest, "{s:#}");
+    for st in s["stages"].as_array().unwrap() {
+        assert_eq!(st["latency_us"]["count"].as_u64().unwrap(), 50, "{st:#}");
+    }
+    assert_clean(&domain);
+}
+
+#[test]
+fn realtime_mode_paces_frames_at_thirty_per_second() {
+    let domain = unique_domain("rt");
+    let scratch = Scratch::new("rt");
+    let s = run_loop(
+        &domain,
+        &scratch,
+        &["--episodes", "1", "--max-steps", "30", "--mode", "realtime"],
+    );
+    let frames = s["frames"].as_u64().unwrap();
+    assert_eq!(frames, 30, "{s:#}");
+    // 30 frames at 30 fps take about a second; the stand-ins answer well within a period.
+    let wall = s["episode_results"][0]["wall_s"].as_f64().unwrap();
+    assert!(wall >= 0.9, "30 realtime frames took {wall} s");
+    assert_clean(&domain);
+}
+
+#[test]
+fn ctrl_c_stops_every_stage_and_leaves_nothing_behind() {
+    let domain = unique_domain("sigint");
+    let scratch = Scratch::new("sigint");
+    let pipeline = workspace().join("tests/pipelines/loop.toml");
+    let scenario = stand_in_scenario();
+    let out = scratch.path("run");
+    let mut cel = Proc::spawn(
+        &bin("cel"),
+        &[
+            "run",
+            "--pipeline",
+            pipeline.to_str().unwrap(),
+            "--scenario",
+            &scenario,
+            "--domain",
+            &domain,
+            "--out",
+            out.to_str().unwrap(),
+            "--episodes",
+            "1000",
+            "--mode",
+            "realtime",
+        ],
+        &scratch,
+        "cel",
+    );
+    assert!(
+        cel.wait_for_stderr("episode 1/1000", MIN),
+        "no episode finished: {}",
+        cel.stderr_text()
+    );
+    let children = children_of(cel.pid());
+    assert_eq!(
+        children.len(),
+        5,
+        "cel should have five stages: {children:?}"
+    );
+    cel.signal(libc::SIGINT);
+    let status = cel
+        .wait_timeout(Duration::from_secs(20))
+        .expect("cel ignored Ctrl-C");
+    assert_eq!(status.code(), Some(130), "{}", cel.stderr_text());
+    for pid in children {
+        assert!(!pid_alive(pid), "stage {pid} survived Ctrl-C");
+    }
+    let s = read_json(&out.join("summary.json"));
+    assert_eq!(s["interrupted"], true);
+    assert_eq!(s["cleanup"]["files_left"], 0, "{s:#}");
+    assert_clean(&domain);
+}
+
+#[test]
+fn a_supervisor_killed_with_sigkill_takes_every_child_with_it() {
+    let domain = unique_domain("sigkill");
+    let scratch = Scratch::new("sigkill");
+    let pipeline = workspace().join("tests/pipelines/loop.toml");
+    let scenario = stand_in_scenario();
+    let out = scratch.path("run");
+    let mut cel = Proc::spawn(
+        &bin("cel"),
+        &[
+            "run",
+            "--pipeline",
+            pipeline.to_str().unwrap(),
+            "--scenario",
+            &scenario,
+            "--domain",
+            &domain,
+            "--out",
+            out.to_str().unwrap(),
+            "--episodes",
+            "1000",
+            "--mode",
+            "realtime",
+        ],
+        &scratch,
+        "cel",
+    );
+    assert!(
+        cel.wait_for_stderr("episode 1/1000", MIN),
+        "no episode finished: {}",
+        cel.stderr_text()
+    );
+    let children = children_of(cel.pid());
+    assert_eq!(children.len(), 5, "{children:?}");
+    cel.signal(libc::SIGKILL);
+    cel.wait_timeout(Duration::from_secs(10))
+        .expect("SIGKILL did not end cel");
+    let deadline = std::time::Instant::now() + Duration::from_secs(10);
+    while children.iter().any(|p| pid_alive(*p)) && std::time::Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    for pid in &children {
+        assert!(!pid_alive(*pid), "stage {pid} outlived its supervisor");
+    }
+    // Killed processes leave their files: `cel clean` removes them.
+    assert!(
+        !leftovers(&domain).is_empty(),
+        "SIGKILL should have left stale files to clean"
+    );
+    let (status, stdout, stderr) = run_cel(&["clean", "--domain", &domain], &scratch, "clean", MIN);
+    assert!(status.success(), "{stdout}{stderr}");
+    assert_clean(&domain);
+}
+
+#[test]
+fn two_domains_side_by_side_never_see_each_others_messages() {
+    let a = unique_domain("iso-a");
+    let b = unique_domain("iso-b");
+    let scratch = Scratch::new("iso");
+    let record = scratch.path("a-actions.txt");
+    let mut sink = Proc::spawn(
+        &bin("cel-test-sink"),
+        &["--domain", &a, "--out", record.to_str().unwrap()],
+        &scratch,
+        "sink",
+    );
+    assert!(sink.wait_for_stderr("ready", MIN));
+    let pipeline = workspace().join("tests/pipelines/loop.toml");
+    let scenario = stand_in_scenario();
+    let start = |domain: &str, steps: &str, tag: &str| {
+        let out = scratch.path(&format!("run-{tag}"));
+        let json = scratch.path(&format!("{tag}.json"));
+        let p = Proc::spawn(
+            &bin("cel"),
+            &[
+                "run",
+                "--pipeline",
+                pipeline.to_str().unwrap(),
+                "--scenario",
+                &scenario,
+                "--domain",
+                domain,
+                "--out",
+                out.to_str().unwrap(),
+                "--json",
+                json.to_str().unwrap(),
+                "--episodes",
+                "3",
+                "--max-steps",
+                steps,
+            ],
+            &scratch,
+            tag,
+        );
+        (p, json)
+    };
+    let (mut pa, ja) = start(&a, "50", "a");
+    let (mut pb, jb) = start(&b, "70", "b");
+    assert!(
+        pa.wait_timeout(MIN).is_some_and(|s| s.success()),
+        "{}",
+        pa.stderr_text()
+    );
+    assert!(
+        pb.wait_timeout(MIN).is_some_and(|s| s.success()),
+        "{}",
+        pb.stderr_text()
+    );
+    let (sa, sb) = (read_json(&ja), read_json(&jb));
+    assert_eq!(
+        (sa["frames"].as_u64(), sb["frames"].as_u64()),
+        (Some(150), Some(210))
+    );
+    assert_eq!(
+        (
+            sa["rejected_actions"].as_u64(),
+            sb["rejected_actions"].as_u64()
+        ),
+        (Some(0), Some(0))
+    );
+    sink.signal(libc::SIGTERM);
+    sink.wait_timeout(Duration::from_secs(10))
+        .expect("sink ended");
+    let text = std::fs::read_to_string(&record).unwrap();
+    let run_a = sa["run_id"].as_u64().unwrap().to_string();
+    assert_eq!(text.lines().count(), 150, "observer of A saw other traffic");
+    assert!(text.lines().all(|l| l.starts_with(&format!("{run_a} "))));
+    let (status, _, _) = run_cel(&["clean", "--domain", &a], &scratch, "clean", MIN);
+    assert!(status.success());
+    assert_clean(&a);
+    assert_clean(&b);
+}
+
+#[test]
+fn status_lists_the_live_stages_and_services_of_a_domain() {
+    let domain = unique_domain("status");
+    let scratch = Scratch::new("status");
+    let pipeline = workspace().join("tests/pipelines/loop.toml");
+    let scenario = stand_in_scenario();
+    let out = scratch.path("run");
+    let mut cel = Proc::spawn(
+        &bin("cel"),
+        &[
+            "run",
+            "--pipeline",
+            pipeline.to_str().unwrap(),
+            "--scenario",
+            &scenario,
+            "--domain",
+            &domain,
+            "--out",
+            out.to_str().unwrap(),
+            "--episodes",
+            "1000",
+            "--mode",
+            "realtime",
+        ],
+        &scratch,
+        "cel",
+    );
+    assert!(
+        cel.wait_for_stderr("episode 1/1000", MIN),
+        "{}",
+        cel.stderr_text()
+    );
+    let (status, stdout, stderr) = run_cel(
+        &["status", "--domain", &domain, "--json"],
+        &scratch,
+        "status",
+        MIN,
+    );
+    assert!(status.success(), "{stderr}");
+    let v: serde_json::Value = serde_json::from_str(&stdout).expect("status json");
+    let mut names: Vec<String> = v["nodes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|n| n["state"] == "alive")
+        .map(|n| n["name"].as_str().unwrap().to_string())
+        .collect();
+    names.sort();
+    assert_eq!(
+        names,
+        [
+            "cel-supervisor",
+            "cognition",
+            "memory",
+            "perception",
+            "policy",
+            "simulator"
+        ]
+    );
+    let frame = v["services"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|s| s["name"] == format!("cel/{domain}/frame") && s["pattern"] == "publish-subscribe")
+        .expect("frame service listed");
+    assert_eq!(frame["payload_type"], "cel::Frame/v1");
+    cel.signal(libc::SIGINT);
+    cel.wait_timeout(Duration::from_secs(20))
+        .expect("cel stopped");
+    assert_clean(&domain);
+}
