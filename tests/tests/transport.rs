@@ -410,3 +410,62 @@ fn status_lists_the_live_stages_and_services_of_a_domain() {
         .expect("cel stopped");
     assert_clean(&domain);
 }
+
+#[test]
+fn success_rate_and_rpl_are_computed_from_the_reported_episodes() {
+    let domain = unique_domain("sr");
+    let scratch = Scratch::new("sr");
+    let pipeline = loop_pipeline(&scratch, "p.toml", |t| {
+        t.replace(
+            "args = [\"--steps\", \"30\"]",
+            "args = [\"--steps\", \"30\", \"--fail-every\", \"2\"]",
+        )
+    });
+    let json = scratch.path("s.json");
+    let out = scratch.path("run");
+    let scenario = stand_in_scenario();
+    let (status, _, stderr) = run_cel(
+        &[
+            "run",
+            "--pipeline",
+            pipeline.to_str().unwrap(),
+            "--scenario",
+            &scenario,
+            "--domain",
+            &domain,
+            "--out",
+            out.to_str().unwrap(),
+            "--json",
+            json.to_str().unwrap(),
+            "--episodes",
+            "4",
+        ],
+        &scratch,
+        "cel",
+        MIN,
+    );
+    assert!(status.success(), "{stderr}");
+    let s = read_json(&json);
+    // The stand-in fails every second episode and reports path = steps, straight = steps / 2.
+    assert_eq!(s["successes"], 2);
+    assert_eq!(s["success_rate"], 0.5);
+    assert_eq!(s["rpl_mean"], 2.0);
+    assert_eq!(s["rpl_sd"], 0.0);
+    let statuses: Vec<&str> = s["episode_results"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| e["status"].as_str().unwrap())
+        .collect();
+    assert_eq!(
+        statuses,
+        [
+            "success",
+            "failed: target lost",
+            "success",
+            "failed: target lost"
+        ]
+    );
+    assert!(out.join("summary.txt").is_file() && out.join("logs/simulator.log").is_file());
+    assert_clean(&domain);
+}

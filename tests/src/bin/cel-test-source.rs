@@ -97,7 +97,7 @@ fn run(args: &Args) -> Result<cel_stage::StopReason, StageError> {
             ep.last = outcome;
             ep.frame_id += 1;
             if ep.frame_id as u32 >= ep.max_steps {
-                let failed = args.fail_every > 0 && (ep.id + 1) % args.fail_every == 0;
+                let failed = args.fail_every > 0 && (ep.id + 1).is_multiple_of(args.fail_every);
                 let header = Header {
                     run_id,
                     episode: ep.id,
