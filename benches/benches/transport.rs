@@ -29,7 +29,14 @@ fn echo_bin() -> std::path::PathBuf {
 
 fn spawn_peer(domain: &Domain, mode: &str) -> Peer {
     let child = Command::new(echo_bin())
-        .args(["--domain", domain.as_str(), "--mode", mode, "--log-level", "warn"])
+        .args([
+            "--domain",
+            domain.as_str(),
+            "--mode",
+            mode,
+            "--log-level",
+            "warn",
+        ])
         .stdin(Stdio::null())
         .spawn()
         .expect("cel-bench-echo: build it with `cargo build --release -p cel-benches`");
@@ -38,7 +45,9 @@ fn spawn_peer(domain: &Domain, mode: &str) -> Peer {
 
 fn wait_reply<T: Message>(input: &Input<T>) -> bool {
     for _ in 0..1000 {
-        let _ = input.listener().timed_wait(|_| {}, Duration::from_millis(10));
+        let _ = input
+            .listener()
+            .timed_wait(|_| {}, Duration::from_millis(10));
         if let Ok(Some(_)) = input.take_latest() {
             return true;
         }
@@ -54,20 +63,31 @@ fn round_trips(c: &mut Criterion) {
     {
         let domain = frame_domain.clone();
         let config = domain.iceoryx_config().unwrap();
-        let node = NodeBuilder::new().config(&config).create::<ipc::Service>().unwrap();
+        let node = NodeBuilder::new()
+            .config(&config)
+            .create::<ipc::Service>()
+            .unwrap();
         let frames: Output<Frame> = Output::open(&node, &domain, StageId::Simulator).unwrap();
         let maps: Input<SimilarityMap> = Input::open_standalone(&node, &domain).unwrap();
         let _peer = spawn_peer(&domain, "frame");
         let mut k = 0u64;
         let send = |k: u64| {
             frames
-                .publish(Header { frame_id: k, capture_ns: monotonic_ns(), ..Header::default() }, Some(monotonic_ns()), |f| {
-                    f.width = 480;
-                    f.height = 480;
-                    f.stride = 480 * 3;
-                    f.encoding = encoding::RGB8;
-                    f.pixels[..691_200].fill(k as u8);
-                })
+                .publish(
+                    Header {
+                        frame_id: k,
+                        capture_ns: monotonic_ns(),
+                        ..Header::default()
+                    },
+                    Some(monotonic_ns()),
+                    |f| {
+                        f.width = 480;
+                        f.height = 480;
+                        f.stride = 480 * 3;
+                        f.encoding = encoding::RGB8;
+                        f.pixels[..691_200].fill(k as u8);
+                    },
+                )
                 .unwrap();
         };
         // Until the peer is up, pings go unanswered.
@@ -93,14 +113,25 @@ fn round_trips(c: &mut Criterion) {
     {
         let domain = map_domain.clone();
         let config = domain.iceoryx_config().unwrap();
-        let node = NodeBuilder::new().config(&config).create::<ipc::Service>().unwrap();
-        let maps: Output<SimilarityMap> = Output::open(&node, &domain, StageId::Perception).unwrap();
+        let node = NodeBuilder::new()
+            .config(&config)
+            .create::<ipc::Service>()
+            .unwrap();
+        let maps: Output<SimilarityMap> =
+            Output::open(&node, &domain, StageId::Perception).unwrap();
         let fused: Input<FusedState> = Input::open_standalone(&node, &domain).unwrap();
         let _peer = spawn_peer(&domain, "map");
         let send = |k: u64| {
-            maps.publish(Header { frame_id: k, ..Header::default() }, Some(monotonic_ns()), |m| {
-                m.values = [k as f32; GRID_CELLS];
-            })
+            maps.publish(
+                Header {
+                    frame_id: k,
+                    ..Header::default()
+                },
+                Some(monotonic_ns()),
+                |m| {
+                    m.values = [k as f32; GRID_CELLS];
+                },
+            )
             .unwrap();
         };
         let mut up = false;

@@ -5,9 +5,11 @@
 //! See `docs/contract.md` for the wire layout and the rules for changing it.
 
 pub mod constants;
+pub mod geometry;
 pub mod header;
 pub mod messages;
 pub mod services;
+pub mod state;
 
 pub use constants::*;
 pub use header::{monotonic_ns, Header, StageId, Trace, TraceStamp};

@@ -28,11 +28,18 @@ struct Args {
 }
 
 fn workspace() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap().to_path_buf()
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .unwrap()
+        .to_path_buf()
 }
 
 fn bin(name: &str) -> PathBuf {
-    std::env::current_exe().unwrap().parent().unwrap().join(name)
+    std::env::current_exe()
+        .unwrap()
+        .parent()
+        .unwrap()
+        .join(name)
 }
 
 fn cpu_ticks(pid: u32) -> u64 {
@@ -42,7 +49,14 @@ fn cpu_ticks(pid: u32) -> u64 {
 fn idle_stage_cpu(seconds: u64) -> f64 {
     let domain = format!("bench-idle-{}", std::process::id());
     let mut child = Command::new(bin("cel-test-relay"))
-        .args(["--role", "memory", "--domain", &domain, "--log-level", "warn"])
+        .args([
+            "--role",
+            "memory",
+            "--domain",
+            &domain,
+            "--log-level",
+            "warn",
+        ])
         .stdin(Stdio::null())
         .spawn()
         .expect("cel-test-relay (cargo build --release --workspace)");
@@ -58,7 +72,9 @@ fn idle_stage_cpu(seconds: u64) -> f64 {
             cel_orchestrator::cleanup::clean_domain(&d, &c);
         }
     }
-    100.0 * (t1 - t0) as f64 / cel_orchestrator::supervisor::clock_ticks_per_second() / seconds as f64
+    100.0 * (t1 - t0) as f64
+        / cel_orchestrator::supervisor::clock_ticks_per_second()
+        / seconds as f64
 }
 
 /// Two processes, event-driven, one message in flight: the one-way latency of each hop from
@@ -72,18 +88,32 @@ fn ping_pong(mode: &str, n: usize, gap_us: u64) -> (Vec<u64>, Vec<u64>) {
     let config = domain.iceoryx_config().unwrap();
     let (mut out_hop, mut back_hop) = (Vec::with_capacity(n), Vec::with_capacity(n));
     {
-        let node = NodeBuilder::new().config(&config).create::<ipc::Service>().unwrap();
+        let node = NodeBuilder::new()
+            .config(&config)
+            .create::<ipc::Service>()
+            .unwrap();
         let mut child = Command::new(bin("cel-bench-echo"))
-            .args(["--domain", domain.as_str(), "--mode", mode, "--log-level", "warn"])
+            .args([
+                "--domain",
+                domain.as_str(),
+                "--mode",
+                mode,
+                "--log-level",
+                "warn",
+            ])
             .stdin(Stdio::null())
             .spawn()
             .expect("cel-bench-echo");
         let frames: Output<Frame> = Output::open(&node, &domain, StageId::Simulator).unwrap();
-        let maps_out: Output<SimilarityMap> = Output::open(&node, &domain, StageId::Simulator).unwrap();
+        let maps_out: Output<SimilarityMap> =
+            Output::open(&node, &domain, StageId::Simulator).unwrap();
         let maps_in: Input<SimilarityMap> = Input::open_standalone(&node, &domain).unwrap();
         let fused_in: Input<FusedState> = Input::open_standalone(&node, &domain).unwrap();
         let send = |k: u64| {
-            let h = Header { frame_id: k, ..Header::default() };
+            let h = Header {
+                frame_id: k,
+                ..Header::default()
+            };
             if mode == "frame" {
                 frames
                     .publish(h, Some(monotonic_ns()), |f| {
@@ -95,19 +125,27 @@ fn ping_pong(mode: &str, n: usize, gap_us: u64) -> (Vec<u64>, Vec<u64>) {
                     })
                     .unwrap();
             } else {
-                maps_out.publish(h, Some(monotonic_ns()), |m| m.values = [k as f32; GRID_CELLS]).unwrap();
+                maps_out
+                    .publish(h, Some(monotonic_ns()), |m| {
+                        m.values = [k as f32; GRID_CELLS]
+                    })
+                    .unwrap();
             }
         };
         // Returns the reply's trace and our receive time.
         let wait = || -> Option<(Trace, u64)> {
             for _ in 0..200 {
                 if mode == "frame" {
-                    let _ = maps_in.listener().timed_wait(|_| {}, Duration::from_millis(10));
+                    let _ = maps_in
+                        .listener()
+                        .timed_wait(|_| {}, Duration::from_millis(10));
                     if let Ok(Some(m)) = maps_in.take_latest() {
                         return Some((m.header.trace, m.recv_ns));
                     }
                 } else {
-                    let _ = fused_in.listener().timed_wait(|_| {}, Duration::from_millis(10));
+                    let _ = fused_in
+                        .listener()
+                        .timed_wait(|_| {}, Duration::from_millis(10));
                     if let Ok(Some(f)) = fused_in.take_latest() {
                         return Some((f.header.trace, f.recv_ns));
                     }
@@ -149,7 +187,11 @@ fn main() {
     println!("| hop | pacing | p50 us | p99 us |");
     println!("|---|---|---:|---:|");
     for (mode, label, back_label) in [
-        ("frame", "Frame 480x480 RGB (691,200 B written)", "SimilarityMap 15x15 f32 (reply)"),
+        (
+            "frame",
+            "Frame 480x480 RGB (691,200 B written)",
+            "SimilarityMap 15x15 f32 (reply)",
+        ),
         ("map", "SimilarityMap 15x15 f32", "FusedState (reply)"),
     ] {
         for (gap, pacing) in [(0u64, "back to back"), (33_333, "30 Hz")] {
@@ -167,7 +209,16 @@ fn main() {
     let json = scratch.join("summary.json");
     let frames = args.frames.to_string();
     let status = Command::new(bin("cel"))
-        .args(["run", "--mode", "realtime", "--episodes", "1", "--quiet", "--max-steps", &frames])
+        .args([
+            "run",
+            "--mode",
+            "realtime",
+            "--episodes",
+            "1",
+            "--quiet",
+            "--max-steps",
+            &frames,
+        ])
         .arg("--pipeline")
         .arg(workspace().join("tests/pipelines/loop.toml"))
         .arg("--scenario")
@@ -223,5 +274,8 @@ fn main() {
             st["latency_us"]["p50"].as_f64().unwrap()
         );
     }
-    println!("\nidle stage (no traffic, 10 Hz heartbeat) over {} s: {:.2} % of one core", args.idle_seconds, idle);
+    println!(
+        "\nidle stage (no traffic, 10 Hz heartbeat) over {} s: {:.2} % of one core",
+        args.idle_seconds, idle
+    );
 }

@@ -1,0 +1,2 @@
+//! Placeholder: criterion benchmark of the cognition stage, being written.
+fn main() {}

@@ -1,0 +1,2 @@
+//! Placeholder: criterion benchmark of the memory stage, being written.
+fn main() {}

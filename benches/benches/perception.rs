@@ -1,0 +1,2 @@
+//! Placeholder: criterion benchmark of the perception stage, being written.
+fn main() {}

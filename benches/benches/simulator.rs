@@ -1,0 +1,2 @@
+//! Placeholder: criterion benchmark of the simulator stage, being written.
+fn main() {}

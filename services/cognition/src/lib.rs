@@ -1,0 +1,1 @@
+//! Placeholder: the cognition stage is being written.

@@ -1,0 +1,1 @@
+//! Placeholder: the memory stage is being written.

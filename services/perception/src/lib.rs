@@ -1,0 +1,1 @@
+//! Placeholder: the perception stage is being written.

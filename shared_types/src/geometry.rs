@@ -1,0 +1,272 @@
+//! The geometry every stage shares: world and camera conventions, projections between image,
+//! grid and ground, and the kinematics of the 12 actions. Keeping it here means the simulator
+//! that renders, the memory that projects history and the rules that plan all agree.
+//!
+//! Conventions (see docs/contract.md):
+//! - World: x east, y north, z up, metres; the ground is the plane z = 0.
+//! - UAV yaw: heading angle from +x, counter-clockwise, radians.
+//! - Camera: at the UAV's position, optical axis along the heading, pitched down by
+//!   `CameraIntrinsics::pitch` radians below the horizon. Image u to the right, v down,
+//!   pinhole (fx, fy, cx, cy) in pixels.
+//! - Grid: the image is cut into GRID x GRID blocks; block (col, row) covers
+//!   u in [col, col+1) * w / GRID and v in [row, row+1) * h / GRID. Peak positions are in
+//!   block units with block centres at col + 0.5, row + 0.5.
+
+use crate::constants::GRID;
+use crate::constants::{FlightAction, NUM_ACTIONS};
+use crate::messages::{CameraIntrinsics, UavPose};
+
+/// A camera ray in world coordinates: unit direction.
+fn camera_axes(pose: &UavPose, cam: &CameraIntrinsics) -> ([f32; 3], [f32; 3], [f32; 3]) {
+    let (sy, cy) = pose.yaw.sin_cos();
+    let (sp, cp) = cam.pitch.sin_cos();
+    // Forward (optical axis), right (image +u) and down (image +v) in world coordinates.
+    let forward = [cy * cp, sy * cp, -sp];
+    let right = [sy, -cy, 0.0];
+    // down = forward x right ... chosen so that +v points to the ground ahead of the image centre.
+    let down = [
+        forward[1] * right[2] - forward[2] * right[1],
+        forward[2] * right[0] - forward[0] * right[2],
+        forward[0] * right[1] - forward[1] * right[0],
+    ];
+    (forward, right, down)
+}
+
+/// World direction of the ray through pixel (u, v).
+pub fn pixel_ray(pose: &UavPose, cam: &CameraIntrinsics, u: f32, v: f32) -> [f32; 3] {
+    let (f, r, d) = camera_axes(pose, cam);
+    let x = (u - cam.cx) / cam.fx;
+    let y = (v - cam.cy) / cam.fy;
+    let dir = [
+        f[0] + x * r[0] + y * d[0],
+        f[1] + x * r[1] + y * d[1],
+        f[2] + x * r[2] + y * d[2],
+    ];
+    let n = (dir[0] * dir[0] + dir[1] * dir[1] + dir[2] * dir[2]).sqrt();
+    [dir[0] / n, dir[1] / n, dir[2] / n]
+}
+
+/// Where the ray through pixel (u, v) meets the ground plane z = `ground_z`, if it points down.
+pub fn pixel_to_ground(
+    pose: &UavPose,
+    cam: &CameraIntrinsics,
+    u: f32,
+    v: f32,
+    ground_z: f32,
+) -> Option<(f32, f32)> {
+    let d = pixel_ray(pose, cam, u, v);
+    if d[2] >= -1e-6 {
+        return None;
+    }
+    let t = (ground_z - pose.z) / d[2];
+    if t <= 0.0 {
+        return None;
+    }
+    Some((pose.x + t * d[0], pose.y + t * d[1]))
+}
+
+/// Camera coordinates (right, down, forward depth) of world point p.
+pub fn world_to_camera(pose: &UavPose, cam: &CameraIntrinsics, p: [f32; 3]) -> [f32; 3] {
+    let (f, r, d) = camera_axes(pose, cam);
+    let q = [p[0] - pose.x, p[1] - pose.y, p[2] - pose.z];
+    let dot = |a: [f32; 3]| a[0] * q[0] + a[1] * q[1] + a[2] * q[2];
+    [dot(r), dot(d), dot(f)]
+}
+
+/// Pixel of world point p, if it is in front of the camera (not checked against the image size).
+pub fn world_to_pixel(pose: &UavPose, cam: &CameraIntrinsics, p: [f32; 3]) -> Option<(f32, f32)> {
+    let c = world_to_camera(pose, cam, p);
+    if c[2] <= 1e-3 {
+        return None;
+    }
+    Some((cam.cx + cam.fx * c[0] / c[2], cam.cy + cam.fy * c[1] / c[2]))
+}
+
+/// Grid block (col, row) of pixel (u, v) in a `width` x `height` image, if inside.
+pub fn pixel_to_block(u: f32, v: f32, width: u32, height: u32) -> Option<(usize, usize)> {
+    if u < 0.0 || v < 0.0 || u >= width as f32 || v >= height as f32 {
+        return None;
+    }
+    let col = ((u / width as f32) * GRID as f32) as usize;
+    let row = ((v / height as f32) * GRID as f32) as usize;
+    Some((col.min(GRID - 1), row.min(GRID - 1)))
+}
+
+/// Pixel of a grid position in block units (block centres at .5).
+pub fn grid_to_pixel(gx: f32, gy: f32, width: u32, height: u32) -> (f32, f32) {
+    (
+        gx * width as f32 / GRID as f32,
+        gy * height as f32 / GRID as f32,
+    )
+}
+
+/// Pinhole intrinsics for a `width` x `height` image with horizontal field of view `hfov`.
+pub fn intrinsics_for(width: u32, height: u32, hfov: f32, pitch: f32) -> CameraIntrinsics {
+    let fx = (width as f32 / 2.0) / (hfov / 2.0).tan();
+    CameraIntrinsics {
+        fx,
+        fy: fx,
+        cx: width as f32 / 2.0,
+        cy: height as f32 / 2.0,
+        pitch,
+        _reserved: 0.0,
+    }
+}
+
+/// Step sizes of the discrete actions (configuration, with these defaults: DESIGN.md leaves
+/// them open; docs/scenarios.md gives the reasons).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Deserialize, serde::Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ActionSteps {
+    /// Horizontal move per step, metres (forward, back, left, right; diagonals move this far
+    /// in total).
+    pub horizontal_m: f32,
+    /// Vertical move per step, metres.
+    pub vertical_m: f32,
+    /// Turn per step, degrees.
+    pub yaw_deg: f32,
+}
+
+impl Default for ActionSteps {
+    fn default() -> Self {
+        ActionSteps {
+            horizontal_m: 0.6,
+            vertical_m: 0.5,
+            yaw_deg: 6.0,
+        }
+    }
+}
+
+impl FlightAction {
+    /// Body-frame motion of one step as unit multipliers: (forward, left, up, turn left).
+    /// "Up-left" etc. are the horizontal diagonals forward-left, forward-right, back-left and
+    /// back-right: in the image, up is forward.
+    pub fn body_motion(self) -> (f32, f32, f32, f32) {
+        const D: f32 = std::f32::consts::FRAC_1_SQRT_2;
+        match self {
+            FlightAction::Up => (0.0, 0.0, 1.0, 0.0),
+            FlightAction::Down => (0.0, 0.0, -1.0, 0.0),
+            FlightAction::Left => (0.0, 1.0, 0.0, 0.0),
+            FlightAction::Right => (0.0, -1.0, 0.0, 0.0),
+            FlightAction::Forward => (1.0, 0.0, 0.0, 0.0),
+            FlightAction::Back => (-1.0, 0.0, 0.0, 0.0),
+            FlightAction::UpLeft => (D, D, 0.0, 0.0),
+            FlightAction::UpRight => (D, -D, 0.0, 0.0),
+            FlightAction::DownLeft => (-D, D, 0.0, 0.0),
+            FlightAction::DownRight => (-D, -D, 0.0, 0.0),
+            FlightAction::RotateLeft => (0.0, 0.0, 0.0, 1.0),
+            FlightAction::RotateRight => (0.0, 0.0, 0.0, -1.0),
+        }
+    }
+
+    /// The pose after one step of this action from `pose` (no bounds or collision checks).
+    pub fn apply(self, pose: &UavPose, steps: &ActionSteps) -> UavPose {
+        let (f, l, u, t) = self.body_motion();
+        let (s, c) = pose.yaw.sin_cos();
+        let h = steps.horizontal_m;
+        let mut yaw = pose.yaw + t * steps.yaw_deg.to_radians();
+        yaw = (yaw + std::f32::consts::PI).rem_euclid(std::f32::consts::TAU) - std::f32::consts::PI;
+        UavPose {
+            x: pose.x + h * (f * c - l * s),
+            y: pose.y + h * (f * s + l * c),
+            z: pose.z + u * steps.vertical_m,
+            yaw,
+        }
+    }
+}
+
+/// The action among the horizontal moves whose world direction is closest to (dx, dy), for
+/// a UAV with heading `yaw`. Used by the rules to follow a planned path.
+pub fn action_towards(yaw: f32, dx: f32, dy: f32) -> FlightAction {
+    let (s, c) = yaw.sin_cos();
+    // Desired direction in the body frame.
+    let fwd = dx * c + dy * s;
+    let left = -dx * s + dy * c;
+    let mut best = FlightAction::Forward;
+    let mut best_dot = f32::MIN;
+    for a in FlightAction::ALL.iter().take(NUM_ACTIONS) {
+        let (f, l, u, t) = a.body_motion();
+        if u != 0.0 || t != 0.0 {
+            continue;
+        }
+        let dot = f * fwd + l * left;
+        if dot > best_dot {
+            best_dot = dot;
+            best = *a;
+        }
+    }
+    best
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn pose() -> UavPose {
+        UavPose {
+            x: 10.0,
+            y: -5.0,
+            z: 20.0,
+            yaw: 0.7,
+        }
+    }
+
+    #[test]
+    fn ground_points_project_back_to_their_pixel() {
+        let cam = intrinsics_for(480, 480, 70f32.to_radians(), 55f32.to_radians());
+        let p = pose();
+        for &(u, v) in &[
+            (240.0, 240.0),
+            (10.0, 400.0),
+            (470.0, 300.0),
+            (100.0, 120.0),
+        ] {
+            let (x, y) = pixel_to_ground(&p, &cam, u, v, 0.0).expect("looks down");
+            let (u2, v2) = world_to_pixel(&p, &cam, [x, y, 0.0]).expect("in front");
+            assert!(
+                (u - u2).abs() < 0.05 && (v - v2).abs() < 0.05,
+                "{u},{v} -> {u2},{v2}"
+            );
+        }
+    }
+
+    #[test]
+    fn the_image_centre_looks_ahead_and_down_along_the_heading() {
+        let cam = intrinsics_for(480, 480, 70f32.to_radians(), 45f32.to_radians());
+        let p = UavPose {
+            x: 0.0,
+            y: 0.0,
+            z: 10.0,
+            yaw: 0.0,
+        };
+        let (x, y) = pixel_to_ground(&p, &cam, 240.0, 240.0, 0.0).unwrap();
+        assert!((x - 10.0).abs() < 1e-3 && y.abs() < 1e-3, "{x},{y}");
+        // Image right is the UAV's right (-y when heading +x); lower rows are nearer.
+        let (_, yr) = pixel_to_ground(&p, &cam, 400.0, 240.0, 0.0).unwrap();
+        assert!(yr < 0.0);
+        let (xn, _) = pixel_to_ground(&p, &cam, 240.0, 400.0, 0.0).unwrap();
+        assert!(xn < x);
+    }
+
+    #[test]
+    fn actions_move_in_the_body_frame() {
+        let steps = ActionSteps::default();
+        let p = UavPose {
+            x: 0.0,
+            y: 0.0,
+            z: 10.0,
+            yaw: std::f32::consts::FRAC_PI_2,
+        };
+        let f = FlightAction::Forward.apply(&p, &steps);
+        assert!(f.x.abs() < 1e-5 && (f.y - steps.horizontal_m).abs() < 1e-5);
+        let l = FlightAction::Left.apply(&p, &steps);
+        assert!((l.x + steps.horizontal_m).abs() < 1e-5 && l.y.abs() < 1e-5);
+        let u = FlightAction::Up.apply(&p, &steps);
+        assert!((u.z - 10.0 - steps.vertical_m).abs() < 1e-6);
+        let r = FlightAction::RotateRight.apply(&p, &steps);
+        assert!((r.yaw - (p.yaw - steps.yaw_deg.to_radians())).abs() < 1e-6);
+        assert_eq!(action_towards(p.yaw, 0.0, 1.0), FlightAction::Forward);
+        assert_eq!(action_towards(p.yaw, -1.0, 1.0), FlightAction::UpLeft);
+        assert_eq!(action_towards(p.yaw, 1.0, -1.0), FlightAction::DownRight);
+    }
+}
