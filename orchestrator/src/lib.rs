@@ -5,5 +5,6 @@ pub mod cleanup;
 pub mod metrics;
 pub mod pipeline;
 pub mod run;
+pub mod sim_render;
 pub mod status;
 pub mod supervisor;

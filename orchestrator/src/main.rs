@@ -51,10 +51,41 @@ enum Command {
         #[arg(long)]
         domain: String,
     },
+    /// Simulator tools.
+    Sim {
+        #[command(subcommand)]
+        command: SimCommand,
+    },
     /// Check a pipeline file without running it.
     Check {
         /// Pipeline file.
         pipeline: PathBuf,
+    },
+}
+
+#[derive(Subcommand)]
+enum SimCommand {
+    /// Write PNGs of what the camera sees and a top-down map of the episode (UAV path, target
+    /// route, occluders, distractors). The UAV is flown by a truth-steered reference
+    /// controller.
+    Render {
+        /// Scenario file.
+        #[arg(long, default_value = "scenarios/test-1.toml")]
+        scenario: PathBuf,
+        /// Override a scenario parameter: KEY=VALUE (repeatable).
+        #[arg(long = "set")]
+        set: Vec<String>,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Number of camera images to write.
+        #[arg(long, default_value_t = 4)]
+        frames: usize,
+        /// Steps between two images.
+        #[arg(long, default_value_t = 90)]
+        every: usize,
+        /// Output directory.
+        #[arg(long)]
+        out: PathBuf,
     },
 }
 
@@ -124,6 +155,31 @@ fn main() -> ExitCode {
         Command::Run(args) => cmd_run(args),
         Command::Status { domain, json } => cmd_status(&domain, json),
         Command::Clean { domain } => cmd_clean(&domain),
+        Command::Sim {
+            command:
+                SimCommand::Render {
+                    scenario,
+                    set,
+                    seed,
+                    frames,
+                    every,
+                    out,
+                },
+        } => match cel_orchestrator::sim_render::render(&scenario, &set, seed, frames, every, &out)
+        {
+            Ok(r) => {
+                println!(
+                    "{} frames and {} written to {} (episode {} after {} steps)",
+                    r.frames_written,
+                    r.map.display(),
+                    out.display(),
+                    r.status,
+                    r.steps
+                );
+                ExitCode::from(code::OK)
+            }
+            Err(e) => bad_input(e),
+        },
         Command::Check { pipeline } => match Pipeline::load(&pipeline) {
             Ok(p) => {
                 println!("{}: pipeline '{}' is valid", pipeline.display(), p.name);

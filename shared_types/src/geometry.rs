@@ -16,8 +16,9 @@ use crate::constants::GRID;
 use crate::constants::{FlightAction, NUM_ACTIONS};
 use crate::messages::{CameraIntrinsics, UavPose};
 
-/// A camera ray in world coordinates: unit direction.
-fn camera_axes(pose: &UavPose, cam: &CameraIntrinsics) -> ([f32; 3], [f32; 3], [f32; 3]) {
+/// The camera's axes in world coordinates: forward (optical axis), right (image +u) and down
+/// (image +v), all unit length and orthogonal; right is horizontal.
+pub fn camera_axes(pose: &UavPose, cam: &CameraIntrinsics) -> ([f32; 3], [f32; 3], [f32; 3]) {
     let (sy, cy) = pose.yaw.sin_cos();
     let (sp, cp) = cam.pitch.sin_cos();
     // Forward (optical axis), right (image +u) and down (image +v) in world coordinates.

@@ -1,0 +1,496 @@
+//! A software rasteriser: the ground by per-row ray casting into the baked ground texture,
+//! then triangles (buildings, trees, people, umbrella, vehicles) with a depth buffer, flat
+//! shading and procedural patterns. Writes RGB8 straight into the caller's buffer (the
+//! loaned shared-memory sample).
+
+use crate::world::Ground;
+use shared_types::geometry::camera_axes;
+use shared_types::{CameraIntrinsics, UavPose};
+
+/// Surface patterns evaluated at the world position of each pixel.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Pattern {
+    Flat,
+    /// Horizontal stripes of `period` metres alternating with `alt`.
+    Stripes {
+        period: f32,
+        alt: [u8; 3],
+    },
+    /// A 3D checkerboard of `period` metres alternating with `alt`.
+    Checks {
+        period: f32,
+        alt: [u8; 3],
+    },
+    /// Building windows: a grid of dark panes on the walls.
+    Windows,
+}
+
+/// One triangle in world coordinates.
+#[derive(Debug, Clone, Copy)]
+pub struct Tri {
+    pub v: [[f32; 3]; 3],
+    pub colour: [u8; 3],
+    pub pattern: Pattern,
+}
+
+/// Appends an oriented box (centre, half extents, yaw) as 12 triangles (10 without a bottom).
+pub fn push_box(
+    out: &mut Vec<Tri>,
+    c: [f32; 3],
+    h: [f32; 3],
+    yaw: f32,
+    colour: [u8; 3],
+    pattern: Pattern,
+) {
+    let (s, co) = yaw.sin_cos();
+    let corner = |sx: f32, sy: f32, sz: f32| {
+        let (lx, ly) = (sx * h[0], sy * h[1]);
+        [
+            c[0] + lx * co - ly * s,
+            c[1] + lx * s + ly * co,
+            c[2] + sz * h[2],
+        ]
+    };
+    let p = [
+        corner(-1.0, -1.0, -1.0),
+        corner(1.0, -1.0, -1.0),
+        corner(1.0, 1.0, -1.0),
+        corner(-1.0, 1.0, -1.0),
+        corner(-1.0, -1.0, 1.0),
+        corner(1.0, -1.0, 1.0),
+        corner(1.0, 1.0, 1.0),
+        corner(-1.0, 1.0, 1.0),
+    ];
+    let quads = [
+        [0, 1, 5, 4],
+        [1, 2, 6, 5],
+        [2, 3, 7, 6],
+        [3, 0, 4, 7],
+        [4, 5, 6, 7],
+    ];
+    for q in quads {
+        out.push(Tri {
+            v: [p[q[0]], p[q[1]], p[q[2]]],
+            colour,
+            pattern,
+        });
+        out.push(Tri {
+            v: [p[q[0]], p[q[2]], p[q[3]]],
+            colour,
+            pattern,
+        });
+    }
+}
+
+/// Appends a low-poly ellipsoid (a UV sphere of 8 x 5 facets).
+pub fn push_ellipsoid(
+    out: &mut Vec<Tri>,
+    c: [f32; 3],
+    r: [f32; 3],
+    colour: [u8; 3],
+    shade_seed: u32,
+) {
+    const SLICES: usize = 8;
+    const STACKS: usize = 5;
+    let pt = |i: usize, j: usize| {
+        let th = std::f32::consts::TAU * i as f32 / SLICES as f32;
+        let ph = std::f32::consts::PI * j as f32 / STACKS as f32;
+        [
+            c[0] + r[0] * ph.sin() * th.cos(),
+            c[1] + r[1] * ph.sin() * th.sin(),
+            c[2] + r[2] * ph.cos(),
+        ]
+    };
+    for j in 0..STACKS {
+        for i in 0..SLICES {
+            let (a, b, cc, d) = (pt(i, j), pt(i + 1, j), pt(i + 1, j + 1), pt(i, j + 1));
+            // Facet-to-facet colour variation gives the canopy texture to see.
+            let k = ((i * 7 + j * 13) as u32 ^ shade_seed) % 5;
+            let col = [
+                colour[0].saturating_add((k * 6) as u8),
+                colour[1].saturating_add((k * 9) as u8),
+                colour[2].saturating_add((k * 4) as u8),
+            ];
+            if j > 0 {
+                out.push(Tri {
+                    v: [a, b, cc],
+                    colour: col,
+                    pattern: Pattern::Flat,
+                });
+            }
+            if j + 1 < STACKS {
+                out.push(Tri {
+                    v: [a, cc, d],
+                    colour: col,
+                    pattern: Pattern::Flat,
+                });
+            }
+        }
+    }
+}
+
+/// Appends a flat disc (an octagon fan) at height z: the open umbrella seen from above.
+pub fn push_disc(out: &mut Vec<Tri>, c: [f32; 3], radius: f32, colour: [u8; 3], alt: [u8; 3]) {
+    const N: usize = 8;
+    for i in 0..N {
+        let a0 = std::f32::consts::TAU * i as f32 / N as f32;
+        let a1 = std::f32::consts::TAU * (i + 1) as f32 / N as f32;
+        let p0 = [
+            c[0] + radius * a0.cos(),
+            c[1] + radius * a0.sin(),
+            c[2] - 0.15,
+        ];
+        let p1 = [
+            c[0] + radius * a1.cos(),
+            c[1] + radius * a1.sin(),
+            c[2] - 0.15,
+        ];
+        out.push(Tri {
+            v: [c, p0, p1],
+            colour: if i % 2 == 0 { colour } else { alt },
+            pattern: Pattern::Flat,
+        });
+    }
+}
+
+/// Reusable buffers of the rasteriser.
+pub struct Renderer {
+    /// Inverse depth (1 / forward distance) per pixel; 0 is infinitely far.
+    depth: Vec<f32>,
+}
+
+/// What one render produced, for tests and stats.
+#[derive(Debug, Default, Clone, Copy)]
+pub struct RenderStats {
+    pub triangles_drawn: u32,
+    pub pixels_written: u32,
+}
+
+const SKY: [u8; 3] = [150, 185, 220];
+const NEAR: f32 = 0.05;
+
+impl Default for Renderer {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl Renderer {
+    pub fn new() -> Self {
+        Renderer { depth: Vec::new() }
+    }
+
+    /// Renders the scene seen from `pose` with `cam` into `out` (`stride` bytes per row).
+    /// `sun` is the unit direction towards the sun.
+    #[allow(clippy::too_many_arguments)]
+    pub fn render(
+        &mut self,
+        ground: &Ground,
+        tris: &[&[Tri]],
+        sun: [f32; 3],
+        pose: &UavPose,
+        cam: &CameraIntrinsics,
+        width: usize,
+        height: usize,
+        stride: usize,
+        out: &mut [u8],
+    ) -> RenderStats {
+        let n = width * height;
+        if self.depth.len() < n {
+            self.depth.resize(n, 0.0);
+        }
+        let (f, r, d) = camera_axes(pose, cam);
+        let mut stats = RenderStats::default();
+        // Ground: each row's rays meet z = 0 at one depth (the right axis is horizontal).
+        for v in 0..height {
+            let y = (v as f32 + 0.5 - cam.cy) / cam.fy;
+            let dz = f[2] + y * d[2];
+            let row = &mut out[v * stride..v * stride + width * 3];
+            let depth_row = &mut self.depth[v * width..(v + 1) * width];
+            if dz >= -1e-6 {
+                for px in row.chunks_exact_mut(3) {
+                    px.copy_from_slice(&SKY);
+                }
+                depth_row.fill(0.0);
+                continue;
+            }
+            let t = -pose.z / dz;
+            let x0 = (0.5 - cam.cx) / cam.fx;
+            let mut gx = pose.x + t * (f[0] + y * d[0] + x0 * r[0]);
+            let mut gy = pose.y + t * (f[1] + y * d[1] + x0 * r[1]);
+            let (sx, sy) = (t * r[0] / cam.fx, t * r[1] / cam.fx);
+            let inv_t = 1.0 / t;
+            for (px, dep) in row.chunks_exact_mut(3).zip(depth_row.iter_mut()) {
+                px.copy_from_slice(&ground.sample(gx, gy));
+                *dep = inv_t;
+                gx += sx;
+                gy += sy;
+            }
+        }
+        // Triangles.
+        let to_cam = |p: [f32; 3]| {
+            let q = [p[0] - pose.x, p[1] - pose.y, p[2] - pose.z];
+            [
+                r[0] * q[0] + r[1] * q[1] + r[2] * q[2],
+                d[0] * q[0] + d[1] * q[1] + d[2] * q[2],
+                f[0] * q[0] + f[1] * q[1] + f[2] * q[2],
+            ]
+        };
+        for set in tris {
+            for tri in set.iter() {
+                let c = [to_cam(tri.v[0]), to_cam(tri.v[1]), to_cam(tri.v[2])];
+                if c[0][2] < NEAR && c[1][2] < NEAR && c[2][2] < NEAR {
+                    continue;
+                }
+                // Flat shading from the world normal (two-sided).
+                let e1 = sub(tri.v[1], tri.v[0]);
+                let e2 = sub(tri.v[2], tri.v[0]);
+                let nrm = cross(e1, e2);
+                let len = dot(nrm, nrm).sqrt();
+                if len < 1e-9 {
+                    continue;
+                }
+                let lambert = (dot(nrm, sun) / len).abs();
+                let shade = 0.5 + 0.5 * lambert;
+                let verts = [(c[0], tri.v[0]), (c[1], tri.v[1]), (c[2], tri.v[2])];
+                let mut poly = [([0.0f32; 3], [0.0f32; 3]); 4];
+                let count = clip_near(&verts, &mut poly);
+                for k in 1..count.saturating_sub(1) {
+                    let drawn = self.raster(
+                        [poly[0], poly[k], poly[k + 1]],
+                        tri,
+                        shade,
+                        cam,
+                        width,
+                        height,
+                        stride,
+                        out,
+                    );
+                    if drawn > 0 {
+                        stats.triangles_drawn += 1;
+                        stats.pixels_written += drawn;
+                    }
+                }
+            }
+        }
+        stats
+    }
+
+    /// Rasterises one clipped triangle. Barycentrics, inverse depth and the perspective-
+    /// divided world position are affine in screen space, so each row is set up once, only the
+    /// pixels inside the triangle are visited (the row's span is solved from the three edge
+    /// functions), and the depth buffer holds inverse depth so the test needs no division.
+    #[allow(clippy::too_many_arguments)]
+    fn raster(
+        &mut self,
+        v: [([f32; 3], [f32; 3]); 3],
+        tri: &Tri,
+        shade: f32,
+        cam: &CameraIntrinsics,
+        width: usize,
+        height: usize,
+        stride: usize,
+        out: &mut [u8],
+    ) -> u32 {
+        let proj = |c: [f32; 3]| {
+            (
+                cam.cx + cam.fx * c[0] / c[2],
+                cam.cy + cam.fy * c[1] / c[2],
+                1.0 / c[2],
+            )
+        };
+        let p = [proj(v[0].0), proj(v[1].0), proj(v[2].0)];
+        let area = (p[1].0 - p[0].0) * (p[2].1 - p[0].1) - (p[2].0 - p[0].0) * (p[1].1 - p[0].1);
+        if area.abs() < 1e-6 || !area.is_finite() {
+            return 0;
+        }
+        let min_y = p
+            .iter()
+            .map(|q| q.1)
+            .fold(f32::MAX, f32::min)
+            .floor()
+            .max(0.0) as isize;
+        let max_y = (p.iter().map(|q| q.1).fold(f32::MIN, f32::max).ceil() as isize)
+            .min(height as isize - 1);
+        let min_xf = p
+            .iter()
+            .map(|q| q.0)
+            .fold(f32::MAX, f32::min)
+            .floor()
+            .max(0.0);
+        let max_xf = p
+            .iter()
+            .map(|q| q.0)
+            .fold(f32::MIN, f32::max)
+            .ceil()
+            .min(width as f32 - 1.0);
+        if max_y < min_y || max_xf < min_xf {
+            return 0;
+        }
+        let inv_area = 1.0 / area;
+        // w_i(x, y) = a_i x + b_i y + c_i for the barycentric of vertex i.
+        let edge = |j: usize, k: usize| {
+            let (xj, yj, xk, yk) = (p[j].0, p[j].1, p[k].0, p[k].1);
+            // (xj - x)(yk - y) - (xk - x)(yj - y), divided by the area.
+            let a = (yj - yk) * inv_area;
+            let b = (xk - xj) * inv_area;
+            let c = (xj * yk - xk * yj) * inv_area;
+            (a, b, c)
+        };
+        let e = [edge(1, 2), edge(2, 0), edge(0, 1)];
+        let attr = |vals: [f32; 3]| {
+            (
+                e[0].0 * vals[0] + e[1].0 * vals[1] + e[2].0 * vals[2],
+                e[0].1 * vals[0] + e[1].1 * vals[1] + e[2].1 * vals[2],
+                e[0].2 * vals[0] + e[1].2 * vals[1] + e[2].2 * vals[2],
+            )
+        };
+        let iz = attr([p[0].2, p[1].2, p[2].2]);
+        let patterned = tri.pattern != Pattern::Flat;
+        let wx = attr([v[0].1[0] * p[0].2, v[1].1[0] * p[1].2, v[2].1[0] * p[2].2]);
+        let wy = attr([v[0].1[1] * p[0].2, v[1].1[1] * p[1].2, v[2].1[1] * p[2].2]);
+        let wz = attr([v[0].1[2] * p[0].2, v[1].1[2] * p[1].2, v[2].1[2] * p[2].2]);
+        let base = [
+            (tri.colour[0] as f32 * shade) as u8,
+            (tri.colour[1] as f32 * shade) as u8,
+            (tri.colour[2] as f32 * shade) as u8,
+        ];
+        let mut written = 0;
+        for py in min_y..=max_y {
+            let yc = py as f32 + 0.5;
+            // The span of x where all three barycentrics are >= 0.
+            let (mut lo, mut hi) = (min_xf + 0.5, max_xf + 0.5);
+            for &(a, b, c) in &e {
+                let r = b * yc + c;
+                if a.abs() < 1e-12 {
+                    if r < 0.0 {
+                        hi = lo - 1.0;
+                    }
+                } else if a > 0.0 {
+                    lo = lo.max(-r / a);
+                } else {
+                    hi = hi.min(-r / a);
+                }
+            }
+            if hi < lo {
+                continue;
+            }
+            let x0 = ((lo - 0.5).ceil().max(min_xf)) as usize;
+            let x1 = ((hi - 0.5).floor().min(max_xf)) as isize;
+            if (x1) < x0 as isize {
+                continue;
+            }
+            let xc0 = x0 as f32 + 0.5;
+            let mut inv_z = iz.0 * xc0 + iz.1 * yc + iz.2;
+            let (mut ax, mut ay, mut az) = (
+                wx.0 * xc0 + wx.1 * yc + wx.2,
+                wy.0 * xc0 + wy.1 * yc + wy.2,
+                wz.0 * xc0 + wz.1 * yc + wz.2,
+            );
+            let row_depth = &mut self.depth[py as usize * width..(py as usize + 1) * width];
+            let row_out = &mut out[py as usize * stride..py as usize * stride + width * 3];
+            for px in x0..=x1 as usize {
+                if inv_z > row_depth[px] {
+                    row_depth[px] = inv_z;
+                    let col = if patterned {
+                        let z = 1.0 / inv_z;
+                        pattern_colour(tri.pattern, base, [ax * z, ay * z, az * z], shade)
+                    } else {
+                        base
+                    };
+                    row_out[px * 3..px * 3 + 3].copy_from_slice(&col);
+                    written += 1;
+                }
+                inv_z += iz.0;
+                ax += wx.0;
+                ay += wy.0;
+                az += wz.0;
+            }
+        }
+        written
+    }
+}
+
+fn pattern_colour(pattern: Pattern, base: [u8; 3], w: [f32; 3], shade: f32) -> [u8; 3] {
+    let alt_shaded = |alt: [u8; 3]| {
+        [
+            (alt[0] as f32 * shade) as u8,
+            (alt[1] as f32 * shade) as u8,
+            (alt[2] as f32 * shade) as u8,
+        ]
+    };
+    match pattern {
+        Pattern::Flat => base,
+        Pattern::Stripes { period, alt } => {
+            if ((w[2] / period).floor() as i32) & 1 == 0 {
+                base
+            } else {
+                alt_shaded(alt)
+            }
+        }
+        Pattern::Checks { period, alt } => {
+            let k = (w[0] / period).floor() as i32
+                + (w[1] / period).floor() as i32
+                + (w[2] / period).floor() as i32;
+            if k & 1 == 0 {
+                base
+            } else {
+                alt_shaded(alt)
+            }
+        }
+        Pattern::Windows => {
+            let a = w[0] + w[1];
+            let fz = (w[2] / 3.0).fract();
+            let fa = (a / 2.5).fract();
+            if w[2] > 1.0 && (0.35..0.75).contains(&fz) && (0.3..0.7).contains(&fa) {
+                [40, 55, 70]
+            } else {
+                base
+            }
+        }
+    }
+}
+
+fn sub(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
+    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
+}
+fn dot(a: [f32; 3], b: [f32; 3]) -> f32 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+fn cross(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
+    [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ]
+}
+
+/// Clips a triangle (camera coords, world coords) against the near plane; returns the
+/// polygon's vertex count (0, 3 or 4).
+fn clip_near(v: &[([f32; 3], [f32; 3]); 3], out: &mut [([f32; 3], [f32; 3]); 4]) -> usize {
+    let mut n = 0;
+    for i in 0..3 {
+        let a = v[i];
+        let b = v[(i + 1) % 3];
+        let (ina, inb) = (a.0[2] >= NEAR, b.0[2] >= NEAR);
+        if ina && n < 4 {
+            out[n] = a;
+            n += 1;
+        }
+        if ina != inb {
+            let t = (NEAR - a.0[2]) / (b.0[2] - a.0[2]);
+            let lerp = |p: [f32; 3], q: [f32; 3]| {
+                [
+                    p[0] + t * (q[0] - p[0]),
+                    p[1] + t * (q[1] - p[1]),
+                    p[2] + t * (q[2] - p[2]),
+                ]
+            };
+            if n < 4 {
+                out[n] = (lerp(a.0, b.0), lerp(a.1, b.1));
+                n += 1;
+            }
+        }
+    }
+    n
+}

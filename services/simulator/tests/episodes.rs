@@ -1,0 +1,179 @@
+//! Episode logic on crafted trajectories: success, each failure, path length, determinism.
+
+use cel_simulator::oracle::oracle_action;
+use cel_simulator::{Scenario, Simulation};
+use shared_types::{episode_status, FlightAction};
+
+fn scenario(extra: &str) -> Scenario {
+    Scenario::parse("test.toml", extra, &[]).expect("scenario")
+}
+
+fn run(sim: &mut Simulation, mut policy: impl FnMut(&Simulation) -> Option<FlightAction>) -> u32 {
+    while sim.status == episode_status::RUNNING {
+        let a = policy(sim);
+        sim.apply(a);
+    }
+    sim.status
+}
+
+#[test]
+fn an_agent_that_keeps_the_target_centred_succeeds_when_the_route_ends() {
+    let s = scenario("[target]\nroute_length_m = 12.0\npause_probability = 0.0\n[buildings]\ncount = 0\n[trees]\ncount = 0\n");
+    let mut sim = Simulation::new(&s, 11);
+    assert!(
+        sim.truth().tracking,
+        "the UAV starts with the target in view: {:?}",
+        sim.truth()
+    );
+    let status = run(&mut sim, oracle_action);
+    assert_eq!(
+        status,
+        episode_status::SUCCESS,
+        "after {} steps, truth {:?}",
+        sim.step,
+        sim.truth()
+    );
+    assert!(sim.route_done());
+    // RPL's parts: the path flown and the straight line from the start to the route's end.
+    assert!(sim.path_length > 0.0 && sim.straight_line() > 0.0);
+}
+
+#[test]
+fn leaving_the_boundary_fails_the_episode() {
+    let s = scenario("[area]\nwidth_m = 40.0\nheight_m = 40.0\n[buildings]\ncount = 0\n[trees]\ncount = 0\n[episode]\nloss_limit_steps = 100000\n");
+    let mut sim = Simulation::new(&s, 3);
+    assert_eq!(
+        run(&mut sim, |_| Some(FlightAction::Forward)),
+        episode_status::FAILED_OUT_OF_BOUNDS
+    );
+}
+
+#[test]
+fn losing_the_target_longer_than_the_limit_fails_the_episode() {
+    let s = scenario("[episode]\nloss_limit_steps = 40\n");
+    let mut sim = Simulation::new(&s, 5);
+    assert_eq!(
+        run(&mut sim, |_| Some(FlightAction::RotateLeft)),
+        episode_status::FAILED_TARGET_LOST
+    );
+    assert_eq!(sim.lost_steps, 41);
+}
+
+#[test]
+fn the_step_limit_fails_the_episode() {
+    let s = scenario("[episode]\nmax_steps = 50\nloss_limit_steps = 100000\n[target]\nroute_length_m = 200.0\n[area]\nwidth_m = 300.0\nheight_m = 300.0\n");
+    let mut sim = Simulation::new(&s, 5);
+    assert_eq!(run(&mut sim, |_| None), episode_status::FAILED_STEP_LIMIT);
+    assert_eq!(sim.step, 50);
+}
+
+#[test]
+fn the_path_length_adds_up_the_moves_flown() {
+    let s = scenario("[buildings]\ncount = 0\n[trees]\ncount = 0\n[episode]\nloss_limit_steps = 100000\n[area]\nwidth_m = 300.0\nheight_m = 300.0\n[target]\nroute_length_m = 100.0\n");
+    let mut sim = Simulation::new(&s, 8);
+    for _ in 0..20 {
+        sim.apply(Some(FlightAction::Up));
+    }
+    for _ in 0..10 {
+        sim.apply(Some(FlightAction::RotateLeft));
+    }
+    let expected = 20.0 * s.steps.vertical_m;
+    assert!(
+        (sim.path_length - expected).abs() < 1e-3,
+        "{} vs {expected}",
+        sim.path_length
+    );
+}
+
+#[test]
+fn a_blocked_move_holds_the_uav_and_is_counted() {
+    let s = scenario("[buildings]\ncount = 0\n[trees]\ncount = 0\n[occlusion]\nratio = 0.5\nkind = \"buildings\"\nrandom_placement = false\n[episode]\nloss_limit_steps = 100000\n");
+    let mut sim = Simulation::new(&s, 2);
+    // Fly down into whatever is below until blocked or at the lowest altitude.
+    for _ in 0..400 {
+        let before = sim.uav;
+        let applied = sim.apply(Some(FlightAction::Forward));
+        if applied == cel_simulator::Applied::Blocked {
+            assert_eq!(sim.uav, before, "a blocked move must not move the UAV");
+            assert!(sim.collisions >= 1);
+            return;
+        }
+        if sim.status != episode_status::RUNNING {
+            break;
+        }
+    }
+    // No building in the way on this seed: the collision check itself is tested directly.
+    let b = &sim.world.buildings[0];
+    assert!(sim.world.collides([b.cx, b.cy, b.height * 0.5], 0.5));
+}
+
+#[test]
+fn the_same_seed_gives_the_same_frames_bit_for_bit() {
+    let s = scenario("[occlusion]\nratio = 0.4\n[distractors]\ncount = 4\nnear_route = 2\n[vehicles]\ncount = 2\n");
+    let frames = |seed: u64| {
+        let mut sim = Simulation::new(&s, seed);
+        let mut buf = vec![0u8; 480 * 480 * 3];
+        let mut hashes = Vec::new();
+        for _ in 0..60 {
+            sim.render(&mut buf, 480 * 3);
+            hashes.push(fnv(&buf));
+            let a = oracle_action(&sim);
+            sim.apply(a);
+        }
+        (hashes, sim.uav, sim.path_length)
+    };
+    let (a, b, c) = (frames(21), frames(21), frames(22));
+    assert_eq!(a.0, b.0, "same seed, different frames");
+    assert_eq!((a.1, a.2), (b.1, b.2));
+    assert_ne!(a.0, c.0, "another seed should give another world");
+}
+
+fn fnv(bytes: &[u8]) -> u64 {
+    bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &b| {
+        (h ^ b as u64).wrapping_mul(0x100_0000_01b3)
+    })
+}
+
+#[test]
+fn occluders_cover_about_the_asked_share_of_the_route() {
+    for ratio in [0.4f32, 0.7] {
+        let s = scenario(&format!("[occlusion]\nratio = {ratio}\n"));
+        let sim = Simulation::new(&s, 4);
+        let covered: f32 = sim
+            .world
+            .occluded_stretches
+            .iter()
+            .map(|(a, b)| b - a)
+            .sum();
+        let share = covered / sim.world.route.length();
+        assert!(
+            (share - ratio).abs() < 0.05,
+            "asked {ratio}, placed {share}"
+        );
+    }
+}
+
+#[test]
+fn the_target_under_a_canopy_is_hidden_from_the_camera() {
+    let s = scenario("[occlusion]\nratio = 0.6\nkind = \"trees\"\nrandom_placement = false\n[target]\npause_probability = 0.0\n");
+    let mut sim = Simulation::new(&s, 9);
+    let (a, b) = sim.world.occluded_stretches[0];
+    let mut hidden = 0;
+    let mut inside = 0;
+    while sim.status == episode_status::RUNNING && sim.step < 3000 {
+        let a_ = oracle_action(&sim);
+        sim.apply(a_);
+        let walked = sim.step as f32 * s.target.speed_mps / 30.0;
+        if walked > a + 1.5 && walked < b - 1.5 {
+            inside += 1;
+            if sim.truth().visible_fraction < s.episode.visible_threshold {
+                hidden += 1;
+            }
+        }
+    }
+    assert!(inside > 30, "the target never walked the occluded stretch");
+    assert!(
+        hidden as f32 > 0.8 * inside as f32,
+        "hidden {hidden} of {inside} steps under the canopies"
+    );
+}
