@@ -1,1 +1,555 @@
-//! Placeholder: the cognition stage is being written.
+//! The cognition stage of CEL: the anomaly handling mode (paper, Results, "Framework of
+//! cognitive embodied learning", Fig. 2a).
+//!
+//! Per fused state S_t (from the memory, SCM) the stage
+//! 1. classifies the state (ACM, [`acm`]): normal, prolonged occlusion or intense interference;
+//! 2. decides the control signal C_t: NORMAL lets the policy act; ANOMALY hands the frame to
+//!    the rule in force (RRM, [`rules`]): Rule 1 for prolonged occlusion, Rule 2 for intense
+//!    interference, when the configured rule set holds it;
+//! 3. while a rule acts, tests recovery with the correction function delta on the
+//!    cumulative similarity (AEM) and switches back, escalates, or gives up;
+//! 4. computes the terms of the categorical objective function (COF, [`cof`]);
+//! 5. writes the [`Decision`]: mode, anomaly, rule, rule action (safety-checked, [`safety`]),
+//!    AEM status, COF terms, the pose, and the policy state s_t.
+//!
+//! The switch is decided on frame k for frame k: the decision for frame k carries frame k's
+//! rule action (or NO_ACTION and mode NORMAL on the frame the AEM hands back), so no frame
+//! is lost between the modes. No transport code here: `main.rs` wires it to iceoryx2.
+
+pub mod acm;
+pub mod cof;
+pub mod config;
+pub mod path;
+pub mod rules;
+pub mod safety;
+pub mod track;
+
+pub use acm::{AcmFrame, AnomalyClass};
+pub use config::{CognitionConfig, ConfigError, RuleSet};
+pub use rules::{Notice, Phase, Plan, Route, RuleId, Waypoint};
+pub use safety::{SafetyOutcome, WorldError, WorldSummary, WorldView};
+
+use acm::Acm;
+use cof::{Cof, CofFrame};
+use rules::{PlanContext, StepParams};
+use shared_types::state::flatten_policy_state;
+use shared_types::{
+    aem, mode, rule, Decision, FusedState, Landmark, WorldMap, NO_ACTION, POLICY_STATE_DIM,
+};
+use track::{Breadcrumbs, Sighting, TargetTrack};
+
+/// Why a fused state could not be decided on. The decision written is a hold.
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+pub enum CognitionError {
+    #[error("frame {frame_id}: the UAV pose is not finite ({x}, {y}, {z}, yaw {yaw})")]
+    NonFinitePose {
+        frame_id: u64,
+        x: f32,
+        y: f32,
+        z: f32,
+        yaw: f32,
+    },
+}
+
+/// A mode change on this frame.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Transition {
+    #[default]
+    None,
+    /// Normal -> anomaly handling with this rule.
+    Entered(RuleId),
+    /// The rule in force changed (Rule 1 -> Rule 2 on escalation, or back).
+    Switched { from: RuleId, to: RuleId },
+    /// The AEM found the target again: back to normal.
+    Recovered,
+    /// The AEM's limit ran out: back to normal, aem::GAVE_UP.
+    GaveUp,
+}
+
+/// What `decide` did, for logs and tests.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct DecisionStats {
+    /// The ACM's classification of this frame (also when no rule handles it).
+    pub class: AnomalyClass,
+    pub transition: Transition,
+    /// Set on the frame a plan that falls back is made.
+    pub notice: Option<Notice>,
+    /// What the safety check did to the rule action.
+    pub safety: SafetyOutcome,
+    /// The route of the plan in force.
+    pub route: Option<Route>,
+    /// The episode changed or the frame id went back: all state was reset first.
+    pub reset: bool,
+    /// Non-finite input values that were ignored.
+    pub guarded: u32,
+}
+
+/// The rule handling one anomaly.
+#[derive(Debug, Clone)]
+struct Handler {
+    rule: RuleId,
+    anomaly: AnomalyClass,
+    /// First frame of the handling (across escalation): the AEM's give-up clock.
+    handling_start: u64,
+    /// First frame of the rule in force.
+    rule_start: u64,
+    /// s: the cumulative similarity before the rule's actions A_r (the locked peak's).
+    s_before: f32,
+    plan: Plan,
+    streak: u32,
+    /// The rule in force changed once already (at most one switch per anomaly, so an
+    /// escalation cannot ping-pong).
+    switched: bool,
+}
+
+/// An anomaly the ACM recognised that no rule handles (its COF terms still run).
+#[derive(Debug, Clone, Copy)]
+struct Unhandled {
+    s_before: f32,
+}
+
+enum Verdict {
+    Continue,
+    Recovered { delta: f32 },
+    GiveUp,
+    Switch(RuleId),
+}
+
+/// The cognition stage's algorithm.
+#[derive(Debug, Clone)]
+pub struct Cognition {
+    cfg: CognitionConfig,
+    params: StepParams,
+    world: Option<WorldView>,
+    acm: Acm,
+    cof: Cof,
+    handler: Option<Handler>,
+    unhandled: Option<Unhandled>,
+    cooldown_until: Option<u64>,
+    /// The anomaly the AEM gave up on: while it lasts it is not counted as a new loss.
+    given_up: Option<AnomalyClass>,
+    aem_status: u8,
+    episode: Option<(u64, u32)>,
+    last_frame: Option<u64>,
+    crumbs: Breadcrumbs,
+    sightings: TargetTrack,
+    /// The landmark as of the last frame a peak clearly dominated (Rule 2 goes back there,
+    /// not to a position the memory may have recorded while a distractor took over).
+    confirmed_landmark: Option<Landmark>,
+    /// The last confidently tracked target position (frame, x, y).
+    last_confident: Option<Sighting>,
+}
+
+fn finite_landmark(l: &Landmark) -> Option<Landmark> {
+    let u = &l.uav;
+    let ok = [l.x, l.y, u.x, u.y, u.z, u.yaw]
+        .iter()
+        .all(|v| v.is_finite());
+    (l.valid != 0 && ok).then_some(*l)
+}
+
+impl Cognition {
+    /// A stage with no world map yet; the configuration is validated.
+    pub fn new(cfg: CognitionConfig) -> Result<Self, ConfigError> {
+        cfg.validate()?;
+        Ok(Cognition {
+            params: StepParams::from_config(&cfg),
+            acm: Acm::new(cfg.acm.clone()),
+            cof: Cof::new(cfg.cof.clone(), cfg.frame_rate_hz),
+            world: None,
+            handler: None,
+            unhandled: None,
+            cooldown_until: None,
+            given_up: None,
+            aem_status: aem::IDLE,
+            episode: None,
+            last_frame: None,
+            crumbs: Breadcrumbs::default(),
+            sightings: TargetTrack::default(),
+            confirmed_landmark: None,
+            last_confident: None,
+            cfg,
+        })
+    }
+
+    pub fn config(&self) -> &CognitionConfig {
+        &self.cfg
+    }
+
+    /// Takes a new obstacle map (service `world`). A map with unusable bounds is refused and
+    /// the previous one kept.
+    pub fn set_world(&mut self, map: &WorldMap) -> Result<WorldSummary, WorldError> {
+        let (view, summary) = WorldView::from_map(map)?;
+        self.world = Some(view);
+        Ok(summary)
+    }
+
+    /// Forgets the world map (Rule 1 then falls back to the safe height).
+    pub fn clear_world(&mut self) {
+        self.world = None;
+    }
+
+    pub fn world(&self) -> Option<&WorldView> {
+        self.world.as_ref()
+    }
+
+    /// The plan of the rule in force, if one is.
+    pub fn plan(&self) -> Option<&Plan> {
+        self.handler.as_ref().map(|h| &h.plan)
+    }
+
+    /// Forgets the episode: windows, records, the rule in force and the COF sums.
+    pub fn reset(&mut self) {
+        self.acm.reset();
+        self.cof.reset();
+        self.handler = None;
+        self.unhandled = None;
+        self.cooldown_until = None;
+        self.given_up = None;
+        self.aem_status = aem::IDLE;
+        self.episode = None;
+        self.last_frame = None;
+        self.crumbs.reset();
+        self.sightings.reset();
+        self.confirmed_landmark = None;
+        self.last_confident = None;
+    }
+
+    fn rule_for(&self, class: AnomalyClass) -> Option<RuleId> {
+        match class {
+            AnomalyClass::ProlongedOcclusion if self.cfg.rules.has_rule_one() => Some(RuleId::One),
+            AnomalyClass::IntenseInterference if self.cfg.rules.has_rule_two() => Some(RuleId::Two),
+            _ => None,
+        }
+    }
+
+    /// Writes the decision for a fused state that cannot be used: C_t = ANOMALY with no rule
+    /// action, so the policy holds.
+    fn write_hold(&self, fused: &FusedState, out: &mut Decision) {
+        out.header = fused.header;
+        out.pose = fused.pose;
+        out.mode = mode::ANOMALY;
+        out.anomaly = shared_types::anomaly::NONE;
+        out.rule = rule::NONE;
+        out.aem = self.aem_status;
+        out.rule_action = NO_ACTION;
+        out.cof = shared_types::CofTerms::default();
+        out.policy_state_len = 0;
+    }
+
+    fn landmark_for_rule_two(&self, current: Option<Landmark>) -> Option<Landmark> {
+        self.confirmed_landmark.or(current)
+    }
+
+    fn make_plan(
+        &self,
+        rule: RuleId,
+        fused: &FusedState,
+        frame: u64,
+        landmark: Option<Landmark>,
+    ) -> (Plan, Option<Notice>) {
+        let last = match (landmark, self.last_confident) {
+            (Some(l), Some(c)) if c.frame > l.frame_id => Some((c.frame, (c.x, c.y))),
+            (Some(l), _) => Some((l.frame_id, (l.x, l.y))),
+            (None, Some(c)) => Some((c.frame, (c.x, c.y))),
+            (None, None) => None,
+        };
+        let fps = self.cfg.frame_rate_hz;
+        let ctx = PlanContext {
+            cfg: &self.cfg,
+            pose: fused.pose,
+            camera: fused.camera,
+            world: self.world.as_ref(),
+            target_last: last.map(|l| l.1),
+            target_velocity: self.sightings.velocity(
+                self.cfg.rule_one.heading_window_frames as u64,
+                fps,
+                self.cfg.rule_one.heading_min_speed_mps,
+            ),
+            seconds_since_seen: last.map_or(0.0, |l| frame.saturating_sub(l.0) as f32 / fps),
+        };
+        match rule {
+            RuleId::One => rules::plan_rule_one(&ctx),
+            RuleId::Two => rules::plan_rule_two(
+                &ctx,
+                self.landmark_for_rule_two(landmark).as_ref(),
+                &self.crumbs,
+            ),
+        }
+    }
+
+    /// The AEM: has the rule eliminated the anomaly, should it hand over, or give up?
+    fn evaluate(
+        &self,
+        h: &mut Handler,
+        a: &AcmFrame,
+        frame: u64,
+        landmark: Option<Landmark>,
+    ) -> Verdict {
+        let e = &self.cfg.aem;
+        let s_new = a.leader.map_or(0.0, |l| l.cumulative);
+        let delta = cof::correction(h.s_before, s_new, e.theta);
+        // Back to s_n: a peak dominates, M != 0, and delta(s, s_new) > 0.
+        if a.class == AnomalyClass::Normal && !a.map_zero && a.instant_dominant && delta > 0.0 {
+            h.streak += 1;
+            if h.streak >= e.confirm_frames {
+                return Verdict::Recovered { delta };
+            }
+        } else {
+            h.streak = 0;
+        }
+        if frame.saturating_sub(h.handling_start) >= e.give_up_frames as u64 {
+            return Verdict::GiveUp;
+        }
+        let in_rule = frame.saturating_sub(h.rule_start);
+        match h.rule {
+            RuleId::One => {
+                let out_of_time = in_rule >= e.rule_one_max_frames as u64;
+                let interference = a.class == AnomalyClass::IntenseInterference;
+                let can_escalate = e.escalate
+                    && !h.switched
+                    && self.cfg.rules.has_rule_two()
+                    && self.landmark_for_rule_two(landmark).is_some();
+                if (out_of_time || interference) && can_escalate {
+                    Verdict::Switch(RuleId::Two)
+                } else if out_of_time {
+                    Verdict::GiveUp
+                } else {
+                    Verdict::Continue
+                }
+            }
+            RuleId::Two => {
+                if a.class == AnomalyClass::ProlongedOcclusion
+                    && e.escalate
+                    && !h.switched
+                    && self.cfg.rules.has_rule_one()
+                {
+                    Verdict::Switch(RuleId::One)
+                } else if in_rule >= e.rule_two_max_frames as u64 {
+                    Verdict::GiveUp
+                } else {
+                    Verdict::Continue
+                }
+            }
+        }
+    }
+
+    /// Decides frame `fused.header.frame_id`: writes every field of `out` except the
+    /// transport's trace (the header is copied from `fused`).
+    pub fn decide(
+        &mut self,
+        fused: &FusedState,
+        out: &mut Decision,
+    ) -> Result<DecisionStats, CognitionError> {
+        let h = fused.header;
+        let p = fused.pose;
+        if ![p.x, p.y, p.z, p.yaw].iter().all(|v| v.is_finite()) {
+            self.write_hold(fused, out);
+            return Err(CognitionError::NonFinitePose {
+                frame_id: h.frame_id,
+                x: p.x,
+                y: p.y,
+                z: p.z,
+                yaw: p.yaw,
+            });
+        }
+        let mut stats = DecisionStats::default();
+        let key = (h.run_id, h.episode);
+        let frame = h.frame_id;
+        if self.episode != Some(key) || self.last_frame.is_some_and(|f| frame < f) {
+            stats.reset = self.episode.is_some();
+            self.reset();
+            self.episode = Some(key);
+        }
+        self.last_frame = Some(frame);
+
+        // What the memory recorded: the UAV's path and the target's sightings.
+        self.crumbs
+            .record(frame, &p, self.cfg.rule_two.breadcrumb_spacing_m);
+        // The stage's own prediction of the target, before this frame's sighting (for e).
+        let predicted = self.predicted_target(frame);
+        let landmark = finite_landmark(&fused.landmark);
+        if fused.landmark.valid != 0 && landmark.is_none() {
+            stats.guarded += 1;
+        }
+        if let Some(l) = landmark {
+            self.sightings.observe(Sighting {
+                frame: l.frame_id,
+                x: l.x,
+                y: l.y,
+            });
+        }
+
+        // ACM.
+        let a = self.acm.observe(fused, frame);
+        stats.class = a.class;
+        stats.guarded += a.guarded;
+        let confident = a.class == AnomalyClass::Normal
+            && !a.map_zero
+            && a.window_dominant
+            && a.instant_dominant;
+        if confident {
+            if landmark.is_some() {
+                self.confirmed_landmark = landmark;
+            }
+            if let Some((x, y)) = a.leader.and_then(|l| l.world) {
+                self.last_confident = Some(Sighting { frame, x, y });
+            }
+        }
+
+        if !a.class.is_anomalous() {
+            self.given_up = None;
+        }
+
+        // AEM for the rule in force, or the RRM taking over.
+        if let Some(mut handler) = self.handler.take() {
+            match self.evaluate(&mut handler, &a, frame, landmark) {
+                Verdict::Continue => self.handler = Some(handler),
+                Verdict::Recovered { delta } => {
+                    stats.transition = Transition::Recovered;
+                    self.aem_status = aem::RECOVERED;
+                    self.cof.end(frame, true, delta);
+                }
+                Verdict::GiveUp => {
+                    stats.transition = Transition::GaveUp;
+                    self.aem_status = aem::GAVE_UP;
+                    self.cooldown_until = Some(frame + self.cfg.aem.cooldown_frames as u64);
+                    self.given_up = Some(handler.anomaly);
+                    self.cof.end(frame, false, 0.0);
+                }
+                Verdict::Switch(to) => {
+                    let (plan, notice) = self.make_plan(to, fused, frame, landmark);
+                    stats.transition = Transition::Switched {
+                        from: handler.rule,
+                        to,
+                    };
+                    stats.notice = notice;
+                    handler.rule = to;
+                    handler.rule_start = frame;
+                    handler.streak = 0;
+                    handler.switched = true;
+                    handler.plan = plan;
+                    self.handler = Some(handler);
+                }
+            }
+        } else {
+            let cooling = self.cooldown_until.is_some_and(|until| frame < until);
+            if let Some(rule) = self.rule_for(a.class).filter(|_| !cooling) {
+                let (plan, notice) = self.make_plan(rule, fused, frame, landmark);
+                if self.cof.active_class().is_some_and(|c| c != a.class) {
+                    self.cof.end(frame, false, 0.0);
+                }
+                let s_before = self
+                    .unhandled
+                    .take()
+                    .map_or(a.locked_cumulative, |u| u.s_before);
+                self.handler = Some(Handler {
+                    rule,
+                    anomaly: a.class,
+                    handling_start: frame,
+                    rule_start: frame,
+                    s_before,
+                    plan,
+                    streak: 0,
+                    switched: false,
+                });
+                stats.transition = Transition::Entered(rule);
+                stats.notice = notice;
+                self.aem_status = aem::HANDLING;
+                self.cof.start(a.class, a.onset_frame.unwrap_or(frame));
+            } else if a.class.is_anomalous() {
+                // Recognised, not handled (no rule for it, or cooling down): the COF still
+                // accounts for it.
+                if self.cof.active_class() != Some(a.class) && self.given_up != Some(a.class) {
+                    self.cof.end(frame, false, 0.0);
+                    self.cof.start(a.class, a.onset_frame.unwrap_or(frame));
+                    self.unhandled = Some(Unhandled {
+                        s_before: a.locked_cumulative,
+                    });
+                }
+            } else if let Some(u) = self.unhandled.take() {
+                let s_new = a.leader.map_or(0.0, |l| l.cumulative);
+                let delta = cof::correction(u.s_before, s_new, self.cfg.aem.theta);
+                let recovered = !a.map_zero && a.instant_dominant && delta > 0.0;
+                self.cof.end(frame, recovered, delta);
+            }
+        }
+
+        // The decision.
+        out.header = h;
+        out.pose = p;
+        match self.handler.as_mut() {
+            Some(handler) => {
+                let wanted = handler.plan.step(&p, &self.params);
+                let (action, outcome) = safety::filter(
+                    &p,
+                    wanted,
+                    self.world.as_ref(),
+                    &self.cfg.safety,
+                    &self.cfg.steps,
+                );
+                stats.safety = outcome;
+                stats.route = Some(handler.plan.route);
+                out.mode = mode::ANOMALY;
+                out.anomaly = handler.anomaly.wire();
+                out.rule = handler.rule.wire();
+                out.aem = aem::HANDLING;
+                out.rule_action = action.map_or(NO_ACTION, |a| a.index());
+            }
+            None => {
+                out.mode = mode::NORMAL;
+                out.anomaly = a.class.wire();
+                out.rule = rule::NONE;
+                out.aem = self.aem_status;
+                out.rule_action = NO_ACTION;
+            }
+        }
+
+        // COF.
+        let category = self.handler.as_ref().map_or(a.class, |h| h.anomaly);
+        let np = (fused.peaks.n as usize).min(shared_types::MAX_PEAKS);
+        let mut values = [0.0f32; shared_types::MAX_PEAKS];
+        for (v, pk) in values.iter_mut().zip(&fused.peaks.peaks[..np]) {
+            *v = pk.value;
+        }
+        let observed = a
+            .leader
+            .filter(|_| a.instant_dominant && !a.map_zero)
+            .and_then(|l| l.world);
+        let error_m = match (observed, predicted) {
+            (Some(o), Some(pr)) => path::dist(o, pr),
+            (Some(_), None) => 0.0,
+            (None, _) => self.cfg.cof.error_unobserved_m,
+        };
+        out.cof = self.cof.frame(&CofFrame {
+            frame,
+            category,
+            reward: cof::map_reward(&values[..np]),
+            error_m,
+            tracking: a.instant_dominant && !a.map_zero,
+        });
+
+        flatten_policy_state(fused, &mut out.policy_state);
+        out.policy_state_len = POLICY_STATE_DIM as u32;
+        Ok(stats)
+    }
+
+    /// Where the stage expects the target now: the newest sighting moved along its velocity.
+    fn predicted_target(&self, frame: u64) -> Option<(f32, f32)> {
+        let s = self.sightings.newest()?;
+        let fps = self.cfg.frame_rate_hz;
+        let dt = frame.saturating_sub(s.frame) as f32 / fps;
+        let v = self
+            .sightings
+            .velocity(
+                self.cfg.rule_one.heading_window_frames as u64,
+                fps,
+                self.cfg.rule_one.heading_min_speed_mps,
+            )
+            .unwrap_or((0.0, 0.0));
+        Some((s.x + v.0 * dt, s.y + v.1 * dt))
+    }
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,328 @@
+//! ACM, the anomaly cognition module (paper, Results, "Framework of cognitive embodied
+//! learning"; Methods, COF: the categorisation of s_t into s_n, s_ocl and s_int).
+//!
+//! The paper's criteria, with the sums of M over a window t..t+n:
+//! - s_n: some peak i dominates every peak j, sum_t^{t+n} M^i >= sum_t^{t+n} M^j, and M != 0;
+//! - s_ocl: M(s_t) = 0 (here: the raw map all zero for `occlusion_window_frames`, the paper's
+//!   "complete obstruction ... for more than 10 s");
+//! - s_int: no peak dominates. Taken literally, some peak always has the largest sum, so
+//!   "dominates" needs a margin: the leader dominates when the runner-up's windowed sum is
+//!   below `intense_similarity_ratio` times the leader's and below it by `dominance_margin`
+//!   (as a window mean). Interference also needs a contest: at least two peaks in the window.
+//!
+//! Peaks are the memory's tracked peaks (stable ids, cumulative similarity); without tracked
+//! peaks (memory in passthrough, EL(EA)) the ranked peaks of m_t stand in, keyed by rank.
+
+use crate::config::AcmConfig;
+use shared_types::{anomaly, FusedState, MAX_PEAKS};
+
+/// The ACM's classification of one state.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum AnomalyClass {
+    /// s_n, a measurable normal state.
+    #[default]
+    Normal,
+    /// s_ocl.
+    ProlongedOcclusion,
+    /// s_int.
+    IntenseInterference,
+}
+
+impl AnomalyClass {
+    /// The wire value of `Decision::anomaly`.
+    pub fn wire(self) -> u8 {
+        match self {
+            AnomalyClass::Normal => anomaly::NONE,
+            AnomalyClass::ProlongedOcclusion => anomaly::PROLONGED_OCCLUSION,
+            AnomalyClass::IntenseInterference => anomaly::INTENSE_INTERFERENCE,
+        }
+    }
+
+    pub fn is_anomalous(self) -> bool {
+        self != AnomalyClass::Normal
+    }
+}
+
+/// Ids given to ranked peaks when the memory tracks none (rank 0 is `RANK_ID_BASE`).
+pub const RANK_ID_BASE: u32 = 0xFFFF_FF00;
+
+/// One peak of one frame.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+struct Candidate {
+    id: u32,
+    value: f32,
+}
+
+/// The strongest peak of the current frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Leader {
+    pub id: u32,
+    /// Its cumulative similarity this frame.
+    pub cumulative: f32,
+    /// World position, when it is a tracked peak.
+    pub world: Option<(f32, f32)>,
+}
+
+/// What the ACM concluded about one frame.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct AcmFrame {
+    pub class: AnomalyClass,
+    /// The raw map S_t^raw is all zero this frame.
+    pub map_zero: bool,
+    /// Length of the current run of all-zero maps, frames (0 when the map is not zero).
+    pub zero_run_frames: u64,
+    /// The window holds `interference_window_frames` frames.
+    pub window_full: bool,
+    /// At least two peaks appear in the window (a lone peak is never interference: there is
+    /// no distractor to confuse it with).
+    pub window_contested: bool,
+    /// One peak dominates the window sums.
+    pub window_dominant: bool,
+    /// One peak dominates this frame alone.
+    pub instant_dominant: bool,
+    /// This frame's strongest peak.
+    pub leader: Option<Leader>,
+    /// Window means of the leader and the runner-up.
+    pub window_leader_mean: f32,
+    pub window_runner_up_mean: f32,
+    /// Cumulative similarity, this frame, of the peak that last dominated (0 if it is gone).
+    pub locked_cumulative: f32,
+    /// Frame the current anomalous condition began (first zero map, first non-dominated
+    /// window), when one is in progress.
+    pub onset_frame: Option<u64>,
+    /// Values that were NaN or infinite and were ignored.
+    pub guarded: u32,
+}
+
+/// The anomaly cognition module: windows over the maps and the tracked peaks.
+#[derive(Debug, Clone)]
+pub struct Acm {
+    cfg: AcmConfig,
+    /// Candidates of the last `interference_window_frames` frames (ring).
+    ring: Vec<[Candidate; MAX_PEAKS]>,
+    ring_len: Vec<u8>,
+    head: usize,
+    filled: usize,
+    /// Running window sums per id: (id, sum, frames present). Sized at construction.
+    sums: Vec<(u32, f64, u32)>,
+    zero_run_start: Option<u64>,
+    nondominant_start: Option<u64>,
+    locked: Option<u32>,
+}
+
+/// Whether the leader dominates the runner-up (0 when there is none).
+fn dominates(cfg: &AcmConfig, leader: f32, runner_up: f32) -> bool {
+    runner_up < cfg.intense_similarity_ratio * leader && leader - runner_up >= cfg.dominance_margin
+}
+
+impl Acm {
+    /// A module with empty windows. `cfg` must have been validated.
+    pub fn new(cfg: AcmConfig) -> Self {
+        let n = cfg.interference_window_frames.max(1) as usize;
+        Acm {
+            ring: vec![[Candidate::default(); MAX_PEAKS]; n],
+            ring_len: vec![0; n],
+            sums: Vec::with_capacity(n * MAX_PEAKS),
+            head: 0,
+            filled: 0,
+            zero_run_start: None,
+            nondominant_start: None,
+            locked: None,
+            cfg,
+        }
+    }
+
+    /// Forgets everything (new episode).
+    pub fn reset(&mut self) {
+        self.ring_len.fill(0);
+        self.sums.clear();
+        self.head = 0;
+        self.filled = 0;
+        self.zero_run_start = None;
+        self.nondominant_start = None;
+        self.locked = None;
+    }
+
+    /// The id of the peak that last dominated the window, if any in this episode.
+    pub fn locked_id(&self) -> Option<u32> {
+        self.locked
+    }
+
+    fn add_sum(&mut self, id: u32, value: f32) {
+        if let Some(e) = self.sums.iter_mut().find(|e| e.0 == id) {
+            e.1 += value as f64;
+            e.2 += 1;
+        } else {
+            // Capacity is window * MAX_PEAKS, the most distinct ids a full window can hold.
+            self.sums.push((id, value as f64, 1));
+        }
+    }
+
+    fn remove_sum(&mut self, id: u32, value: f32) {
+        if let Some(i) = self.sums.iter().position(|e| e.0 == id) {
+            let e = &mut self.sums[i];
+            e.1 -= value as f64;
+            e.2 = e.2.saturating_sub(1);
+            if e.2 == 0 {
+                self.sums.swap_remove(i);
+            }
+        }
+    }
+
+    /// Classifies the state of one fused frame and advances the windows.
+    pub fn observe(&mut self, f: &FusedState, frame_id: u64) -> AcmFrame {
+        let cfg = &self.cfg;
+        let mut out = AcmFrame::default();
+
+        // M(s_t) = 0 on the raw map S_t^raw (the ACM's input, paper Fig. 2a).
+        let mut map_zero = true;
+        for &v in f.raw.iter() {
+            if !v.is_finite() {
+                out.guarded += 1;
+            } else if v > cfg.zero_epsilon {
+                map_zero = false;
+            }
+        }
+        out.map_zero = map_zero;
+
+        // This frame's candidates: tracked peaks, or the ranked peaks of m_t without tracking.
+        let mut cands = [Candidate::default(); MAX_PEAKS];
+        let mut worlds = [(0.0f32, 0.0f32); MAX_PEAKS];
+        let mut n = 0usize;
+        let n_tracked = f.n_tracked as usize;
+        if n_tracked > MAX_PEAKS {
+            out.guarded += 1;
+        }
+        if n_tracked > 0 {
+            for tp in &f.tracked[..n_tracked.min(MAX_PEAKS)] {
+                if !(tp.cumulative.is_finite() && tp.world_x.is_finite() && tp.world_y.is_finite())
+                {
+                    out.guarded += 1;
+                    continue;
+                }
+                if tp.cumulative < cfg.min_peak_cumulative
+                    || cands[..n].iter().any(|c| c.id == tp.id)
+                {
+                    continue;
+                }
+                cands[n] = Candidate {
+                    id: tp.id,
+                    value: tp.cumulative,
+                };
+                worlds[n] = (tp.world_x, tp.world_y);
+                n += 1;
+            }
+        } else {
+            let np = (f.peaks.n as usize).min(MAX_PEAKS);
+            for (rank, p) in f.peaks.peaks[..np].iter().enumerate() {
+                if !p.value.is_finite() {
+                    out.guarded += 1;
+                    continue;
+                }
+                if p.value < cfg.min_peak_cumulative {
+                    continue;
+                }
+                cands[n] = Candidate {
+                    id: RANK_ID_BASE + rank as u32,
+                    value: p.value,
+                };
+                n += 1;
+            }
+        }
+
+        // The frame's leader and runner-up.
+        let (mut top, mut second) = (None::<usize>, 0.0f32);
+        for (i, c) in cands[..n].iter().enumerate() {
+            match top {
+                Some(t) if cands[t].value >= c.value => second = second.max(c.value),
+                Some(t) => {
+                    second = second.max(cands[t].value);
+                    top = Some(i);
+                }
+                None => top = Some(i),
+            }
+        }
+        out.leader = top.map(|t| Leader {
+            id: cands[t].id,
+            cumulative: cands[t].value,
+            world: (n_tracked > 0).then_some(worlds[t]),
+        });
+        // Candidates are already above min_peak_cumulative.
+        out.instant_dominant = top.is_some_and(|t| dominates(cfg, cands[t].value, second));
+        out.locked_cumulative = self
+            .locked
+            .and_then(|id| cands[..n].iter().find(|c| c.id == id))
+            .map_or(0.0, |c| c.value);
+
+        // Slide the window: evict the oldest frame, add this one (sum_t^{t+n} M^i per peak).
+        let window = self.ring.len();
+        if self.filled == window {
+            let old = self.ring[self.head];
+            for c in &old[..self.ring_len[self.head] as usize] {
+                self.remove_sum(c.id, c.value);
+            }
+        }
+        self.ring[self.head] = cands;
+        self.ring_len[self.head] = n as u8;
+        for c in &cands[..n] {
+            self.add_sum(c.id, c.value);
+        }
+        self.head = (self.head + 1) % window;
+        self.filled = (self.filled + 1).min(window);
+        let cfg = &self.cfg;
+
+        let (mut lead_id, mut lead_sum, mut runner_sum) = (None::<u32>, 0.0f64, 0.0f64);
+        let contested = self.sums.len() >= 2;
+        for &(id, sum, _) in &self.sums {
+            if lead_id.is_none() || sum > lead_sum {
+                if lead_id.is_some() {
+                    runner_sum = runner_sum.max(lead_sum);
+                }
+                lead_id = Some(id);
+                lead_sum = sum;
+            } else {
+                runner_sum = runner_sum.max(sum);
+            }
+        }
+        let frames = self.filled.max(1) as f64;
+        out.window_leader_mean = (lead_sum / frames) as f32;
+        out.window_runner_up_mean = (runner_sum / frames) as f32;
+        out.window_full = self.filled >= window;
+        out.window_contested = contested;
+        out.window_dominant =
+            lead_id.is_some() && dominates(cfg, out.window_leader_mean, out.window_runner_up_mean);
+
+        // Prolonged occlusion: the run of all-zero maps.
+        if map_zero {
+            let start = *self.zero_run_start.get_or_insert(frame_id);
+            out.zero_run_frames = frame_id.saturating_sub(start) + 1;
+        } else {
+            self.zero_run_start = None;
+        }
+
+        if !map_zero && out.window_full {
+            if out.window_dominant {
+                self.locked = lead_id;
+                self.nondominant_start = None;
+            } else if contested {
+                self.nondominant_start.get_or_insert(frame_id);
+            }
+        }
+
+        out.class = if map_zero && out.zero_run_frames >= cfg.occlusion_window_frames as u64 {
+            out.onset_frame = self.zero_run_start;
+            AnomalyClass::ProlongedOcclusion
+        } else if !map_zero
+            && out.window_full
+            && contested
+            && !out.window_dominant
+            && (self.locked.is_some() || !cfg.interference_requires_lock)
+        {
+            out.onset_frame = self.nondominant_start;
+            AnomalyClass::IntenseInterference
+        } else {
+            AnomalyClass::Normal
+        };
+        out
+    }
+}

@@ -1,0 +1,520 @@
+//! Configuration of the cognition stage. Every threshold, window, margin and weight the paper
+//! leaves open is a field here, with its default and the reason for it (docs/cognition.md has
+//! the long form). The pipeline file's `[stages.cognition.config]` table arrives as the
+//! `[stage]` section and deserialises into [`CognitionConfig`].
+
+use serde::{Deserialize, Serialize};
+use shared_types::geometry::ActionSteps;
+
+/// The rule base of the RRM (paper, Results, "Experiment setting": CEL(Rule1), CEL(Rule2),
+/// CEL(Rules); EL(EA+SI) has none).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, Serialize)]
+pub enum RuleSet {
+    /// EL(EA+SI): the ACM still classifies and reports, but the mode stays NORMAL.
+    #[serde(rename = "none")]
+    None,
+    /// CEL(Rule1): prolonged occlusion is handled, intense interference only reported.
+    #[serde(rename = "rule1")]
+    RuleOne,
+    /// CEL(Rule2): intense interference is handled, prolonged occlusion only reported.
+    #[serde(rename = "rule2")]
+    RuleTwo,
+    /// CEL(Rules): both.
+    #[default]
+    #[serde(rename = "both")]
+    Both,
+}
+
+impl RuleSet {
+    pub fn has_rule_one(self) -> bool {
+        matches!(self, RuleSet::RuleOne | RuleSet::Both)
+    }
+    pub fn has_rule_two(self) -> bool {
+        matches!(self, RuleSet::RuleTwo | RuleSet::Both)
+    }
+}
+
+/// Which way Rule 1 passes the occluder.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RouteChoice {
+    /// The cheaper of "over" and "around", counted in actions (ties go over, as in the
+    /// paper's Results: "fly directly over the obstructions").
+    #[default]
+    Auto,
+    /// Always climb above the obstacle (when the ceiling allows).
+    Over,
+    /// Always go around the obstacle's boundary circle.
+    Around,
+}
+
+/// The whole stage configuration.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CognitionConfig {
+    /// Rule base: "none" | "rule1" | "rule2" | "both". Default "both" (CEL(Rules)).
+    pub rules: RuleSet,
+    /// Camera rate used to turn frames into seconds (C_t, heading speed). Default 30 (the
+    /// pod's 30 fps, paper, real-world experiments).
+    pub frame_rate_hz: f32,
+    /// Step sizes of the discrete actions; must match the simulator's.
+    pub steps: ActionSteps,
+    pub acm: AcmConfig,
+    pub rule_one: RuleOneConfig,
+    pub rule_two: RuleTwoConfig,
+    pub aem: AemConfig,
+    pub safety: SafetyConfig,
+    pub cof: CofConfig,
+}
+
+impl Default for CognitionConfig {
+    fn default() -> Self {
+        CognitionConfig {
+            rules: RuleSet::Both,
+            frame_rate_hz: 30.0,
+            steps: ActionSteps::default(),
+            acm: AcmConfig::default(),
+            rule_one: RuleOneConfig::default(),
+            rule_two: RuleTwoConfig::default(),
+            aem: AemConfig::default(),
+            safety: SafetyConfig::default(),
+            cof: CofConfig::default(),
+        }
+    }
+}
+
+/// Anomaly cognition (paper, Methods, COF: the state categorisation with sums of M over a
+/// window t..t+n).
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AcmConfig {
+    /// Consecutive frames of an all-zero raw map before the state is prolonged occlusion.
+    /// Default 300: the paper's "complete obstruction ... for more than 10 s" at 30 fps.
+    pub occlusion_window_frames: u32,
+    /// A map cell counts as zero at or below this value. Default 1e-6 (perception writes exact
+    /// zeros below its similarity threshold; this only absorbs rounding).
+    pub zero_epsilon: f32,
+    /// n of the paper's sum over t..t+n: frames over which cumulative similarities are summed
+    /// to decide whether one peak dominates. Default 15 (0.5 s): long enough to ride out a
+    /// single-frame flicker, short enough to react within a second.
+    pub interference_window_frames: u32,
+    /// No peak dominates (intense interference) when the runner-up's windowed similarity is at
+    /// least this fraction of the leader's. Default 0.9: the paper calls interference
+    /// "intense" above 90 % similarity between target and distractor (Methods, Rule 2).
+    pub intense_similarity_ratio: f32,
+    /// The leader must also exceed the runner-up by this much (window mean, cumulative
+    /// similarity units) to dominate. Default 0.02: keeps two near-equal weak peaks from
+    /// counting as dominance by rounding.
+    pub dominance_margin: f32,
+    /// Tracked peaks with a cumulative similarity below this are noise and ignored.
+    /// Default 0.05.
+    pub min_peak_cumulative: f32,
+    /// Interference needs a target to lose: it is only recognised after some peak has
+    /// dominated in this episode. Default true (paper: Rule 2 applies "when the task target
+    /// is lost due to intense interference"); false flags ambiguous maps from the first frame.
+    pub interference_requires_lock: bool,
+}
+
+impl Default for AcmConfig {
+    fn default() -> Self {
+        AcmConfig {
+            occlusion_window_frames: 300,
+            zero_epsilon: 1e-6,
+            interference_window_frames: 15,
+            intense_similarity_ratio: 0.9,
+            dominance_margin: 0.02,
+            min_peak_cumulative: 0.05,
+            interference_requires_lock: true,
+        }
+    }
+}
+
+/// Rule 1: prolonged occlusion (paper, Methods, "Predefined expert rules in the RRM").
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RuleOneConfig {
+    /// "auto" | "over" | "around". Default "auto".
+    pub route: RouteChoice,
+    /// The occluder is the obstacle nearest to the target's last known position, if its
+    /// boundary is within this distance of it, metres. Default 15.
+    pub occluder_search_radius_m: f32,
+    /// Extra clearance added to the obstacle radius r for the path around it, metres.
+    /// Default 2 (twice the safety margin, so the path never grazes the safety check).
+    pub boundary_margin_m: f32,
+    /// Height above the obstacle top for the route over it, metres. Default 3.
+    pub over_margin_m: f32,
+    /// Arc discretisation of the path around the boundary, degrees. Default 20.
+    pub arc_step_deg: f32,
+    /// Bounds of the viewing distance (ground distance from the UAV to the target), metres.
+    /// The ideal is the distance at which the target sits at the image centre,
+    /// altitude / tan(camera pitch). Defaults 4 and 30.
+    pub standoff_min_m: f32,
+    pub standoff_max_m: f32,
+    /// Viewing distance used when the camera pitch is unusable, metres. Default 10.
+    pub standoff_default_m: f32,
+    /// The far-side viewpoint looking away from the occluder is used only when the target is
+    /// at least this multiple of the camera's nearest visible ground distance ahead;
+    /// otherwise the UAV goes beyond the target and looks back. Default 1.25.
+    pub near_view_factor: f32,
+    /// Largest distance the target is predicted to have moved along its heading while
+    /// hidden, metres. Default 6.
+    pub target_lead_max_m: f32,
+    /// Below this estimated speed the target is treated as standing still, m/s. Default 0.2.
+    pub heading_min_speed_mps: f32,
+    /// Frames of landmark history used to estimate the target's heading. Default 60 (2 s).
+    pub heading_window_frames: u32,
+    /// Without an obstacle map (or no occluder near the target) Rule 1 climbs to this height,
+    /// metres (clamped below the flight ceiling). Default 30.
+    pub safe_height_m: f32,
+    /// A waypoint is reached within this horizontal distance, metres. Default 0.5 (the
+    /// 8-direction moves of 0.6 m always converge into it).
+    pub waypoint_reach_m: f32,
+}
+
+impl Default for RuleOneConfig {
+    fn default() -> Self {
+        RuleOneConfig {
+            route: RouteChoice::Auto,
+            occluder_search_radius_m: 15.0,
+            boundary_margin_m: 2.0,
+            over_margin_m: 3.0,
+            arc_step_deg: 20.0,
+            standoff_min_m: 4.0,
+            standoff_max_m: 30.0,
+            standoff_default_m: 10.0,
+            near_view_factor: 1.25,
+            target_lead_max_m: 6.0,
+            heading_min_speed_mps: 0.2,
+            heading_window_frames: 60,
+            safe_height_m: 30.0,
+            waypoint_reach_m: 0.5,
+        }
+    }
+}
+
+/// Rule 2: intense interference (paper, Methods, "Predefined expert rules in the RRM").
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RuleTwoConfig {
+    /// The UAV's own path is recorded as a breadcrumb whenever it moved this far, metres.
+    /// Default 1.
+    pub breadcrumb_spacing_m: f32,
+    /// Cut corners of the recorded path where the straight line is clear of every obstacle
+    /// (needs the obstacle map). Default true.
+    pub shortcut: bool,
+    /// The search at the landmark sweeps the heading left and right, widening by this much
+    /// every sweep, degrees. Default 30.
+    pub search_sweep_step_deg: f32,
+    /// Widest sweep, degrees either side. Default 180 (a full look around).
+    pub search_sweep_max_deg: f32,
+}
+
+impl Default for RuleTwoConfig {
+    fn default() -> Self {
+        RuleTwoConfig {
+            breadcrumb_spacing_m: 1.0,
+            shortcut: true,
+            search_sweep_step_deg: 30.0,
+            search_sweep_max_deg: 180.0,
+        }
+    }
+}
+
+/// Anomaly elimination (paper, Results, AEM; Methods, the correction function delta).
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AemConfig {
+    /// theta of the correction function: recovery needs the cumulative similarity to exceed
+    /// it (and the value before the rule). Default 0.5, in the memory's cumulative units.
+    pub theta: f32,
+    /// Consecutive frames the recovery test must pass. Default 1: the windowed ACM already
+    /// smooths, and every extra frame is a frame the policy does not fly.
+    pub confirm_frames: u32,
+    /// Frames Rule 1 may run before escalating (or giving up). Default 450 (15 s).
+    pub rule_one_max_frames: u32,
+    /// Frames Rule 2 may run before giving up. Default 450 (15 s).
+    pub rule_two_max_frames: u32,
+    /// Frames one anomaly may be handled in total, across escalation. Default 900 (30 s).
+    pub give_up_frames: u32,
+    /// Rule 1 escalates to Rule 2 (back to the landmark) when its budget runs out or the map
+    /// shows interference, if Rule 2 is in the rule set. Default true.
+    pub escalate: bool,
+    /// After giving up, the policy flies for at least this many frames before a rule may
+    /// take over again. Default 300 (10 s).
+    pub cooldown_frames: u32,
+}
+
+impl Default for AemConfig {
+    fn default() -> Self {
+        AemConfig {
+            theta: 0.5,
+            confirm_frames: 1,
+            rule_one_max_frames: 450,
+            rule_two_max_frames: 450,
+            give_up_frames: 900,
+            escalate: true,
+            cooldown_frames: 300,
+        }
+    }
+}
+
+/// The per-step safety check of rule actions.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SafetyConfig {
+    /// Distance kept from the flight bounds, metres. Default 1.
+    pub bounds_margin_m: f32,
+    /// Clearance kept from obstacle cylinders (radius and height), metres. Default 1.
+    pub obstacle_margin_m: f32,
+    /// Lowest altitude a rule may fly, metres. Default 2.
+    pub min_altitude_m: f32,
+}
+
+impl Default for SafetyConfig {
+    fn default() -> Self {
+        SafetyConfig {
+            bounds_margin_m: 1.0,
+            obstacle_margin_m: 1.0,
+            min_altitude_m: 2.0,
+        }
+    }
+}
+
+/// Weights of the categorical objective function (paper, Methods, "The categorical objective
+/// function"). Costs are in their natural units (instances, seconds, metres); the defaults
+/// make 1 instance ~ 10 s ~ 10 m.
+#[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CofConfig {
+    /// gamma of J_n. Default 0.99.
+    pub gamma: f32,
+    /// T of J_n, in normal frames. Default 1500 (50 s).
+    pub horizon_frames: u32,
+    /// eta_int, gamma_int: J_int = eta_int R_int - gamma_int C_int. Defaults 1, 1.
+    pub eta_int: f32,
+    pub gamma_int: f32,
+    /// eta_ocl, gamma_ocl: J_ocl = eta_ocl R_ocl - gamma_ocl C_ocl. Defaults 1, 1.
+    pub eta_ocl: f32,
+    pub gamma_ocl: f32,
+    /// [mu_int(1), mu_int(2), mu_int(3)] weighting C_res, C_t, C_e. Default [1, 0.1, 0.1].
+    pub mu_int: [f32; 3],
+    /// [mu_ocl(1), mu_ocl(2), mu_ocl(3)]. Default [1, 0.1, 0.1].
+    pub mu_ocl: [f32; 3],
+    /// [lambda_int(1), lambda_int(2)] weighting R^c and R^s. Default [1, 0.1].
+    pub lambda_int: [f32; 2],
+    /// lambda_ocl(1) weighting R^s. Default 0.1.
+    pub lambda_ocl: f32,
+    /// R_r, the fundamental reward of a successful recovery. Default 1.
+    pub recovery_reward: f32,
+    /// e used while no target is observed, metres. Default 5.
+    pub error_unobserved_m: f32,
+    /// e at which the tracking quality e^- = 1 - e / e_max reaches 0, metres. Default 10.
+    pub error_max_m: f32,
+    /// t_tra counts at most this long in R^s, seconds. Default 10.
+    pub stability_horizon_s: f32,
+}
+
+impl Default for CofConfig {
+    fn default() -> Self {
+        CofConfig {
+            gamma: 0.99,
+            horizon_frames: 1500,
+            eta_int: 1.0,
+            gamma_int: 1.0,
+            eta_ocl: 1.0,
+            gamma_ocl: 1.0,
+            mu_int: [1.0, 0.1, 0.1],
+            mu_ocl: [1.0, 0.1, 0.1],
+            lambda_int: [1.0, 0.1],
+            lambda_ocl: 0.1,
+            recovery_reward: 1.0,
+            error_unobserved_m: 5.0,
+            error_max_m: 10.0,
+            stability_horizon_s: 10.0,
+        }
+    }
+}
+
+/// A configuration value out of its range.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("cognition config: {field} = {value}: {reason}")]
+pub struct ConfigError {
+    pub field: &'static str,
+    pub value: String,
+    pub reason: &'static str,
+}
+
+/// Largest windows the stage accepts (they size preallocated buffers).
+pub const MAX_INTERFERENCE_WINDOW: u32 = 600;
+pub const MAX_HEADING_WINDOW: u32 = 600;
+
+fn check(
+    ok: bool,
+    field: &'static str,
+    value: impl ToString,
+    reason: &'static str,
+) -> Result<(), ConfigError> {
+    if ok {
+        Ok(())
+    } else {
+        Err(ConfigError {
+            field,
+            value: value.to_string(),
+            reason,
+        })
+    }
+}
+
+fn positive(field: &'static str, v: f32) -> Result<(), ConfigError> {
+    check(v.is_finite() && v > 0.0, field, v, "must be finite and > 0")
+}
+
+fn non_negative(field: &'static str, v: f32) -> Result<(), ConfigError> {
+    check(
+        v.is_finite() && v >= 0.0,
+        field,
+        v,
+        "must be finite and >= 0",
+    )
+}
+
+impl CognitionConfig {
+    /// Checks every field's range.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        positive("frame_rate_hz", self.frame_rate_hz)?;
+        positive("steps.horizontal_m", self.steps.horizontal_m)?;
+        positive("steps.vertical_m", self.steps.vertical_m)?;
+        positive("steps.yaw_deg", self.steps.yaw_deg)?;
+        let a = &self.acm;
+        check(
+            a.occlusion_window_frames >= 1,
+            "acm.occlusion_window_frames",
+            a.occlusion_window_frames,
+            "must be >= 1",
+        )?;
+        non_negative("acm.zero_epsilon", a.zero_epsilon)?;
+        check(
+            (1..=MAX_INTERFERENCE_WINDOW).contains(&a.interference_window_frames),
+            "acm.interference_window_frames",
+            a.interference_window_frames,
+            "must be in 1..=600",
+        )?;
+        check(
+            a.intense_similarity_ratio.is_finite()
+                && a.intense_similarity_ratio > 0.0
+                && a.intense_similarity_ratio <= 1.0,
+            "acm.intense_similarity_ratio",
+            a.intense_similarity_ratio,
+            "must be in (0, 1]",
+        )?;
+        non_negative("acm.dominance_margin", a.dominance_margin)?;
+        non_negative("acm.min_peak_cumulative", a.min_peak_cumulative)?;
+        let r = &self.rule_one;
+        non_negative(
+            "rule_one.occluder_search_radius_m",
+            r.occluder_search_radius_m,
+        )?;
+        non_negative("rule_one.boundary_margin_m", r.boundary_margin_m)?;
+        non_negative("rule_one.over_margin_m", r.over_margin_m)?;
+        check(
+            r.arc_step_deg.is_finite() && r.arc_step_deg >= 1.0 && r.arc_step_deg <= 90.0,
+            "rule_one.arc_step_deg",
+            r.arc_step_deg,
+            "must be in [1, 90]",
+        )?;
+        positive("rule_one.standoff_min_m", r.standoff_min_m)?;
+        check(
+            r.standoff_max_m.is_finite() && r.standoff_max_m >= r.standoff_min_m,
+            "rule_one.standoff_max_m",
+            r.standoff_max_m,
+            "must be >= standoff_min_m",
+        )?;
+        positive("rule_one.standoff_default_m", r.standoff_default_m)?;
+        check(
+            r.near_view_factor.is_finite() && r.near_view_factor >= 1.0,
+            "rule_one.near_view_factor",
+            r.near_view_factor,
+            "must be >= 1",
+        )?;
+        non_negative("rule_one.target_lead_max_m", r.target_lead_max_m)?;
+        non_negative("rule_one.heading_min_speed_mps", r.heading_min_speed_mps)?;
+        check(
+            (2..=MAX_HEADING_WINDOW).contains(&r.heading_window_frames),
+            "rule_one.heading_window_frames",
+            r.heading_window_frames,
+            "must be in 2..=600",
+        )?;
+        positive("rule_one.safe_height_m", r.safe_height_m)?;
+        positive("rule_one.waypoint_reach_m", r.waypoint_reach_m)?;
+        let t = &self.rule_two;
+        positive("rule_two.breadcrumb_spacing_m", t.breadcrumb_spacing_m)?;
+        positive("rule_two.search_sweep_step_deg", t.search_sweep_step_deg)?;
+        check(
+            t.search_sweep_max_deg.is_finite()
+                && t.search_sweep_max_deg >= t.search_sweep_step_deg
+                && t.search_sweep_max_deg <= 180.0,
+            "rule_two.search_sweep_max_deg",
+            t.search_sweep_max_deg,
+            "must be in [search_sweep_step_deg, 180]",
+        )?;
+        let e = &self.aem;
+        non_negative("aem.theta", e.theta)?;
+        check(
+            e.confirm_frames >= 1,
+            "aem.confirm_frames",
+            e.confirm_frames,
+            "must be >= 1",
+        )?;
+        check(
+            e.rule_one_max_frames >= 1,
+            "aem.rule_one_max_frames",
+            e.rule_one_max_frames,
+            "must be >= 1",
+        )?;
+        check(
+            e.rule_two_max_frames >= 1,
+            "aem.rule_two_max_frames",
+            e.rule_two_max_frames,
+            "must be >= 1",
+        )?;
+        check(
+            e.give_up_frames >= 1,
+            "aem.give_up_frames",
+            e.give_up_frames,
+            "must be >= 1",
+        )?;
+        let s = &self.safety;
+        non_negative("safety.bounds_margin_m", s.bounds_margin_m)?;
+        non_negative("safety.obstacle_margin_m", s.obstacle_margin_m)?;
+        non_negative("safety.min_altitude_m", s.min_altitude_m)?;
+        let c = &self.cof;
+        check(
+            c.gamma.is_finite() && (0.0..=1.0).contains(&c.gamma),
+            "cof.gamma",
+            c.gamma,
+            "must be in [0, 1]",
+        )?;
+        for (name, v) in [
+            ("cof.eta_int", c.eta_int),
+            ("cof.gamma_int", c.gamma_int),
+            ("cof.eta_ocl", c.eta_ocl),
+            ("cof.gamma_ocl", c.gamma_ocl),
+            ("cof.mu_int", c.mu_int[0]),
+            ("cof.mu_int", c.mu_int[1]),
+            ("cof.mu_int", c.mu_int[2]),
+            ("cof.mu_ocl", c.mu_ocl[0]),
+            ("cof.mu_ocl", c.mu_ocl[1]),
+            ("cof.mu_ocl", c.mu_ocl[2]),
+            ("cof.lambda_int", c.lambda_int[0]),
+            ("cof.lambda_int", c.lambda_int[1]),
+            ("cof.lambda_ocl", c.lambda_ocl),
+            ("cof.recovery_reward", c.recovery_reward),
+            ("cof.error_unobserved_m", c.error_unobserved_m),
+            ("cof.stability_horizon_s", c.stability_horizon_s),
+        ] {
+            non_negative(name, v)?;
+        }
+        positive("cof.error_max_m", c.error_max_m)?;
+        Ok(())
+    }
+}

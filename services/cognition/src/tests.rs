@@ -1,0 +1,1017 @@
+//! Transitions of the cognition stage on crafted fused states, with the UAV flown in closed
+//! loop: a rule action is applied to the pose with `FlightAction::apply`; in normal mode the
+//! stand-in policy hovers (or the test moves the UAV itself).
+
+use super::*;
+use crate::config::{RouteChoice, RuleSet};
+use shared_types::geometry::intrinsics_for;
+use shared_types::state::layout;
+use shared_types::{anomaly, Bounds, FlightAction, Message, Obstacle, TrackedPeak, UavPose, GRID};
+
+const TARGET_CELL: usize = 7 * GRID + 7;
+
+/// Small windows so a test runs in a few hundred frames; everything else at its default.
+fn test_config(rules: RuleSet) -> CognitionConfig {
+    let mut c = CognitionConfig {
+        rules,
+        ..CognitionConfig::default()
+    };
+    c.acm.occlusion_window_frames = 30;
+    c.acm.interference_window_frames = 10;
+    c
+}
+
+fn bounds() -> Bounds {
+    Bounds {
+        x_min: -100.0,
+        x_max: 100.0,
+        y_min: -100.0,
+        y_max: 100.0,
+        z_min: 0.0,
+        z_max: 50.0,
+    }
+}
+
+fn world(obstacles: &[Obstacle]) -> WorldMap {
+    let mut m = WorldMap::zeroed();
+    m.bounds = bounds();
+    m.n_obstacles = obstacles.len() as u32;
+    m.obstacles[..obstacles.len()].copy_from_slice(obstacles);
+    m
+}
+
+fn building(cx: f32, cy: f32, radius: f32, height: f32) -> Obstacle {
+    Obstacle {
+        id: 1,
+        kind: shared_types::obstacle_kind::BUILDING,
+        cx,
+        cy,
+        radius,
+        height,
+    }
+}
+
+/// A fused state stream and the UAV it steers.
+struct Scene {
+    cog: Cognition,
+    fused: Box<FusedState>,
+    out: Box<Decision>,
+    frame: u64,
+    /// Every pose the UAV took, in order.
+    trail: Vec<UavPose>,
+    stats: Vec<DecisionStats>,
+}
+
+impl Scene {
+    fn new(cfg: CognitionConfig, map: Option<WorldMap>, pose: UavPose) -> Scene {
+        let mut cog = Cognition::new(cfg).expect("valid config");
+        if let Some(m) = map {
+            cog.set_world(&m).expect("valid world");
+        }
+        let mut fused = Box::new(FusedState::zeroed());
+        fused.header.run_id = 7;
+        fused.pose = pose;
+        fused.camera = intrinsics_for(480, 480, 70f32.to_radians(), 45f32.to_radians());
+        Scene {
+            cog,
+            fused,
+            out: Box::new(Decision::zeroed()),
+            frame: 0,
+            trail: vec![pose],
+            stats: Vec::new(),
+        }
+    }
+
+    fn pose(&self) -> UavPose {
+        self.fused.pose
+    }
+
+    /// The target in view: one peak in the raw and fused maps, tracked with `cumulative`,
+    /// and the memory's landmark recorded there from the current pose.
+    fn see_target(&mut self, at: (f32, f32), cumulative: f32) {
+        self.set_peaks(&[(1, cumulative, at)]);
+        self.fused.landmark = Landmark {
+            valid: 1,
+            confidence: cumulative,
+            x: at.0,
+            y: at.1,
+            uav: self.fused.pose,
+            frame_id: self.frame,
+        };
+    }
+
+    /// Tracked peaks (id, cumulative, world position), strongest anywhere.
+    fn set_peaks(&mut self, peaks: &[(u32, f32, (f32, f32))]) {
+        let f = &mut *self.fused;
+        f.raw = [0.0; shared_types::GRID_CELLS];
+        f.fused = [0.0; shared_types::GRID_CELLS];
+        f.n_tracked = peaks.len() as u32;
+        f.peaks.n = peaks.len() as u32;
+        for (i, &(id, cumulative, (x, y))) in peaks.iter().enumerate() {
+            f.raw[TARGET_CELL + i] = 0.9;
+            f.fused[TARGET_CELL + i] = cumulative;
+            f.tracked[i] = TrackedPeak {
+                id,
+                age: 10,
+                world_x: x,
+                world_y: y,
+                cumulative,
+                _reserved: 0.0,
+            };
+            f.peaks.peaks[i] = shared_types::Peak {
+                value: cumulative,
+                x: 7.5 + i as f32,
+                y: 7.5,
+            };
+        }
+    }
+
+    /// Nothing matches the template: an all-zero map (the landmark stays as it was).
+    fn occlude(&mut self) {
+        self.set_peaks(&[]);
+    }
+
+    /// Decides the next frame and flies the rule action, if any.
+    fn step(&mut self) -> DecisionStats {
+        self.fused.header.frame_id = self.frame;
+        let stats = self
+            .cog
+            .decide(&self.fused, &mut self.out)
+            .expect("decides");
+        if let Some(a) = FlightAction::from_index(self.out.rule_action) {
+            self.fused.pose = a.apply(&self.fused.pose, &self.cog.config().steps);
+            self.trail.push(self.fused.pose);
+        }
+        self.frame += 1;
+        self.stats.push(stats);
+        stats
+    }
+}
+
+fn start_pose() -> UavPose {
+    UavPose {
+        x: 0.0,
+        y: 0.0,
+        z: 10.0,
+        yaw: 0.0,
+    }
+}
+
+/// Normal tracking for `frames` frames with the target at `at`.
+fn track(scene: &mut Scene, at: (f32, f32), frames: usize) {
+    for _ in 0..frames {
+        scene.see_target(at, 0.8);
+        let s = scene.step();
+        assert_eq!(s.class, AnomalyClass::Normal);
+        assert_eq!(scene.out.mode, mode::NORMAL);
+    }
+}
+
+#[test]
+fn occlusion_for_the_window_hands_that_frame_to_rule_one_and_recovery_hands_it_back() {
+    let cfg = test_config(RuleSet::Both);
+    let window = cfg.acm.occlusion_window_frames as usize;
+    let theta = cfg.aem.theta;
+    let mut scene = Scene::new(
+        cfg,
+        Some(world(&[building(20.0, 0.0, 5.0, 15.0)])),
+        start_pose(),
+    );
+    track(&mut scene, (27.0, 0.0), 20);
+    assert_eq!(scene.out.aem, aem::IDLE);
+
+    // The map goes all zero: normal until the run reaches the window.
+    for k in 0..window {
+        scene.occlude();
+        let s = scene.step();
+        if k + 1 < window {
+            assert_eq!(
+                (scene.out.mode, scene.out.anomaly),
+                (mode::NORMAL, anomaly::NONE),
+                "zero frame {k}"
+            );
+            assert_eq!(scene.out.rule_action, NO_ACTION);
+        } else {
+            // Frame k of the switch carries frame k's rule action.
+            assert_eq!(s.transition, Transition::Entered(RuleId::One));
+            assert_eq!(scene.out.mode, mode::ANOMALY);
+            assert_eq!(scene.out.anomaly, anomaly::PROLONGED_OCCLUSION);
+            assert_eq!(scene.out.rule, rule::RULE_ONE);
+            assert_eq!(scene.out.aem, aem::HANDLING);
+            assert!(FlightAction::from_index(scene.out.rule_action).is_some());
+        }
+    }
+    // Rule 1 keeps acting while the map stays empty.
+    for _ in 0..25 {
+        scene.occlude();
+        scene.step();
+        assert_eq!(
+            (scene.out.mode, scene.out.rule),
+            (mode::ANOMALY, rule::RULE_ONE)
+        );
+        assert!(FlightAction::from_index(scene.out.rule_action).is_some());
+    }
+    // The target shows again with a cumulative similarity above theta: back to normal on
+    // that very frame, and the policy acts (no rule action).
+    let back = theta + 0.2;
+    scene.set_peaks(&[(2, back, (27.0, 0.0))]);
+    let s = scene.step();
+    assert_eq!(s.transition, Transition::Recovered);
+    assert_eq!(
+        (scene.out.mode, scene.out.rule, scene.out.rule_action),
+        (mode::NORMAL, rule::NONE, NO_ACTION)
+    );
+    assert_eq!(scene.out.aem, aem::RECOVERED);
+    assert_eq!(scene.out.anomaly, anomaly::NONE);
+    // R_ocl includes R_r on recovery; C_t is the time since the first zero frame.
+    let c = &scene.cog.config().cof;
+    assert!(scene.out.cof.recovery_reward >= c.recovery_reward);
+    let expected_c_t = (window + 25) as f32 / scene.cog.config().frame_rate_hz;
+    assert!(
+        (scene.out.cof.c_t - expected_c_t).abs() < 1e-4,
+        "{}",
+        scene.out.cof.c_t
+    );
+    assert_eq!(scene.out.cof.c_res, 1.0);
+}
+
+#[test]
+fn a_weaker_reacquisition_below_theta_does_not_end_rule_one() {
+    let cfg = test_config(RuleSet::RuleOne);
+    let window = cfg.acm.occlusion_window_frames as usize;
+    let theta = cfg.aem.theta;
+    let mut scene = Scene::new(
+        cfg,
+        Some(world(&[building(20.0, 0.0, 5.0, 15.0)])),
+        start_pose(),
+    );
+    track(&mut scene, (27.0, 0.0), 20);
+    for _ in 0..window + 5 {
+        scene.occlude();
+        scene.step();
+    }
+    for _ in 0..10 {
+        scene.set_peaks(&[(2, theta - 0.1, (27.0, 0.0))]);
+        scene.step();
+        assert_eq!(
+            (scene.out.mode, scene.out.aem),
+            (mode::ANOMALY, aem::HANDLING)
+        );
+    }
+}
+
+/// Runs Rule 1 in closed loop until its travel is done, returning the scene.
+fn rule_one_run(route: RouteChoice) -> (Scene, Obstacle, (f32, f32)) {
+    let mut cfg = test_config(RuleSet::RuleOne);
+    cfg.rule_one.route = route;
+    cfg.aem.rule_one_max_frames = 2000;
+    cfg.aem.give_up_frames = 2000;
+    let obstacle = building(20.0, 0.0, 5.0, 15.0);
+    let target = (27.0, 0.0);
+    let mut scene = Scene::new(cfg, Some(world(&[obstacle])), start_pose());
+    track(&mut scene, target, 20);
+    for _ in 0..2000 {
+        scene.occlude();
+        scene.step();
+        if scene.cog.plan().is_some_and(|p| p.phase == Phase::Search) {
+            break;
+        }
+    }
+    assert!(
+        scene.cog.plan().is_some_and(|p| p.phase == Phase::Search),
+        "rule 1 never arrived"
+    );
+    (scene, obstacle, target)
+}
+
+fn assert_far_side_and_facing(scene: &Scene, o: &Obstacle, target: (f32, f32)) {
+    let start = scene.trail[0];
+    let end = scene.pose();
+    let far = (end.x - o.cx) * (start.x - o.cx) + (end.y - o.cy) * (start.y - o.cy);
+    assert!(
+        far < 0.0,
+        "ends at {end:?}, not beyond the obstacle from {start:?}"
+    );
+    let bearing = (target.1 - end.y).atan2(target.0 - end.x);
+    let half_turn = scene.cog.config().steps.yaw_deg.to_radians() / 2.0;
+    // The search starts where the face phase ended: on the first search frame the UAV looks
+    // at the target to within one turn step.
+    assert!(
+        path::wrap_angle(bearing - end.yaw).abs() <= 3.0 * half_turn,
+        "yaw {} bearing {bearing}",
+        end.yaw
+    );
+}
+
+#[test]
+fn rule_one_around_clears_the_obstacle_circle_and_ends_on_its_far_side() {
+    let (scene, o, target) = rule_one_run(RouteChoice::Around);
+    assert_eq!(scene.cog.plan().map(|p| p.route), Some(Route::Around));
+    let clearance = o.radius + scene.cog.config().safety.obstacle_margin_m;
+    for p in &scene.trail {
+        let d = (p.x - o.cx).hypot(p.y - o.cy);
+        assert!(
+            d >= clearance,
+            "pose {p:?} is {d} m from the centre, inside r + margin = {clearance}"
+        );
+        assert!(
+            (p.z - 10.0).abs() < 1e-4,
+            "the route around keeps the altitude"
+        );
+    }
+    assert_far_side_and_facing(&scene, &o, target);
+}
+
+#[test]
+fn rule_one_over_climbs_above_the_obstacle_before_crossing_it() {
+    let (scene, o, target) = rule_one_run(RouteChoice::Over);
+    assert_eq!(scene.cog.plan().map(|p| p.route), Some(Route::Over));
+    let top = o.height + scene.cog.config().safety.obstacle_margin_m;
+    let mut crossed = false;
+    for p in &scene.trail {
+        if (p.x - o.cx).hypot(p.y - o.cy) < o.radius + scene.cog.config().safety.obstacle_margin_m {
+            crossed = true;
+            assert!(
+                p.z >= top,
+                "pose {p:?} is over the obstacle below its top {top}"
+            );
+        }
+    }
+    assert!(crossed, "the route over passes above the obstacle");
+    assert!(scene.pose().z >= o.height + scene.cog.config().rule_one.over_margin_m - 0.25);
+    assert_far_side_and_facing(&scene, &o, target);
+}
+
+#[test]
+fn rule_one_auto_takes_the_route_with_fewer_actions() {
+    // A low, wide obstacle: climbing 3 m is far cheaper than going round a 12 m radius.
+    let mut cfg = test_config(RuleSet::RuleOne);
+    cfg.acm.occlusion_window_frames = 5;
+    let low = building(25.0, 0.0, 12.0, 6.0);
+    let mut scene = Scene::new(cfg.clone(), Some(world(&[low])), start_pose());
+    track(&mut scene, (38.0, 0.0), 12);
+    for _ in 0..5 {
+        scene.occlude();
+        scene.step();
+    }
+    assert_eq!(scene.cog.plan().map(|p| p.route), Some(Route::Over));
+    // A thin, tall one (a mast, under the ceiling): going round a 1 m radius is cheaper than
+    // climbing 33 m.
+    let mast = building(20.0, 0.0, 1.0, 40.0);
+    let mut scene = Scene::new(cfg, Some(world(&[mast])), start_pose());
+    track(&mut scene, (23.0, 0.0), 12);
+    for _ in 0..5 {
+        scene.occlude();
+        scene.step();
+    }
+    assert_eq!(scene.cog.plan().map(|p| p.route), Some(Route::Around));
+}
+
+/// Normal tracking while the UAV flies north, then a distractor as strong as the target
+/// while the policy drifts east: Rule 2 must fly back to where the target was last seen.
+#[test]
+fn interference_hands_over_to_rule_two_which_returns_to_the_landmark_and_recovers() {
+    let cfg = test_config(RuleSet::Both);
+    let window = cfg.acm.interference_window_frames as usize;
+    let reach = cfg.rule_one.waypoint_reach_m;
+    let mut scene = Scene::new(cfg, Some(world(&[])), start_pose());
+    let target = (15.0, 10.0);
+    for _ in 0..20 {
+        scene.see_target(target, 0.8);
+        scene.fused.pose.y += 0.5;
+        scene.step();
+        assert_eq!(scene.out.mode, mode::NORMAL);
+    }
+    let landmark_uav = scene.fused.landmark.uav;
+    // The distractor appears; the memory (wrongly) moves its landmark to the distractor.
+    let distractor = (30.0, -5.0);
+    let mut entered = None;
+    for k in 0..3 * window {
+        scene.set_peaks(&[(1, 0.5, target), (2, 0.55, distractor)]);
+        scene.fused.landmark.x = distractor.0;
+        scene.fused.landmark.y = distractor.1;
+        scene.fused.landmark.frame_id = scene.frame;
+        scene.fused.landmark.uav = scene.fused.pose;
+        if entered.is_none() {
+            scene.fused.pose.x += 0.6; // the policy drifts towards the distractor
+        }
+        let s = scene.step();
+        if s.transition == Transition::Entered(RuleId::Two) {
+            entered = Some(k);
+            assert_eq!(scene.out.anomaly, anomaly::INTENSE_INTERFERENCE);
+            assert_eq!(
+                (scene.out.mode, scene.out.rule),
+                (mode::ANOMALY, rule::RULE_TWO)
+            );
+            break;
+        }
+        assert_eq!(scene.out.mode, mode::NORMAL, "ambiguous frame {k}");
+    }
+    let entered = entered.expect("interference recognised");
+    assert!(entered < 2 * window, "recognised after {entered} frames");
+    // Rule 2 goes back to the confirmed landmark, not to the distractor's.
+    let goal = scene.cog.plan().and_then(|p| p.goal()).expect("plan");
+    assert!(
+        (goal.x - landmark_uav.x).abs() < 1e-4 && (goal.y - landmark_uav.y).abs() < 1e-4,
+        "{goal:?}"
+    );
+    let dist_to_landmark = |p: &UavPose| (p.x - landmark_uav.x).hypot(p.y - landmark_uav.y);
+    let mut prev = dist_to_landmark(&scene.pose());
+    for _ in 0..200 {
+        scene.set_peaks(&[(1, 0.5, target), (2, 0.55, distractor)]);
+        scene.step();
+        assert_eq!(scene.out.rule, rule::RULE_TWO);
+        let d = dist_to_landmark(&scene.pose());
+        if scene.cog.plan().is_some_and(|p| p.phase != Phase::Travel) {
+            break;
+        }
+        assert!(
+            d < prev,
+            "rule 2 moved away from the landmark: {prev} -> {d}"
+        );
+        prev = d;
+    }
+    assert!(dist_to_landmark(&scene.pose()) <= reach + 1e-3);
+    // The target is reacquired: back to normal within one window, and not before the window
+    // shows its dominance.
+    let mut recovered = None;
+    for k in 0..window {
+        scene.set_peaks(&[(3, 0.7, target)]);
+        let s = scene.step();
+        if s.transition == Transition::Recovered {
+            recovered = Some(k);
+            assert_eq!(
+                (scene.out.mode, scene.out.rule_action, scene.out.aem),
+                (mode::NORMAL, NO_ACTION, aem::RECOVERED)
+            );
+            break;
+        }
+        assert_eq!(scene.out.mode, mode::ANOMALY);
+    }
+    assert!(recovered.is_some(), "not recovered within a window");
+    // J_int counts the interference instance and the loss (C_res = i + l = 2), and R^c got
+    // delta = s_new - s > 0.
+    assert_eq!(scene.out.cof.c_res, 2.0);
+    let c = scene.cog.config().cof.clone();
+    assert!(
+        scene.out.cof.recovery_reward > c.recovery_reward,
+        "{}",
+        scene.out.cof.recovery_reward
+    );
+}
+
+#[test]
+fn rule_one_gives_up_after_its_limit_and_the_policy_gets_a_cooldown() {
+    let mut cfg = test_config(RuleSet::RuleOne);
+    cfg.aem.rule_one_max_frames = 40;
+    cfg.aem.cooldown_frames = 20;
+    let (limit, cooldown, window) = (40u64, 20u64, cfg.acm.occlusion_window_frames as usize);
+    let mut scene = Scene::new(
+        cfg,
+        Some(world(&[building(20.0, 0.0, 5.0, 15.0)])),
+        start_pose(),
+    );
+    track(&mut scene, (27.0, 0.0), 20);
+    let mut start = None;
+    let mut gave_up = None;
+    for _ in 0..window + 200 {
+        scene.occlude();
+        let s = scene.step();
+        let f = scene.frame - 1;
+        match s.transition {
+            Transition::Entered(RuleId::One) if start.is_none() => start = Some(f),
+            Transition::Entered(RuleId::One) => {
+                assert_eq!(
+                    Some(f),
+                    gave_up.map(|g| g + cooldown),
+                    "re-entered only after the cooldown"
+                );
+                break;
+            }
+            Transition::GaveUp => {
+                gave_up = Some(f);
+                assert_eq!(
+                    (scene.out.mode, scene.out.aem, scene.out.rule_action),
+                    (mode::NORMAL, aem::GAVE_UP, NO_ACTION)
+                );
+            }
+            _ => {
+                if gave_up.is_some() {
+                    // Cooling down: recognised and reported, not handled.
+                    assert_eq!(
+                        (scene.out.mode, scene.out.anomaly),
+                        (mode::NORMAL, anomaly::PROLONGED_OCCLUSION)
+                    );
+                    assert_eq!(scene.out.aem, aem::GAVE_UP);
+                    // The same occlusion going on is not a second loss instance.
+                    assert_eq!(scene.out.cof.c_res, 1.0);
+                }
+            }
+        }
+    }
+    let start = start.expect("rule 1 started");
+    assert_eq!(gave_up, Some(start + limit));
+}
+
+#[test]
+fn rule_one_escalates_to_rule_two_then_gives_up_at_the_total_limit() {
+    let mut cfg = test_config(RuleSet::Both);
+    cfg.aem.rule_one_max_frames = 40;
+    cfg.aem.rule_two_max_frames = 100;
+    cfg.aem.give_up_frames = 70;
+    let window = cfg.acm.occlusion_window_frames as usize;
+    let mut scene = Scene::new(
+        cfg,
+        Some(world(&[building(20.0, 0.0, 5.0, 15.0)])),
+        start_pose(),
+    );
+    track(&mut scene, (27.0, 0.0), 20);
+    let (mut start, mut switched, mut gave_up) = (None, None, None);
+    for _ in 0..window + 150 {
+        scene.occlude();
+        let s = scene.step();
+        let f = scene.frame - 1;
+        match s.transition {
+            Transition::Entered(_) => start = start.or(Some(f)),
+            Transition::Switched {
+                from: RuleId::One,
+                to: RuleId::Two,
+            } => {
+                switched = Some(f);
+                assert_eq!(
+                    (scene.out.rule, scene.out.anomaly),
+                    (rule::RULE_TWO, anomaly::PROLONGED_OCCLUSION)
+                );
+            }
+            Transition::GaveUp => {
+                gave_up = Some(f);
+                break;
+            }
+            t => assert!(matches!(t, Transition::None), "unexpected {t:?}"),
+        }
+    }
+    let start = start.expect("started");
+    assert_eq!(switched, Some(start + 40));
+    assert_eq!(gave_up, Some(start + 70));
+}
+
+#[test]
+fn without_rules_the_acm_reports_anomalies_but_the_mode_stays_normal() {
+    let cfg = test_config(RuleSet::None);
+    let occl = cfg.acm.occlusion_window_frames as usize;
+    let mut scene = Scene::new(
+        cfg,
+        Some(world(&[building(20.0, 0.0, 5.0, 15.0)])),
+        start_pose(),
+    );
+    track(&mut scene, (27.0, 0.0), 20);
+    for k in 0..occl + 20 {
+        scene.occlude();
+        let s = scene.step();
+        assert_eq!(
+            (scene.out.mode, scene.out.rule, scene.out.rule_action),
+            (mode::NORMAL, rule::NONE, NO_ACTION)
+        );
+        let expected = if k + 1 >= occl {
+            anomaly::PROLONGED_OCCLUSION
+        } else {
+            anomaly::NONE
+        };
+        assert_eq!(scene.out.anomaly, expected, "zero frame {k}");
+        assert_eq!(s.transition, Transition::None);
+    }
+    // The COF still accounts for the unhandled occlusion: C_t grows from its onset.
+    assert!(
+        (scene.out.cof.c_t - (occl + 19) as f32 / 30.0).abs() < 1e-4,
+        "{}",
+        scene.out.cof.c_t
+    );
+    for _ in 0..40 {
+        scene.set_peaks(&[(1, 0.5, (27.0, 0.0)), (2, 0.55, (30.0, 5.0))]);
+        scene.step();
+        assert_eq!(scene.out.mode, mode::NORMAL);
+    }
+    assert_eq!(scene.out.anomaly, anomaly::INTENSE_INTERFERENCE);
+    assert_eq!(scene.out.aem, aem::IDLE);
+}
+
+#[test]
+fn rule_one_alone_recognises_interference_without_handling_it() {
+    let cfg = test_config(RuleSet::RuleOne);
+    let mut scene = Scene::new(cfg, Some(world(&[])), start_pose());
+    track(&mut scene, (10.0, 0.0), 20);
+    let mut seen = false;
+    for _ in 0..40 {
+        scene.set_peaks(&[(1, 0.5, (10.0, 0.0)), (2, 0.55, (14.0, 3.0))]);
+        scene.step();
+        assert_eq!((scene.out.mode, scene.out.rule), (mode::NORMAL, rule::NONE));
+        seen |= scene.out.anomaly == anomaly::INTENSE_INTERFERENCE;
+    }
+    assert!(seen);
+}
+
+#[test]
+fn an_empty_obstacle_map_makes_rule_one_climb_to_the_safe_height_and_say_so() {
+    let cfg = test_config(RuleSet::RuleOne);
+    let safe = cfg.rule_one.safe_height_m;
+    let vstep = cfg.steps.vertical_m;
+    let window = cfg.acm.occlusion_window_frames as usize;
+    let mut scene = Scene::new(cfg, Some(world(&[])), start_pose());
+    track(&mut scene, (12.0, 0.0), 20);
+    let mut notice = None;
+    for _ in 0..window {
+        scene.occlude();
+        let s = scene.step();
+        notice = notice.or(s.notice);
+    }
+    assert_eq!(notice, Some(Notice::RuleOneNoObstacles));
+    assert_eq!(scene.cog.plan().map(|p| p.route), Some(Route::SafeHeight));
+    let climbs = ((safe - start_pose().z) / vstep).ceil() as usize;
+    // The entry frame already climbed once.
+    for _ in 1..climbs {
+        scene.occlude();
+        scene.step();
+        assert_eq!(
+            FlightAction::from_index(scene.out.rule_action),
+            Some(FlightAction::Up)
+        );
+    }
+    assert!(
+        (scene.pose().z - safe).abs() <= vstep / 2.0,
+        "z = {}",
+        scene.pose().z
+    );
+    // Then it moves horizontally, never above the ceiling.
+    scene.occlude();
+    scene.step();
+    assert_ne!(
+        FlightAction::from_index(scene.out.rule_action),
+        Some(FlightAction::Up)
+    );
+    assert!(scene.trail.iter().all(|p| p.z <= bounds().z_max - 1.0));
+}
+
+#[test]
+fn without_any_world_map_rule_one_only_climbs_and_turns() {
+    let cfg = test_config(RuleSet::RuleOne);
+    let window = cfg.acm.occlusion_window_frames as usize;
+    let safe = cfg.rule_one.safe_height_m;
+    let mut scene = Scene::new(cfg, None, start_pose());
+    track(&mut scene, (12.0, 5.0), 20);
+    let mut notice = None;
+    for _ in 0..window + 120 {
+        scene.occlude();
+        notice = notice.or(scene.step().notice);
+    }
+    assert_eq!(notice, Some(Notice::RuleOneNoWorldMap));
+    let start = scene.trail[0];
+    assert!(
+        scene.trail.iter().all(|p| p.x == start.x && p.y == start.y),
+        "no horizontal motion without bounds"
+    );
+    assert!((scene.pose().z - safe).abs() <= 0.25);
+}
+
+#[test]
+fn a_rule_two_path_through_a_new_obstacle_is_corrected_by_the_safety_check() {
+    // The recorded way back crosses a vehicle that has parked on it since.
+    let mut cfg = test_config(RuleSet::RuleTwo);
+    cfg.rule_two.shortcut = false;
+    let safety_cfg = cfg.safety.clone();
+    let mut scene = Scene::new(cfg, Some(world(&[])), start_pose());
+    let target = (10.0, 0.0);
+    for _ in 0..10 {
+        scene.see_target(target, 0.8);
+        scene.step();
+    }
+    for _ in 0..30 {
+        scene.set_peaks(&[(1, 0.5, target), (2, 0.55, (10.0, 20.0))]);
+        scene.fused.pose.y += 2.0; // the policy flies off north
+        scene.step();
+        if scene.out.mode == mode::ANOMALY {
+            break;
+        }
+    }
+    assert_eq!(scene.out.rule, rule::RULE_TWO);
+    assert!(
+        scene.pose().y > 10.0,
+        "far enough from the landmark to park a vehicle between"
+    );
+    let vehicle = Obstacle {
+        id: 9,
+        kind: shared_types::obstacle_kind::VEHICLE,
+        cx: 0.0,
+        cy: scene.pose().y / 2.0,
+        radius: 1.5,
+        height: 30.0,
+    };
+    scene
+        .cog
+        .set_world(&world(&[vehicle]))
+        .expect("valid world");
+    let view = scene.cog.world().cloned().expect("world");
+    let mut corrected = 0;
+    for _ in 0..150 {
+        scene.set_peaks(&[(1, 0.5, target), (2, 0.55, (10.0, 20.0))]);
+        let s = scene.step();
+        corrected += usize::from(!matches!(s.safety, SafetyOutcome::Clear));
+        assert_eq!(
+            safety::violation(&scene.pose(), Some(&view), &safety_cfg),
+            0.0,
+            "{:?}",
+            scene.pose()
+        );
+    }
+    assert!(
+        corrected > 0,
+        "the naive retrace would have flown into the vehicle"
+    );
+}
+
+#[test]
+fn a_rule_goal_beyond_the_bounds_margin_stops_at_the_margin() {
+    // The landmark was recorded from a pose inside the margin (the policy flew there).
+    let mut cfg = test_config(RuleSet::RuleTwo);
+    cfg.aem.rule_two_max_frames = 2000;
+    cfg.aem.give_up_frames = 2000;
+    let margin = cfg.safety.bounds_margin_m;
+    let b = bounds();
+    let edge = UavPose {
+        x: b.x_max - margin / 4.0,
+        y: 0.0,
+        z: 10.0,
+        yaw: 0.0,
+    };
+    let mut scene = Scene::new(cfg, Some(world(&[])), edge);
+    for _ in 0..10 {
+        scene.see_target((b.x_max - 10.0, 5.0), 0.8);
+        scene.step();
+    }
+    for _ in 0..40 {
+        scene.set_peaks(&[(1, 0.5, (90.0, 5.0)), (2, 0.55, (80.0, -5.0))]);
+        scene.fused.pose.x -= 0.6;
+        scene.step();
+        if scene.out.mode == mode::ANOMALY {
+            break;
+        }
+    }
+    assert_eq!(scene.out.rule, rule::RULE_TWO);
+    for _ in 0..80 {
+        scene.set_peaks(&[(1, 0.5, (90.0, 5.0)), (2, 0.55, (80.0, -5.0))]);
+        scene.step();
+    }
+    let max_x = scene
+        .trail
+        .iter()
+        .skip(1)
+        .map(|p| p.x)
+        .fold(f32::MIN, f32::max);
+    assert!(
+        max_x <= b.x_max - margin,
+        "flew to x = {max_x}, beyond {}",
+        b.x_max - margin
+    );
+    assert!(scene
+        .stats
+        .iter()
+        .any(|s| !matches!(s.safety, SafetyOutcome::Clear)));
+}
+
+#[test]
+fn the_safety_check_replaces_a_move_out_of_bounds_with_the_closest_safe_one_or_holds() {
+    let cfg = SafetyConfig::default();
+    let steps = shared_types::geometry::ActionSteps::default();
+    let (view, _) = WorldView::from_map(&world(&[])).expect("valid");
+    let b = bounds();
+    let pose = UavPose {
+        x: b.x_max - cfg.bounds_margin_m - 0.3,
+        y: 0.0,
+        z: 10.0,
+        yaw: 0.0,
+    };
+    // Forward-left would cross x_max - margin; pure left keeps the left component.
+    let (a, o) = safety::filter(&pose, FlightAction::UpLeft, Some(&view), &cfg, &steps);
+    assert_eq!(a, Some(FlightAction::Left));
+    assert_eq!(
+        o,
+        SafetyOutcome::Replaced {
+            wanted: FlightAction::UpLeft,
+            chosen: FlightAction::Left
+        }
+    );
+    // Straight at the wall: nothing safe keeps any of its direction.
+    let (a, o) = safety::filter(&pose, FlightAction::Forward, Some(&view), &cfg, &steps);
+    assert_eq!(a, None);
+    assert_eq!(
+        o,
+        SafetyOutcome::Held {
+            wanted: FlightAction::Forward
+        }
+    );
+    // Rotations are always allowed.
+    let (a, _) = safety::filter(&pose, FlightAction::RotateLeft, Some(&view), &cfg, &steps);
+    assert_eq!(a, Some(FlightAction::RotateLeft));
+    // Into an obstacle from the side.
+    let (view, _) = WorldView::from_map(&world(&[building(5.0, 0.0, 2.0, 20.0)])).expect("valid");
+    let near = UavPose {
+        x: 5.0 - 2.0 - cfg.obstacle_margin_m - 0.3,
+        y: 0.0,
+        z: 10.0,
+        yaw: 0.0,
+    };
+    let (a, _) = safety::filter(&near, FlightAction::Forward, Some(&view), &cfg, &steps);
+    assert_eq!(a, None);
+    let (a, _) = safety::filter(&near, FlightAction::UpRight, Some(&view), &cfg, &steps);
+    assert_eq!(a, Some(FlightAction::Right));
+}
+
+#[test]
+fn a_new_episode_or_an_earlier_frame_resets_the_state() {
+    let cfg = test_config(RuleSet::Both);
+    let window = cfg.acm.occlusion_window_frames as usize;
+    let mut scene = Scene::new(
+        cfg,
+        Some(world(&[building(20.0, 0.0, 5.0, 15.0)])),
+        start_pose(),
+    );
+    track(&mut scene, (27.0, 0.0), 20);
+    for _ in 0..window + 2 {
+        scene.occlude();
+        scene.step();
+    }
+    assert_eq!(scene.out.mode, mode::ANOMALY);
+    // Next episode: normal again, and the zero-map run starts from scratch.
+    scene.fused.header.episode += 1;
+    scene.frame = 0;
+    scene.occlude();
+    let s = scene.step();
+    assert!(s.reset);
+    assert_eq!(
+        (scene.out.mode, scene.out.aem, scene.out.anomaly),
+        (mode::NORMAL, aem::IDLE, anomaly::NONE)
+    );
+    assert_eq!(scene.out.cof.j_n, 0.0);
+    let s = scene.step();
+    assert!(!s.reset, "frame 1 follows frame 0");
+    // A frame id going back within the episode also resets.
+    scene.frame = 0;
+    let s = scene.step();
+    assert!(s.reset);
+}
+
+#[test]
+fn a_non_finite_pose_gives_a_hold_and_bad_values_are_guarded() {
+    let cfg = test_config(RuleSet::Both);
+    let mut scene = Scene::new(cfg, None, start_pose());
+    scene.see_target((5.0, 0.0), 0.8);
+    scene.fused.pose.x = f32::NAN;
+    scene.fused.header.frame_id = 0;
+    let r = scene.cog.decide(&scene.fused, &mut scene.out);
+    assert!(matches!(
+        r,
+        Err(CognitionError::NonFinitePose { frame_id: 0, .. })
+    ));
+    assert_eq!(
+        (
+            scene.out.mode,
+            scene.out.rule_action,
+            scene.out.policy_state_len
+        ),
+        (mode::ANOMALY, NO_ACTION, 0)
+    );
+    scene.fused.pose = start_pose();
+    scene.fused.raw[3] = f32::NAN;
+    scene.fused.tracked[0].cumulative = f32::INFINITY;
+    scene.fused.n_tracked = 99;
+    scene.fused.landmark.x = f32::NAN;
+    let s = scene.step();
+    // One NaN cell, the bad tracked peak, the impossible count and the bad landmark.
+    assert_eq!(s.guarded, 4);
+    assert_eq!(scene.out.mode, mode::NORMAL);
+}
+
+#[test]
+fn the_decision_carries_the_pose_and_the_policy_state() {
+    let cfg = test_config(RuleSet::Both);
+    let pose = UavPose {
+        x: 1.5,
+        y: -2.0,
+        z: 12.0,
+        yaw: 0.3,
+    };
+    let mut scene = Scene::new(cfg, None, pose);
+    scene.see_target((5.0, 0.0), 0.8);
+    scene.fused.header.episode = 3;
+    scene.step();
+    assert_eq!(scene.out.pose, pose);
+    assert_eq!(scene.out.header.episode, 3);
+    assert_eq!(scene.out.policy_state_len as usize, POLICY_STATE_DIM);
+    assert_eq!(
+        &scene.out.policy_state[layout::P_T..layout::P_H],
+        &[1.5, -2.0, 12.0, 0.3]
+    );
+    assert_eq!(scene.out.policy_state[layout::S_O + TARGET_CELL], 0.8);
+    // J_n: one normal frame with a single peak of 0.8, r_m = v1.
+    assert!((scene.out.cof.j_n - 0.8).abs() < 1e-6);
+}
+
+#[test]
+fn the_config_reads_the_rule_set_by_its_names_and_refuses_unknown_keys() {
+    for (name, rules) in [
+        ("none", RuleSet::None),
+        ("rule1", RuleSet::RuleOne),
+        ("rule2", RuleSet::RuleTwo),
+        ("both", RuleSet::Both),
+    ] {
+        let c: CognitionConfig = toml::from_str(&format!(
+            "rules = \"{name}\"\n[acm]\nocclusion_window_frames = 90\n"
+        ))
+        .expect("parses");
+        assert_eq!(c.rules, rules);
+        assert_eq!(c.acm.occlusion_window_frames, 90);
+        assert_eq!(
+            c.acm.interference_window_frames,
+            AcmConfig::default().interference_window_frames
+        );
+    }
+    assert!(toml::from_str::<CognitionConfig>("rules = \"rule3\"").is_err());
+    assert!(toml::from_str::<CognitionConfig>("[aem]\ntheta = 0.5\nthetta = 1.0\n").is_err());
+    let bad = CognitionConfig {
+        acm: AcmConfig {
+            intense_similarity_ratio: 1.5,
+            ..AcmConfig::default()
+        },
+        ..CognitionConfig::default()
+    };
+    let e = Cognition::new(bad).expect_err("refused");
+    assert_eq!(e.field, "acm.intense_similarity_ratio");
+    assert_eq!(
+        CognitionConfig::default().acm.occlusion_window_frames,
+        300,
+        "the paper's 10 s at 30 fps"
+    );
+}
+
+use crate::config::{AcmConfig, SafetyConfig};
+
+/// Counts heap allocations made by the current thread (the test binary's allocator).
+struct CountingAllocator;
+
+thread_local! {
+    static ALLOCATIONS: std::cell::Cell<usize> = const { std::cell::Cell::new(0) };
+}
+
+// SAFETY: every call is forwarded unchanged to the system allocator; the counter is a
+// const-initialised thread-local Cell, which never allocates.
+unsafe impl std::alloc::GlobalAlloc for CountingAllocator {
+    unsafe fn alloc(&self, layout: std::alloc::Layout) -> *mut u8 {
+        let _ = ALLOCATIONS.try_with(|c| c.set(c.get() + 1));
+        // SAFETY: the caller's layout contract is passed on as is.
+        unsafe { std::alloc::System.alloc(layout) }
+    }
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: std::alloc::Layout) {
+        // SAFETY: `ptr` came from `System.alloc` with this layout.
+        unsafe { std::alloc::System.dealloc(ptr, layout) }
+    }
+}
+
+#[global_allocator]
+static COUNTING: CountingAllocator = CountingAllocator;
+
+fn allocations() -> usize {
+    ALLOCATIONS.with(|c| c.get())
+}
+
+#[test]
+fn deciding_a_frame_never_allocates_not_even_when_a_rule_plans() {
+    let cfg = test_config(RuleSet::Both);
+    let window = cfg.acm.occlusion_window_frames as usize;
+    let mut scene = Scene::new(
+        cfg,
+        Some(world(&[building(20.0, 0.0, 5.0, 15.0)])),
+        start_pose(),
+    );
+    scene.trail.reserve(1000);
+    scene.stats.reserve(1000);
+    let probe = allocations();
+    drop(std::hint::black_box(Vec::<u8>::with_capacity(16)));
+    assert_eq!(allocations(), probe + 1, "the counter sees allocations");
+    let before = allocations();
+    for _ in 0..20 {
+        scene.see_target((27.0, 0.0), 0.8);
+        scene.step();
+    }
+    for _ in 0..window + 30 {
+        scene.occlude();
+        scene.step();
+    }
+    assert_eq!(scene.out.rule, rule::RULE_ONE);
+    scene.set_peaks(&[(2, 0.8, (27.0, 0.0))]);
+    scene.step();
+    for _ in 0..40 {
+        scene.set_peaks(&[(2, 0.5, (27.0, 0.0)), (3, 0.55, (30.0, 4.0))]);
+        scene.step();
+    }
+    assert_eq!(scene.out.rule, rule::RULE_TWO);
+    assert_eq!(allocations(), before, "decide allocated");
+}

@@ -1,0 +1,375 @@
+//! DQN training with the categorical objective's data rule (paper, Results, "The training
+//! process of CEL ..."; Fig. 3): epsilon-greedy exploration, experience replay, a target
+//! network and Double DQN targets, the reward r_t = r_g + r_m + r_l + r_b, and - the COF's point -
+//! only transitions the network decided in normal states enter the replay buffer (a flag
+//! stores every transition instead, to reproduce the divergence of agents without it).
+
+use crate::features::{map_reward, normalise_state, MapRewardWeights};
+use crate::qnet::{Adam, BatchScratch, Gradients, QNetwork, Scratch};
+use shared_types::state::layout;
+use shared_types::{action_source, mode, Decision, NO_ACTION, NUM_ACTIONS, POLICY_STATE_DIM};
+
+/// Training hyper-parameters (the `[stage]` section of the policy in train mode).
+#[derive(Debug, Clone, PartialEq, serde::Deserialize, serde::Serialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrainConfig {
+    pub gamma: f32,
+    pub learning_rate: f32,
+    pub batch: usize,
+    pub replay_capacity: usize,
+    /// Transitions stored before learning starts.
+    pub learn_start: usize,
+    /// Environment steps between two gradient steps.
+    pub train_every: u64,
+    /// Gradient steps between two target-network copies.
+    pub target_sync: u64,
+    pub epsilon_start: f32,
+    pub epsilon_end: f32,
+    /// Environment steps over which epsilon decays linearly.
+    pub epsilon_decay_steps: u64,
+    /// Store every transition, rule-decided and anomalous ones too (no COF).
+    pub store_all: bool,
+    pub map_reward: MapRewardWeights,
+    pub seed: u64,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        TrainConfig {
+            gamma: 0.97,
+            learning_rate: 2.5e-4,
+            batch: 32,
+            replay_capacity: 10_000,
+            learn_start: 500,
+            train_every: 4,
+            target_sync: 500,
+            epsilon_start: 1.0,
+            epsilon_end: 0.05,
+            epsilon_decay_steps: 30_000,
+            store_all: false,
+            map_reward: MapRewardWeights::default(),
+            seed: 7,
+        }
+    }
+}
+
+/// A ring of transitions with normalised states.
+pub struct Replay {
+    capacity: usize,
+    len: usize,
+    next: usize,
+    s: Vec<f32>,
+    s2: Vec<f32>,
+    a: Vec<u8>,
+    r: Vec<f32>,
+    done: Vec<bool>,
+}
+
+impl Replay {
+    pub fn new(capacity: usize) -> Replay {
+        let capacity = capacity.max(1);
+        Replay {
+            capacity,
+            len: 0,
+            next: 0,
+            s: vec![0.0; capacity * POLICY_STATE_DIM],
+            s2: vec![0.0; capacity * POLICY_STATE_DIM],
+            a: vec![0; capacity],
+            r: vec![0.0; capacity],
+            done: vec![false; capacity],
+        }
+    }
+
+    pub fn len(&self) -> usize {
+        self.len
+    }
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+
+    pub fn push(&mut self, s: &[f32], a: u8, r: f32, s2: &[f32], done: bool) {
+        let i = self.next;
+        self.s[i * POLICY_STATE_DIM..(i + 1) * POLICY_STATE_DIM].copy_from_slice(s);
+        self.s2[i * POLICY_STATE_DIM..(i + 1) * POLICY_STATE_DIM].copy_from_slice(s2);
+        self.a[i] = a;
+        self.r[i] = r;
+        self.done[i] = done;
+        self.next = (self.next + 1) % self.capacity;
+        self.len = (self.len + 1).min(self.capacity);
+    }
+}
+
+/// The previous step, waiting for its reward and next state.
+struct Pending {
+    state: Box<[f32; POLICY_STATE_DIM]>,
+    action: u8,
+    /// Decided by the network in a normal state: eligible for the replay buffer under the COF.
+    eligible: bool,
+}
+
+/// What the learner chose for a decision.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Choice {
+    pub action: u8,
+    pub source: u8,
+    pub q_value: f32,
+    pub explored: bool,
+}
+
+/// Counters of a learner.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct LearnerStats {
+    pub env_steps: u64,
+    pub gradient_steps: u64,
+    pub stored: u64,
+    pub withheld: u64,
+    pub last_loss: f32,
+    /// r_m of the latest state.
+    pub last_map_reward: f32,
+}
+
+/// The DQN learner behind the policy stage in train mode.
+pub struct Learner {
+    pub cfg: TrainConfig,
+    pub online: QNetwork,
+    target: QNetwork,
+    adam: Adam,
+    pub replay: Replay,
+    scratch: Scratch,
+    batch_online: BatchScratch,
+    batch_target: BatchScratch,
+    batch_next: BatchScratch,
+    grads: Gradients,
+    xs: Vec<f32>,
+    xs2: Vec<f32>,
+    d_out: Vec<f32>,
+    pending: Option<Pending>,
+    rng: u64,
+    pub stats: LearnerStats,
+    normalised: Box<[f32; POLICY_STATE_DIM]>,
+}
+
+impl Learner {
+    pub fn new(online: QNetwork, cfg: TrainConfig) -> Learner {
+        let b = cfg.batch.max(1);
+        Learner {
+            target: online.clone(),
+            adam: Adam::new(&online, cfg.learning_rate),
+            replay: Replay::new(cfg.replay_capacity),
+            scratch: online.scratch(),
+            batch_online: online.batch_scratch(b),
+            batch_target: online.batch_scratch(b),
+            batch_next: online.batch_scratch(b),
+            grads: online.zero_gradients(),
+            xs: vec![0.0; b * POLICY_STATE_DIM],
+            xs2: vec![0.0; b * POLICY_STATE_DIM],
+            d_out: vec![0.0; b * NUM_ACTIONS],
+            pending: None,
+            rng: cfg.seed ^ 0xA076_1D64_78BD_642F,
+            stats: LearnerStats::default(),
+            normalised: Box::new([0.0; POLICY_STATE_DIM]),
+            online,
+            cfg,
+        }
+    }
+
+    fn rand(&mut self) -> u64 {
+        self.rng = self.rng.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.rng;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+
+    pub fn epsilon(&self) -> f32 {
+        let t = (self.stats.env_steps as f32 / self.cfg.epsilon_decay_steps.max(1) as f32).min(1.0);
+        self.cfg.epsilon_start + t * (self.cfg.epsilon_end - self.cfg.epsilon_start)
+    }
+
+    /// Completes the pending transition with `reward` (r_g + r_l + r_b from truth; r_m is added
+    /// from the next state here) and the next state, storing it under the COF rule.
+    fn complete(&mut self, reward: f32, next: Option<&[f32; POLICY_STATE_DIM]>, done: bool) {
+        let Some(p) = self.pending.take() else { return };
+        if p.eligible || self.cfg.store_all {
+            let zeros = [0.0f32; POLICY_STATE_DIM];
+            let s2 = next.map(|n| &n[..]).unwrap_or(&zeros[..]);
+            self.replay.push(&p.state[..], p.action, reward, s2, done);
+            self.stats.stored += 1;
+        } else {
+            self.stats.withheld += 1;
+        }
+    }
+
+    /// One decision: completes the previous transition with `env_reward` (from the truth of this
+    /// frame), chooses this frame's action, and learns every `train_every` steps.
+    pub fn step(&mut self, d: &Decision, env_reward: f32) -> Choice {
+        let state: &[f32; POLICY_STATE_DIM] = &d.policy_state;
+        normalise_state(state, &mut self.normalised);
+        let r_m = map_reward(&state[layout::M_T..layout::M_H], &self.cfg.map_reward);
+        self.stats.last_map_reward = r_m;
+        let next = self.normalised.clone();
+        self.complete(env_reward + r_m, Some(&next), false);
+        self.stats.env_steps += 1;
+        let choice = if d.mode == mode::NORMAL || d.rule_action == NO_ACTION {
+            let q = self.online.forward(&next[..], &mut self.scratch);
+            let (best, qv) = argmax(q);
+            let draw = (self.rand() >> 40) as f32 / (1u64 << 24) as f32;
+            let explore = draw < self.epsilon();
+            let action = if explore { (self.rand() % NUM_ACTIONS as u64) as u8 } else { best as u8 };
+            Choice { action, source: action_source::POLICY, q_value: qv, explored: explore }
+        } else {
+            Choice {
+                action: d.rule_action,
+                source: if d.rule == shared_types::rule::RULE_TWO { action_source::RULE_TWO } else { action_source::RULE_ONE },
+                q_value: 0.0,
+                explored: false,
+            }
+        };
+        self.pending = Some(Pending {
+            state: next,
+            action: choice.action,
+            eligible: d.mode == mode::NORMAL && choice.source == action_source::POLICY,
+        });
+        if self.stats.env_steps.is_multiple_of(self.cfg.train_every.max(1)) {
+            self.train_step();
+        }
+        choice
+    }
+
+    /// The episode ended after the pending step, with this final reward.
+    pub fn end_episode(&mut self, env_reward: f32) {
+        self.complete(env_reward, None, true);
+    }
+
+    /// Forgets the pending step (a new episode started without a final report).
+    pub fn reset_episode(&mut self) {
+        self.pending = None;
+    }
+
+    /// One gradient step of Double DQN with a Huber loss; returns the loss.
+    pub fn train_step(&mut self) -> Option<f32> {
+        let b = self.cfg.batch.max(1);
+        if self.replay.len() < self.cfg.learn_start.max(b) {
+            return None;
+        }
+        let mut idx = [0usize; 256];
+        let b = b.min(256);
+        for slot in idx.iter_mut().take(b) {
+            *slot = (self.rand() % self.replay.len() as u64) as usize;
+        }
+        for (row, &i) in idx.iter().take(b).enumerate() {
+            let (from, to) = (i * POLICY_STATE_DIM, (i + 1) * POLICY_STATE_DIM);
+            self.xs[row * POLICY_STATE_DIM..(row + 1) * POLICY_STATE_DIM].copy_from_slice(&self.replay.s[from..to]);
+            self.xs2[row * POLICY_STATE_DIM..(row + 1) * POLICY_STATE_DIM].copy_from_slice(&self.replay.s2[from..to]);
+        }
+        // Double DQN: the online network picks the next action, the target network values it.
+        let q_next_online = self.online.forward_batch(&self.xs2, &mut self.batch_next).to_vec();
+        let q_next_target = self.target.forward_batch(&self.xs2, &mut self.batch_target).to_vec();
+        let q = self.online.forward_batch(&self.xs, &mut self.batch_online).to_vec();
+        let mut loss = 0.0;
+        self.d_out.fill(0.0);
+        for (row, &i) in idx.iter().take(b).enumerate() {
+            let o = row * NUM_ACTIONS;
+            let (best, _) = argmax(&q_next_online[o..o + NUM_ACTIONS]);
+            let bootstrap = if self.replay.done[i] { 0.0 } else { self.cfg.gamma * q_next_target[o + best] };
+            let y = self.replay.r[i] + bootstrap;
+            let a = self.replay.a[i] as usize;
+            let err = q[o + a] - y;
+            loss += if err.abs() < 1.0 { 0.5 * err * err } else { err.abs() - 0.5 };
+            self.d_out[o + a] = err.clamp(-1.0, 1.0) / b as f32;
+        }
+        self.online.backward(&self.d_out, &mut self.batch_online, &mut self.grads);
+        self.adam.step(&mut self.online, &self.grads);
+        self.stats.gradient_steps += 1;
+        if self.stats.gradient_steps.is_multiple_of(self.cfg.target_sync.max(1)) {
+            self.target.copy_from(&self.online);
+        }
+        self.stats.last_loss = loss / b as f32;
+        Some(self.stats.last_loss)
+    }
+}
+
+/// Index and value of the largest Q-value.
+pub fn argmax(q: &[f32]) -> (usize, f32) {
+    q.iter()
+        .enumerate()
+        .fold((0, f32::MIN), |(bi, bv), (i, &v)| if v > bv { (i, v) } else { (bi, bv) })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use shared_types::{rule, Message};
+
+    fn decision(mode_: u8, rule_action: u8) -> Decision {
+        let mut d = Decision::zeroed();
+        d.mode = mode_;
+        d.rule = if mode_ == mode::ANOMALY { rule::RULE_ONE } else { rule::NONE };
+        d.rule_action = rule_action;
+        d.policy_state[3] = 0.8;
+        d
+    }
+
+    fn learner(store_all: bool) -> Learner {
+        let net = QNetwork::new(&[POLICY_STATE_DIM, 8, NUM_ACTIONS], 1);
+        Learner::new(net, TrainConfig { store_all, learn_start: 1_000_000, ..TrainConfig::default() })
+    }
+
+    #[test]
+    fn only_network_decisions_in_normal_states_enter_the_replay_buffer() {
+        let mut l = learner(false);
+        for k in 0..10 {
+            let d = if (3..7).contains(&k) { decision(mode::ANOMALY, 4) } else { decision(mode::NORMAL, NO_ACTION) };
+            let c = l.step(&d, 0.1);
+            if (3..7).contains(&k) {
+                assert_eq!((c.action, c.source), (4, action_source::RULE_ONE), "the rule acts in anomalies");
+            } else {
+                assert_eq!(c.source, action_source::POLICY);
+            }
+        }
+        l.end_episode(1.0);
+        // 10 steps: transitions 0,1,2 and 7,8,9 were network-decided in normal states.
+        assert_eq!(l.replay.len(), 6);
+        assert_eq!(l.stats.withheld, 4);
+    }
+
+    #[test]
+    fn the_store_all_flag_keeps_rule_transitions_too() {
+        let mut l = learner(true);
+        for k in 0..10 {
+            let d = if (3..7).contains(&k) { decision(mode::ANOMALY, 4) } else { decision(mode::NORMAL, NO_ACTION) };
+            l.step(&d, 0.1);
+        }
+        l.end_episode(1.0);
+        assert_eq!(l.replay.len(), 10);
+    }
+
+    #[test]
+    fn epsilon_decays_linearly_to_its_floor() {
+        let mut l = learner(false);
+        assert_eq!(l.epsilon(), 1.0);
+        l.stats.env_steps = l.cfg.epsilon_decay_steps / 2;
+        assert!((l.epsilon() - 0.525).abs() < 1e-3);
+        l.stats.env_steps = l.cfg.epsilon_decay_steps * 3;
+        assert!((l.epsilon() - 0.05).abs() < 1e-6);
+    }
+
+    #[test]
+    fn learning_lowers_the_td_error_on_a_fixed_buffer() {
+        let net = QNetwork::new(&[POLICY_STATE_DIM, 16, NUM_ACTIONS], 2);
+        let mut l = Learner::new(net, TrainConfig { learn_start: 32, learning_rate: 1e-3, gamma: 0.0, ..TrainConfig::default() });
+        let mut s = vec![0.0f32; POLICY_STATE_DIM];
+        for k in 0..64 {
+            // Two kinds of state, told apart by their first 100 features.
+            let sign = if k % 2 == 0 { 1.0 } else { -1.0 };
+            s[..100].fill(sign);
+            l.replay.push(&s, (k % 3) as u8, if k % 2 == 0 { 1.0 } else { -1.0 }, &s, true);
+        }
+        let first = l.train_step().unwrap();
+        let mut last = first;
+        for _ in 0..500 {
+            last = l.train_step().unwrap();
+        }
+        assert!(last < first * 0.5, "loss {first} -> {last}");
+    }
+}

@@ -1,0 +1,209 @@
+//! The policy stage: takes `decision`, publishes `action`. When C_t = 0 it takes the network's
+//! action (greedy in evaluation, epsilon-greedy in training), otherwise it passes the rule
+//! action on, stamping the action's source. In train mode it also reads the rewards on
+//! `truth` and learns online (DQN with the COF's replay rule).
+
+use cel_policy::dqn::{argmax, Learner};
+use cel_policy::features::normalise_state;
+use cel_policy::qnet::QNetwork;
+use cel_policy::{weights, Mode, PolicyConfig};
+use cel_stage::{exit_code, exit_with, CommonArgs, Flow, Stage, StageError, Wake};
+use clap::Parser;
+use shared_types::*;
+use std::collections::VecDeque;
+use std::io::Write;
+
+#[derive(Parser)]
+#[command(about = "CEL policy stage: the Q-network and its training")]
+struct Args {
+    #[command(flatten)]
+    common: CommonArgs,
+}
+
+fn main() {
+    let args = Args::parse();
+    exit_with(run(&args));
+}
+
+fn fail(msg: String) -> ! {
+    cel_stage::error!("{msg}");
+    std::process::exit(exit_code::USAGE)
+}
+
+fn run(args: &Args) -> Result<cel_stage::StopReason, StageError> {
+    let stage = Stage::start(StageId::Policy, "policy", &args.common)?;
+    let cfg: PolicyConfig = stage.config_section("stage")?;
+    let net = match &cfg.weights {
+        Some(path) => weights::load(path, POLICY_STATE_DIM).unwrap_or_else(|e| fail(e.to_string())),
+        None if cfg.mode == Mode::Train => {
+            let mut widths = vec![POLICY_STATE_DIM];
+            widths.extend(&cfg.hidden);
+            widths.push(NUM_ACTIONS);
+            QNetwork::new(&widths, cfg.train.seed)
+        }
+        None => fail("no weights: set `weights = \"...\"` in the policy's [stages.policy.config]".into()),
+    };
+    if net.output_dim() != NUM_ACTIONS {
+        fail(format!("the network has {} outputs, the contract has {NUM_ACTIONS} actions", net.output_dim()));
+    }
+    cel_stage::info!("network {:?} ({} parameters), mode {:?}", net.widths(), net.parameter_count(), cfg.mode);
+    let decisions = stage.input::<Decision>()?;
+    let actions = stage.output::<Action>()?;
+    match cfg.mode {
+        Mode::Eval => {
+            let mut scratch = net.scratch();
+            let mut input = Box::new([0.0f32; POLICY_STATE_DIM]);
+            stage.run(&[&decisions], None, |wake| {
+                if wake != Wake::Input(0) {
+                    return Ok(Flow::Continue);
+                }
+                if let Some(d) = decisions.take_latest()? {
+                    stage.note_run(d.header.run_id);
+                    let (action, source, q_value) = if d.mode != mode::NORMAL && d.rule_action != NO_ACTION {
+                        (d.rule_action, rule_source(d.rule), 0.0)
+                    } else {
+                        normalise_state(&d.policy_state, &mut input);
+                        let (best, q) = argmax(net.forward(&input[..], &mut scratch));
+                        (best as u8, action_source::POLICY, q)
+                    };
+                    actions.publish_derived(&d, |a| {
+                        a.action = action;
+                        a.source = source;
+                        a.q_value = q_value;
+                    })?;
+                }
+                Ok(Flow::Continue)
+            })
+        }
+        Mode::Train => train(&stage, &cfg, net, &decisions, &actions),
+    }
+}
+
+fn rule_source(rule_in_force: u8) -> u8 {
+    if rule_in_force == rule::RULE_TWO {
+        action_source::RULE_TWO
+    } else {
+        action_source::RULE_ONE
+    }
+}
+
+fn train(
+    stage: &Stage,
+    cfg: &PolicyConfig,
+    net: QNetwork,
+    decisions: &cel_stage::Input<Decision>,
+    actions: &cel_stage::Output<Action>,
+) -> Result<cel_stage::StopReason, StageError> {
+    let out_dir = cfg.out_dir.clone().unwrap_or_else(|| fail("train mode needs `out_dir`".into()));
+    std::fs::create_dir_all(&out_dir).unwrap_or_else(|e| fail(format!("{}: {e}", out_dir.display())));
+    let csv_path = out_dir.join("training.csv");
+    let fresh = !csv_path.exists();
+    let mut csv = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&csv_path)
+        .unwrap_or_else(|e| fail(format!("{}: {e}", csv_path.display())));
+    if fresh {
+        let _ = writeln!(csv, "episode,steps,episode_reward,avg_reward_1000,epsilon,loss,replay,stored,withheld,gradient_steps,env_steps,status");
+    }
+    let truths = stage.observer_input::<Truth>()?;
+    let mut learner = Learner::new(net, cfg.train.clone());
+    // Rewards of recent frames: (run, episode, frame) -> r_g + r_l + r_b.
+    let mut recent: VecDeque<((u64, u32, u64), f32)> = VecDeque::with_capacity(64);
+    let mut current: Option<(u64, u32)> = None;
+    let mut episode_reward = 0.0f32;
+    let mut steps = 0u32;
+    let mut history: VecDeque<f32> = VecDeque::with_capacity(1000);
+    let mut episodes = 0u32;
+    let latest = out_dir.join("policy-latest.celq");
+    let inputs: [&dyn cel_stage::Wakeable; 2] = [decisions, &truths];
+    let result = stage.run(&inputs, None, |wake| {
+        match wake {
+            Wake::Input(1) => {
+                let mut finals = Vec::new();
+                truths.take_all(|t| {
+                    let key = (t.header.run_id, t.header.episode, t.header.frame_id);
+                    let r = t.r_g + t.r_l + t.r_b;
+                    if recent.len() == recent.capacity() {
+                        recent.pop_front();
+                    }
+                    recent.push_back((key, r));
+                    if t.episode_status != episode_status::RUNNING {
+                        finals.push((key, r, t.episode_status, t.step));
+                    }
+                })?;
+                for ((run, ep, _), r, status, step) in finals {
+                    if current != Some((run, ep)) {
+                        continue;
+                    }
+                    learner.end_episode(r);
+                    episode_reward += r;
+                    if history.len() == 1000 {
+                        history.pop_front();
+                    }
+                    history.push_back(episode_reward);
+                    let avg = history.iter().sum::<f32>() / history.len() as f32;
+                    let s = learner.stats;
+                    let _ = writeln!(
+                        csv,
+                        "{ep},{step},{episode_reward:.4},{avg:.4},{:.4},{:.5},{},{},{},{},{},{}",
+                        learner.epsilon(),
+                        s.last_loss,
+                        learner.replay.len(),
+                        s.stored,
+                        s.withheld,
+                        s.gradient_steps,
+                        s.env_steps,
+                        episode_status::name(status)
+                    );
+                    let _ = csv.flush();
+                    episodes += 1;
+                    if cfg.checkpoint_every > 0 && episodes.is_multiple_of(cfg.checkpoint_every) {
+                        if let Err(e) = weights::save(&latest, &learner.online, POLICY_STATE_DIM) {
+                            cel_stage::warn!("checkpoint: {e}");
+                        }
+                    }
+                    current = None;
+                    episode_reward = 0.0;
+                    steps = 0;
+                }
+            }
+            Wake::Input(_) => {
+                if let Some(d) = decisions.take_latest()? {
+                    let h = d.header;
+                    stage.note_run(h.run_id);
+                    if current != Some((h.run_id, h.episode)) {
+                        learner.reset_episode();
+                        current = Some((h.run_id, h.episode));
+                        episode_reward = 0.0;
+                        steps = 0;
+                    }
+                    let env_reward = recent
+                        .iter()
+                        .rev()
+                        .find(|(k, _)| *k == (h.run_id, h.episode, h.frame_id))
+                        .map(|(_, r)| *r)
+                        .unwrap_or(0.0);
+                    let choice = learner.step(&d, env_reward);
+                    if steps > 0 {
+                        episode_reward += env_reward + learner.stats.last_map_reward;
+                    }
+                    steps += 1;
+                    actions.publish_derived(&d, |a| {
+                        a.action = choice.action;
+                        a.source = choice.source;
+                        a.q_value = choice.q_value;
+                    })?;
+                }
+            }
+            _ => {}
+        }
+        Ok(Flow::Continue)
+    });
+    let final_path = out_dir.join("policy.celq");
+    match weights::save(&final_path, &learner.online, POLICY_STATE_DIM) {
+        Ok(()) => cel_stage::info!("weights written to {}", final_path.display()),
+        Err(e) => cel_stage::error!("{e}"),
+    }
+    result
+}
