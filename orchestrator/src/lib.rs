@@ -8,3 +8,4 @@ pub mod run;
 pub mod sim_render;
 pub mod status;
 pub mod supervisor;
+pub mod train;

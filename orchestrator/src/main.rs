@@ -37,6 +37,9 @@ struct Cli {
 enum Command {
     /// Run episodes of a pipeline on a scenario and report SR, RPL and latency.
     Run(RunArgs),
+    /// Train the policy through the whole pipeline in lockstep (writes weights, the training
+    /// curve as CSV and SVG, and checkpoints).
+    Train(TrainArgs),
     /// List the live stages and services of a domain.
     Status {
         /// The domain to inspect.
@@ -87,6 +90,38 @@ enum SimCommand {
         #[arg(long)]
         out: PathBuf,
     },
+}
+
+#[derive(clap::Args)]
+struct TrainArgs {
+    /// Pipeline file of the agent to train.
+    #[arg(long, default_value = "orchestrator/pipelines/cel-rules.toml")]
+    pipeline: PathBuf,
+    /// Training scenarios; episode i runs the (i mod n)-th.
+    #[arg(long = "scenario", default_values = ["scenarios/training-1.toml", "scenarios/training-2.toml", "scenarios/training-3.toml", "scenarios/training-4.toml"])]
+    scenarios: Vec<PathBuf>,
+    #[arg(long, default_value_t = 200)]
+    episodes: u32,
+    /// Start from these weights (resume); default: a fresh network.
+    #[arg(long)]
+    resume: Option<PathBuf>,
+    /// Store every transition in the replay buffer, rule-decided ones too (no COF): reproduces
+    /// the divergence the paper reports for agents without it.
+    #[arg(long)]
+    store_all: bool,
+    /// Seed of the first episode; episode i uses seed + i.
+    #[arg(long, default_value_t = 1000)]
+    seed: u64,
+    /// Step limit per episode; 0 uses the scenario's.
+    #[arg(long, default_value_t = 0)]
+    max_steps: u32,
+    /// Run directory; default: runs/<time>-train-<pipeline>.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    #[arg(long)]
+    domain: Option<String>,
+    #[arg(long)]
+    quiet: bool,
 }
 
 #[derive(clap::Args)]
@@ -153,6 +188,7 @@ fn main() -> ExitCode {
     });
     match command {
         Command::Run(args) => cmd_run(args),
+        Command::Train(args) => cmd_train(args),
         Command::Status { domain, json } => cmd_status(&domain, json),
         Command::Clean { domain } => cmd_clean(&domain),
         Command::Sim {
@@ -241,6 +277,7 @@ fn cmd_run(args: RunArgs) -> ExitCode {
     let opts = RunOptions {
         pipeline,
         scenario: args.scenario.clone(),
+        scenarios: Vec::new(),
         episodes: args.episodes,
         mode: args.mode,
         seed: args.seed,
@@ -272,6 +309,116 @@ fn cmd_run(args: RunArgs) -> ExitCode {
         }
     }
     print!("{text}");
+    if summary.interrupted {
+        ExitCode::from(code::INTERRUPTED)
+    } else if summary.failure.is_some() {
+        ExitCode::from(code::RUN_FAILED)
+    } else {
+        ExitCode::from(code::OK)
+    }
+}
+
+fn cmd_train(args: TrainArgs) -> ExitCode {
+    let mut pipeline = match Pipeline::load(&args.pipeline) {
+        Ok(p) => p,
+        Err(e) => return bad_input(e),
+    };
+    for s in &args.scenarios {
+        if !s.is_file() {
+            return bad_input(format!("{}: scenario file not found", s.display()));
+        }
+    }
+    if args.episodes == 0 {
+        return bad_input("--episodes must be at least 1");
+    }
+    if let Some(r) = &args.resume {
+        if !r.is_file() {
+            return bad_input(format!("{}: weights file not found", r.display()));
+        }
+    }
+    let domain = match &args.domain {
+        Some(d) => match parse_domain(d) {
+            Ok(d) => d,
+            Err(code) => return code,
+        },
+        None => match Domain::new(&format!("train{}", std::process::id())) {
+            Ok(d) => d,
+            Err(e) => return bad_input(e),
+        },
+    };
+    let run_dir = args
+        .out
+        .clone()
+        .unwrap_or_else(|| default_run_dir(&format!("train-{}", pipeline.name)));
+    if let Err(e) = std::fs::create_dir_all(run_dir.join("training")) {
+        return bad_input(format!("{}: {e}", run_dir.display()));
+    }
+    let training_dir = run_dir.join("training").canonicalize().unwrap_or_else(|_| run_dir.join("training"));
+    let Some(policy) = pipeline.stages.iter_mut().find(|s| s.role == shared_types::StageId::Policy) else {
+        return bad_input("the pipeline has no policy stage");
+    };
+    policy.config.insert("mode".into(), toml::Value::String("train".into()));
+    policy.config.insert("out_dir".into(), toml::Value::String(training_dir.display().to_string()));
+    match &args.resume {
+        Some(r) => {
+            let abs = r.canonicalize().unwrap_or_else(|_| r.clone());
+            policy.config.insert("weights".into(), toml::Value::String(abs.display().to_string()));
+        }
+        None => {
+            policy.config.remove("weights");
+        }
+    }
+    if args.store_all {
+        let mut train = policy.config.get("train").and_then(|v| v.as_table().cloned()).unwrap_or_default();
+        train.insert("store_all".into(), toml::Value::Boolean(true));
+        policy.config.insert("train".into(), toml::Value::Table(train));
+    }
+    let name = pipeline.name.clone();
+    let opts = RunOptions {
+        pipeline,
+        scenario: args.scenarios[0].clone(),
+        scenarios: args.scenarios.clone(),
+        episodes: args.episodes,
+        mode: TimeMode::Lockstep,
+        seed: args.seed,
+        max_steps: args.max_steps,
+        lockstep_timeout_ms: 2000,
+        domain,
+        run_dir: run_dir.clone(),
+        log_level: "info".into(),
+        startup_timeout: Duration::from_secs(30),
+        episode_timeout: Duration::from_secs(1200),
+        stop_grace: Duration::from_millis(5000),
+        progress: !args.quiet,
+    };
+    let summary = match run(&opts) {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("cel: {e}");
+            return ExitCode::from(code::RUN_FAILED);
+        }
+    };
+    let json = serde_json::to_string_pretty(&summary).unwrap_or_default();
+    let _ = std::fs::write(run_dir.join("summary.json"), &json);
+    let csv = std::fs::read_to_string(training_dir.join("training.csv")).unwrap_or_default();
+    let curve = cel_orchestrator::train::read_curve(&csv);
+    let svg = cel_orchestrator::train::curve_svg(&curve, &format!("Training {name}"));
+    let _ = std::fs::write(training_dir.join("training.svg"), svg);
+    let steps_per_s = if summary.wall_s > 0.0 { summary.frames as f64 / summary.wall_s } else { 0.0 };
+    print!("{}", render_summary(&summary));
+    println!(
+        "  training: {} episodes, {} environment steps in {:.0} s ({:.0} steps/s); final average episode reward {}",
+        curve.len(),
+        summary.frames,
+        summary.wall_s,
+        steps_per_s,
+        curve.last().map(|p| format!("{:.3}", p.average)).unwrap_or_else(|| "n/a".into())
+    );
+    println!(
+        "  weights: {}   curve: {} and training.svg",
+        training_dir.join("policy.celq").display(),
+        training_dir.join("training.csv").display()
+    );
     if summary.interrupted {
         ExitCode::from(code::INTERRUPTED)
     } else if summary.failure.is_some() {

@@ -34,6 +34,8 @@ impl TimeMode {
 pub struct RunOptions {
     pub pipeline: Pipeline,
     pub scenario: PathBuf,
+    /// Training: several scenarios, episode i runs scenarios[i % n] (the first is `scenario`).
+    pub scenarios: Vec<PathBuf>,
     pub episodes: u32,
     pub mode: TimeMode,
     pub seed: u64,
@@ -148,7 +150,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
         .iceoryx_config()
         .map_err(setup("iceoryx2 config"))?;
     let run_id = new_run_id();
-    let started = Instant::now();
+    let run_started = Instant::now();
 
     // The supervisor's node and ports. Creating every service first fixes its QoS to the
     // contract's before any stage (or a replacement) opens it.
@@ -443,7 +445,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
     }
 
     // Stop everything, then leave the shared memory as we found it.
-    let wall_s = started.elapsed().as_secs_f64();
+    let wall_s = run_started.elapsed().as_secs_f64();
     let killed = sup.stop_all(opts.stop_grace);
     drop(g_truth);
     drop(g_heartbeat);

@@ -20,6 +20,13 @@ struct Args {
     common: CommonArgs,
 }
 
+/// The keys of the supervisor's `[run]` section this stage reads.
+#[derive(Debug, Default, serde::Deserialize)]
+#[serde(default)]
+struct RunSection {
+    pipeline_dir: Option<std::path::PathBuf>,
+}
+
 fn main() {
     let args = Args::parse();
     exit_with(run(&args));
@@ -32,7 +39,14 @@ fn fail(msg: String) -> ! {
 
 fn run(args: &Args) -> Result<cel_stage::StopReason, StageError> {
     let stage = Stage::start(StageId::Policy, "policy", &args.common)?;
-    let cfg: PolicyConfig = stage.config_section("stage")?;
+    let mut cfg: PolicyConfig = stage.config_section("stage")?;
+    let run: RunSection = stage.config_section("run")?;
+    // Relative paths in the pipeline file are relative to the pipeline file.
+    if let (Some(w), Some(dir)) = (&cfg.weights, &run.pipeline_dir) {
+        if w.is_relative() {
+            cfg.weights = Some(dir.join(w));
+        }
+    }
     let net = match &cfg.weights {
         Some(path) => weights::load(path, POLICY_STATE_DIM).unwrap_or_else(|e| fail(e.to_string())),
         None if cfg.mode == Mode::Train => {

@@ -28,6 +28,9 @@ struct Args {
 #[serde(deny_unknown_fields, default)]
 struct RunSection {
     scenario: Option<PathBuf>,
+    /// Training on several scenarios: episode i runs scenarios[i % n].
+    scenarios: Option<Vec<PathBuf>>,
+    pipeline_dir: Option<PathBuf>,
     run_id: Option<String>,
     mode: Option<String>,
     seed: Option<i64>,
@@ -83,14 +86,24 @@ fn run(args: &Args) -> Result<cel_stage::StopReason, StageError> {
             detail: "no scenario: pass --scenario or run under `cel run`".into(),
         })?;
     let overrides: Vec<String> = cfg.set.iter().chain(args.set.iter()).cloned().collect();
-    let scenario = match Scenario::load(&path, &overrides) {
-        Ok(s) => s,
-        Err(e) => {
-            cel_stage::error!("{e}");
-            std::process::exit(exit_code::USAGE);
-        }
+    let paths = match (&args.scenario, run.scenarios) {
+        (None, Some(list)) if !list.is_empty() => list,
+        _ => vec![path],
     };
-    cel_stage::info!("scenario '{}' from {}", scenario.name, path.display());
+    let mut scenarios = Vec::new();
+    for p in &paths {
+        match Scenario::load(p, &overrides) {
+            Ok(s) => {
+                cel_stage::info!("scenario '{}' from {}", s.name, p.display());
+                scenarios.push(s);
+            }
+            Err(e) => {
+                cel_stage::error!("{e}");
+                std::process::exit(exit_code::USAGE);
+            }
+        }
+    }
+    let scenario = scenarios[0].clone();
     let control = stage.input::<Control>()?;
     let actions = stage.observer_input::<Action>()?;
     let frames = stage.output::<Frame>()?;
@@ -99,6 +112,10 @@ fn run(args: &Args) -> Result<cel_stage::StopReason, StageError> {
     let world = stage.output::<WorldMap>()?;
     let mut running: Option<Running> = None;
     let (width, height) = (scenario.uav.image_width, scenario.uav.image_height);
+    if scenarios.iter().any(|s| (s.uav.image_width, s.uav.image_height) != (width, height)) {
+        cel_stage::error!("all scenarios of a run must have the same image size");
+        std::process::exit(exit_code::USAGE);
+    }
 
     // Captures the current frame: truth (with the previous action's outcome), then the image.
     let capture = |r: &mut Running| -> Result<(), StageError> {
@@ -159,7 +176,7 @@ fn run(args: &Args) -> Result<cel_stage::StopReason, StageError> {
                     control.take_all(|c| commands.push(*c))?;
                     for c in commands {
                         if c.command == command::START_EPISODE {
-                            let mut sc = scenario.clone();
+                            let mut sc = scenarios[c.header.episode as usize % scenarios.len()].clone();
                             if c.max_steps > 0 {
                                 sc.episode.max_steps = c.max_steps;
                             }
