@@ -8,4 +8,5 @@ pub mod run;
 pub mod sim_render;
 pub mod status;
 pub mod supervisor;
+pub mod switches;
 pub mod train;

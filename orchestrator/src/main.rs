@@ -353,25 +353,46 @@ fn cmd_train(args: TrainArgs) -> ExitCode {
     if let Err(e) = std::fs::create_dir_all(run_dir.join("training")) {
         return bad_input(format!("{}: {e}", run_dir.display()));
     }
-    let training_dir = run_dir.join("training").canonicalize().unwrap_or_else(|_| run_dir.join("training"));
-    let Some(policy) = pipeline.stages.iter_mut().find(|s| s.role == shared_types::StageId::Policy) else {
+    let training_dir = run_dir
+        .join("training")
+        .canonicalize()
+        .unwrap_or_else(|_| run_dir.join("training"));
+    let Some(policy) = pipeline
+        .stages
+        .iter_mut()
+        .find(|s| s.role == shared_types::StageId::Policy)
+    else {
         return bad_input("the pipeline has no policy stage");
     };
-    policy.config.insert("mode".into(), toml::Value::String("train".into()));
-    policy.config.insert("out_dir".into(), toml::Value::String(training_dir.display().to_string()));
+    policy
+        .config
+        .insert("mode".into(), toml::Value::String("train".into()));
+    policy.config.insert(
+        "out_dir".into(),
+        toml::Value::String(training_dir.display().to_string()),
+    );
     match &args.resume {
         Some(r) => {
             let abs = r.canonicalize().unwrap_or_else(|_| r.clone());
-            policy.config.insert("weights".into(), toml::Value::String(abs.display().to_string()));
+            policy.config.insert(
+                "weights".into(),
+                toml::Value::String(abs.display().to_string()),
+            );
         }
         None => {
             policy.config.remove("weights");
         }
     }
     if args.store_all {
-        let mut train = policy.config.get("train").and_then(|v| v.as_table().cloned()).unwrap_or_default();
+        let mut train = policy
+            .config
+            .get("train")
+            .and_then(|v| v.as_table().cloned())
+            .unwrap_or_default();
         train.insert("store_all".into(), toml::Value::Boolean(true));
-        policy.config.insert("train".into(), toml::Value::Table(train));
+        policy
+            .config
+            .insert("train".into(), toml::Value::Table(train));
     }
     let name = pipeline.name.clone();
     let opts = RunOptions {
@@ -404,7 +425,11 @@ fn cmd_train(args: TrainArgs) -> ExitCode {
     let curve = cel_orchestrator::train::read_curve(&csv);
     let svg = cel_orchestrator::train::curve_svg(&curve, &format!("Training {name}"));
     let _ = std::fs::write(training_dir.join("training.svg"), svg);
-    let steps_per_s = if summary.wall_s > 0.0 { summary.frames as f64 / summary.wall_s } else { 0.0 };
+    let steps_per_s = if summary.wall_s > 0.0 {
+        summary.frames as f64 / summary.wall_s
+    } else {
+        0.0
+    };
     print!("{}", render_summary(&summary));
     println!(
         "  training: {} episodes, {} environment steps in {:.0} s ({:.0} steps/s); final average episode reward {}",

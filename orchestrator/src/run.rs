@@ -9,6 +9,7 @@ use cel_stage::{Input, Output, Wakeable};
 use iceoryx2::prelude::*;
 use iceoryx2::waitset::WaitSetRunResult;
 use shared_types::*;
+use std::io::Write;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
@@ -117,6 +118,8 @@ pub struct RunSummary {
     pub stages: Vec<StageSummary>,
     pub episode_results: Vec<EpisodeResult>,
     pub cleanup: CleanupSummary,
+    /// Mode-switch timing medians (details in switches.json in the run directory).
+    pub mode_switches: crate::switches::SwitchSummary,
 }
 
 #[derive(Debug, Clone, Copy, serde::Serialize)]
@@ -170,6 +173,10 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
         Input::open_standalone(&node, &opts.domain).map_err(setup("truth"))?;
     let heartbeats: Input<Heartbeat> =
         Input::open_standalone(&node, &opts.domain).map_err(setup("heartbeat"))?;
+    // Decisions, for the mode-switch timing (observer: every sample, not the latest).
+    let decisions: Input<Decision> =
+        Input::open_standalone(&node, &opts.domain).map_err(setup("decision"))?;
+    let mut switch_log = crate::switches::SwitchLog::default();
 
     let scenario = opts
         .scenario
@@ -215,10 +222,20 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
     let g_heartbeat = waitset
         .attach_notification(heartbeats.listener())
         .map_err(|e| RunError::Setup(format!("wait set: {e:?}")))?;
+    let g_decision = waitset
+        .attach_notification(decisions.listener())
+        .map_err(|e| RunError::Setup(format!("wait set: {e:?}")))?;
     let tick = waitset
         .attach_interval(Duration::from_millis(50))
         .map_err(|e| RunError::Setup(format!("wait set: {e:?}")))?;
 
+    // Every frame's truth, for plots and the determinism test.
+    let mut trajectory = std::fs::File::create(opts.run_dir.join("trajectory.csv"))
+        .ok()
+        .map(std::io::BufWriter::new);
+    if let Some(w) = trajectory.as_mut() {
+        let _ = writeln!(w, "episode,frame,step,uav_x,uav_y,uav_z,uav_yaw,target_x,target_y,visible,last_action,last_source,status");
+    }
     let mut phase = Phase::WaitingForStages {
         since: Instant::now(),
     };
@@ -250,9 +267,11 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
     };
 
     while !matches!(phase, Phase::Done) {
-        let (mut got_truth, mut got_heartbeat, mut got_tick) = (false, false, false);
+        let (mut got_truth, mut got_heartbeat, mut got_tick, mut got_decision) =
+            (false, false, false, false);
         let waited = waitset.wait_and_process_once(|id| {
             got_truth |= id.has_event_from(&g_truth);
+            got_decision |= id.has_event_from(&g_decision);
             got_heartbeat |= id.has_event_from(&g_heartbeat);
             got_tick |= id.has_event_from(&tick);
             CallbackProgression::Continue
@@ -276,6 +295,14 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
                 break;
             }
         }
+        if got_decision {
+            decisions.drain_events();
+            let _ = decisions.take_all(|d| {
+                if d.header.run_id == run_id {
+                    switch_log.record_decision(d.header.episode, d.header.frame_id, d.mode, d.aem);
+                }
+            });
+        }
         if got_heartbeat {
             heartbeats.drain_events();
             let mut beats = Vec::new();
@@ -296,6 +323,43 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
                     return;
                 }
                 stats.record(&t);
+                switch_log.record_truth(
+                    t.header.episode,
+                    t.header.frame_id,
+                    t.header.capture_ns,
+                    t.anomaly_truth as u8,
+                );
+                if t.last_action.outcome == action_outcome::APPLIED {
+                    switch_log.record_applied(
+                        t.header.episode,
+                        t.last_action.frame_id,
+                        t.last_action.source,
+                    );
+                }
+                if let Some(w) = trajectory.as_mut() {
+                    let a = &t.last_action;
+                    let _ = writeln!(
+                        w,
+                        "{},{},{},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.4},{},{},{}",
+                        t.header.episode,
+                        t.header.frame_id,
+                        t.step,
+                        t.uav.x,
+                        t.uav.y,
+                        t.uav.z,
+                        t.uav.yaw,
+                        t.target_x,
+                        t.target_y,
+                        t.visible_fraction,
+                        if a.outcome == action_outcome::NONE {
+                            -1
+                        } else {
+                            a.action as i32
+                        },
+                        a.source,
+                        t.episode_status
+                    );
+                }
                 if let Phase::Episode { index, .. } = phase {
                     if t.header.episode == index {
                         max_rejected_this_episode =
@@ -444,11 +508,16 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
         }
     }
 
+    if let Some(mut w) = trajectory.take() {
+        let _ = w.flush();
+    }
     // Stop everything, then leave the shared memory as we found it.
     let wall_s = run_started.elapsed().as_secs_f64();
     let killed = sup.stop_all(opts.stop_grace);
     drop(g_truth);
     drop(g_heartbeat);
+    drop(g_decision);
+    drop(decisions);
     drop(tick);
     drop(waitset);
     drop(control);
@@ -459,7 +528,12 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
     let report = cleanup::clean_domain(&opts.domain, &config);
     let files_left = cleanup::domain_files(&opts.domain, &config).len();
 
-    Ok(summarize(
+    let switches = switch_log.switches();
+    let _ = std::fs::write(
+        opts.run_dir.join("switches.json"),
+        serde_json::to_string_pretty(&switches).unwrap_or_default(),
+    );
+    let mut summary = summarize(
         opts,
         run_id,
         wall_s,
@@ -474,7 +548,9 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
             files_removed: report.files,
             files_left,
         },
-    ))
+    );
+    summary.mode_switches = crate::switches::summarize(&switches);
+    Ok(summary)
 }
 
 fn next_episode(index: u32, total: u32) -> Phase {
@@ -610,6 +686,7 @@ fn summarize(
         stages,
         episode_results: results,
         cleanup,
+        mode_switches: Default::default(),
     }
 }
 
@@ -664,6 +741,17 @@ pub fn render_summary(s: &RunSummary) -> String {
                 .as_ref()
                 .map(|g| format!("  FAILED: {g}"))
                 .unwrap_or_default()
+        );
+    }
+    let m = &s.mode_switches;
+    if m.anomalies > 0 {
+        let f = |v: Option<f64>| v.map(|x| format!("{x:.0}")).unwrap_or_else(|| "-".into());
+        let _ = writeln!(
+            out,
+            "  anomalies {} (recognised {}, recovered {}): onset to recognition p50 {} frames ({} ms), to first rule action {} frames, to recovery {} frames ({} ms)",
+            m.anomalies, m.recognised, m.recovered,
+            f(m.recognition_frames_p50), f(m.recognition_ms_p50), f(m.first_rule_action_frames_p50),
+            f(m.recovery_frames_p50), f(m.recovery_ms_p50)
         );
     }
     if let Some(f) = &s.failure {

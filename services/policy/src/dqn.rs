@@ -215,12 +215,25 @@ impl Learner {
             let (best, qv) = argmax(q);
             let draw = (self.rand() >> 40) as f32 / (1u64 << 24) as f32;
             let explore = draw < self.epsilon();
-            let action = if explore { (self.rand() % NUM_ACTIONS as u64) as u8 } else { best as u8 };
-            Choice { action, source: action_source::POLICY, q_value: qv, explored: explore }
+            let action = if explore {
+                (self.rand() % NUM_ACTIONS as u64) as u8
+            } else {
+                best as u8
+            };
+            Choice {
+                action,
+                source: action_source::POLICY,
+                q_value: qv,
+                explored: explore,
+            }
         } else {
             Choice {
                 action: d.rule_action,
-                source: if d.rule == shared_types::rule::RULE_TWO { action_source::RULE_TWO } else { action_source::RULE_ONE },
+                source: if d.rule == shared_types::rule::RULE_TWO {
+                    action_source::RULE_TWO
+                } else {
+                    action_source::RULE_ONE
+                },
                 q_value: 0.0,
                 explored: false,
             }
@@ -230,7 +243,11 @@ impl Learner {
             action: choice.action,
             eligible: d.mode == mode::NORMAL && choice.source == action_source::POLICY,
         });
-        if self.stats.env_steps.is_multiple_of(self.cfg.train_every.max(1)) {
+        if self
+            .stats
+            .env_steps
+            .is_multiple_of(self.cfg.train_every.max(1))
+        {
             self.train_step();
         }
         choice
@@ -259,29 +276,53 @@ impl Learner {
         }
         for (row, &i) in idx.iter().take(b).enumerate() {
             let (from, to) = (i * POLICY_STATE_DIM, (i + 1) * POLICY_STATE_DIM);
-            self.xs[row * POLICY_STATE_DIM..(row + 1) * POLICY_STATE_DIM].copy_from_slice(&self.replay.s[from..to]);
-            self.xs2[row * POLICY_STATE_DIM..(row + 1) * POLICY_STATE_DIM].copy_from_slice(&self.replay.s2[from..to]);
+            self.xs[row * POLICY_STATE_DIM..(row + 1) * POLICY_STATE_DIM]
+                .copy_from_slice(&self.replay.s[from..to]);
+            self.xs2[row * POLICY_STATE_DIM..(row + 1) * POLICY_STATE_DIM]
+                .copy_from_slice(&self.replay.s2[from..to]);
         }
         // Double DQN: the online network picks the next action, the target network values it.
-        let q_next_online = self.online.forward_batch(&self.xs2, &mut self.batch_next).to_vec();
-        let q_next_target = self.target.forward_batch(&self.xs2, &mut self.batch_target).to_vec();
-        let q = self.online.forward_batch(&self.xs, &mut self.batch_online).to_vec();
+        let q_next_online = self
+            .online
+            .forward_batch(&self.xs2, &mut self.batch_next)
+            .to_vec();
+        let q_next_target = self
+            .target
+            .forward_batch(&self.xs2, &mut self.batch_target)
+            .to_vec();
+        let q = self
+            .online
+            .forward_batch(&self.xs, &mut self.batch_online)
+            .to_vec();
         let mut loss = 0.0;
         self.d_out.fill(0.0);
         for (row, &i) in idx.iter().take(b).enumerate() {
             let o = row * NUM_ACTIONS;
             let (best, _) = argmax(&q_next_online[o..o + NUM_ACTIONS]);
-            let bootstrap = if self.replay.done[i] { 0.0 } else { self.cfg.gamma * q_next_target[o + best] };
+            let bootstrap = if self.replay.done[i] {
+                0.0
+            } else {
+                self.cfg.gamma * q_next_target[o + best]
+            };
             let y = self.replay.r[i] + bootstrap;
             let a = self.replay.a[i] as usize;
             let err = q[o + a] - y;
-            loss += if err.abs() < 1.0 { 0.5 * err * err } else { err.abs() - 0.5 };
+            loss += if err.abs() < 1.0 {
+                0.5 * err * err
+            } else {
+                err.abs() - 0.5
+            };
             self.d_out[o + a] = err.clamp(-1.0, 1.0) / b as f32;
         }
-        self.online.backward(&self.d_out, &mut self.batch_online, &mut self.grads);
+        self.online
+            .backward(&self.d_out, &mut self.batch_online, &mut self.grads);
         self.adam.step(&mut self.online, &self.grads);
         self.stats.gradient_steps += 1;
-        if self.stats.gradient_steps.is_multiple_of(self.cfg.target_sync.max(1)) {
+        if self
+            .stats
+            .gradient_steps
+            .is_multiple_of(self.cfg.target_sync.max(1))
+        {
             self.target.copy_from(&self.online);
         }
         self.stats.last_loss = loss / b as f32;
@@ -291,9 +332,10 @@ impl Learner {
 
 /// Index and value of the largest Q-value.
 pub fn argmax(q: &[f32]) -> (usize, f32) {
-    q.iter()
-        .enumerate()
-        .fold((0, f32::MIN), |(bi, bv), (i, &v)| if v > bv { (i, v) } else { (bi, bv) })
+    q.iter().enumerate().fold(
+        (0, f32::MIN),
+        |(bi, bv), (i, &v)| if v > bv { (i, v) } else { (bi, bv) },
+    )
 }
 
 #[cfg(test)]
@@ -304,7 +346,11 @@ mod tests {
     fn decision(mode_: u8, rule_action: u8) -> Decision {
         let mut d = Decision::zeroed();
         d.mode = mode_;
-        d.rule = if mode_ == mode::ANOMALY { rule::RULE_ONE } else { rule::NONE };
+        d.rule = if mode_ == mode::ANOMALY {
+            rule::RULE_ONE
+        } else {
+            rule::NONE
+        };
         d.rule_action = rule_action;
         d.policy_state[3] = 0.8;
         d
@@ -312,17 +358,32 @@ mod tests {
 
     fn learner(store_all: bool) -> Learner {
         let net = QNetwork::new(&[POLICY_STATE_DIM, 8, NUM_ACTIONS], 1);
-        Learner::new(net, TrainConfig { store_all, learn_start: 1_000_000, ..TrainConfig::default() })
+        Learner::new(
+            net,
+            TrainConfig {
+                store_all,
+                learn_start: 1_000_000,
+                ..TrainConfig::default()
+            },
+        )
     }
 
     #[test]
     fn only_network_decisions_in_normal_states_enter_the_replay_buffer() {
         let mut l = learner(false);
         for k in 0..10 {
-            let d = if (3..7).contains(&k) { decision(mode::ANOMALY, 4) } else { decision(mode::NORMAL, NO_ACTION) };
+            let d = if (3..7).contains(&k) {
+                decision(mode::ANOMALY, 4)
+            } else {
+                decision(mode::NORMAL, NO_ACTION)
+            };
             let c = l.step(&d, 0.1);
             if (3..7).contains(&k) {
-                assert_eq!((c.action, c.source), (4, action_source::RULE_ONE), "the rule acts in anomalies");
+                assert_eq!(
+                    (c.action, c.source),
+                    (4, action_source::RULE_ONE),
+                    "the rule acts in anomalies"
+                );
             } else {
                 assert_eq!(c.source, action_source::POLICY);
             }
@@ -337,7 +398,11 @@ mod tests {
     fn the_store_all_flag_keeps_rule_transitions_too() {
         let mut l = learner(true);
         for k in 0..10 {
-            let d = if (3..7).contains(&k) { decision(mode::ANOMALY, 4) } else { decision(mode::NORMAL, NO_ACTION) };
+            let d = if (3..7).contains(&k) {
+                decision(mode::ANOMALY, 4)
+            } else {
+                decision(mode::NORMAL, NO_ACTION)
+            };
             l.step(&d, 0.1);
         }
         l.end_episode(1.0);
@@ -357,13 +422,27 @@ mod tests {
     #[test]
     fn learning_lowers_the_td_error_on_a_fixed_buffer() {
         let net = QNetwork::new(&[POLICY_STATE_DIM, 16, NUM_ACTIONS], 2);
-        let mut l = Learner::new(net, TrainConfig { learn_start: 32, learning_rate: 1e-3, gamma: 0.0, ..TrainConfig::default() });
+        let mut l = Learner::new(
+            net,
+            TrainConfig {
+                learn_start: 32,
+                learning_rate: 1e-3,
+                gamma: 0.0,
+                ..TrainConfig::default()
+            },
+        );
         let mut s = vec![0.0f32; POLICY_STATE_DIM];
         for k in 0..64 {
             // Two kinds of state, told apart by their first 100 features.
             let sign = if k % 2 == 0 { 1.0 } else { -1.0 };
             s[..100].fill(sign);
-            l.replay.push(&s, (k % 3) as u8, if k % 2 == 0 { 1.0 } else { -1.0 }, &s, true);
+            l.replay.push(
+                &s,
+                (k % 3) as u8,
+                if k % 2 == 0 { 1.0 } else { -1.0 },
+                &s,
+                true,
+            );
         }
         let first = l.train_step().unwrap();
         let mut last = first;

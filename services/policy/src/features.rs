@@ -25,7 +25,8 @@ pub fn normalise_state(s: &[f32; POLICY_STATE_DIM], out: &mut [f32; POLICY_STATE
             out[o] = (s[o] - x) / 5.0;
             out[o + 1] = (s[o + 1] - y) / 5.0;
             out[o + 2] = (s[o + 2] - z) / 5.0;
-            let dyaw = (s[o + 3] - yaw + std::f32::consts::PI).rem_euclid(std::f32::consts::TAU) - std::f32::consts::PI;
+            let dyaw = (s[o + 3] - yaw + std::f32::consts::PI).rem_euclid(std::f32::consts::TAU)
+                - std::f32::consts::PI;
             out[o + 3] = dyaw / std::f32::consts::PI;
         } else {
             out[o..o + 4].fill(0.0);
@@ -54,7 +55,10 @@ pub struct MapRewardWeights {
 
 impl Default for MapRewardWeights {
     fn default() -> Self {
-        MapRewardWeights { contrast: 0.5, pseudo: 0.2 }
+        MapRewardWeights {
+            contrast: 0.5,
+            pseudo: 0.2,
+        }
     }
 }
 
@@ -109,6 +113,10 @@ mod tests {
         normalise_state(&s, &mut out);
         assert_eq!(out[layout::P_T], 0.0);
         assert!((out[layout::P_H] + 0.2).abs() < 1e-6);
-        assert_eq!(out[layout::P_H + 4], 0.0, "an absent history entry stays zero");
+        assert_eq!(
+            out[layout::P_H + 4],
+            0.0,
+            "an absent history entry stays zero"
+        );
     }
 }

@@ -55,12 +55,22 @@ fn run(args: &Args) -> Result<cel_stage::StopReason, StageError> {
             widths.push(NUM_ACTIONS);
             QNetwork::new(&widths, cfg.train.seed)
         }
-        None => fail("no weights: set `weights = \"...\"` in the policy's [stages.policy.config]".into()),
+        None => fail(
+            "no weights: set `weights = \"...\"` in the policy's [stages.policy.config]".into(),
+        ),
     };
     if net.output_dim() != NUM_ACTIONS {
-        fail(format!("the network has {} outputs, the contract has {NUM_ACTIONS} actions", net.output_dim()));
+        fail(format!(
+            "the network has {} outputs, the contract has {NUM_ACTIONS} actions",
+            net.output_dim()
+        ));
     }
-    cel_stage::info!("network {:?} ({} parameters), mode {:?}", net.widths(), net.parameter_count(), cfg.mode);
+    cel_stage::info!(
+        "network {:?} ({} parameters), mode {:?}",
+        net.widths(),
+        net.parameter_count(),
+        cfg.mode
+    );
     let decisions = stage.input::<Decision>()?;
     let actions = stage.output::<Action>()?;
     match cfg.mode {
@@ -73,13 +83,14 @@ fn run(args: &Args) -> Result<cel_stage::StopReason, StageError> {
                 }
                 if let Some(d) = decisions.take_latest()? {
                     stage.note_run(d.header.run_id);
-                    let (action, source, q_value) = if d.mode != mode::NORMAL && d.rule_action != NO_ACTION {
-                        (d.rule_action, rule_source(d.rule), 0.0)
-                    } else {
-                        normalise_state(&d.policy_state, &mut input);
-                        let (best, q) = argmax(net.forward(&input[..], &mut scratch));
-                        (best as u8, action_source::POLICY, q)
-                    };
+                    let (action, source, q_value) =
+                        if d.mode != mode::NORMAL && d.rule_action != NO_ACTION {
+                            (d.rule_action, rule_source(d.rule), 0.0)
+                        } else {
+                            normalise_state(&d.policy_state, &mut input);
+                            let (best, q) = argmax(net.forward(&input[..], &mut scratch));
+                            (best as u8, action_source::POLICY, q)
+                        };
                     actions.publish_derived(&d, |a| {
                         a.action = action;
                         a.source = source;
@@ -108,8 +119,12 @@ fn train(
     decisions: &cel_stage::Input<Decision>,
     actions: &cel_stage::Output<Action>,
 ) -> Result<cel_stage::StopReason, StageError> {
-    let out_dir = cfg.out_dir.clone().unwrap_or_else(|| fail("train mode needs `out_dir`".into()));
-    std::fs::create_dir_all(&out_dir).unwrap_or_else(|e| fail(format!("{}: {e}", out_dir.display())));
+    let out_dir = cfg
+        .out_dir
+        .clone()
+        .unwrap_or_else(|| fail("train mode needs `out_dir`".into()));
+    std::fs::create_dir_all(&out_dir)
+        .unwrap_or_else(|e| fail(format!("{}: {e}", out_dir.display())));
     let csv_path = out_dir.join("training.csv");
     let fresh = !csv_path.exists();
     let mut csv = std::fs::OpenOptions::new()

@@ -104,7 +104,11 @@ impl QNetwork {
         acts.extend(self.layers.iter().map(|l| vec![0.0; batch * l.outputs]));
         BatchScratch {
             batch,
-            deltas: self.layers.iter().map(|l| vec![0.0; batch * l.outputs]).collect(),
+            deltas: self
+                .layers
+                .iter()
+                .map(|l| vec![0.0; batch * l.outputs])
+                .collect(),
             acts,
         }
     }
@@ -124,7 +128,10 @@ impl QNetwork {
             let (before, rest) = scratch.acts.split_at_mut(i);
             let input: &[f32] = if i == 0 { x } else { &before[i - 1] };
             let out = &mut rest[0];
-            for (o, (row, b)) in out.iter_mut().zip(layer.w.chunks_exact(layer.inputs).zip(&layer.b)) {
+            for (o, (row, b)) in out
+                .iter_mut()
+                .zip(layer.w.chunks_exact(layer.inputs).zip(&layer.b))
+            {
                 let mut acc = *b;
                 for (wi, xi) in row.iter().zip(input) {
                     acc += wi * xi;
@@ -164,7 +171,8 @@ impl QNetwork {
     pub fn backward(&self, d_out: &[f32], s: &mut BatchScratch, grads: &mut Gradients) {
         let batch = s.batch;
         let n = self.layers.len();
-        s.deltas[n - 1][..batch * self.output_dim()].copy_from_slice(&d_out[..batch * self.output_dim()]);
+        s.deltas[n - 1][..batch * self.output_dim()]
+            .copy_from_slice(&d_out[..batch * self.output_dim()]);
         for i in (0..n).rev() {
             let layer = &self.layers[i];
             // ReLU: the delta only flows where the layer's output was positive.
@@ -178,8 +186,16 @@ impl QNetwork {
             let delta = MatRef::from_row_major_slice(&s.deltas[i][..], batch, layer.outputs);
             let input = MatRef::from_row_major_slice(&s.acts[i][..], batch, layer.inputs);
             // dW = delta^T x input
-            let dw = MatMut::from_row_major_slice_mut(&mut grads.w[i][..], layer.outputs, layer.inputs);
-            matmul(dw, Accum::Replace, delta.transpose(), input, 1.0f32, Par::Seq);
+            let dw =
+                MatMut::from_row_major_slice_mut(&mut grads.w[i][..], layer.outputs, layer.inputs);
+            matmul(
+                dw,
+                Accum::Replace,
+                delta.transpose(),
+                input,
+                1.0f32,
+                Par::Seq,
+            );
             for (k, db) in grads.b[i].iter_mut().enumerate() {
                 *db = (0..batch).map(|r| s.deltas[i][r * layer.outputs + k]).sum();
             }
@@ -187,7 +203,8 @@ impl QNetwork {
                 let (lower, upper) = s.deltas.split_at_mut(i);
                 let delta = MatRef::from_row_major_slice(&upper[0][..], batch, layer.outputs);
                 let w = MatRef::from_row_major_slice(&layer.w[..], layer.outputs, layer.inputs);
-                let dx = MatMut::from_row_major_slice_mut(&mut lower[i - 1][..], batch, layer.inputs);
+                let dx =
+                    MatMut::from_row_major_slice_mut(&mut lower[i - 1][..], batch, layer.inputs);
                 matmul(dx, Accum::Replace, delta, w, 1.0f32, Par::Seq);
             }
         }
@@ -231,15 +248,18 @@ impl Adam {
 
     /// One update of `net` with `g`.
     pub fn step(&mut self, net: &mut QNetwork, g: &Gradients) {
-        let norm = g
-            .w
-            .iter()
-            .chain(g.b.iter())
-            .flat_map(|v| v.iter())
-            .map(|x| x * x)
-            .sum::<f32>()
-            .sqrt();
-        let scale = if norm > self.clip_norm { self.clip_norm / norm } else { 1.0 };
+        let norm =
+            g.w.iter()
+                .chain(g.b.iter())
+                .flat_map(|v| v.iter())
+                .map(|x| x * x)
+                .sum::<f32>()
+                .sqrt();
+        let scale = if norm > self.clip_norm {
+            self.clip_norm / norm
+        } else {
+            1.0
+        };
         self.t += 1;
         let bc1 = 1.0 - self.beta1.powi(self.t as i32);
         let bc2 = 1.0 - self.beta2.powi(self.t as i32);
@@ -266,14 +286,19 @@ mod tests {
     fn loss(net: &QNetwork, x: &[f32], batch: usize, target: &[f32]) -> f32 {
         let mut s = net.batch_scratch(batch);
         let q = net.forward_batch(x, &mut s);
-        q.iter().zip(target).map(|(a, b)| 0.5 * (a - b).powi(2)).sum()
+        q.iter()
+            .zip(target)
+            .map(|(a, b)| 0.5 * (a - b).powi(2))
+            .sum()
     }
 
     #[test]
     fn backpropagation_matches_finite_differences() {
         let net = QNetwork::new(&[7, 5, 4, 3], 42);
         let batch = 3;
-        let x: Vec<f32> = (0..batch * 7).map(|i| ((i * 37 % 11) as f32 - 5.0) / 4.0).collect();
+        let x: Vec<f32> = (0..batch * 7)
+            .map(|i| ((i * 37 % 11) as f32 - 5.0) / 4.0)
+            .collect();
         let target: Vec<f32> = (0..batch * 3).map(|i| (i as f32 * 0.3).sin()).collect();
         let mut s = net.batch_scratch(batch);
         let q = net.forward_batch(&x, &mut s).to_vec();
@@ -288,9 +313,13 @@ mod tests {
                 plus.layers[li].w[pi] += h;
                 let mut minus = net.clone();
                 minus.layers[li].w[pi] -= h;
-                let numeric = (loss(&plus, &x, batch, &target) - loss(&minus, &x, batch, &target)) / (2.0 * h);
+                let numeric = (loss(&plus, &x, batch, &target) - loss(&minus, &x, batch, &target))
+                    / (2.0 * h);
                 let analytic = g.w[li][pi];
-                assert!((numeric - analytic).abs() < 2e-2 * (1.0 + numeric.abs()), "layer {li} w[{pi}]: {numeric} vs {analytic}");
+                assert!(
+                    (numeric - analytic).abs() < 2e-2 * (1.0 + numeric.abs()),
+                    "layer {li} w[{pi}]: {numeric} vs {analytic}"
+                );
                 checked += 1;
             }
             for pi in 0..net.layers[li].b.len() {
@@ -298,8 +327,12 @@ mod tests {
                 plus.layers[li].b[pi] += h;
                 let mut minus = net.clone();
                 minus.layers[li].b[pi] -= h;
-                let numeric = (loss(&plus, &x, batch, &target) - loss(&minus, &x, batch, &target)) / (2.0 * h);
-                assert!((numeric - g.b[li][pi]).abs() < 2e-2 * (1.0 + numeric.abs()), "layer {li} b[{pi}]");
+                let numeric = (loss(&plus, &x, batch, &target) - loss(&minus, &x, batch, &target))
+                    / (2.0 * h);
+                assert!(
+                    (numeric - g.b[li][pi]).abs() < 2e-2 * (1.0 + numeric.abs()),
+                    "layer {li} b[{pi}]"
+                );
                 checked += 1;
             }
         }
@@ -324,10 +357,12 @@ mod tests {
     fn adam_fits_a_small_regression() {
         let mut net = QNetwork::new(&[2, 16, 1], 3);
         let mut adam = Adam::new(&net, 1e-2);
-        let xs: Vec<f32> = (0..32).flat_map(|i| {
-            let a = i as f32 / 16.0 - 1.0;
-            [a, -a * 0.5]
-        }).collect();
+        let xs: Vec<f32> = (0..32)
+            .flat_map(|i| {
+                let a = i as f32 / 16.0 - 1.0;
+                [a, -a * 0.5]
+            })
+            .collect();
         let ys: Vec<f32> = xs.chunks(2).map(|p| 2.0 * p[0] - p[1] + 0.5).collect();
         let first = loss(&net, &xs, 32, &ys);
         let mut s = net.batch_scratch(32);

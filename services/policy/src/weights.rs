@@ -18,11 +18,18 @@ pub const STATE_LAYOUT_VERSION: u32 = 1;
 #[derive(Debug, thiserror::Error)]
 pub enum WeightsError {
     #[error("{path}: {source}")]
-    Io { path: String, source: std::io::Error },
+    Io {
+        path: String,
+        source: std::io::Error,
+    },
     #[error("{path}: not a CEL Q-network file (bad magic)")]
     BadMagic { path: String },
     #[error("{path}: format version {found}, this build reads version {expected}")]
-    Version { path: String, found: u32, expected: u32 },
+    Version {
+        path: String,
+        found: u32,
+        expected: u32,
+    },
     #[error("{path}: trained for state layout v{found} ({found_dim} inputs), this build feeds layout v{expected} ({expected_dim} inputs)")]
     Layout {
         path: String,
@@ -32,15 +39,27 @@ pub enum WeightsError {
         expected_dim: u32,
     },
     #[error("{path}: truncated: expected {expected} bytes, found {found}")]
-    Truncated { path: String, expected: usize, found: usize },
-    #[error("{path}: checksum mismatch (file corrupt): stored {stored:016x}, computed {computed:016x}")]
-    Checksum { path: String, stored: u64, computed: u64 },
+    Truncated {
+        path: String,
+        expected: usize,
+        found: usize,
+    },
+    #[error(
+        "{path}: checksum mismatch (file corrupt): stored {stored:016x}, computed {computed:016x}"
+    )]
+    Checksum {
+        path: String,
+        stored: u64,
+        computed: u64,
+    },
     #[error("{path}: implausible network shape {widths:?}")]
     Shape { path: String, widths: Vec<u32> },
 }
 
 fn fnv1a(bytes: &[u8]) -> u64 {
-    bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &b| (h ^ b as u64).wrapping_mul(0x100_0000_01b3))
+    bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &b| {
+        (h ^ b as u64).wrapping_mul(0x100_0000_01b3)
+    })
 }
 
 fn params_bytes(net: &QNetwork) -> Vec<u8> {
@@ -75,12 +94,16 @@ pub fn to_bytes(net: &QNetwork, state_dim: usize) -> Vec<u8> {
 pub fn save(path: &Path, net: &QNetwork, state_dim: usize) -> Result<(), WeightsError> {
     let p = path.display().to_string();
     let tmp = path.with_extension("tmp");
-    std::fs::write(&tmp, to_bytes(net, state_dim)).map_err(|source| WeightsError::Io { path: p.clone(), source })?;
+    std::fs::write(&tmp, to_bytes(net, state_dim)).map_err(|source| WeightsError::Io {
+        path: p.clone(),
+        source,
+    })?;
     std::fs::rename(&tmp, path).map_err(|source| WeightsError::Io { path: p, source })
 }
 
 fn u32_at(b: &[u8], at: usize) -> Option<u32> {
-    b.get(at..at + 4).map(|s| u32::from_le_bytes([s[0], s[1], s[2], s[3]]))
+    b.get(at..at + 4)
+        .map(|s| u32::from_le_bytes([s[0], s[1], s[2], s[3]]))
 }
 
 /// Parses and checks a weights file's bytes for a pipeline that feeds `state_dim` inputs.
@@ -89,10 +112,18 @@ pub fn from_bytes(path: &str, b: &[u8], state_dim: usize) -> Result<QNetwork, We
     if b.len() < 8 || &b[..8] != MAGIC {
         return Err(WeightsError::BadMagic { path });
     }
-    let truncated = |expected: usize| WeightsError::Truncated { path: path.clone(), expected, found: b.len() };
+    let truncated = |expected: usize| WeightsError::Truncated {
+        path: path.clone(),
+        expected,
+        found: b.len(),
+    };
     let version = u32_at(b, 8).ok_or_else(|| truncated(12))?;
     if version != FORMAT_VERSION {
-        return Err(WeightsError::Version { path, found: version, expected: FORMAT_VERSION });
+        return Err(WeightsError::Version {
+            path,
+            found: version,
+            expected: FORMAT_VERSION,
+        });
     }
     let layout = u32_at(b, 12).ok_or_else(|| truncated(16))?;
     let dim = u32_at(b, 16).ok_or_else(|| truncated(20))?;
@@ -107,7 +138,10 @@ pub fn from_bytes(path: &str, b: &[u8], state_dim: usize) -> Result<QNetwork, We
     }
     let count = u32_at(b, 20).ok_or_else(|| truncated(24))? as usize;
     if count == 0 || count > 16 {
-        return Err(WeightsError::Shape { path, widths: vec![count as u32] });
+        return Err(WeightsError::Shape {
+            path,
+            widths: vec![count as u32],
+        });
     }
     let mut widths = Vec::with_capacity(count + 1);
     for i in 0..=count {
@@ -117,24 +151,42 @@ pub fn from_bytes(path: &str, b: &[u8], state_dim: usize) -> Result<QNetwork, We
         return Err(WeightsError::Shape { path, widths });
     }
     let head = 24 + 4 * (count + 1);
-    let n_params: usize = widths.windows(2).map(|w| (w[0] as usize + 1) * w[1] as usize).sum();
+    let n_params: usize = widths
+        .windows(2)
+        .map(|w| (w[0] as usize + 1) * w[1] as usize)
+        .sum();
     let expected = head + 8 + 4 * n_params;
     if b.len() != expected {
         return Err(truncated(expected));
     }
-    let stored = u64::from_le_bytes(b[head..head + 8].try_into().map_err(|_| truncated(expected))?);
+    let stored = u64::from_le_bytes(
+        b[head..head + 8]
+            .try_into()
+            .map_err(|_| truncated(expected))?,
+    );
     let params = &b[head + 8..];
     let computed = fnv1a(params);
     if stored != computed {
-        return Err(WeightsError::Checksum { path, stored, computed });
+        return Err(WeightsError::Checksum {
+            path,
+            stored,
+            computed,
+        });
     }
-    let mut floats = params.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]));
+    let mut floats = params
+        .chunks_exact(4)
+        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]));
     let mut layers = Vec::with_capacity(count);
     for w in widths.windows(2) {
         let (i, o) = (w[0] as usize, w[1] as usize);
         let wv: Vec<f32> = floats.by_ref().take(i * o).collect();
         let bv: Vec<f32> = floats.by_ref().take(o).collect();
-        layers.push(Layer { inputs: i, outputs: o, w: wv, b: bv });
+        layers.push(Layer {
+            inputs: i,
+            outputs: o,
+            w: wv,
+            b: bv,
+        });
     }
     Ok(QNetwork { layers })
 }
@@ -142,7 +194,10 @@ pub fn from_bytes(path: &str, b: &[u8], state_dim: usize) -> Result<QNetwork, We
 /// Reads a weights file.
 pub fn load(path: &Path, state_dim: usize) -> Result<QNetwork, WeightsError> {
     let p = path.display().to_string();
-    let bytes = std::fs::read(path).map_err(|source| WeightsError::Io { path: p.clone(), source })?;
+    let bytes = std::fs::read(path).map_err(|source| WeightsError::Io {
+        path: p.clone(),
+        source,
+    })?;
     from_bytes(&p, &bytes, state_dim)
 }
 
@@ -163,7 +218,10 @@ mod tests {
         let mut b = to_bytes(&net, 10);
         let last = b.len() - 3;
         b[last] ^= 0x40;
-        assert!(matches!(from_bytes("x", &b, 10), Err(WeightsError::Checksum { .. })));
+        assert!(matches!(
+            from_bytes("x", &b, 10),
+            Err(WeightsError::Checksum { .. })
+        ));
     }
 
     #[test]
@@ -171,14 +229,23 @@ mod tests {
         let net = QNetwork::new(&[10, 6, 12], 5);
         let b = to_bytes(&net, 10);
         let e = from_bytes("w.celq", &b, 11).unwrap_err();
-        assert!(e.to_string().contains("10 inputs") && e.to_string().contains("11 inputs"), "{e}");
+        assert!(
+            e.to_string().contains("10 inputs") && e.to_string().contains("11 inputs"),
+            "{e}"
+        );
     }
 
     #[test]
     fn a_truncated_or_foreign_file_is_refused() {
         let net = QNetwork::new(&[10, 6, 12], 5);
         let b = to_bytes(&net, 10);
-        assert!(matches!(from_bytes("x", &b[..b.len() - 4], 10), Err(WeightsError::Truncated { .. })));
-        assert!(matches!(from_bytes("x", b"PNG....", 10), Err(WeightsError::BadMagic { .. })));
+        assert!(matches!(
+            from_bytes("x", &b[..b.len() - 4], 10),
+            Err(WeightsError::Truncated { .. })
+        ));
+        assert!(matches!(
+            from_bytes("x", b"PNG....", 10),
+            Err(WeightsError::BadMagic { .. })
+        ));
     }
 }

@@ -1,0 +1,43 @@
+//! The policy network on one core: one inference (target <= 50 us median) and one Double DQN
+//! gradient step on a batch of 32, with the default widths 1524-128-64-12.
+
+use cel_policy::dqn::{Learner, TrainConfig};
+use cel_policy::features::normalise_state;
+use cel_policy::qnet::QNetwork;
+use criterion::{criterion_group, criterion_main, Criterion};
+use shared_types::{NUM_ACTIONS, POLICY_STATE_DIM};
+
+fn policy(c: &mut Criterion) {
+    let net = QNetwork::new(&[POLICY_STATE_DIM, 128, 64, NUM_ACTIONS], 1);
+    let mut scratch = net.scratch();
+    let mut raw = Box::new([0.0f32; POLICY_STATE_DIM]);
+    for (i, v) in raw.iter_mut().enumerate() {
+        *v = ((i * 7919) % 101) as f32 / 101.0;
+    }
+    let mut input = Box::new([0.0f32; POLICY_STATE_DIM]);
+    c.bench_function("policy/inference", |b| {
+        b.iter(|| {
+            normalise_state(&raw, &mut input);
+            let q = net.forward(std::hint::black_box(&input[..]), &mut scratch);
+            std::hint::black_box(q[0])
+        })
+    });
+    let mut learner = Learner::new(
+        net,
+        TrainConfig {
+            learn_start: 32,
+            ..TrainConfig::default()
+        },
+    );
+    for k in 0..2000 {
+        learner
+            .replay
+            .push(&input[..], (k % 12) as u8, 0.5, &input[..], k % 50 == 0);
+    }
+    c.bench_function("policy/train_step_batch32", |b| {
+        b.iter(|| learner.train_step())
+    });
+}
+
+criterion_group!(benches, policy);
+criterion_main!(benches);

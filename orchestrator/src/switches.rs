@@ -1,0 +1,232 @@
+//! Mode-switch timing (DESIGN.md, Time): for every anomaly, the frame of its onset (truth), of
+//! its recognition (ACM: the decision switches to anomaly mode), of the first rule action the
+//! simulator applied, and of its recovery (AEM reports recovered) - in frames and ms.
+
+use shared_types::{aem, anomaly, mode};
+use std::collections::BTreeMap;
+
+/// What the supervisor saw of one frame.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct FrameRecord {
+    pub capture_ns: u64,
+    /// Truth's anomaly class for the frame (`anomaly::*`), if truth was seen.
+    pub truth_anomaly: Option<u8>,
+    /// The decision's mode and AEM status, if the decision was seen.
+    pub decision_mode: Option<u8>,
+    pub decision_aem: Option<u8>,
+    /// Source of the action the simulator applied for this frame, if it applied one.
+    pub applied_source: Option<u8>,
+}
+
+/// The timing of one anomaly.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct Switch {
+    pub episode: u32,
+    pub class: u8,
+    pub onset_frame: u64,
+    pub recognised_frame: Option<u64>,
+    pub first_rule_action_frame: Option<u64>,
+    pub recovered_frame: Option<u64>,
+    /// Onset to recognition, and onset to recovery, in ms (capture clock).
+    pub recognition_ms: Option<f64>,
+    pub recovery_ms: Option<f64>,
+}
+
+/// Collects frame records and derives the switches.
+#[derive(Debug, Default)]
+pub struct SwitchLog {
+    frames: BTreeMap<(u32, u64), FrameRecord>,
+}
+
+impl SwitchLog {
+    pub fn record_truth(&mut self, episode: u32, frame: u64, capture_ns: u64, truth_anomaly: u8) {
+        let r = self.frames.entry((episode, frame)).or_default();
+        r.capture_ns = capture_ns;
+        r.truth_anomaly = Some(truth_anomaly);
+    }
+    pub fn record_decision(&mut self, episode: u32, frame: u64, mode_: u8, aem_: u8) {
+        let r = self.frames.entry((episode, frame)).or_default();
+        r.decision_mode = Some(mode_);
+        r.decision_aem = Some(aem_);
+    }
+    pub fn record_applied(&mut self, episode: u32, frame: u64, source: u8) {
+        self.frames
+            .entry((episode, frame))
+            .or_default()
+            .applied_source = Some(source);
+    }
+
+    /// Every anomaly: a run of frames whose truth says anomalous, with what followed it.
+    pub fn switches(&self) -> Vec<Switch> {
+        let mut out = Vec::new();
+        let mut prev_anomalous: BTreeMap<u32, bool> = BTreeMap::new();
+        let keys: Vec<(u32, u64)> = self.frames.keys().copied().collect();
+        for (i, &(ep, frame)) in keys.iter().enumerate() {
+            let rec = self.frames[&(ep, frame)];
+            let anomalous = rec.truth_anomaly.is_some_and(|a| a != anomaly::NONE);
+            let was = prev_anomalous.insert(ep, anomalous).unwrap_or(false);
+            if !anomalous || was {
+                continue;
+            }
+            let onset_ns = rec.capture_ns;
+            let later = keys[i..]
+                .iter()
+                .take_while(|k| k.0 == ep)
+                .map(|k| (k.1, self.frames[k]));
+            let mut recognised = None;
+            let mut first_rule = None;
+            let mut recovered = None;
+            let mut rec_ns = None;
+            let mut recov_ns = None;
+            for (f, r) in later {
+                if recognised.is_none() && r.decision_mode == Some(mode::ANOMALY) {
+                    recognised = Some(f);
+                    rec_ns = Some(r.capture_ns);
+                }
+                if recognised.is_some()
+                    && first_rule.is_none()
+                    && r.applied_source.is_some_and(|s| s == 1 || s == 2)
+                {
+                    first_rule = Some(f);
+                }
+                if recognised.is_some()
+                    && r.decision_aem == Some(aem::RECOVERED)
+                    && r.decision_mode == Some(mode::NORMAL)
+                {
+                    recovered = Some(f);
+                    recov_ns = Some(r.capture_ns);
+                    break;
+                }
+            }
+            let ms = |t: Option<u64>| t.map(|t| t.saturating_sub(onset_ns) as f64 / 1e6);
+            out.push(Switch {
+                episode: ep,
+                class: rec.truth_anomaly.unwrap_or(0),
+                onset_frame: frame,
+                recognised_frame: recognised,
+                first_rule_action_frame: first_rule,
+                recovered_frame: recovered,
+                recognition_ms: ms(rec_ns),
+                recovery_ms: ms(recov_ns),
+            });
+        }
+        out
+    }
+}
+
+/// Medians of the switch timings, for the run summary.
+#[derive(Debug, Clone, Copy, Default, serde::Serialize)]
+pub struct SwitchSummary {
+    pub anomalies: usize,
+    pub recognised: usize,
+    pub recovered: usize,
+    pub recognition_frames_p50: Option<f64>,
+    pub recognition_ms_p50: Option<f64>,
+    pub first_rule_action_frames_p50: Option<f64>,
+    pub recovery_frames_p50: Option<f64>,
+    pub recovery_ms_p50: Option<f64>,
+}
+
+fn median(mut v: Vec<f64>) -> Option<f64> {
+    if v.is_empty() {
+        return None;
+    }
+    v.sort_by(|a, b| a.total_cmp(b));
+    Some(v[(v.len() - 1) / 2])
+}
+
+pub fn summarize(switches: &[Switch]) -> SwitchSummary {
+    let d = |f: fn(&Switch) -> Option<u64>| {
+        median(
+            switches
+                .iter()
+                .filter_map(|s| f(s).map(|x| (x - s.onset_frame) as f64))
+                .collect(),
+        )
+    };
+    SwitchSummary {
+        anomalies: switches.len(),
+        recognised: switches
+            .iter()
+            .filter(|s| s.recognised_frame.is_some())
+            .count(),
+        recovered: switches
+            .iter()
+            .filter(|s| s.recovered_frame.is_some())
+            .count(),
+        recognition_frames_p50: d(|s| s.recognised_frame),
+        recognition_ms_p50: median(switches.iter().filter_map(|s| s.recognition_ms).collect()),
+        first_rule_action_frames_p50: d(|s| s.first_rule_action_frame),
+        recovery_frames_p50: d(|s| s.recovered_frame),
+        recovery_ms_p50: median(switches.iter().filter_map(|s| s.recovery_ms).collect()),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_occlusion_is_timed_from_onset_to_recovery() {
+        let mut log = SwitchLog::default();
+        for f in 0..40u64 {
+            let truth = if (10..25).contains(&f) {
+                anomaly::PROLONGED_OCCLUSION
+            } else {
+                anomaly::NONE
+            };
+            log.record_truth(0, f, f * 33_333_333, truth);
+            let (m, a) = if (14..30).contains(&f) {
+                (mode::ANOMALY, aem::HANDLING)
+            } else if f >= 30 {
+                (mode::NORMAL, aem::RECOVERED)
+            } else {
+                (mode::NORMAL, aem::IDLE)
+            };
+            log.record_decision(0, f, m, a);
+            if (14..30).contains(&f) {
+                log.record_applied(0, f, 1);
+            } else {
+                log.record_applied(0, f, 0);
+            }
+        }
+        let s = log.switches();
+        assert_eq!(s.len(), 1);
+        let sw = s[0];
+        assert_eq!(
+            (
+                sw.onset_frame,
+                sw.recognised_frame,
+                sw.first_rule_action_frame,
+                sw.recovered_frame
+            ),
+            (10, Some(14), Some(14), Some(30))
+        );
+        assert!((sw.recognition_ms.unwrap() - 133.33).abs() < 0.1);
+        let sum = summarize(&s);
+        assert_eq!(sum.recognition_frames_p50, Some(4.0));
+        assert_eq!(sum.recovery_frames_p50, Some(20.0));
+    }
+
+    #[test]
+    fn an_unrecognised_anomaly_is_reported_as_such() {
+        let mut log = SwitchLog::default();
+        for f in 0..10u64 {
+            log.record_truth(
+                2,
+                f,
+                f,
+                if f >= 3 {
+                    anomaly::INTENSE_INTERFERENCE
+                } else {
+                    anomaly::NONE
+                },
+            );
+            log.record_decision(2, f, mode::NORMAL, aem::IDLE);
+        }
+        let s = log.switches();
+        assert_eq!(s.len(), 1);
+        assert_eq!(s[0].recognised_frame, None);
+        assert_eq!(summarize(&s).recognised, 0);
+    }
+}
