@@ -197,6 +197,30 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
         "pipeline".into(),
         toml::Value::String(opts.pipeline.name.clone()),
     );
+    // Stages resolve relative paths in their configuration (weights, ...) against this.
+    let pipeline_dir = opts
+        .pipeline
+        .path
+        .canonicalize()
+        .ok()
+        .and_then(|p| p.parent().map(|d| d.display().to_string()))
+        .unwrap_or_else(|| ".".into());
+    run_section.insert("pipeline_dir".into(), toml::Value::String(pipeline_dir));
+    if opts.scenarios.len() > 1 {
+        let list = opts
+            .scenarios
+            .iter()
+            .map(|p| {
+                toml::Value::String(
+                    p.canonicalize()
+                        .unwrap_or_else(|_| p.clone())
+                        .display()
+                        .to_string(),
+                )
+            })
+            .collect();
+        run_section.insert("scenarios".into(), toml::Value::Array(list));
+    }
     let subs = vec![
         ("scenario".to_string(), scenario.display().to_string()),
         ("run_dir".to_string(), opts.run_dir.display().to_string()),

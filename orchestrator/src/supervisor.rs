@@ -11,6 +11,8 @@ use std::time::{Duration, Instant};
 
 /// Exit code a stage uses when a service exists with another type (see `cel_stage::exit_code`).
 pub const EXIT_CONTRACT: i32 = 3;
+/// Exit code of a stage whose command line or configuration is wrong.
+pub const EXIT_USAGE: i32 = 2;
 
 /// How one incarnation of a stage ended.
 #[derive(Debug, Clone, serde::Serialize)]
@@ -314,6 +316,7 @@ impl Supervisor {
                     (Some(why), _, _) => format!("killed: {why}"),
                     (None, Some(0), _) => "exited".to_string(),
                     (None, Some(EXIT_CONTRACT), _) => "contract mismatch".to_string(),
+                    (None, Some(EXIT_USAGE), _) => "configuration error".to_string(),
                     (None, Some(c), _) => format!("failed with exit code {c}"),
                     (None, None, Some(s)) => format!("killed by signal {s}"),
                     (None, None, None) => "ended".to_string(),
@@ -332,7 +335,8 @@ impl Supervisor {
                     RestartPolicy::OnFailure => !success,
                     RestartPolicy::Always => true,
                 };
-                let contract = code == Some(EXIT_CONTRACT);
+                // A contract mismatch or a configuration error (exit 2) would fail again.
+                let contract = code == Some(EXIT_CONTRACT) || code == Some(EXIT_USAGE);
                 let restarting =
                     !stopping && !contract && allowed && stage.restarts < stage.spec.max_restarts;
                 if restarting {

@@ -1,1 +1,21 @@
-//! Placeholder: the perception stage is being written.
+//! Semantic feature cognition (SFC) of the CEL pipeline (paper, Results, "The CEL framework for
+//! the anomaly active target tracking task"; Methods, "Semantic similarity map"): the raw
+//! observation image X_t is gridded into 15 x 15 blocks, features are extracted from every
+//! block and from every target template, and their cosine similarities form the semantic
+//! similarity map S_t^raw = M(s_t).
+//!
+//! The paper's extractors are CNNs (APEN, TAdaCNN); this crate uses a CPU feature that
+//! survives UAV scale and viewpoint changes (see [`features`] and docs/perception.md). No
+//! transport code lives here: `main.rs` wires [`SimilarityEngine`] to the stage runtime.
+
+pub mod config;
+pub mod engine;
+pub mod features;
+pub mod ppm;
+pub mod synthetic;
+pub mod wiring;
+
+pub use config::{ConfigError, FeatureKind, PerceptionConfig};
+pub use engine::{
+    FrameStats, PerceptionError, SimilarityEngine, TemplateError, TemplateStats, TemplateView,
+};

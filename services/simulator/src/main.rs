@@ -112,7 +112,10 @@ fn run(args: &Args) -> Result<cel_stage::StopReason, StageError> {
     let world = stage.output::<WorldMap>()?;
     let mut running: Option<Running> = None;
     let (width, height) = (scenario.uav.image_width, scenario.uav.image_height);
-    if scenarios.iter().any(|s| (s.uav.image_width, s.uav.image_height) != (width, height)) {
+    if scenarios
+        .iter()
+        .any(|s| (s.uav.image_width, s.uav.image_height) != (width, height))
+    {
         cel_stage::error!("all scenarios of a run must have the same image size");
         std::process::exit(exit_code::USAGE);
     }
@@ -176,7 +179,8 @@ fn run(args: &Args) -> Result<cel_stage::StopReason, StageError> {
                     control.take_all(|c| commands.push(*c))?;
                     for c in commands {
                         if c.command == command::START_EPISODE {
-                            let mut sc = scenarios[c.header.episode as usize % scenarios.len()].clone();
+                            let mut sc =
+                                scenarios[c.header.episode as usize % scenarios.len()].clone();
                             if c.max_steps > 0 {
                                 sc.episode.max_steps = c.max_steps;
                             }

@@ -724,10 +724,13 @@ impl Simulation {
         }
     }
 
-    /// Renders the multi-view, multi-scale templates of the target (4 views x 2 scales, each
-    /// `side` pixels square) against the local ground.
+    /// Renders the multi-view, multi-scale templates of the target: 4 views (front, left,
+    /// back, right) x 2 framings (tight: the body fills about 90 % of the width; loose: about
+    /// 60 %), each `side / 2` x `side` pixels (portrait: a standing person), against the local
+    /// ground, from the UAV's usual pitch and distance.
     pub fn templates(&mut self, out: &mut Templates, side: usize) {
-        let side = side.min(MAX_TEMPLATE_SIDE);
+        let side = side.clamp(8, MAX_TEMPLATE_SIDE);
+        let (tw, th) = (side / 2, side);
         let mut walker = self.target.clone();
         walker.umbrella = false;
         let mut tris = Vec::new();
@@ -735,7 +738,8 @@ impl Simulation {
         let mut renderer = Renderer::new();
         let mut count = 0;
         let pitch = self.scenario.uav.pitch_deg.to_radians();
-        for (si, dist) in [4.0f32, 6.5].iter().enumerate() {
+        let dist = 6.0f32;
+        for half_width in [0.32f32, 0.5] {
             for vi in 0..4 {
                 if count >= MAX_TEMPLATES {
                     break;
@@ -745,25 +749,25 @@ impl Simulation {
                 let pose = UavPose {
                     x: walker.x - horiz * view.cos(),
                     y: walker.y - horiz * view.sin(),
-                    z: 1.0 + dist * pitch.sin(),
+                    z: 0.95 + dist * pitch.sin(),
                     yaw: view,
                 };
-                let cam = intrinsics_for(side as u32, side as u32, 32f32.to_radians(), pitch);
+                let hfov = 2.0 * (half_width / dist).atan();
+                let cam = intrinsics_for(tw as u32, th as u32, hfov, pitch);
                 let img = &mut out.images[count];
-                img.width = side as u32;
-                img.height = side as u32;
-                img.scale = dist * (16f32.to_radians()).tan() * 2.0 / side as f32;
-                img.view_yaw = (vi as f32) * std::f32::consts::FRAC_PI_2;
-                let _ = si;
+                img.width = tw as u32;
+                img.height = th as u32;
+                img.scale = 2.0 * half_width / tw as f32;
+                img.view_yaw = vi as f32 * std::f32::consts::FRAC_PI_2;
                 renderer.render(
                     &self.world.ground,
                     &[&tris],
                     self.world.sun,
                     &pose,
                     &cam,
-                    side,
-                    side,
-                    side * 3,
+                    tw,
+                    th,
+                    tw * 3,
                     &mut img.pixels,
                 );
                 count += 1;

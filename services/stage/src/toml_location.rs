@@ -46,7 +46,6 @@ pub fn field_at(text: &str, offset: usize) -> Option<String> {
     }
 }
 
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -56,7 +55,10 @@ mod tests {
         let text = "name = 1\n[stages.memory]\ncomand = \"x\"\n";
         let offset = text.find("comand").unwrap();
         assert_eq!(line_col(text, offset), (3, 1));
-        assert_eq!(field_at(text, offset).as_deref(), Some("stages.memory.comand"));
+        assert_eq!(
+            field_at(text, offset).as_deref(),
+            Some("stages.memory.comand")
+        );
         assert_eq!(field_at(text, 0).as_deref(), Some("name"));
     }
 }

@@ -1,0 +1,115 @@
+//! The product pipeline end to end: the real simulator, perception, memory, cognition and
+//! policy processes under `cel`, with the shipped weights.
+
+use cel_integration_tests::*;
+use std::time::Duration;
+
+fn run_agent(
+    tag: &str,
+    scratch: &Scratch,
+    pipeline: &str,
+    extra: &[&str],
+) -> (serde_json::Value, String) {
+    let domain = unique_domain(tag);
+    let out = scratch.path(&format!("run-{tag}"));
+    let pipeline = workspace().join(pipeline);
+    let scenario = workspace().join("scenarios/test-1.toml");
+    let mut args = vec![
+        "run",
+        "--pipeline",
+        pipeline.to_str().unwrap(),
+        "--scenario",
+        scenario.to_str().unwrap(),
+        "--domain",
+        &domain,
+        "--out",
+        out.to_str().unwrap(),
+        "--quiet",
+    ];
+    args.extend_from_slice(extra);
+    let (status, stdout, stderr) = run_cel(&args, scratch, tag, Duration::from_secs(240));
+    assert!(
+        status.success(),
+        "cel run failed: {status}\n{stdout}\n{stderr}"
+    );
+    assert_clean(&domain);
+    let trajectory = std::fs::read_to_string(out.join("trajectory.csv")).expect("trajectory.csv");
+    (read_json(&out.join("summary.json")), trajectory)
+}
+
+#[test]
+fn the_default_agent_flies_an_episode_through_all_five_processes() {
+    let scratch = Scratch::new("cel-rules");
+    let (s, trajectory) = run_agent(
+        "cel-rules",
+        &scratch,
+        "orchestrator/pipelines/cel-rules.toml",
+        &["--episodes", "1", "--max-steps", "120", "--seed", "5"],
+    );
+    assert_eq!(s["episodes"], 1);
+    let frames = s["frames"].as_u64().unwrap();
+    assert!(frames > 0 && frames <= 120, "{s:#}");
+    assert_eq!(s["rejected_actions"], 0);
+    assert_eq!(
+        s["deadline_misses"], 0,
+        "lockstep with a 1 s timeout should not miss: {s:#}"
+    );
+    let hops: Vec<String> = s["hops"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|h| {
+            format!(
+                "{}>{}",
+                h["from"].as_str().unwrap(),
+                h["to"].as_str().unwrap()
+            )
+        })
+        .collect();
+    assert_eq!(
+        hops,
+        [
+            "simulator>perception",
+            "perception>memory",
+            "memory>cognition",
+            "cognition>policy",
+            "policy>simulator"
+        ]
+    );
+    // One line per frame with the UAV's pose and the action applied.
+    assert_eq!(
+        trajectory.lines().count() as u64,
+        frames + 1 + 1,
+        "header + frames + the final truth"
+    );
+}
+
+#[test]
+fn lockstep_runs_with_the_same_seeds_give_the_same_trajectory() {
+    let scratch = Scratch::new("determinism");
+    let args = ["--episodes", "2", "--max-steps", "90", "--seed", "11"];
+    let (_, a) = run_agent(
+        "det-a",
+        &scratch,
+        "orchestrator/pipelines/cel-rules.toml",
+        &args,
+    );
+    let (_, b) = run_agent(
+        "det-b",
+        &scratch,
+        "orchestrator/pipelines/cel-rules.toml",
+        &args,
+    );
+    assert!(a.lines().count() > 100, "too short to prove anything:\n{a}");
+    assert_eq!(
+        a, b,
+        "two lockstep runs with the same seeds flew different trajectories"
+    );
+    let (_, c) = run_agent(
+        "det-c",
+        &scratch,
+        "orchestrator/pipelines/cel-rules.toml",
+        &["--episodes", "2", "--max-steps", "90", "--seed", "12"],
+    );
+    assert_ne!(a, c, "another seed should give another trajectory");
+}
