@@ -10,9 +10,10 @@ use serde::{Deserialize, Serialize};
 pub enum FeatureKind {
     /// Hue/saturation histogram (soft hue bins, achromatic pixels binned by value) together
     /// with a rotation-invariant gradient descriptor (flat share, edge share and the DFT
-    /// magnitudes of the gradient-orientation histogram). The default.
+    /// magnitudes of the gradient-orientation histogram).
     HsGradient,
-    /// The hue/saturation histogram alone (an alternative, for comparison).
+    /// The hue/saturation histogram alone. The default: as accurate as `hs_gradient` on the
+    /// test sets, with a wider target/ground margin, at half the cost.
     Hs,
     /// A joint RGB histogram, `rgb_bins` levels per channel (an alternative, for comparison).
     Rgb,
@@ -26,7 +27,7 @@ pub struct PerceptionConfig {
     /// small image ... is lower than the threshold value", so a hidden target gives the
     /// all-zero map). Default 0.65.
     pub threshold: f32,
-    /// The feature. Default `hs_gradient`.
+    /// The feature. Default `hs` (docs/perception.md compares the three).
     pub feature: FeatureKind,
     /// Hue bins (soft, linear between neighbouring bin centres). Default 12.
     pub hue_bins: usize,
@@ -52,8 +53,9 @@ pub struct PerceptionConfig {
     /// Power applied to histogram entries before the cosine (0.5 = Hellinger / Bhattacharyya,
     /// 1 = plain histograms). Default 0.5.
     pub histogram_power: f32,
-    /// Sample every `pixel_step`-th pixel of a frame in x and y (1 = every pixel). Templates
-    /// always use every pixel. Default 2.
+    /// Sample every `pixel_step`-th pixel of a frame in x and y (1 = every pixel); gradients
+    /// are central differences on the sampling grid. Templates always use every pixel.
+    /// Default 1.
     pub pixel_step: usize,
     /// Histogram cells per block side (the integral-histogram resolution). Default 4.
     pub cells_per_block: usize,
@@ -98,7 +100,7 @@ impl Default for PerceptionConfig {
     fn default() -> Self {
         PerceptionConfig {
             threshold: 0.65,
-            feature: FeatureKind::HsGradient,
+            feature: FeatureKind::Hs,
             hue_bins: 12,
             saturation_bins: 3,
             gray_bins: 4,
@@ -109,7 +111,7 @@ impl Default for PerceptionConfig {
             gradient_clip: 40.0,
             colour_weight: 0.85,
             histogram_power: 0.5,
-            pixel_step: 2,
+            pixel_step: 1,
             cells_per_block: 4,
             window_blocks: vec![0.5, 1.0, 2.0, 3.0],
             context_weight: 0.5,

@@ -249,7 +249,7 @@ impl SimilarityEngine {
             luma: vec![0; MAX_FRAME_WIDTH * MAX_FRAME_HEIGHT],
             cell_of_x: vec![0; MAX_FRAME_WIDTH],
             cell_of_y: vec![0; MAX_FRAME_HEIGHT],
-            cell_hist: vec![0.0; cells * cells * raw],
+            cell_hist: vec![0.0; LANES * cells * cells * raw],
             integral: vec![0.0; (cells + 1) * (cells + 1) * raw],
             raw_scratch: vec![0.0; raw],
             centre_scratch: vec![0.0; transform.colour_bins],
@@ -511,6 +511,7 @@ impl SimilarityEngine {
             *c = ((y0 + j * step) * cells / h) as u16;
         }
         self.cell_hist.fill(0.0);
+        let lane_len = cells * cells * self.transform.raw_dims;
         let tr = &self.transform;
         let raw = tr.raw_dims;
         let gradient_on = tr.uses_gradient();
@@ -528,10 +529,25 @@ impl SimilarityEngine {
             }
         }
         let luma = &self.luma[..sw * sh];
+        // Neighbouring pixels mostly vote into the same bins of the same cell; alternating
+        // between LANES copies of the histograms breaks that chain of dependent adds.
+        let (lane0, lane1) = self.cell_hist.split_at_mut(lane_len);
         for j in 0..sh {
             let y = y0 + j * step;
             let cell_row = self.cell_of_y[j] as usize * cells;
             let row = &rgb[y * stride..y * stride + w * 3];
+            if !gradient_on {
+                for (i, &cell) in self.cell_of_x[..sw].iter().enumerate() {
+                    let p = (x0 + i * step) * 3;
+                    let (c0, w0, c1, w1) = tr.colour_votes(row[p], row[p + 1], row[p + 2]);
+                    let base = (cell_row + cell as usize) * raw;
+                    let hist = if i & 1 == 0 { &mut *lane0 } else { &mut *lane1 };
+                    let hist = &mut hist[base..base + raw];
+                    hist[c0] += w0;
+                    hist[c1] += w1;
+                }
+                continue;
+            }
             let (ju, jd) = (j.saturating_sub(1), (j + 1).min(sh - 1));
             let (l_up, l_row, l_down) = (
                 &luma[ju * sw..(ju + 1) * sw],
@@ -539,16 +555,16 @@ impl SimilarityEngine {
                 &luma[jd * sw..(jd + 1) * sw],
             );
             for (i, &cell) in self.cell_of_x[..sw].iter().enumerate() {
-                let (gx, gy) = if gradient_on {
-                    gradient(l_up, l_row, l_down, i)
-                } else {
-                    (0, 0)
-                };
+                let (gx, gy) = gradient(l_up, l_row, l_down, i);
                 let p = (x0 + i * step) * 3;
                 let v = tr.votes(row[p], row[p + 1], row[p + 2], gx, gy);
                 let base = (cell_row + cell as usize) * raw;
-                add_votes(&mut self.cell_hist[base..base + raw], &v, flat, 1.0);
+                let hist = if i & 1 == 0 { &mut *lane0 } else { &mut *lane1 };
+                add_votes(&mut hist[base..base + raw], &v, flat, 1.0);
             }
+        }
+        for (a, b) in lane0.iter_mut().zip(lane1.iter()) {
+            *a += *b;
         }
     }
 
@@ -804,6 +820,9 @@ impl SimilarityEngine {
         stats
     }
 }
+
+/// Copies of the cell histograms that alternate pixels vote into (see `accumulate_cells`).
+const LANES: usize = 2;
 
 /// Checks a frame's declared geometry against its buffer.
 fn check_frame(

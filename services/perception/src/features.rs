@@ -450,8 +450,16 @@ pub(crate) fn gradient(up: &[u8], row: &[u8], down: &[u8], x: usize) -> (i32, i3
 mod tests {
     use super::*;
 
+    /// The default configuration with the gradient part on.
+    fn gradient_config() -> PerceptionConfig {
+        PerceptionConfig {
+            feature: crate::config::FeatureKind::HsGradient,
+            ..PerceptionConfig::default()
+        }
+    }
+
     fn transform() -> FeatureTransform {
-        FeatureTransform::new(&PerceptionConfig::default())
+        FeatureTransform::new(&gradient_config())
     }
 
     /// A whole-window raw histogram as feature parts (no centre-surround split).
@@ -481,7 +489,7 @@ mod tests {
 
     #[test]
     fn orientation_votes_follow_atan2_of_the_gradient() {
-        let config = PerceptionConfig::default();
+        let config = gradient_config();
         let t = FeatureTransform::new(&config);
         let (cb, ob) = (t.colour_bins, config.orientation_bins);
         for i in 0..72 {
@@ -531,7 +539,7 @@ mod tests {
 
     #[test]
     fn the_gradient_descriptor_ignores_rotation_by_whole_bins() {
-        let config = PerceptionConfig::default();
+        let config = gradient_config();
         let t = FeatureTransform::new(&config);
         let (cb, ob) = (t.colour_bins, config.orientation_bins);
         let mut a = vec![0.0f32; t.raw_dims];

@@ -193,13 +193,7 @@ impl Simulation {
                 rng.int(30, 230) as u8,
                 rng.int(30, 230) as u8,
             ];
-            let blend = appearance_blend(level);
-            let mix = |a: u8, b: u8| (a as f32 * blend + b as f32 * (1.0 - blend)) as u8;
-            let shirt = [
-                mix(target.shirt[0], other[0]),
-                mix(target.shirt[1], other[1]),
-                mix(target.shirt[2], other[2]),
-            ];
+            let (shirt, alt, pattern) = distractor_look(&target, other, appearance_blend(level));
             let near = k < scenario.distractors.near_route;
             let (x, y) = if near {
                 let (p, _) = world.route.at(rng.range(0.0, route_len));
@@ -215,16 +209,8 @@ impl Simulation {
                 y,
                 heading: rng.range(-3.1, 3.1),
                 shirt,
-                alt: if level > 0.9 {
-                    target.alt
-                } else {
-                    shirt_alt(shirt)
-                },
-                pattern: if level > 0.8 {
-                    target.pattern
-                } else {
-                    ShirtPattern::Plain
-                },
+                alt,
+                pattern,
                 umbrella: false,
                 level,
                 goal: [x, y],
@@ -807,9 +793,60 @@ fn start_view_is_clear(
         .is_none()
 }
 
-/// How far a distractor's shirt colour is blended towards the target's for a similarity
-/// level. Calibrated against the perception stage's score (docs/scenarios.md); until that
-/// calibration is done this is the identity.
-pub fn appearance_blend(level: f32) -> f32 {
-    level.clamp(0.0, 1.0)
+/// A distractor's look for an appearance blend `b` in 0..1: its shirt colour is blended from
+/// `other` (b = 0) to the target's (b = 1), its stripe colour likewise, and from b = 0.5 on
+/// it wears the target's pattern.
+pub fn distractor_look(
+    target: &Walker,
+    other: [u8; 3],
+    b: f32,
+) -> ([u8; 3], [u8; 3], ShirtPattern) {
+    let b = b.clamp(0.0, 1.0);
+    let mix = |t: [u8; 3], o: [u8; 3]| {
+        [
+            (t[0] as f32 * b + o[0] as f32 * (1.0 - b)) as u8,
+            (t[1] as f32 * b + o[1] as f32 * (1.0 - b)) as u8,
+            (t[2] as f32 * b + o[2] as f32 * (1.0 - b)) as u8,
+        ]
+    };
+    let shirt = mix(target.shirt, other);
+    let alt = mix(target.alt, shirt_alt(other));
+    let pattern = if b >= 0.5 {
+        target.pattern
+    } else {
+        ShirtPattern::Plain
+    };
+    (shirt, alt, pattern)
 }
+
+/// The appearance blend that gives a distractor the perception similarity `level` (the
+/// paper's 55-75 / 75-90 / >90 % bands). Inverse of the measured curve in CALIBRATION
+/// (blend, median perception score at the distractor's block), see docs/scenarios.md.
+pub fn appearance_blend(level: f32) -> f32 {
+    let c = CALIBRATION;
+    if level <= c[0].1 {
+        // Below the least similar look we can make: the least similar look.
+        return c[0].0;
+    }
+    for w in c.windows(2) {
+        let ((b0, s0), (b1, s1)) = (w[0], w[1]);
+        if level <= s1 && s1 > s0 {
+            return b0 + (b1 - b0) * (level - s0) / (s1 - s0);
+        }
+    }
+    1.0
+}
+
+/// (appearance blend, median SFC score of that look relative to the target's under the same
+/// view), measured with `cel-calibrate-distractors` on training-4 (4 seeds, 120 frames per
+/// blend) and made monotone by a running maximum (the raw 0.4 point, 0.587, sat below 0.3's).
+/// Re-measure when the perception stage's feature changes.
+pub const CALIBRATION: [(f32, f32); 7] = [
+    (0.0, 0.489),
+    (0.2, 0.499),
+    (0.3, 0.607),
+    (0.7, 0.612),
+    (0.8, 0.953),
+    (0.9, 0.999),
+    (1.0, 1.0),
+];

@@ -177,3 +177,20 @@ fn the_target_under_a_canopy_is_hidden_from_the_camera() {
         "hidden {hidden} of {inside} steps under the canopies"
     );
 }
+
+#[test]
+fn distractor_levels_map_into_their_calibrated_blend_bands() {
+    use cel_simulator::sim::appearance_blend;
+    // Monotone, and each of the paper's bands lands where the calibration puts it.
+    let mut prev = 0.0;
+    for k in 0..=100 {
+        let b = appearance_blend(k as f32 / 100.0);
+        assert!(b >= prev - 1e-6, "not monotone at {k}");
+        prev = b;
+    }
+    let normal = (appearance_blend(0.55), appearance_blend(0.75));
+    let intense = (appearance_blend(0.9), appearance_blend(0.99));
+    assert!(normal.0 > 0.2 && normal.1 < 0.8, "{normal:?}");
+    assert!(intense.0 > 0.75 && intense.1 <= 0.9, "{intense:?}");
+    assert!(appearance_blend(1.0) == 1.0);
+}
