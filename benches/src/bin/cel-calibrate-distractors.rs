@@ -18,8 +18,11 @@ fn main() {
     let path =
         std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/training-4.toml");
     let scenario = Scenario::load(&path, &[]).expect("training-4");
-    let mut cfg = PerceptionConfig::default();
-    cfg.threshold = 0.0; // the raw score
+    // Threshold 0: the raw score.
+    let cfg = PerceptionConfig {
+        threshold: 0.0,
+        ..PerceptionConfig::default()
+    };
     let mut engine = SimilarityEngine::new(cfg).expect("config");
     let (w, h) = (
         scenario.uav.image_width as usize,
@@ -47,7 +50,7 @@ fn main() {
                 if sim.status != episode_status::RUNNING {
                     break;
                 }
-                if sim.step % 8 == 0 {
+                if sim.step.is_multiple_of(8) {
                     if let Some((c, r)) = sim
                         .truth()
                         .block
