@@ -1,11 +1,12 @@
 //! The perception stage's per-frame cost: the semantic similarity map of one 480x480 frame
 //! (textured ground with the target pasted in) against 8 templates, on one core, with the
-//! default configuration. Target: <= 2 ms median (docs/perception.md).
+//! default configuration (target: <= 2 ms median, docs/perception.md), and for comparison with
+//! the alternative features.
 //!
 //! cargo bench -p cel-benches --bench perception
 
 use cel_perception::synthetic::{paste, target_sprite, template_image, terrain, Image, Rng};
-use cel_perception::{PerceptionConfig, SimilarityEngine, TemplateView};
+use cel_perception::{FeatureKind, PerceptionConfig, SimilarityEngine, TemplateView};
 use criterion::{criterion_group, criterion_main, Criterion};
 use shared_types::{DEFAULT_FRAME_SIDE, GRID_CELLS, MAX_TEMPLATES};
 use std::hint::black_box;
@@ -32,25 +33,46 @@ fn similarity_map(c: &mut Criterion) {
             rgb: &t.rgb,
         })
         .collect();
-    let mut engine = SimilarityEngine::new(PerceptionConfig::default()).expect("default config");
-    engine.set_template_images(&views).expect("templates");
-    let mut values = [0.0f32; GRID_CELLS];
-    let mut best = [0u8; GRID_CELLS];
-    c.bench_function("perception/similarity_map_480x480_8_templates", |b| {
-        b.iter(|| {
-            let stats = engine
-                .compute(
-                    black_box(&frame.rgb),
-                    side,
-                    side,
-                    frame.stride(),
-                    &mut values,
-                    &mut best,
-                )
-                .expect("map");
-            black_box((stats, &values, &best));
-        })
-    });
+    let default = PerceptionConfig::default();
+    let variants = [
+        ("similarity_map_480x480_8_templates", default.clone()),
+        (
+            "alternative/hs_gradient_pixel_step_2",
+            PerceptionConfig {
+                feature: FeatureKind::HsGradient,
+                pixel_step: 2,
+                ..default.clone()
+            },
+        ),
+        (
+            "alternative/rgb",
+            PerceptionConfig {
+                feature: FeatureKind::Rgb,
+                ..default.clone()
+            },
+        ),
+    ];
+    for (name, config) in variants {
+        let mut engine = SimilarityEngine::new(config).expect("config");
+        engine.set_template_images(&views).expect("templates");
+        let mut values = [0.0f32; GRID_CELLS];
+        let mut best = [0u8; GRID_CELLS];
+        c.bench_function(&format!("perception/{name}"), |b| {
+            b.iter(|| {
+                let stats = engine
+                    .compute(
+                        black_box(&frame.rgb),
+                        side,
+                        side,
+                        frame.stride(),
+                        &mut values,
+                        &mut best,
+                    )
+                    .expect("map");
+                black_box((stats, &values, &best));
+            })
+        });
+    }
 }
 
 criterion_group!(benches, similarity_map);

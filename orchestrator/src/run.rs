@@ -401,8 +401,9 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
                     started.elapsed().as_secs_f64(),
                 );
                 if opts.progress {
+                    let frames = stats.applied + stats.missed + stats.rejected;
                     eprintln!(
-                        "cel: episode {}/{}: {}, {} steps{} ({:.1} s)",
+                        "cel: episode {}/{}: {}, {} steps{} ({:.1} s; {:.0} steps/s overall)",
                         index + 1,
                         opts.episodes,
                         result.status,
@@ -411,7 +412,8 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
                             .rpl
                             .map(|r| format!(", RPL {r:.2}"))
                             .unwrap_or_default(),
-                        result.wall_s
+                        result.wall_s,
+                        frames as f64 / run_started.elapsed().as_secs_f64().max(1e-9)
                     );
                 }
                 results.push(result);

@@ -6,9 +6,15 @@
 //! and larger windows centred on it), so a target smaller than a block and one spanning several
 //! blocks both fill some window. Every window feature is compared with every template feature
 //! by cosine similarity, S(i, T) = f_i . f_T / (|f_i| |f_T|), computed for all pairs as ONE
-//! matrix product of unit vectors (windows x d times d x templates, faer, one thread). A
-//! block's value is its best window against its best template; below the threshold it is 0,
-//! so a hidden target gives the all-zero map (paper, Results, "The training process of CEL").
+//! matrix product of unit vectors (windows x d times d x templates, faer, one thread).
+//!
+//! Per frame, the templates' colour bins are weighted against the frame's own colours (a
+//! background-weighted histogram: the ground around the target in a template crop stops
+//! matching every block). A block's value is its best local window against its best template,
+//! raised by a larger window centred on it (`context_weight`) and lowered when a neighbour's
+//! larger window matches better (`edge_suppression`), so a target spanning several blocks
+//! peaks at its centre block. Below the threshold a value is 0, so a hidden target gives the
+//! all-zero map (paper, Results, "The training process of CEL").
 //!
 //! [`SimilarityEngine::compute`] allocates nothing: every buffer is sized for the largest
 //! frame when the engine is made.
@@ -537,14 +543,33 @@ impl SimilarityEngine {
             let cell_row = self.cell_of_y[j] as usize * cells;
             let row = &rgb[y * stride..y * stride + w * 3];
             if !gradient_on {
-                for (i, &cell) in self.cell_of_x[..sw].iter().enumerate() {
-                    let p = (x0 + i * step) * 3;
-                    let (c0, w0, c1, w1) = tr.colour_votes(row[p], row[p + 1], row[p + 2]);
+                let px = &row[x0 * 3..];
+                let vote = |hist: &mut [f32], cell: u16, p: &[u8]| {
+                    let (c0, w0, c1, w1) = tr.colour_votes(p[0], p[1], p[2]);
                     let base = (cell_row + cell as usize) * raw;
-                    let hist = if i & 1 == 0 { &mut *lane0 } else { &mut *lane1 };
-                    let hist = &mut hist[base..base + raw];
-                    hist[c0] += w0;
-                    hist[c1] += w1;
+                    if let Some(h) = hist.get_mut(base..base + raw) {
+                        h[c0] += w0;
+                        h[c1] += w1;
+                    }
+                };
+                let cells_x = &self.cell_of_x[..sw];
+                if step == 1 {
+                    // Pixel pairs: the first into one lane, the second into the other.
+                    let pairs = cells_x.chunks_exact(2).zip(px.chunks_exact(6));
+                    for (c, p) in pairs {
+                        vote(lane0, c[0], &p[..3]);
+                        vote(lane1, c[1], &p[3..]);
+                    }
+                    if sw % 2 == 1 {
+                        let i = sw - 1;
+                        vote(lane0, cells_x[i], &px[i * 3..i * 3 + 3]);
+                    }
+                } else {
+                    for (i, &cell) in cells_x.iter().enumerate() {
+                        let p = i * step * 3;
+                        let hist = if i & 1 == 0 { &mut *lane0 } else { &mut *lane1 };
+                        vote(hist, cell, &px[p..p + 3]);
+                    }
                 }
                 continue;
             }

@@ -31,6 +31,14 @@ pub(crate) struct PixelVotes {
     pub flat: f32,
 }
 
+/// One entry of the colour lookup table: two bins and the upper one's share.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+struct ColourVote {
+    lower: u16,
+    upper: u16,
+    upper_weight: f32,
+}
+
 /// Maps pixels to histogram votes and raw histograms to features.
 #[derive(Debug, Clone)]
 pub(crate) struct FeatureTransform {
@@ -65,9 +73,8 @@ pub(crate) struct FeatureTransform {
     /// cos(2 pi j k / n) and sin(...) for k = 1..=n/2, j = 0..n, k-major.
     dft_cos: Vec<f32>,
     dft_sin: Vec<f32>,
-    /// Colour votes per RGB colour quantised to 5 bits per channel: lower bin (bits 0..10),
-    /// upper bin (10..20), upper weight x 255 (20..28).
-    colour_lut: Vec<u32>,
+    /// Colour votes per RGB colour quantised to 5 bits per channel.
+    colour_lut: Vec<ColourVote>,
 }
 
 /// Circular soft binning: `shifted` is the position in bins plus one half (so >= 0), bin
@@ -160,13 +167,12 @@ impl FeatureTransform {
     #[inline(always)]
     pub fn colour_votes(&self, r: u8, g: u8, b: u8) -> (usize, f32, usize, f32) {
         let index = ((r as usize >> 3) << 10) | ((g as usize >> 3) << 5) | (b as usize >> 3);
-        let e = self.colour_lut.get(index).copied().unwrap_or(0);
-        let w1 = (e >> 20) as f32 * (1.0 / 255.0);
+        let e = self.colour_lut.get(index).copied().unwrap_or_default();
         (
-            (e & 0x3FF) as usize,
-            1.0 - w1,
-            ((e >> 10) & 0x3FF) as usize,
-            w1,
+            e.lower as usize,
+            1.0 - e.upper_weight,
+            e.upper as usize,
+            e.upper_weight,
         )
     }
 
@@ -182,16 +188,18 @@ impl FeatureTransform {
         }
     }
 
-    fn build_colour_lut(&self) -> Vec<u32> {
+    fn build_colour_lut(&self) -> Vec<ColourVote> {
         let mut lut = Vec::with_capacity(1 << 15);
         let centre = |q: usize| (q * 8 + 4) as u8;
         for r in 0..32 {
             for g in 0..32 {
                 for b in 0..32 {
                     let (c0, _, c1, w1) = self.colour_votes_exact(centre(r), centre(g), centre(b));
-                    let w = (w1 * 255.0).round().clamp(0.0, 255.0) as u32;
-                    let c1 = if w == 0 { c0 } else { c1 };
-                    lut.push((c0 as u32 & 0x3FF) | ((c1 as u32 & 0x3FF) << 10) | (w << 20));
+                    lut.push(ColourVote {
+                        lower: c0 as u16,
+                        upper: if w1 > 0.0 { c1 as u16 } else { c0 as u16 },
+                        upper_weight: w1,
+                    });
                 }
             }
         }

@@ -4,13 +4,19 @@
 //! block and from every target template, and their cosine similarities form the semantic
 //! similarity map S_t^raw = M(s_t).
 //!
-//! The paper's extractors are CNNs (APEN, TAdaCNN); this crate uses a CPU feature that
-//! survives UAV scale and viewpoint changes (see [`features`] and docs/perception.md). No
+//! The paper's extractors are CNNs (APEN, TAdaCNN); this crate uses colour histograms
+//! (hue/saturation by default, optionally with a rotation-invariant gradient descriptor) that
+//! survive the scale and viewpoint changes of a UAV, measured in docs/perception.md. No
 //! transport code lives here: `main.rs` wires [`SimilarityEngine`] to the stage runtime.
+//!
+//! Use: [`SimilarityEngine::new`] with a [`PerceptionConfig`], then
+//! [`SimilarityEngine::set_templates`] (or [`SimilarityEngine::set_template_images`]), then
+//! [`SimilarityEngine::compute`] per frame `(rgb, width, height, stride)`. An evaluation compares
+//! [`FrameStats::peak_block`] (or the arg-max of the map) with a truth block.
 
 pub mod config;
 pub mod engine;
-pub mod features;
+mod features;
 pub mod ppm;
 pub mod synthetic;
 pub mod wiring;

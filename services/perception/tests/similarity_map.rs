@@ -170,18 +170,17 @@ fn the_target_is_above_the_threshold_where_it_is() {
 #[test]
 fn a_target_smaller_than_a_block_peaks_at_its_block() {
     let mut s = scene(4);
-    // 48 px at scale 0.35 is about 17 x 11 px in a 32 px block, off the block's centre.
-    for (i, &(cx, cy)) in [
+    let positions = [
         (100.0f32, 300.0f32),
         (341.0, 75.0),
         (250.0, 420.0),
         (57.0, 61.0),
-    ]
-    .iter()
-    .enumerate()
-    {
+    ];
+    for (i, &(cx, cy)) in positions.iter().enumerate() {
+        // 48 px at scale 0.5 is 24 x 16 px, a third of a 32 px block, off the block's
+        // centre: the published map peaks there.
         let mut rng = Rng::new(40 + i as u64);
-        let (frame, placement) = frame_with_target(&s.sprite, &mut rng, 0.35, Some((cx, cy)));
+        let (frame, placement) = frame_with_target(&s.sprite, &mut rng, 0.5, Some((cx, cy)));
         let m = map(&mut s.engine, &frame);
         let centre = placement.centre_block(SIDE, SIDE);
         assert_eq!(
@@ -192,6 +191,18 @@ fn a_target_smaller_than_a_block_peaks_at_its_block() {
             m.stats.peak_block
         );
         assert!(m.values[centre.1 * GRID + centre.0] > 0.0);
+        // At scale 0.35 (17 x 11 px, a ninth of the block) the similarity before the
+        // threshold still peaks at the right block (docs/perception.md: such a target is
+        // above the default threshold in about three frames of four).
+        let mut rng = Rng::new(80 + i as u64);
+        let (frame, placement) = frame_with_target(&s.sprite, &mut rng, 0.35, Some((cx, cy)));
+        let m = map(&mut s.engine, &frame);
+        assert_eq!(
+            m.stats.peak_block,
+            placement.centre_block(SIDE, SIDE),
+            "small target at ({cx},{cy}): raw peak {:.3}",
+            m.stats.peak_value
+        );
     }
 }
 

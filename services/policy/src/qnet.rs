@@ -132,10 +132,7 @@ impl QNetwork {
                 .iter_mut()
                 .zip(layer.w.chunks_exact(layer.inputs).zip(&layer.b))
             {
-                let mut acc = *b;
-                for (wi, xi) in row.iter().zip(input) {
-                    acc += wi * xi;
-                }
+                let acc = *b + dot(row, input);
                 *o = if i + 1 < n { acc.max(0.0) } else { acc };
             }
         }
@@ -217,6 +214,25 @@ impl QNetwork {
             a.b.copy_from_slice(&b.b);
         }
     }
+}
+
+/// Dot product with eight independent partial sums, so the compiler can keep them in SIMD
+/// lanes (a single running sum forces a sequential order on floating-point additions).
+#[inline]
+fn dot(a: &[f32], b: &[f32]) -> f32 {
+    let mut acc = [0.0f32; 8];
+    let (ca, ra) = a.as_chunks::<8>();
+    let (cb, rb) = b.as_chunks::<8>();
+    for (x, y) in ca.iter().zip(cb) {
+        for k in 0..8 {
+            acc[k] += x[k] * y[k];
+        }
+    }
+    let mut sum: f32 = acc.iter().sum();
+    for (x, y) in ra.iter().zip(rb) {
+        sum += x * y;
+    }
+    sum
 }
 
 /// Adam (Kingma & Ba) with gradient-norm clipping.
