@@ -774,8 +774,8 @@ pub fn render_summary(s: &RunSummary) -> String {
         let f = |v: Option<f64>| v.map(|x| format!("{x:.0}")).unwrap_or_else(|| "-".into());
         let _ = writeln!(
             out,
-            "  anomalies {} (recognised {}, recovered {}): onset to recognition p50 {} frames ({} ms), to first rule action {} frames, to recovery {} frames ({} ms)",
-            m.anomalies, m.recognised, m.recovered,
+            "  anomalies {} ({} began during anomaly handling; of the others: recognised {}, recovered {}): onset to recognition p50 {} frames ({} ms), to first rule action {} frames, to recovery {} frames ({} ms)",
+            m.anomalies, m.already_in_anomaly_mode, m.recognised, m.recovered,
             f(m.recognition_frames_p50), f(m.recognition_ms_p50), f(m.first_rule_action_frames_p50),
             f(m.recovery_frames_p50), f(m.recovery_ms_p50)
         );

@@ -24,6 +24,9 @@ pub struct Switch {
     pub episode: u32,
     pub class: u8,
     pub onset_frame: u64,
+    /// The decision was already in anomaly mode at the onset (handling an earlier anomaly, or
+    /// the ACM saw it coming): no recognition latency is measured for it.
+    pub already_in_anomaly_mode: bool,
     pub recognised_frame: Option<u64>,
     pub first_rule_action_frame: Option<u64>,
     pub recovered_frame: Option<u64>,
@@ -103,6 +106,7 @@ impl SwitchLog {
                 episode: ep,
                 class: rec.truth_anomaly.unwrap_or(0),
                 onset_frame: frame,
+                already_in_anomaly_mode: rec.decision_mode == Some(mode::ANOMALY),
                 recognised_frame: recognised,
                 first_rule_action_frame: first_rule,
                 recovered_frame: recovered,
@@ -118,6 +122,8 @@ impl SwitchLog {
 #[derive(Debug, Clone, Copy, Default, serde::Serialize)]
 pub struct SwitchSummary {
     pub anomalies: usize,
+    /// Anomalies whose onset found the decision already in anomaly mode (not in the medians).
+    pub already_in_anomaly_mode: usize,
     pub recognised: usize,
     pub recovered: usize,
     pub recognition_frames_p50: Option<f64>,
@@ -135,7 +141,13 @@ fn median(mut v: Vec<f64>) -> Option<f64> {
     Some(v[(v.len() - 1) / 2])
 }
 
-pub fn summarize(switches: &[Switch]) -> SwitchSummary {
+pub fn summarize(all: &[Switch]) -> SwitchSummary {
+    let fresh: Vec<Switch> = all
+        .iter()
+        .copied()
+        .filter(|s| !s.already_in_anomaly_mode)
+        .collect();
+    let switches = &fresh[..];
     let d = |f: fn(&Switch) -> Option<u64>| {
         median(
             switches
@@ -145,7 +157,8 @@ pub fn summarize(switches: &[Switch]) -> SwitchSummary {
         )
     };
     SwitchSummary {
-        anomalies: switches.len(),
+        anomalies: all.len(),
+        already_in_anomaly_mode: all.len() - switches.len(),
         recognised: switches
             .iter()
             .filter(|s| s.recognised_frame.is_some())
@@ -203,9 +216,39 @@ mod tests {
             (10, Some(14), Some(14), Some(30))
         );
         assert!((sw.recognition_ms.unwrap() - 133.33).abs() < 0.1);
+        assert!(!sw.already_in_anomaly_mode);
         let sum = summarize(&s);
         assert_eq!(sum.recognition_frames_p50, Some(4.0));
         assert_eq!(sum.recovery_frames_p50, Some(20.0));
+    }
+
+    #[test]
+    fn an_onset_during_anomaly_handling_is_kept_out_of_the_latency_medians() {
+        let mut log = SwitchLog::default();
+        for f in 0..10u64 {
+            log.record_truth(
+                1,
+                f,
+                f,
+                if f >= 5 {
+                    anomaly::PROLONGED_OCCLUSION
+                } else {
+                    anomaly::NONE
+                },
+            );
+            log.record_decision(1, f, mode::ANOMALY, aem::HANDLING);
+        }
+        let s = log.switches();
+        assert!(s[0].already_in_anomaly_mode);
+        let sum = summarize(&s);
+        assert_eq!(
+            (
+                sum.anomalies,
+                sum.already_in_anomaly_mode,
+                sum.recognition_frames_p50
+            ),
+            (1, 1, None)
+        );
     }
 
     #[test]
