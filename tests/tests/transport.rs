@@ -6,6 +6,32 @@ use std::time::Duration;
 
 const MIN: Duration = Duration::from_secs(60);
 
+/// Starts `cel run` on the stand-in loop with many realtime episodes (ended by the test).
+fn spawn_endless_loop(domain: &str, scratch: &Scratch, out: &std::path::Path) -> Proc {
+    let pipeline = workspace().join("tests/pipelines/loop.toml");
+    let scenario = stand_in_scenario();
+    Proc::spawn(
+        &bin("cel"),
+        &[
+            "run",
+            "--pipeline",
+            pipeline.to_str().unwrap(),
+            "--scenario",
+            &scenario,
+            "--domain",
+            domain,
+            "--out",
+            out.to_str().unwrap(),
+            "--episodes",
+            "1000",
+            "--mode",
+            "realtime",
+        ],
+        scratch,
+        "cel",
+    )
+}
+
 fn run_loop(domain: &str, scratch: &Scratch, extra: &[&str]) -> serde_json::Value {
     let json = scratch.path("summary.json");
     let out = scratch.path("run");
@@ -158,29 +184,8 @@ fn realtime_mode_paces_frames_at_thirty_per_second() {
 fn ctrl_c_stops_every_stage_and_leaves_nothing_behind() {
     let domain = unique_domain("sigint");
     let scratch = Scratch::new("sigint");
-    let pipeline = workspace().join("tests/pipelines/loop.toml");
-    let scenario = stand_in_scenario();
     let out = scratch.path("run");
-    let mut cel = Proc::spawn(
-        &bin("cel"),
-        &[
-            "run",
-            "--pipeline",
-            pipeline.to_str().unwrap(),
-            "--scenario",
-            &scenario,
-            "--domain",
-            &domain,
-            "--out",
-            out.to_str().unwrap(),
-            "--episodes",
-            "1000",
-            "--mode",
-            "realtime",
-        ],
-        &scratch,
-        "cel",
-    );
+    let mut cel = spawn_endless_loop(&domain, &scratch, &out);
     assert!(
         cel.wait_for_stderr("episode 1/1000", MIN),
         "no episode finished: {}",
@@ -210,29 +215,8 @@ fn ctrl_c_stops_every_stage_and_leaves_nothing_behind() {
 fn a_supervisor_killed_with_sigkill_takes_every_child_with_it() {
     let domain = unique_domain("sigkill");
     let scratch = Scratch::new("sigkill");
-    let pipeline = workspace().join("tests/pipelines/loop.toml");
-    let scenario = stand_in_scenario();
     let out = scratch.path("run");
-    let mut cel = Proc::spawn(
-        &bin("cel"),
-        &[
-            "run",
-            "--pipeline",
-            pipeline.to_str().unwrap(),
-            "--scenario",
-            &scenario,
-            "--domain",
-            &domain,
-            "--out",
-            out.to_str().unwrap(),
-            "--episodes",
-            "1000",
-            "--mode",
-            "realtime",
-        ],
-        &scratch,
-        "cel",
-    );
+    let mut cel = spawn_endless_loop(&domain, &scratch, &out);
     assert!(
         cel.wait_for_stderr("episode 1/1000", MIN),
         "no episode finished: {}",
@@ -343,29 +327,8 @@ fn two_domains_side_by_side_never_see_each_others_messages() {
 fn status_lists_the_live_stages_and_services_of_a_domain() {
     let domain = unique_domain("status");
     let scratch = Scratch::new("status");
-    let pipeline = workspace().join("tests/pipelines/loop.toml");
-    let scenario = stand_in_scenario();
     let out = scratch.path("run");
-    let mut cel = Proc::spawn(
-        &bin("cel"),
-        &[
-            "run",
-            "--pipeline",
-            pipeline.to_str().unwrap(),
-            "--scenario",
-            &scenario,
-            "--domain",
-            &domain,
-            "--out",
-            out.to_str().unwrap(),
-            "--episodes",
-            "1000",
-            "--mode",
-            "realtime",
-        ],
-        &scratch,
-        "cel",
-    );
+    let mut cel = spawn_endless_loop(&domain, &scratch, &out);
     assert!(
         cel.wait_for_stderr("episode 1/1000", MIN),
         "{}",

@@ -8,6 +8,7 @@
 //! stage's `lib.rs`; `main.rs` only wires it here.
 
 pub mod log;
+pub mod testing;
 pub mod toml_location;
 
 use iceoryx2::port::listener::Listener;
