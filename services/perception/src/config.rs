@@ -92,7 +92,7 @@ pub struct PerceptionConfig {
     pub centre_surround: bool,
     /// Gaussian centre weighting of template pixels, sigma as a fraction of the template's
     /// side (0 = uniform). Down-weights the ground around the target in a template crop.
-    /// Default 0.2.
+    /// Default 0.15.
     pub template_sigma: f32,
 }
 
@@ -120,7 +120,7 @@ impl Default for PerceptionConfig {
             background_exponent: 1.0,
             weigh_windows: false,
             centre_surround: false,
-            template_sigma: 0.2,
+            template_sigma: 0.15,
         }
     }
 }
