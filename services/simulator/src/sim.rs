@@ -839,14 +839,17 @@ pub fn appearance_blend(level: f32) -> f32 {
 
 /// (appearance blend, median SFC score of that look relative to the target's under the same
 /// view), measured with `cel-calibrate-distractors` on training-4 (4 seeds, 120 frames per
-/// blend) and made monotone by a running maximum (the raw 0.4 point, 0.587, sat below 0.3's).
+/// blend) with perception's template_sigma 0.15, made monotone by dropping the raw 0.4 point
+/// (0.498, just below 0.3's 0.499).
 /// Re-measure when the perception stage's feature changes.
-pub const CALIBRATION: [(f32, f32); 7] = [
-    (0.0, 0.489),
-    (0.2, 0.499),
-    (0.3, 0.607),
-    (0.7, 0.612),
-    (0.8, 0.953),
+pub const CALIBRATION: [(f32, f32); 9] = [
+    (0.0, 0.394),
+    (0.2, 0.410),
+    (0.3, 0.499),
+    (0.5, 0.541),
+    (0.6, 0.546),
+    (0.7, 0.553),
+    (0.8, 0.948),
     (0.9, 0.999),
     (1.0, 1.0),
 ];
