@@ -237,6 +237,25 @@ fn bad_input(message: impl std::fmt::Display) -> ExitCode {
     ExitCode::from(code::BAD_INPUT)
 }
 
+/// The `--domain` given, or a fresh one per process (`<tag><pid>`).
+fn choose_domain(given: Option<&str>, tag: &str) -> Result<Domain, ExitCode> {
+    match given {
+        Some(d) => parse_domain(d),
+        None => Domain::new(&format!("{tag}{}", std::process::id())).map_err(bad_input),
+    }
+}
+
+/// Exit code of a finished run: interrupted, failed or ok.
+fn summary_exit_code(summary: &cel_orchestrator::run::RunSummary) -> ExitCode {
+    if summary.interrupted {
+        ExitCode::from(code::INTERRUPTED)
+    } else if summary.failure.is_some() {
+        ExitCode::from(code::RUN_FAILED)
+    } else {
+        ExitCode::from(code::OK)
+    }
+}
+
 fn parse_domain(name: &str) -> Result<Domain, ExitCode> {
     Domain::new(name).map_err(|e| bad_input(format!("--domain: {e}")))
 }
@@ -260,15 +279,9 @@ fn cmd_run(args: RunArgs) -> ExitCode {
     if args.episodes == 0 {
         return bad_input("--episodes must be at least 1");
     }
-    let domain = match &args.domain {
-        Some(d) => match parse_domain(d) {
-            Ok(d) => d,
-            Err(code) => return code,
-        },
-        None => match Domain::new(&format!("run{}", std::process::id())) {
-            Ok(d) => d,
-            Err(e) => return bad_input(e),
-        },
+    let domain = match choose_domain(args.domain.as_deref(), "run") {
+        Ok(d) => d,
+        Err(code) => return code,
     };
     let run_dir = args
         .out
@@ -309,13 +322,7 @@ fn cmd_run(args: RunArgs) -> ExitCode {
         }
     }
     print!("{text}");
-    if summary.interrupted {
-        ExitCode::from(code::INTERRUPTED)
-    } else if summary.failure.is_some() {
-        ExitCode::from(code::RUN_FAILED)
-    } else {
-        ExitCode::from(code::OK)
-    }
+    summary_exit_code(&summary)
 }
 
 fn cmd_train(args: TrainArgs) -> ExitCode {
@@ -336,15 +343,9 @@ fn cmd_train(args: TrainArgs) -> ExitCode {
             return bad_input(format!("{}: weights file not found", r.display()));
         }
     }
-    let domain = match &args.domain {
-        Some(d) => match parse_domain(d) {
-            Ok(d) => d,
-            Err(code) => return code,
-        },
-        None => match Domain::new(&format!("train{}", std::process::id())) {
-            Ok(d) => d,
-            Err(e) => return bad_input(e),
-        },
+    let domain = match choose_domain(args.domain.as_deref(), "train") {
+        Ok(d) => d,
+        Err(code) => return code,
     };
     let run_dir = args
         .out
@@ -444,13 +445,7 @@ fn cmd_train(args: TrainArgs) -> ExitCode {
         training_dir.join("policy.celq").display(),
         training_dir.join("training.csv").display()
     );
-    if summary.interrupted {
-        ExitCode::from(code::INTERRUPTED)
-    } else if summary.failure.is_some() {
-        ExitCode::from(code::RUN_FAILED)
-    } else {
-        ExitCode::from(code::OK)
-    }
+    summary_exit_code(&summary)
 }
 
 fn default_run_dir(pipeline: &str) -> PathBuf {
