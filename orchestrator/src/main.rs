@@ -109,6 +109,11 @@ struct TrainArgs {
     /// the divergence the paper reports for agents without it.
     #[arg(long)]
     store_all: bool,
+    /// A training setting of the policy (`[stages.policy.config.train]`), as KEY=VALUE with a
+    /// TOML value, e.g. `--train-set guide_start=0.9 --train-set epsilon_decay_steps=50000`.
+    /// The keys are in docs/policy.md; an unknown key stops the policy with exit 2.
+    #[arg(long = "train-set", value_name = "KEY=VALUE")]
+    train_set: Vec<String>,
     /// Seed of the first episode; episode i uses seed + i.
     #[arg(long, default_value_t = 1000)]
     seed: u64,
@@ -325,6 +330,23 @@ fn cmd_run(args: RunArgs) -> ExitCode {
     summary_exit_code(&summary)
 }
 
+/// `KEY=VALUE` with a TOML value; a bare word that is no TOML value is taken as a string.
+fn parse_train_setting(kv: &str) -> Result<(String, toml::Value), String> {
+    let (key, value) = kv
+        .split_once('=')
+        .ok_or_else(|| "expected KEY=VALUE".to_string())?;
+    let key = key.trim();
+    if key.is_empty() || !key.chars().all(|c| c.is_ascii_alphanumeric() || c == '_') {
+        return Err(format!("`{key}` is not a setting name"));
+    }
+    let parsed: Result<toml::Table, _> = toml::from_str(&format!("v = {}", value.trim()));
+    let value = match parsed.ok().and_then(|mut t| t.remove("v")) {
+        Some(v) => v,
+        None => toml::Value::String(value.trim().to_string()),
+    };
+    Ok((key.to_string(), value))
+}
+
 fn cmd_train(args: TrainArgs) -> ExitCode {
     let mut pipeline = match Pipeline::load(&args.pipeline) {
         Ok(p) => p,
@@ -384,13 +406,23 @@ fn cmd_train(args: TrainArgs) -> ExitCode {
             policy.config.remove("weights");
         }
     }
+    let mut train = policy
+        .config
+        .get("train")
+        .and_then(|v| v.as_table().cloned())
+        .unwrap_or_default();
     if args.store_all {
-        let mut train = policy
-            .config
-            .get("train")
-            .and_then(|v| v.as_table().cloned())
-            .unwrap_or_default();
         train.insert("store_all".into(), toml::Value::Boolean(true));
+    }
+    for kv in &args.train_set {
+        match parse_train_setting(kv) {
+            Ok((k, v)) => {
+                train.insert(k, v);
+            }
+            Err(e) => return bad_input(format!("--train-set {kv}: {e}")),
+        }
+    }
+    if !train.is_empty() {
         policy
             .config
             .insert("train".into(), toml::Value::Table(train));

@@ -384,10 +384,10 @@ pub struct ActionOutcome {
     pub trace: Trace,
 }
 
-/// Ground truth for frame `header.frame_id` (`cel::Truth/v1`, service `truth`). For the
-/// supervisor, recorder, evaluator and training rewards only: no stage steers by it.
+/// Ground truth for frame `header.frame_id` (`cel::Truth/v2`, service `truth`). For the
+/// supervisor, recorder, evaluator and training only: no stage steers by it in evaluation.
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
-#[type_name("cel::Truth/v1")]
+#[type_name("cel::Truth/v2")]
 #[repr(C)]
 pub struct Truth {
     pub header: Header,
@@ -426,6 +426,10 @@ pub struct Truth {
     pub rejected_actions: u32,
     /// What happened to the previous frame's action.
     pub last_action: ActionOutcome,
+    /// The truth-steered reference controller's action for this frame (it sees the target
+    /// through occluders), or [`NO_ACTION`]. Training reads it for guided exploration and the
+    /// demonstration margin (docs/policy.md); no evaluated stage may use it.
+    pub reference_action: u32,
 }
 
 /// Obstacle kinds in the `world` map.

@@ -29,6 +29,17 @@ pub struct TrainConfig {
     pub epsilon_decay_steps: u64,
     /// Store every transition, rule-decided and anomalous ones too (no COF).
     pub store_all: bool,
+    /// Guided exploration (not in the paper; docs/policy.md, "Guided training"): the
+    /// probability that a normal-state step takes the simulator's reference action instead of
+    /// the epsilon-greedy one, decaying linearly to 0 over `guide_decay_steps`. 0 (the default)
+    /// is plain DQN.
+    pub guide_start: f32,
+    pub guide_decay_steps: u64,
+    /// Large-margin demonstration loss on guided transitions (DQfD, Hester et al. 2018):
+    /// `demo_weight * (max_a [Q(s,a) + margin(a)] - Q(s, a_ref))`, margin `demo_margin` for
+    /// every a other than the reference action.
+    pub demo_margin: f32,
+    pub demo_weight: f32,
     pub map_reward: MapRewardWeights,
     pub seed: u64,
 }
@@ -47,6 +58,10 @@ impl Default for TrainConfig {
             epsilon_end: 0.05,
             epsilon_decay_steps: 30_000,
             store_all: false,
+            guide_start: 0.0,
+            guide_decay_steps: 100_000,
+            demo_margin: 0.8,
+            demo_weight: 1.0,
             map_reward: MapRewardWeights::default(),
             seed: 7,
         }
@@ -63,6 +78,8 @@ pub struct Replay {
     a: Vec<u8>,
     r: Vec<f32>,
     done: Vec<bool>,
+    /// The action was the reference controller's (guided): the demonstration loss applies.
+    demo: Vec<bool>,
 }
 
 impl Replay {
@@ -77,6 +94,7 @@ impl Replay {
             a: vec![0; capacity],
             r: vec![0.0; capacity],
             done: vec![false; capacity],
+            demo: vec![false; capacity],
         }
     }
 
@@ -87,13 +105,14 @@ impl Replay {
         self.len == 0
     }
 
-    pub fn push(&mut self, s: &[f32], a: u8, r: f32, s2: &[f32], done: bool) {
+    pub fn push(&mut self, s: &[f32], a: u8, r: f32, s2: &[f32], done: bool, demo: bool) {
         let i = self.next;
         self.s[i * POLICY_STATE_DIM..(i + 1) * POLICY_STATE_DIM].copy_from_slice(s);
         self.s2[i * POLICY_STATE_DIM..(i + 1) * POLICY_STATE_DIM].copy_from_slice(s2);
         self.a[i] = a;
         self.r[i] = r;
         self.done[i] = done;
+        self.demo[i] = demo;
         self.next = (self.next + 1) % self.capacity;
         self.len = (self.len + 1).min(self.capacity);
     }
@@ -105,6 +124,8 @@ struct Pending {
     action: u8,
     /// Decided by the network in a normal state: eligible for the replay buffer under the COF.
     eligible: bool,
+    /// Taken from the reference controller (guided exploration).
+    guided: bool,
 }
 
 /// What the learner chose for a decision.
@@ -114,6 +135,8 @@ pub struct Choice {
     pub source: u8,
     pub q_value: f32,
     pub explored: bool,
+    /// The reference controller's action (guided exploration).
+    pub guided: bool,
 }
 
 /// Counters of a learner.
@@ -123,6 +146,8 @@ pub struct LearnerStats {
     pub gradient_steps: u64,
     pub stored: u64,
     pub withheld: u64,
+    /// Steps that took the reference action.
+    pub guided: u64,
     pub last_loss: f32,
     /// r_m of the latest state.
     pub last_map_reward: f32,
@@ -181,6 +206,12 @@ impl Learner {
         z ^ (z >> 31)
     }
 
+    /// The probability of a guided step now.
+    pub fn guide(&self) -> f32 {
+        let t = (self.stats.env_steps as f32 / self.cfg.guide_decay_steps.max(1) as f32).min(1.0);
+        (self.cfg.guide_start * (1.0 - t)).max(0.0)
+    }
+
     pub fn epsilon(&self) -> f32 {
         let t = (self.stats.env_steps as f32 / self.cfg.epsilon_decay_steps.max(1) as f32).min(1.0);
         self.cfg.epsilon_start + t * (self.cfg.epsilon_end - self.cfg.epsilon_start)
@@ -193,7 +224,8 @@ impl Learner {
         if p.eligible || self.cfg.store_all {
             let zeros = [0.0f32; POLICY_STATE_DIM];
             let s2 = next.map(|n| &n[..]).unwrap_or(&zeros[..]);
-            self.replay.push(&p.state[..], p.action, reward, s2, done);
+            self.replay
+                .push(&p.state[..], p.action, reward, s2, done, p.guided);
             self.stats.stored += 1;
         } else {
             self.stats.withheld += 1;
@@ -201,8 +233,10 @@ impl Learner {
     }
 
     /// One decision: completes the previous transition with `env_reward` (from the truth of this
-    /// frame), chooses this frame's action, and learns every `train_every` steps.
-    pub fn step(&mut self, d: &Decision, env_reward: f32) -> Choice {
+    /// frame) and chooses this frame's action. `reference` is the simulator's reference action
+    /// for this frame, used by guided exploration. Call [`Learner::learn_if_due`] after the
+    /// action is on its way, so the gradient step overlaps the simulator's next frame.
+    pub fn step(&mut self, d: &Decision, env_reward: f32, reference: Option<u8>) -> Choice {
         let state: &[f32; POLICY_STATE_DIM] = &d.policy_state;
         normalise_state(state, &mut self.normalised);
         let r_m = map_reward(&state[layout::M_T..layout::M_H], &self.cfg.map_reward);
@@ -214,8 +248,16 @@ impl Learner {
             let q = self.online.forward(&next[..], &mut self.scratch);
             let (best, qv) = argmax(q);
             let draw = (self.rand() >> 40) as f32 / (1u64 << 24) as f32;
-            let explore = draw < self.epsilon();
-            let action = if explore {
+            let guide_draw = (self.rand() >> 40) as f32 / (1u64 << 24) as f32;
+            let guided = match reference {
+                Some(r) if (r as usize) < NUM_ACTIONS => guide_draw < self.guide(),
+                _ => false,
+            };
+            let explore = !guided && draw < self.epsilon();
+            let action = if guided {
+                self.stats.guided += 1;
+                reference.unwrap_or(best as u8)
+            } else if explore {
                 (self.rand() % NUM_ACTIONS as u64) as u8
             } else {
                 best as u8
@@ -225,6 +267,7 @@ impl Learner {
                 source: action_source::POLICY,
                 q_value: qv,
                 explored: explore,
+                guided,
             }
         } else {
             Choice {
@@ -236,21 +279,30 @@ impl Learner {
                 },
                 q_value: 0.0,
                 explored: false,
+                guided: false,
             }
         };
         self.pending = Some(Pending {
             state: next,
             action: choice.action,
             eligible: d.mode == mode::NORMAL && choice.source == action_source::POLICY,
+            guided: choice.guided,
         });
-        if self
-            .stats
-            .env_steps
-            .is_multiple_of(self.cfg.train_every.max(1))
-        {
-            self.train_step();
-        }
         choice
+    }
+
+    /// A gradient step when one is due (every `train_every` environment steps).
+    pub fn learn_if_due(&mut self) -> Option<f32> {
+        if self.stats.env_steps > 0
+            && self
+                .stats
+                .env_steps
+                .is_multiple_of(self.cfg.train_every.max(1))
+        {
+            self.train_step()
+        } else {
+            None
+        }
     }
 
     /// The episode ended after the pending step, with this final reward.
@@ -313,6 +365,25 @@ impl Learner {
                 err.abs() - 0.5
             };
             self.d_out[o + a] = err.clamp(-1.0, 1.0) / b as f32;
+            if self.replay.demo[i] && self.cfg.demo_weight > 0.0 {
+                // DQfD's large-margin loss: the reference action must beat every other by
+                // the margin; its gradient lifts Q(s, a_ref) and lowers the best rival.
+                let row_q = &q[o..o + NUM_ACTIONS];
+                let (rival, rival_value) = row_q
+                    .iter()
+                    .enumerate()
+                    .map(|(k, &v)| (k, if k == a { v } else { v + self.cfg.demo_margin }))
+                    .fold(
+                        (a, f32::MIN),
+                        |(bk, bv), (k, v)| if v > bv { (k, v) } else { (bk, bv) },
+                    );
+                if rival != a {
+                    loss += self.cfg.demo_weight * (rival_value - row_q[a]);
+                    let g = self.cfg.demo_weight / b as f32;
+                    self.d_out[o + rival] += g;
+                    self.d_out[o + a] -= g;
+                }
+            }
         }
         self.online
             .backward(&self.d_out, &mut self.batch_online, &mut self.grads);
@@ -377,7 +448,7 @@ mod tests {
             } else {
                 decision(mode::NORMAL, NO_ACTION)
             };
-            let c = l.step(&d, 0.1);
+            let c = l.step(&d, 0.1, None);
             if (3..7).contains(&k) {
                 assert_eq!(
                     (c.action, c.source),
@@ -403,7 +474,7 @@ mod tests {
             } else {
                 decision(mode::NORMAL, NO_ACTION)
             };
-            l.step(&d, 0.1);
+            l.step(&d, 0.1, None);
         }
         l.end_episode(1.0);
         assert_eq!(l.replay.len(), 10);
@@ -442,6 +513,7 @@ mod tests {
                 if k % 2 == 0 { 1.0 } else { -1.0 },
                 &s,
                 true,
+                false,
             );
         }
         let first = l.train_step().unwrap();
@@ -450,5 +522,69 @@ mod tests {
             last = l.train_step().unwrap();
         }
         assert!(last < first * 0.5, "loss {first} -> {last}");
+    }
+
+    #[test]
+    fn guided_steps_take_the_reference_action_and_are_marked_as_demonstrations() {
+        let net = QNetwork::new(&[POLICY_STATE_DIM, 8, NUM_ACTIONS], 1);
+        let mut l = Learner::new(
+            net,
+            TrainConfig {
+                guide_start: 1.0,
+                guide_decay_steps: 1_000_000,
+                learn_start: 1_000_000,
+                ..TrainConfig::default()
+            },
+        );
+        for _ in 0..20 {
+            let c = l.step(&decision(mode::NORMAL, NO_ACTION), 0.0, Some(7));
+            assert!(c.guided && !c.explored);
+            assert_eq!((c.action, c.source), (7, action_source::POLICY));
+        }
+        // No reference action for this frame: an ordinary epsilon-greedy step.
+        let c = l.step(&decision(mode::NORMAL, NO_ACTION), 0.0, None);
+        assert!(!c.guided);
+        // A rule in force wins over guidance.
+        let c = l.step(&decision(mode::ANOMALY, 4), 0.0, Some(7));
+        assert_eq!(
+            (c.action, c.source, c.guided),
+            (4, action_source::RULE_ONE, false)
+        );
+        l.end_episode(0.0);
+        assert_eq!(l.stats.guided, 20);
+        assert!(l.replay.demo[..20].iter().all(|&d| d));
+        assert!(!l.replay.demo[20]);
+    }
+
+    #[test]
+    fn the_demonstration_margin_makes_the_reference_action_greedy() {
+        let net = QNetwork::new(&[POLICY_STATE_DIM, 16, NUM_ACTIONS], 3);
+        let mut l = Learner::new(
+            net,
+            TrainConfig {
+                learn_start: 32,
+                learning_rate: 1e-3,
+                gamma: 0.0,
+                ..TrainConfig::default()
+            },
+        );
+        // Two kinds of state with different reference actions and no reward at all: only the
+        // margin loss can tell the actions apart.
+        let mut s = vec![0.0f32; POLICY_STATE_DIM];
+        for k in 0..64 {
+            let sign = if k % 2 == 0 { 1.0 } else { -1.0 };
+            s[..100].fill(sign);
+            let a = if k % 2 == 0 { 2 } else { 9 };
+            l.replay.push(&s, a, 0.0, &s, true, true);
+        }
+        for _ in 0..300 {
+            l.train_step();
+        }
+        let mut scratch = l.online.scratch();
+        for (sign, want) in [(1.0f32, 2usize), (-1.0, 9)] {
+            s[..100].fill(sign);
+            let (best, _) = argmax(l.online.forward(&s, &mut scratch));
+            assert_eq!(best, want, "state {sign}");
+        }
     }
 }

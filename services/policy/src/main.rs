@@ -133,12 +133,14 @@ fn train(
         .open(&csv_path)
         .unwrap_or_else(|e| fail(format!("{}: {e}", csv_path.display())));
     if fresh {
-        let _ = writeln!(csv, "episode,steps,episode_reward,avg_reward_1000,epsilon,loss,replay,stored,withheld,gradient_steps,env_steps,status");
+        let _ = writeln!(csv, "episode,steps,episode_reward,avg_reward_1000,epsilon,loss,replay,stored,withheld,gradient_steps,env_steps,status,guide,guided");
     }
     let truths = stage.observer_input::<Truth>()?;
     let mut learner = Learner::new(net, cfg.train.clone());
-    // Rewards of recent frames: (run, episode, frame) -> r_g + r_l + r_b.
-    let mut recent: VecDeque<((u64, u32, u64), f32)> = VecDeque::with_capacity(64);
+    // Rewards and reference actions of recent frames:
+    // (run, episode, frame) -> (r_g + r_l + r_b, the reference controller's action).
+    type Key = (u64, u32, u64);
+    let mut recent: VecDeque<(Key, f32, Option<u8>)> = VecDeque::with_capacity(64);
     let mut current: Option<(u64, u32)> = None;
     let mut episode_reward = 0.0f32;
     let mut steps = 0u32;
@@ -147,85 +149,96 @@ fn train(
     let latest = out_dir.join("policy-latest.celq");
     let inputs: [&dyn cel_stage::Wakeable; 2] = [decisions, &truths];
     let result = stage.run(&inputs, None, |wake| {
-        match wake {
-            Wake::Input(1) => {
-                let mut finals = Vec::new();
-                truths.take_all(|t| {
-                    let key = (t.header.run_id, t.header.episode, t.header.frame_id);
-                    let r = t.r_g + t.r_l + t.r_b;
-                    if recent.len() == recent.capacity() {
-                        recent.pop_front();
-                    }
-                    recent.push_back((key, r));
-                    if t.episode_status != episode_status::RUNNING {
-                        finals.push((key, r, t.episode_status, t.step));
-                    }
-                })?;
-                for ((run, ep, _), r, status, step) in finals {
-                    if current != Some((run, ep)) {
-                        continue;
-                    }
-                    learner.end_episode(r);
-                    episode_reward += r;
-                    if history.len() == 1000 {
-                        history.pop_front();
-                    }
-                    history.push_back(episode_reward);
-                    let avg = history.iter().sum::<f32>() / history.len() as f32;
-                    let s = learner.stats;
-                    let _ = writeln!(
-                        csv,
-                        "{ep},{step},{episode_reward:.4},{avg:.4},{:.4},{:.5},{},{},{},{},{},{}",
-                        learner.epsilon(),
-                        s.last_loss,
-                        learner.replay.len(),
-                        s.stored,
-                        s.withheld,
-                        s.gradient_steps,
-                        s.env_steps,
-                        episode_status::name(status)
-                    );
-                    let _ = csv.flush();
-                    episodes += 1;
-                    if cfg.checkpoint_every > 0 && episodes.is_multiple_of(cfg.checkpoint_every) {
-                        if let Err(e) = weights::save(&latest, &learner.online, POLICY_STATE_DIM) {
-                            cel_stage::warn!("checkpoint: {e}");
-                        }
-                    }
-                    current = None;
+        // Truths first, whatever woke us: a decision's reward and reference action must be
+        // in `recent` before the decision is handled.
+        let mut finals = Vec::new();
+        truths.take_all(|t| {
+            let key = (t.header.run_id, t.header.episode, t.header.frame_id);
+            let r = t.r_g + t.r_l + t.r_b;
+            if recent.len() == recent.capacity() {
+                recent.pop_front();
+            }
+            let reference = u8::try_from(t.reference_action)
+                .ok()
+                .filter(|&a| (a as usize) < NUM_ACTIONS);
+            recent.push_back((key, r, reference));
+            if t.episode_status != episode_status::RUNNING {
+                finals.push((key, r, t.episode_status, t.step));
+            }
+        })?;
+        for ((run, ep, _), r, status, step) in finals {
+            if current != Some((run, ep)) {
+                continue;
+            }
+            learner.end_episode(r);
+            episode_reward += r;
+            if history.len() == 1000 {
+                history.pop_front();
+            }
+            history.push_back(episode_reward);
+            let avg = history.iter().sum::<f32>() / history.len() as f32;
+            let s = learner.stats;
+            let _ = writeln!(
+                csv,
+                concat!(
+                    "{},{},{:.4},{:.4},{:.4},{:.5},",
+                    "{},{},{},{},{},{},{:.4},{}"
+                ),
+                ep,
+                step,
+                episode_reward,
+                avg,
+                learner.epsilon(),
+                s.last_loss,
+                learner.replay.len(),
+                s.stored,
+                s.withheld,
+                s.gradient_steps,
+                s.env_steps,
+                episode_status::name(status),
+                learner.guide(),
+                s.guided
+            );
+            let _ = csv.flush();
+            episodes += 1;
+            if cfg.checkpoint_every > 0 && episodes.is_multiple_of(cfg.checkpoint_every) {
+                if let Err(e) = weights::save(&latest, &learner.online, POLICY_STATE_DIM) {
+                    cel_stage::warn!("checkpoint: {e}");
+                }
+            }
+            current = None;
+            episode_reward = 0.0;
+            steps = 0;
+        }
+        if wake == Wake::Input(0) {
+            if let Some(d) = decisions.take_latest()? {
+                let h = d.header;
+                stage.note_run(h.run_id);
+                if current != Some((h.run_id, h.episode)) {
+                    learner.reset_episode();
+                    current = Some((h.run_id, h.episode));
                     episode_reward = 0.0;
                     steps = 0;
                 }
-            }
-            Wake::Input(_) => {
-                if let Some(d) = decisions.take_latest()? {
-                    let h = d.header;
-                    stage.note_run(h.run_id);
-                    if current != Some((h.run_id, h.episode)) {
-                        learner.reset_episode();
-                        current = Some((h.run_id, h.episode));
-                        episode_reward = 0.0;
-                        steps = 0;
-                    }
-                    let env_reward = recent
-                        .iter()
-                        .rev()
-                        .find(|(k, _)| *k == (h.run_id, h.episode, h.frame_id))
-                        .map(|(_, r)| *r)
-                        .unwrap_or(0.0);
-                    let choice = learner.step(&d, env_reward);
-                    if steps > 0 {
-                        episode_reward += env_reward + learner.stats.last_map_reward;
-                    }
-                    steps += 1;
-                    actions.publish_derived(&d, |a| {
-                        a.action = choice.action;
-                        a.source = choice.source;
-                        a.q_value = choice.q_value;
-                    })?;
+                let (env_reward, reference) = recent
+                    .iter()
+                    .rev()
+                    .find(|(k, _, _)| *k == (h.run_id, h.episode, h.frame_id))
+                    .map(|(_, r, a)| (*r, *a))
+                    .unwrap_or((0.0, None));
+                let choice = learner.step(&d, env_reward, reference);
+                if steps > 0 {
+                    episode_reward += env_reward + learner.stats.last_map_reward;
                 }
+                steps += 1;
+                actions.publish_derived(&d, |a| {
+                    a.action = choice.action;
+                    a.source = choice.source;
+                    a.q_value = choice.q_value;
+                })?;
+                // The gradient step runs while the simulator renders the next frame.
+                learner.learn_if_due();
             }
-            _ => {}
         }
         Ok(Flow::Continue)
     });

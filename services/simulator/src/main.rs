@@ -44,6 +44,10 @@ struct SimConfig {
     set: Vec<String>,
     /// Side of each template image, pixels.
     template_side: usize,
+    /// Threads that render a frame (horizontal bands); 0 = one per available core, at most 4.
+    /// The image is the same whatever the count. Default 1: on a loaded machine a second
+    /// band waits for a core and the frame comes later (docs/benchmarks.md).
+    render_threads: usize,
 }
 
 impl Default for SimConfig {
@@ -51,6 +55,7 @@ impl Default for SimConfig {
         SimConfig {
             set: Vec::new(),
             template_side: 48,
+            render_threads: 1,
         }
     }
 }
@@ -85,6 +90,13 @@ fn run(args: &Args) -> Result<cel_stage::StopReason, StageError> {
             path: "--scenario".into(),
             detail: "no scenario: pass --scenario or run under `cel run`".into(),
         })?;
+    let render_threads = match cfg.render_threads {
+        0 => std::thread::available_parallelism()
+            .map(|n| n.get().min(4))
+            .unwrap_or(1),
+        n => n.min(16),
+    };
+    cel_stage::info!("rendering with {render_threads} thread(s)");
     let overrides: Vec<String> = cfg.set.iter().chain(args.set.iter()).cloned().collect();
     let paths = match (&args.scenario, run.scenarios) {
         (None, Some(list)) if !list.is_empty() => list,
@@ -186,6 +198,7 @@ fn run(args: &Args) -> Result<cel_stage::StopReason, StageError> {
                             }
                             stage.note_run(c.header.run_id);
                             let mut sim = Simulation::new(&sc, c.seed);
+                            sim.set_render_threads(render_threads);
                             let header = Header {
                                 run_id: c.header.run_id,
                                 episode: c.header.episode,
@@ -328,5 +341,8 @@ fn publish_truth(out: &Output<Truth>, r: &Running, status: u32) -> Result<u64, S
         m.deadline_misses = r.misses;
         m.rejected_actions = r.rejected;
         m.last_action = r.last;
+        m.reference_action = cel_simulator::oracle::oracle_action(sim)
+            .map(|a| a.index() as u32)
+            .unwrap_or(NO_ACTION as u32);
     })
 }

@@ -157,6 +157,27 @@ pub fn push_disc(out: &mut Vec<Tri>, c: [f32; 3], radius: f32, colour: [u8; 3], 
 pub struct Renderer {
     /// Inverse depth (1 / forward distance) per pixel; 0 is infinitely far.
     depth: Vec<f32>,
+    /// Horizontal bands rendered in parallel (1 = on the calling thread).
+    threads: usize,
+}
+
+/// The rows `row0..row0 + rows` of the image and of the depth buffer.
+struct Band<'a> {
+    row0: usize,
+    rows: usize,
+    out: &'a mut [u8],
+    depth: &'a mut [f32],
+}
+
+/// What every band needs to know of the frame.
+struct View<'a> {
+    ground: &'a Ground,
+    tris: &'a [&'a [Tri]],
+    sun: [f32; 3],
+    pose: &'a UavPose,
+    cam: &'a CameraIntrinsics,
+    width: usize,
+    stride: usize,
 }
 
 /// What one render produced, for tests and stats.
@@ -177,7 +198,21 @@ impl Default for Renderer {
 
 impl Renderer {
     pub fn new() -> Self {
-        Renderer { depth: Vec::new() }
+        Renderer {
+            depth: Vec::new(),
+            threads: 1,
+        }
+    }
+
+    /// Renders in `threads` horizontal bands at once (scoped threads; 1 = no threads). The
+    /// image is the same bit for bit whatever the count: every pixel sees the same triangles in
+    /// the same order.
+    pub fn set_threads(&mut self, threads: usize) {
+        self.threads = threads.clamp(1, 16);
+    }
+
+    pub fn threads(&self) -> usize {
+        self.threads
     }
 
     /// Renders the scene seen from `pose` with `cam` into `out` (`stride` bytes per row).
@@ -199,216 +234,308 @@ impl Renderer {
         if self.depth.len() < n {
             self.depth.resize(n, 0.0);
         }
-        let (f, r, d) = camera_axes(pose, cam);
-        let mut stats = RenderStats::default();
-        // Ground: each row's rays meet z = 0 at one depth (the right axis is horizontal).
-        for v in 0..height {
-            let y = (v as f32 + 0.5 - cam.cy) / cam.fy;
-            let dz = f[2] + y * d[2];
-            let row = &mut out[v * stride..v * stride + width * 3];
-            let depth_row = &mut self.depth[v * width..(v + 1) * width];
-            if dz >= -1e-6 {
-                for px in row.chunks_exact_mut(3) {
-                    px.copy_from_slice(&SKY);
-                }
-                depth_row.fill(0.0);
-                continue;
-            }
-            let t = -pose.z / dz;
-            let x0 = (0.5 - cam.cx) / cam.fx;
-            let mut gx = pose.x + t * (f[0] + y * d[0] + x0 * r[0]);
-            let mut gy = pose.y + t * (f[1] + y * d[1] + x0 * r[1]);
-            let (sx, sy) = (t * r[0] / cam.fx, t * r[1] / cam.fx);
-            let inv_t = 1.0 / t;
-            for (px, dep) in row.chunks_exact_mut(3).zip(depth_row.iter_mut()) {
-                px.copy_from_slice(&ground.sample(gx, gy));
-                *dep = inv_t;
-                gx += sx;
-                gy += sy;
-            }
-        }
-        // Triangles.
-        let to_cam = |p: [f32; 3]| {
-            let q = [p[0] - pose.x, p[1] - pose.y, p[2] - pose.z];
-            [
-                r[0] * q[0] + r[1] * q[1] + r[2] * q[2],
-                d[0] * q[0] + d[1] * q[1] + d[2] * q[2],
-                f[0] * q[0] + f[1] * q[1] + f[2] * q[2],
-            ]
+        let view = View {
+            ground,
+            tris,
+            sun,
+            pose,
+            cam,
+            width,
+            stride,
         };
-        for set in tris {
-            for tri in set.iter() {
-                let c = [to_cam(tri.v[0]), to_cam(tri.v[1]), to_cam(tri.v[2])];
-                if c[0][2] < NEAR && c[1][2] < NEAR && c[2][2] < NEAR {
-                    continue;
-                }
-                // Flat shading from the world normal (two-sided).
-                let e1 = sub(tri.v[1], tri.v[0]);
-                let e2 = sub(tri.v[2], tri.v[0]);
-                let nrm = cross(e1, e2);
-                let len = dot(nrm, nrm).sqrt();
-                if len < 1e-9 {
-                    continue;
-                }
-                let lambert = (dot(nrm, sun) / len).abs();
-                let shade = 0.5 + 0.5 * lambert;
-                let verts = [(c[0], tri.v[0]), (c[1], tri.v[1]), (c[2], tri.v[2])];
-                let mut poly = [([0.0f32; 3], [0.0f32; 3]); 4];
-                let count = clip_near(&verts, &mut poly);
-                for k in 1..count.saturating_sub(1) {
-                    let drawn = self.raster(
-                        [poly[0], poly[k], poly[k + 1]],
-                        tri,
-                        shade,
-                        cam,
-                        width,
-                        height,
-                        stride,
-                        out,
-                    );
-                    if drawn > 0 {
-                        stats.triangles_drawn += 1;
-                        stats.pixels_written += drawn;
-                    }
+        let bands = self.threads.min(height.max(1));
+        let depth = &mut self.depth[..n];
+        if bands <= 1 || out.len() < height * stride {
+            return render_band(
+                &view,
+                Band {
+                    row0: 0,
+                    rows: height,
+                    out,
+                    depth,
+                },
+            );
+        }
+        // Split the rows into `bands` nearly equal bands; the last takes the rest.
+        let per = height.div_ceil(bands);
+        let mut parts = Vec::with_capacity(bands);
+        let (mut out_rest, mut depth_rest) = (&mut out[..height * stride], depth);
+        let mut row0 = 0;
+        while row0 < height {
+            let rows = per.min(height - row0);
+            let (o, o_rest) = out_rest.split_at_mut((rows * stride).min(out_rest.len()));
+            let (d, d_rest) = depth_rest.split_at_mut(rows * width);
+            parts.push(Band {
+                row0,
+                rows,
+                out: o,
+                depth: d,
+            });
+            out_rest = o_rest;
+            depth_rest = d_rest;
+            row0 += rows;
+        }
+        let mut stats = RenderStats::default();
+        std::thread::scope(|scope| {
+            let mut last = None;
+            let mut handles = Vec::with_capacity(parts.len());
+            for (k, band) in parts.into_iter().enumerate() {
+                if k == 0 {
+                    last = Some(band);
+                } else {
+                    let view = &view;
+                    handles.push(scope.spawn(move || render_band(view, band)));
                 }
             }
-        }
+            if let Some(band) = last {
+                stats.add(render_band(&view, band));
+            }
+            for h in handles {
+                if let Ok(s) = h.join() {
+                    stats.add(s);
+                }
+            }
+        });
         stats
     }
+}
 
-    /// Rasterises one clipped triangle. Barycentrics, inverse depth and the perspective-
-    /// divided world position are affine in screen space, so each row is set up once, only the
-    /// pixels inside the triangle are visited (the row's span is solved from the three edge
-    /// functions), and the depth buffer holds inverse depth so the test needs no division.
-    #[allow(clippy::too_many_arguments)]
-    fn raster(
-        &mut self,
-        v: [([f32; 3], [f32; 3]); 3],
-        tri: &Tri,
-        shade: f32,
-        cam: &CameraIntrinsics,
-        width: usize,
-        height: usize,
-        stride: usize,
-        out: &mut [u8],
-    ) -> u32 {
-        let proj = |c: [f32; 3]| {
-            (
-                cam.cx + cam.fx * c[0] / c[2],
-                cam.cy + cam.fy * c[1] / c[2],
-                1.0 / c[2],
-            )
-        };
-        let p = [proj(v[0].0), proj(v[1].0), proj(v[2].0)];
-        let area = (p[1].0 - p[0].0) * (p[2].1 - p[0].1) - (p[2].0 - p[0].0) * (p[1].1 - p[0].1);
-        if area.abs() < 1e-6 || !area.is_finite() {
-            return 0;
-        }
-        let min_y = p
-            .iter()
-            .map(|q| q.1)
-            .fold(f32::MAX, f32::min)
-            .floor()
-            .max(0.0) as isize;
-        let max_y = (p.iter().map(|q| q.1).fold(f32::MIN, f32::max).ceil() as isize)
-            .min(height as isize - 1);
-        let min_xf = p
-            .iter()
-            .map(|q| q.0)
-            .fold(f32::MAX, f32::min)
-            .floor()
-            .max(0.0);
-        let max_xf = p
-            .iter()
-            .map(|q| q.0)
-            .fold(f32::MIN, f32::max)
-            .ceil()
-            .min(width as f32 - 1.0);
-        if max_y < min_y || max_xf < min_xf {
-            return 0;
-        }
-        let inv_area = 1.0 / area;
-        // w_i(x, y) = a_i x + b_i y + c_i for the barycentric of vertex i.
-        let edge = |j: usize, k: usize| {
-            let (xj, yj, xk, yk) = (p[j].0, p[j].1, p[k].0, p[k].1);
-            // (xj - x)(yk - y) - (xk - x)(yj - y), divided by the area.
-            let a = (yj - yk) * inv_area;
-            let b = (xk - xj) * inv_area;
-            let c = (xj * yk - xk * yj) * inv_area;
-            (a, b, c)
-        };
-        let e = [edge(1, 2), edge(2, 0), edge(0, 1)];
-        let attr = |vals: [f32; 3]| {
-            (
-                e[0].0 * vals[0] + e[1].0 * vals[1] + e[2].0 * vals[2],
-                e[0].1 * vals[0] + e[1].1 * vals[1] + e[2].1 * vals[2],
-                e[0].2 * vals[0] + e[1].2 * vals[1] + e[2].2 * vals[2],
-            )
-        };
-        let iz = attr([p[0].2, p[1].2, p[2].2]);
-        let patterned = tri.pattern != Pattern::Flat;
-        let wx = attr([v[0].1[0] * p[0].2, v[1].1[0] * p[1].2, v[2].1[0] * p[2].2]);
-        let wy = attr([v[0].1[1] * p[0].2, v[1].1[1] * p[1].2, v[2].1[1] * p[2].2]);
-        let wz = attr([v[0].1[2] * p[0].2, v[1].1[2] * p[1].2, v[2].1[2] * p[2].2]);
-        let base = [
-            (tri.colour[0] as f32 * shade) as u8,
-            (tri.colour[1] as f32 * shade) as u8,
-            (tri.colour[2] as f32 * shade) as u8,
-        ];
-        let mut written = 0;
-        for py in min_y..=max_y {
-            let yc = py as f32 + 0.5;
-            // The span of x where all three barycentrics are >= 0.
-            let (mut lo, mut hi) = (min_xf + 0.5, max_xf + 0.5);
-            for &(a, b, c) in &e {
-                let r = b * yc + c;
-                if a.abs() < 1e-12 {
-                    if r < 0.0 {
-                        hi = lo - 1.0;
-                    }
-                } else if a > 0.0 {
-                    lo = lo.max(-r / a);
-                } else {
-                    hi = hi.min(-r / a);
-                }
-            }
-            if hi < lo {
-                continue;
-            }
-            let x0 = ((lo - 0.5).ceil().max(min_xf)) as usize;
-            let x1 = ((hi - 0.5).floor().min(max_xf)) as isize;
-            if (x1) < x0 as isize {
-                continue;
-            }
-            let xc0 = x0 as f32 + 0.5;
-            let mut inv_z = iz.0 * xc0 + iz.1 * yc + iz.2;
-            let (mut ax, mut ay, mut az) = (
-                wx.0 * xc0 + wx.1 * yc + wx.2,
-                wy.0 * xc0 + wy.1 * yc + wy.2,
-                wz.0 * xc0 + wz.1 * yc + wz.2,
-            );
-            let row_depth = &mut self.depth[py as usize * width..(py as usize + 1) * width];
-            let row_out = &mut out[py as usize * stride..py as usize * stride + width * 3];
-            for px in x0..=x1 as usize {
-                if inv_z > row_depth[px] {
-                    row_depth[px] = inv_z;
-                    let col = if patterned {
-                        let z = 1.0 / inv_z;
-                        pattern_colour(tri.pattern, base, [ax * z, ay * z, az * z], shade)
-                    } else {
-                        base
-                    };
-                    row_out[px * 3..px * 3 + 3].copy_from_slice(&col);
-                    written += 1;
-                }
-                inv_z += iz.0;
-                ax += wx.0;
-                ay += wy.0;
-                az += wz.0;
-            }
-        }
-        written
+impl RenderStats {
+    fn add(&mut self, o: RenderStats) {
+        self.triangles_drawn += o.triangles_drawn;
+        self.pixels_written += o.pixels_written;
     }
+}
+
+/// Renders one band of rows: the ground, then every triangle clipped to the band.
+fn render_band(view: &View<'_>, band: Band<'_>) -> RenderStats {
+    let View {
+        ground,
+        tris,
+        sun,
+        pose,
+        cam,
+        width,
+        stride,
+    } = *view;
+    let Band {
+        row0,
+        rows,
+        out,
+        depth,
+    } = band;
+    let (f, r, d) = camera_axes(pose, cam);
+    let mut stats = RenderStats::default();
+    // Ground: each row's rays meet z = 0 at one depth (the right axis is horizontal).
+    for v in row0..row0 + rows {
+        let local = v - row0;
+        let y = (v as f32 + 0.5 - cam.cy) / cam.fy;
+        let dz = f[2] + y * d[2];
+        let row = &mut out[local * stride..local * stride + width * 3];
+        let depth_row = &mut depth[local * width..(local + 1) * width];
+        if dz >= -1e-6 {
+            for px in row.chunks_exact_mut(3) {
+                px.copy_from_slice(&SKY);
+            }
+            depth_row.fill(0.0);
+            continue;
+        }
+        let t = -pose.z / dz;
+        let x0 = (0.5 - cam.cx) / cam.fx;
+        let mut gx = pose.x + t * (f[0] + y * d[0] + x0 * r[0]);
+        let mut gy = pose.y + t * (f[1] + y * d[1] + x0 * r[1]);
+        let (sx, sy) = (t * r[0] / cam.fx, t * r[1] / cam.fx);
+        let inv_t = 1.0 / t;
+        for (px, dep) in row.chunks_exact_mut(3).zip(depth_row.iter_mut()) {
+            px.copy_from_slice(&ground.sample(gx, gy));
+            *dep = inv_t;
+            gx += sx;
+            gy += sy;
+        }
+    }
+    // Triangles.
+    let to_cam = |p: [f32; 3]| {
+        let q = [p[0] - pose.x, p[1] - pose.y, p[2] - pose.z];
+        [
+            r[0] * q[0] + r[1] * q[1] + r[2] * q[2],
+            d[0] * q[0] + d[1] * q[1] + d[2] * q[2],
+            f[0] * q[0] + f[1] * q[1] + f[2] * q[2],
+        ]
+    };
+    for set in tris {
+        for tri in set.iter() {
+            let c = [to_cam(tri.v[0]), to_cam(tri.v[1]), to_cam(tri.v[2])];
+            if c[0][2] < NEAR && c[1][2] < NEAR && c[2][2] < NEAR {
+                continue;
+            }
+            // Flat shading from the world normal (two-sided).
+            let e1 = sub(tri.v[1], tri.v[0]);
+            let e2 = sub(tri.v[2], tri.v[0]);
+            let nrm = cross(e1, e2);
+            let len = dot(nrm, nrm).sqrt();
+            if len < 1e-9 {
+                continue;
+            }
+            let lambert = (dot(nrm, sun) / len).abs();
+            let shade = 0.5 + 0.5 * lambert;
+            let verts = [(c[0], tri.v[0]), (c[1], tri.v[1]), (c[2], tri.v[2])];
+            let mut poly = [([0.0f32; 3], [0.0f32; 3]); 4];
+            let count = clip_near(&verts, &mut poly);
+            for k in 1..count.saturating_sub(1) {
+                let drawn = raster(
+                    [poly[0], poly[k], poly[k + 1]],
+                    tri,
+                    shade,
+                    cam,
+                    width,
+                    stride,
+                    (row0, rows),
+                    out,
+                    depth,
+                );
+                if drawn > 0 {
+                    stats.triangles_drawn += 1;
+                    stats.pixels_written += drawn;
+                }
+            }
+        }
+    }
+    stats
+}
+
+/// Rasterises one clipped triangle. Barycentrics, inverse depth and the perspective-
+/// divided world position are affine in screen space, so each row is set up once, only the
+/// pixels inside the triangle are visited (the row's span is solved from the three edge
+/// functions), and the depth buffer holds inverse depth so the test needs no division.
+#[allow(clippy::too_many_arguments)]
+fn raster(
+    v: [([f32; 3], [f32; 3]); 3],
+    tri: &Tri,
+    shade: f32,
+    cam: &CameraIntrinsics,
+    width: usize,
+    stride: usize,
+    (row0, rows): (usize, usize),
+    out: &mut [u8],
+    depth: &mut [f32],
+) -> u32 {
+    let proj = |c: [f32; 3]| {
+        (
+            cam.cx + cam.fx * c[0] / c[2],
+            cam.cy + cam.fy * c[1] / c[2],
+            1.0 / c[2],
+        )
+    };
+    let p = [proj(v[0].0), proj(v[1].0), proj(v[2].0)];
+    let area = (p[1].0 - p[0].0) * (p[2].1 - p[0].1) - (p[2].0 - p[0].0) * (p[1].1 - p[0].1);
+    if area.abs() < 1e-6 || !area.is_finite() {
+        return 0;
+    }
+    let min_y = p
+        .iter()
+        .map(|q| q.1)
+        .fold(f32::MAX, f32::min)
+        .floor()
+        .max(row0 as f32) as isize;
+    let max_y = (p.iter().map(|q| q.1).fold(f32::MIN, f32::max).ceil() as isize)
+        .min((row0 + rows) as isize - 1);
+    let min_xf = p
+        .iter()
+        .map(|q| q.0)
+        .fold(f32::MAX, f32::min)
+        .floor()
+        .max(0.0);
+    let max_xf = p
+        .iter()
+        .map(|q| q.0)
+        .fold(f32::MIN, f32::max)
+        .ceil()
+        .min(width as f32 - 1.0);
+    if max_y < min_y || max_xf < min_xf {
+        return 0;
+    }
+    let inv_area = 1.0 / area;
+    // w_i(x, y) = a_i x + b_i y + c_i for the barycentric of vertex i.
+    let edge = |j: usize, k: usize| {
+        let (xj, yj, xk, yk) = (p[j].0, p[j].1, p[k].0, p[k].1);
+        // (xj - x)(yk - y) - (xk - x)(yj - y), divided by the area.
+        let a = (yj - yk) * inv_area;
+        let b = (xk - xj) * inv_area;
+        let c = (xj * yk - xk * yj) * inv_area;
+        (a, b, c)
+    };
+    let e = [edge(1, 2), edge(2, 0), edge(0, 1)];
+    let attr = |vals: [f32; 3]| {
+        (
+            e[0].0 * vals[0] + e[1].0 * vals[1] + e[2].0 * vals[2],
+            e[0].1 * vals[0] + e[1].1 * vals[1] + e[2].1 * vals[2],
+            e[0].2 * vals[0] + e[1].2 * vals[1] + e[2].2 * vals[2],
+        )
+    };
+    let iz = attr([p[0].2, p[1].2, p[2].2]);
+    let patterned = tri.pattern != Pattern::Flat;
+    let wx = attr([v[0].1[0] * p[0].2, v[1].1[0] * p[1].2, v[2].1[0] * p[2].2]);
+    let wy = attr([v[0].1[1] * p[0].2, v[1].1[1] * p[1].2, v[2].1[1] * p[2].2]);
+    let wz = attr([v[0].1[2] * p[0].2, v[1].1[2] * p[1].2, v[2].1[2] * p[2].2]);
+    let base = [
+        (tri.colour[0] as f32 * shade) as u8,
+        (tri.colour[1] as f32 * shade) as u8,
+        (tri.colour[2] as f32 * shade) as u8,
+    ];
+    let mut written = 0;
+    for py in min_y..=max_y {
+        let yc = py as f32 + 0.5;
+        // The span of x where all three barycentrics are >= 0.
+        let (mut lo, mut hi) = (min_xf + 0.5, max_xf + 0.5);
+        for &(a, b, c) in &e {
+            let r = b * yc + c;
+            if a.abs() < 1e-12 {
+                if r < 0.0 {
+                    hi = lo - 1.0;
+                }
+            } else if a > 0.0 {
+                lo = lo.max(-r / a);
+            } else {
+                hi = hi.min(-r / a);
+            }
+        }
+        if hi < lo {
+            continue;
+        }
+        let x0 = ((lo - 0.5).ceil().max(min_xf)) as usize;
+        let x1 = ((hi - 0.5).floor().min(max_xf)) as isize;
+        if (x1) < x0 as isize {
+            continue;
+        }
+        let xc0 = x0 as f32 + 0.5;
+        let mut inv_z = iz.0 * xc0 + iz.1 * yc + iz.2;
+        let (mut ax, mut ay, mut az) = (
+            wx.0 * xc0 + wx.1 * yc + wx.2,
+            wy.0 * xc0 + wy.1 * yc + wy.2,
+            wz.0 * xc0 + wz.1 * yc + wz.2,
+        );
+        let local = py as usize - row0;
+        let row_depth = &mut depth[local * width..(local + 1) * width];
+        let row_out = &mut out[local * stride..local * stride + width * 3];
+        for px in x0..=x1 as usize {
+            if inv_z > row_depth[px] {
+                row_depth[px] = inv_z;
+                let col = if patterned {
+                    let z = 1.0 / inv_z;
+                    pattern_colour(tri.pattern, base, [ax * z, ay * z, az * z], shade)
+                } else {
+                    base
+                };
+                row_out[px * 3..px * 3 + 3].copy_from_slice(&col);
+                written += 1;
+            }
+            inv_z += iz.0;
+            ax += wx.0;
+            ay += wy.0;
+            az += wz.0;
+        }
+    }
+    written
 }
 
 fn pattern_colour(pattern: Pattern, base: [u8; 3], w: [f32; 3], shade: f32) -> [u8; 3] {

@@ -323,6 +323,12 @@ impl Simulation {
         self.route_s >= self.world.route.length()
     }
 
+    /// Renders in this many horizontal bands at once (1 = on the calling thread); the image
+    /// does not depend on it.
+    pub fn set_render_threads(&mut self, threads: usize) {
+        self.renderer.set_threads(threads);
+    }
+
     /// Renders the current camera image into `out` (RGB8, `stride` bytes per row).
     pub fn render(&mut self, out: &mut [u8], stride: usize) -> RenderStats {
         let (w, h) = (

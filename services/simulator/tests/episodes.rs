@@ -128,6 +128,28 @@ fn the_same_seed_gives_the_same_frames_bit_for_bit() {
     assert_ne!(a.0, c.0, "another seed should give another world");
 }
 
+#[test]
+fn rendering_in_bands_on_several_threads_gives_the_same_image() {
+    let s = scenario("[occlusion]\nratio = 0.4\n[distractors]\ncount = 4\nnear_route = 2\n[vehicles]\ncount = 2\n");
+    let frames = |threads: usize| {
+        let mut sim = Simulation::new(&s, 5);
+        sim.set_render_threads(threads);
+        let mut buf = vec![0u8; 480 * 480 * 3];
+        let mut hashes = Vec::new();
+        for _ in 0..40 {
+            sim.render(&mut buf, 480 * 3);
+            hashes.push(fnv(&buf));
+            let a = oracle_action(&sim);
+            sim.apply(a);
+        }
+        hashes
+    };
+    let one = frames(1);
+    for threads in [2, 3, 7] {
+        assert_eq!(frames(threads), one, "{threads} threads");
+    }
+}
+
 fn fnv(bytes: &[u8]) -> u64 {
     bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &b| {
         (h ^ b as u64).wrapping_mul(0x100_0000_01b3)

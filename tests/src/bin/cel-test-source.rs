@@ -70,6 +70,7 @@ fn run(args: &Args) -> Result<cel_stage::StopReason, StageError> {
             t.episode_status = episode_status::RUNNING;
             t.step = ep.frame_id as u32;
             t.last_action = ep.last;
+            t.reference_action = NO_ACTION as u32;
             t.deadline_misses = ep.misses;
             t.rejected_actions = ep.rejected;
         })?;
@@ -113,6 +114,7 @@ fn run(args: &Args) -> Result<cel_stage::StopReason, StageError> {
                     };
                     t.step = ep.frame_id as u32;
                     t.last_action = ep.last;
+                    t.reference_action = NO_ACTION as u32;
                     t.deadline_misses = ep.misses;
                     t.rejected_actions = ep.rejected;
                     // Stand-in geometry: one metre per step, half of it "straight".
