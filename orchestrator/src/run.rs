@@ -352,6 +352,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
                     t.header.frame_id,
                     t.header.capture_ns,
                     t.anomaly_truth as u8,
+                    t.tracking != 0,
                 );
                 if t.last_action.outcome == action_outcome::APPLIED {
                     switch_log.record_applied(
@@ -778,6 +779,11 @@ pub fn render_summary(s: &RunSummary) -> String {
             m.anomalies, m.already_in_anomaly_mode, m.recognised, m.recovered,
             f(m.recognition_frames_p50), f(m.recognition_ms_p50), f(m.first_rule_action_frames_p50),
             f(m.recovery_frames_p50), f(m.recovery_ms_p50)
+        );
+        let _ = writeln!(
+            out,
+            "  target tracked again (truth) after {} of {} anomalies",
+            m.reacquired, m.anomalies
         );
     }
     if let Some(f) = &s.failure {

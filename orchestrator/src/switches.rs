@@ -11,6 +11,8 @@ pub struct FrameRecord {
     pub capture_ns: u64,
     /// Truth's anomaly class for the frame (`anomaly::*`), if truth was seen.
     pub truth_anomaly: Option<u8>,
+    /// Truth says the target is tracked in this frame.
+    pub truth_tracking: bool,
     /// The decision's mode and AEM status, if the decision was seen.
     pub decision_mode: Option<u8>,
     pub decision_aem: Option<u8>,
@@ -30,6 +32,10 @@ pub struct Switch {
     pub recognised_frame: Option<u64>,
     pub first_rule_action_frame: Option<u64>,
     pub recovered_frame: Option<u64>,
+    /// The first frame after the anomaly (by truth) in which the target is tracked again, by
+    /// truth: whatever the agent did (rules, network or luck), it got the target back. `None`:
+    /// the episode ended first (usually "target lost").
+    pub reacquired_frame: Option<u64>,
     /// Onset to recognition, and onset to recovery, in ms (capture clock).
     pub recognition_ms: Option<f64>,
     pub recovery_ms: Option<f64>,
@@ -42,10 +48,18 @@ pub struct SwitchLog {
 }
 
 impl SwitchLog {
-    pub fn record_truth(&mut self, episode: u32, frame: u64, capture_ns: u64, truth_anomaly: u8) {
+    pub fn record_truth(
+        &mut self,
+        episode: u32,
+        frame: u64,
+        capture_ns: u64,
+        truth_anomaly: u8,
+        tracking: bool,
+    ) {
         let r = self.frames.entry((episode, frame)).or_default();
         r.capture_ns = capture_ns;
         r.truth_anomaly = Some(truth_anomaly);
+        r.truth_tracking = tracking;
     }
     pub fn record_decision(&mut self, episode: u32, frame: u64, mode_: u8, aem_: u8) {
         let r = self.frames.entry((episode, frame)).or_default();
@@ -81,6 +95,15 @@ impl SwitchLog {
             let mut recovered = None;
             let mut rec_ns = None;
             let mut recov_ns = None;
+            let mut reacquired = None;
+            let mut anomaly_over = false;
+            for (f, r) in later.clone() {
+                anomaly_over |= r.truth_anomaly.is_some_and(|a| a == anomaly::NONE);
+                if anomaly_over && r.truth_tracking {
+                    reacquired = Some(f);
+                    break;
+                }
+            }
             for (f, r) in later {
                 if recognised.is_none() && r.decision_mode == Some(mode::ANOMALY) {
                     recognised = Some(f);
@@ -110,6 +133,7 @@ impl SwitchLog {
                 recognised_frame: recognised,
                 first_rule_action_frame: first_rule,
                 recovered_frame: recovered,
+                reacquired_frame: reacquired,
                 recognition_ms: ms(rec_ns),
                 recovery_ms: ms(recov_ns),
             });
@@ -126,6 +150,8 @@ pub struct SwitchSummary {
     pub already_in_anomaly_mode: usize,
     pub recognised: usize,
     pub recovered: usize,
+    /// Anomalies (all of them) after which truth saw the target tracked again.
+    pub reacquired: usize,
     pub recognition_frames_p50: Option<f64>,
     pub recognition_ms_p50: Option<f64>,
     pub first_rule_action_frames_p50: Option<f64>,
@@ -167,6 +193,7 @@ pub fn summarize(all: &[Switch]) -> SwitchSummary {
             .iter()
             .filter(|s| s.recovered_frame.is_some())
             .count(),
+        reacquired: all.iter().filter(|s| s.reacquired_frame.is_some()).count(),
         recognition_frames_p50: d(|s| s.recognised_frame),
         recognition_ms_p50: median(switches.iter().filter_map(|s| s.recognition_ms).collect()),
         first_rule_action_frames_p50: d(|s| s.first_rule_action_frame),
@@ -188,7 +215,8 @@ mod tests {
             } else {
                 anomaly::NONE
             };
-            log.record_truth(0, f, f * 33_333_333, truth);
+            // Tracked before the occlusion and again from frame 27 on.
+            log.record_truth(0, f, f * 33_333_333, truth, !(10..27).contains(&f));
             let (m, a) = if (14..30).contains(&f) {
                 (mode::ANOMALY, aem::HANDLING)
             } else if f >= 30 {
@@ -215,6 +243,7 @@ mod tests {
             ),
             (10, Some(14), Some(14), Some(30))
         );
+        assert_eq!(sw.reacquired_frame, Some(27));
         assert!((sw.recognition_ms.unwrap() - 133.33).abs() < 0.1);
         assert!(!sw.already_in_anomaly_mode);
         let sum = summarize(&s);
@@ -235,6 +264,7 @@ mod tests {
                 } else {
                     anomaly::NONE
                 },
+                f < 5,
             );
             log.record_decision(1, f, mode::ANOMALY, aem::HANDLING);
         }
@@ -264,6 +294,7 @@ mod tests {
                 } else {
                     anomaly::NONE
                 },
+                true,
             );
             log.record_decision(2, f, mode::NORMAL, aem::IDLE);
         }
@@ -271,5 +302,26 @@ mod tests {
         assert_eq!(s.len(), 1);
         assert_eq!(s[0].recognised_frame, None);
         assert_eq!(summarize(&s).recognised, 0);
+        // Tracked by truth all along, but the interference never ended: not reacquired.
+        assert_eq!(s[0].reacquired_frame, None);
+    }
+
+    #[test]
+    fn a_target_lost_for_good_is_not_reacquired() {
+        let mut log = SwitchLog::default();
+        for f in 0..30u64 {
+            let occluded = (5..12).contains(&f);
+            let truth = if occluded {
+                anomaly::PROLONGED_OCCLUSION
+            } else {
+                anomaly::NONE
+            };
+            // The occluder is passed at frame 12 but the agent never finds the target again.
+            log.record_truth(3, f, f, truth, f < 5);
+            log.record_decision(3, f, mode::NORMAL, aem::IDLE);
+        }
+        let s = log.switches();
+        assert_eq!((s.len(), s[0].reacquired_frame), (1, None));
+        assert_eq!(summarize(&s).reacquired, 0);
     }
 }

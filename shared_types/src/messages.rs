@@ -430,6 +430,9 @@ pub struct Truth {
     /// through occluders), or [`NO_ACTION`]. Training reads it for guided exploration and the
     /// demonstration margin (docs/policy.md); no evaluated stage may use it.
     pub reference_action: u32,
+    /// 1 when the target counts as tracked in this frame (visible enough and near the image
+    /// centre: the episode's success test, docs/scenarios.md).
+    pub tracking: u32,
 }
 
 /// Obstacle kinds in the `world` map.
