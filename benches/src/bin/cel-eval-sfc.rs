@@ -14,27 +14,36 @@ use cel_simulator::{Scenario, Simulation};
 use shared_types::geometry::{pixel_to_block, world_to_pixel};
 use shared_types::*;
 
+/// Perception (SFC) quality on simulator frames labelled by truth, per scenario.
+#[derive(clap::Parser)]
+struct Args {
+    /// Similarity threshold (default: the stage's default).
+    #[arg(long)]
+    threshold: Option<f32>,
+    /// Sample every N-th pixel in x and y (default: the stage's default).
+    #[arg(long)]
+    pixel_step: Option<usize>,
+    /// Scenario files.
+    #[arg(required = true)]
+    scenarios: Vec<String>,
+}
+
 fn main() {
-    let mut args: Vec<String> = std::env::args().skip(1).collect();
-    // --threshold X: the similarity threshold to evaluate (default: the stage's default).
-    let mut threshold = None;
-    if let Some(i) = args.iter().position(|a| a == "--threshold") {
-        threshold = args.get(i + 1).and_then(|v| v.parse::<f32>().ok());
-        args.drain(i..(i + 2).min(args.len()));
-    }
-    let paths = args;
-    if paths.is_empty() {
-        eprintln!("usage: cel-eval-sfc SCENARIO.toml [...]");
-        std::process::exit(2);
-    }
+    let args = <Args as clap::Parser>::parse();
+    let (threshold, pixel_step, paths) = (args.threshold, args.pixel_step, args.scenarios);
     println!(
         "threshold {}\n",
         threshold
             .map(|t| t.to_string())
             .unwrap_or_else(|| "default".into())
     );
-    println!("| scenario | frames | visible, clear: arg-max on target | occluded: all-zero map | distractor block value p50 (n) | target block value p50 |");
-    println!("|---|---:|---:|---:|---:|---:|");
+    println!(
+        "| scenario | frames | visible, no look-alike within 4 blocks: arg-max on target | \
+         occluded: all-zero map | visible, no look-alike in view: arg-max on target | \
+         occluded, no look-alike in view: all-zero map | clear misses: all-zero / elsewhere | \
+         look-alike block value p50 (n) |"
+    );
+    println!("|---|---:|---:|---:|---:|---:|---:|---:|");
     for p in paths {
         let scenario = match Scenario::load(std::path::Path::new(&p), &[]) {
             Ok(s) => s,
@@ -47,21 +56,38 @@ fn main() {
         if let Some(t) = threshold {
             cfg.threshold = t;
         }
-        let mut engine = SimilarityEngine::new(cfg).expect("perception config");
+        if let Some(p) = pixel_step {
+            cfg.pixel_step = p;
+        }
+        let mut engine = match SimilarityEngine::new(cfg) {
+            Ok(e) => e,
+            Err(e) => {
+                eprintln!("cel-eval-sfc: perception configuration: {e}");
+                std::process::exit(2);
+            }
+        };
         let (w, h) = (scenario.uav.image_width, scenario.uav.image_height);
         let mut frame = vec![0u8; (w * h * 3) as usize];
         let mut templates: Box<Templates> = boxed();
         let (mut clear, mut clear_hit, mut occluded, mut occluded_zero, mut frames) =
             (0, 0, 0, 0, 0);
         let mut distractor_values = Vec::new();
-        let mut target_values = Vec::new();
         let mut occluded_max: Vec<f32> = Vec::new();
+        // Misses among clear frames: the map all zero (the target under the threshold), or
+        // the arg-max elsewhere; and the best raw score within one block of the target.
+        let (mut miss_zero, mut miss_elsewhere) = (0usize, 0usize);
+        // The same two tests on frames with no distractor in view at all.
+        let (mut alone, mut alone_hit, mut alone_occ, mut alone_occ_zero) = (0, 0, 0, 0);
+        let mut clear_raw: Vec<f32> = Vec::new();
         let mut values = [0.0f32; GRID_CELLS];
         let mut best = [0u8; GRID_CELLS];
         for seed in 0..3u64 {
             let mut sim = Simulation::new(&scenario, 100 + seed);
             sim.templates(&mut templates, 48);
-            engine.set_templates(&templates).expect("templates");
+            if let Err(e) = engine.set_templates(&templates) {
+                eprintln!("cel-eval-sfc: {}: templates: {e}", scenario.name);
+                std::process::exit(1);
+            }
             while sim.status == episode_status::RUNNING && sim.step < 900 {
                 if sim.step.is_multiple_of(3) {
                     sim.render(&mut frame, (w * 3) as usize);
@@ -89,10 +115,21 @@ fn main() {
                         }
                         if let Some((tc, tr)) = t.block {
                             if t.visible_fraction >= 0.99 {
-                                target_values.push(values[tr * GRID + tc]);
                                 let near = dblocks
                                     .iter()
                                     .any(|&(c, r)| c.abs_diff(tc) <= 4 && r.abs_diff(tr) <= 4);
+                                let hit_here = {
+                                    let arg = (0..GRID_CELLS)
+                                        .max_by(|&a, &b| values[a].total_cmp(&values[b]))
+                                        .unwrap_or(0);
+                                    values[arg] > 0.0
+                                        && (arg % GRID).abs_diff(tc) <= 1
+                                        && (arg / GRID).abs_diff(tr) <= 1
+                                };
+                                if dblocks.is_empty() {
+                                    alone += 1;
+                                    alone_hit += hit_here as usize;
+                                }
                                 if !near {
                                     clear += 1;
                                     let arg = (0..GRID_CELLS)
@@ -104,15 +141,32 @@ fn main() {
                                         && ar.abs_diff(tr) <= 1
                                     {
                                         clear_hit += 1;
+                                    } else if values[arg] == 0.0 {
+                                        miss_zero += 1;
+                                    } else {
+                                        miss_elsewhere += 1;
                                     }
+                                    let raw = engine.raw_values();
+                                    let mut near_raw = 0.0f32;
+                                    for r in tr.saturating_sub(1)..(tr + 2).min(GRID) {
+                                        for c in tc.saturating_sub(1)..(tc + 2).min(GRID) {
+                                            near_raw = near_raw.max(raw[r * GRID + c]);
+                                        }
+                                    }
+                                    clear_raw.push(near_raw);
                                 }
                             }
                         }
                         if t.in_image && t.visible_fraction == 0.0 {
                             occluded_max.push(values.iter().cloned().fold(0.0f32, f32::max));
                             occluded += 1;
-                            if values.iter().all(|v| *v == 0.0) {
+                            let zero = values.iter().all(|v| *v == 0.0);
+                            if zero {
                                 occluded_zero += 1;
+                            }
+                            if dblocks.is_empty() {
+                                alone_occ += 1;
+                                alone_occ_zero += zero as usize;
                             }
                         }
                     }
@@ -145,14 +199,25 @@ fn main() {
                 om[om.len() * 9 / 10]
             );
         }
+        clear_raw.sort_by(|a, b| a.total_cmp(b));
+        if !clear_raw.is_empty() {
+            eprintln!(
+                "{}: clear misses: {miss_zero} all-zero map, {miss_elsewhere} arg-max elsewhere; \
+                 best raw score at the target p10 {:.3} p50 {:.3}",
+                scenario.name,
+                clear_raw[clear_raw.len() / 10],
+                clear_raw[clear_raw.len() / 2],
+            );
+        }
         println!(
-            "| {} | {frames} | {} | {} | {} ({}) | {} |",
+            "| {} | {frames} | {} | {} | {} | {} | {miss_zero} / {miss_elsewhere} | {} ({}) |",
             scenario.name,
             pct(clear_hit, clear),
             pct(occluded_zero, occluded),
+            pct(alone_hit, alone),
+            pct(alone_occ_zero, alone_occ),
             med(&mut distractor_values),
             distractor_values.len(),
-            med(&mut target_values)
         );
     }
 }
