@@ -30,9 +30,14 @@ fn policy(c: &mut Criterion) {
         },
     );
     for k in 0..2000 {
-        learner
-            .replay
-            .push(&input[..], (k % 12) as u8, 0.5, &input[..], k % 50 == 0);
+        learner.replay.push(
+            &input[..],
+            (k % 12) as u8,
+            0.5,
+            &input[..],
+            k % 50 == 0,
+            false,
+        );
     }
     c.bench_function("policy/train_step_batch32", |b| {
         b.iter(|| learner.train_step())

@@ -60,6 +60,13 @@ pub struct MemoryConfig {
     pub novelty_weight: f32,
     /// lambda: per-frame decay of a tracked peak's cumulative similarity. Default 0.6.
     pub cumulative_decay: f32,
+    /// mu: per-frame decay of a track's persistence P, the slow counterpart of the cumulative
+    /// similarity (P <- mu^dt P + (1 - mu) E), which keeps growing over a track's first
+    /// ~1 / (1 - mu) frames. Default 0.97.
+    pub persistence_decay: f32,
+    /// kappa: a track's support in the fused map is scaled by (P_T / P_max)^kappa, its
+    /// persistence relative to the most persistent track; 0 = off. Default 8.
+    pub dominance_exponent: f32,
     /// A current peak continues a track whose world position projects within this many
     /// blocks of it in the current view. Default 2.0.
     pub track_gate_blocks: f32,
@@ -100,6 +107,8 @@ impl Default for MemoryConfig {
             recency_decay: 0.8,
             novelty_weight: 0.3,
             cumulative_decay: 0.6,
+            persistence_decay: 0.97,
+            dominance_exponent: 8.0,
             track_gate_blocks: 2.0,
             track_min_cumulative: 0.03,
             track_max_missed: 5,
@@ -197,6 +206,18 @@ impl MemoryConfig {
             self.cumulative_decay as f64,
             (0.0..1.0).contains(&self.cumulative_decay),
             "[0, 1)",
+        )?;
+        check(
+            "persistence_decay",
+            self.persistence_decay as f64,
+            (0.0..1.0).contains(&self.persistence_decay),
+            "[0, 1)",
+        )?;
+        check(
+            "dominance_exponent",
+            self.dominance_exponent as f64,
+            (0.0..=16.0).contains(&self.dominance_exponent),
+            "[0, 16]",
         )?;
         unit("track_min_cumulative", self.track_min_cumulative)?;
         unit("suppression_floor", self.suppression_floor)?;

@@ -88,8 +88,10 @@ impl SequenceMetrics {
     }
 }
 
-/// Scores one map against the target's block.
-fn score(
+/// Scores one map against the target's block (col, row), if known: whether its arg-max is
+/// within `eval.hit_radius_blocks` of it, and its pseudo-peaks (peaks of at least
+/// `eval.pseudo_threshold` farther than that from it; all of them without a target block).
+pub fn score_map(
     values: &[f32; GRID_CELLS],
     target: Option<(usize, usize)>,
     eval: &EvalConfig,
@@ -138,8 +140,8 @@ where
         if block.is_some() {
             m.scored_frames += 1;
         }
-        let (raw_hit, raw_pseudo) = score(&out.raw, block, eval);
-        let (fused_hit, fused_pseudo) = score(&out.fused, block, eval);
+        let (raw_hit, raw_pseudo) = score_map(&out.raw, block, eval);
+        let (fused_hit, fused_pseudo) = score_map(&out.fused, block, eval);
         m.raw_hits += raw_hit as u64;
         m.fused_hits += fused_hit as u64;
         m.raw_pseudo_peaks += raw_pseudo;

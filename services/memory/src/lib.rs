@@ -19,9 +19,9 @@ pub mod projection;
 pub mod synthetic;
 
 pub use config::{ConfigError, MemoryConfig, PeakConfig};
-pub use eval::{evaluate_sequence, EvalConfig, SequenceMetrics};
+pub use eval::{evaluate_sequence, score_map, EvalConfig, SequenceMetrics};
 pub use memory::{
-    MemoryError, MemoryStats, ResetReason, SequentialMemory, UpdateStats, TRACK_CAPACITY,
+    MemoryError, MemoryStats, ResetReason, SequentialMemory, TrackInfo, UpdateStats, TRACK_CAPACITY,
 };
 pub use peaks::{arg_max, for_each_peak, peak_cognition};
 pub use projection::{GeometryError, View};

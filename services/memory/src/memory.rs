@@ -13,11 +13,15 @@
 //! 4. Temporal fusion by real age: R_i = sum_k gamma^{a_k} r_ik / sum_{n=1..K} gamma^n, and the
 //!    evidence of q_i: E_i = eta v_i + (1 - eta) R_i.
 //! 5. Tracks (world positions) continue with the nearest query in the current view; the
-//!    cumulative similarity is the decayed sum C <- lambda^{dt} C + (1 - lambda) E.
-//! 6. S_t = clip(S_t^raw * (alpha + (g - alpha) * support), 0, 1), with
-//!    support(b) = max_T rho_T exp(-|b - u^_T|^2 / (2 sigma_s^2)), with the consistency
-//!    rho_T = min(1, C_T / max(M_T, v_min)), M_T the decayed maximum of the track's raw values
-//!    (M <- max(lambda^{dt} M, v)).
+//!    cumulative similarity is the decayed sum C <- lambda^{dt} C + (1 - lambda) E, the
+//!    persistence its slow counterpart P <- mu^{dt} P + (1 - mu) E.
+//! 6. S_t = reweight(S_t^raw, alpha + (g - alpha) * support), with
+//!    support(b) = max_T rho_T exp(-|b - u^_T|^2 / (2 sigma_s^2)),
+//!    rho_T = min(1, C_T / max(M_T, v_min)) * (P_T / P_max)^kappa: the consistency (M_T the
+//!    decayed maximum of the track's raw values, M <- max(lambda^{dt} M, v)) times the
+//!    dominance (persistence relative to the most persistent track). `reweight` scales a value
+//!    by a factor <= 1 and scales its odds by a factor > 1 (no clip at 1, so enhanced blocks
+//!    keep their order).
 
 use crate::config::{ConfigError, MemoryConfig};
 use crate::peaks::peak_cognition;
@@ -30,6 +34,18 @@ use shared_types::{
 /// Tracks the memory follows internally; the `MAX_PEAKS` with the highest cumulative
 /// similarity are published.
 pub const TRACK_CAPACITY: usize = 2 * MAX_PEAKS;
+
+/// A track as [`SequentialMemory::tracks`] reports it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TrackInfo {
+    pub id: u32,
+    /// World position (x, y on the ground plane), metres.
+    pub world: [f32; 2],
+    /// Cumulative similarity C.
+    pub cumulative: f32,
+    /// Persistence P.
+    pub persistence: f32,
+}
 
 /// Why the history was cleared.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -176,6 +192,8 @@ struct Track {
     cumulative: f32,
     /// Decayed maximum of the raw values of the peaks that continued the track.
     peak_value: f32,
+    /// Persistence P: the slowly decaying sum of the track's evidence.
+    persistence: f32,
     /// Frames since a peak last continued the track.
     missed: u64,
     /// Position in the current view, if in front of the camera.
@@ -239,6 +257,17 @@ impl SequentialMemory {
     /// each, in the same order (0 for a peak whose ray misses the ground).
     pub fn evidence(&self) -> (&PeakSet, &[f32; MAX_PEAKS]) {
         (&self.current.peaks, &self.evidence)
+    }
+
+    /// The tracks followed now (all of them, unordered): id, world position, cumulative
+    /// similarity C and persistence P. For evaluation and diagnostics.
+    pub fn tracks(&self) -> impl Iterator<Item = TrackInfo> + '_ {
+        self.tracks[..self.n_tracks].iter().map(|t| TrackInfo {
+            id: t.id,
+            world: t.world,
+            cumulative: t.cumulative,
+            persistence: t.persistence,
+        })
     }
 
     /// The landmark of the current episode.
@@ -486,6 +515,7 @@ impl SequentialMemory {
         let cfg = self.cfg;
         let gz = cfg.ground_z;
         let decay = cfg.cumulative_decay.powf(step as f32);
+        let p_decay = cfg.persistence_decay.powf(step as f32);
         let n = self.n_tracks;
         for t in &mut self.tracks[..n] {
             t.grid = view.ground_to_grid(t.world, gz);
@@ -519,10 +549,12 @@ impl SequentialMemory {
         }
         for (ti, t) in self.tracks[..n].iter_mut().enumerate() {
             t.cumulative *= decay;
+            t.persistence *= p_decay;
             match matched[ti] {
                 Some(i) => {
                     let p = cur.peaks.peaks[i];
                     t.cumulative += (1.0 - cfg.cumulative_decay) * self.evidence[i];
+                    t.persistence += (1.0 - cfg.persistence_decay) * self.evidence[i];
                     t.world = cur.ground[i];
                     t.peak_value = (t.peak_value * decay).max(p.value);
                     t.missed = 0;
@@ -556,6 +588,7 @@ impl SequentialMemory {
                 world: cur.ground[i],
                 cumulative: (1.0 - cfg.cumulative_decay) * self.evidence[i],
                 peak_value: p.value,
+                persistence: (1.0 - cfg.persistence_decay) * self.evidence[i],
                 missed: 0,
                 grid: Some([p.x, p.y]),
             };
@@ -587,9 +620,19 @@ impl SequentialMemory {
         let floor_v = cfg.peaks.min_value.max(1e-3);
         let mut sources = [([0.0f32; 2], 0.0f32); TRACK_CAPACITY];
         let mut n_src = 0;
+        let p_max = self.tracks[..self.n_tracks]
+            .iter()
+            .fold(0.0f32, |m, t| m.max(t.persistence));
+        let kappa = cfg.dominance_exponent;
         for t in &self.tracks[..self.n_tracks] {
             if let Some(g) = t.grid {
-                let rho = (t.cumulative / t.peak_value.max(floor_v)).clamp(0.0, 1.0);
+                let consistency = (t.cumulative / t.peak_value.max(floor_v)).clamp(0.0, 1.0);
+                let dominance = if kappa > 0.0 && p_max > 0.0 {
+                    (t.persistence / p_max).clamp(0.0, 1.0).powf(kappa)
+                } else {
+                    1.0
+                };
+                let rho = consistency * dominance;
                 if rho > 0.0 {
                     sources[n_src] = (g, rho);
                     n_src += 1;
@@ -609,8 +652,7 @@ impl SequentialMemory {
                     }
                 }
                 let idx = row * GRID + col;
-                out.fused[idx] =
-                    (out.raw[idx] * (alpha + (gain - alpha) * support)).clamp(0.0, 1.0);
+                out.fused[idx] = reweight(out.raw[idx], alpha + (gain - alpha) * support);
             }
         }
     }
@@ -677,6 +719,18 @@ impl SequentialMemory {
     }
 }
 
+/// A raw value `r` in [0, 1] reweighted by the factor `f` >= 0: scaled (`r * f`) when `f` <= 1;
+/// when `f` > 1 its odds r / (1 - r) are scaled instead, so an enhanced value approaches 1
+/// without reaching it and equally enhanced blocks keep the order of their raw values (a clip
+/// at 1 would tie every enhanced block above 1 / f).
+fn reweight(r: f32, f: f32) -> f32 {
+    if f <= 1.0 {
+        (r * f).clamp(0.0, 1.0)
+    } else {
+        (r * f / (1.0 + (f - 1.0) * r)).clamp(0.0, 1.0)
+    }
+}
+
 /// Indices of `tracks` by cumulative similarity, highest first (insertion sort, no allocation).
 fn sort_by_cumulative(tracks: &[Track], order: &mut [usize; TRACK_CAPACITY]) {
     let n = tracks.len().min(TRACK_CAPACITY);
@@ -687,5 +741,26 @@ fn sort_by_cumulative(tracks: &[Track], order: &mut [usize; TRACK_CAPACITY]) {
             order.swap(j - 1, j);
             j -= 1;
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::reweight;
+
+    #[test]
+    fn reweighting_keeps_the_order_of_enhanced_values_near_one() {
+        // A clip at 1 would tie these (0.97 * 1.2 and 0.92 * 1.2 are both above 1).
+        let (a, b) = (reweight(0.97, 1.2), reweight(0.92, 1.2));
+        assert!(a > b && a < 1.0 && b > 0.92, "{a} {b}");
+        // Suppression scales; the factor 1 is the identity; 0 and 1 stay put.
+        assert!((reweight(0.9, 0.3) - 0.27).abs() < 1e-6);
+        assert_eq!(reweight(0.6, 1.0), 0.6);
+        assert_eq!(reweight(0.0, 1.2), 0.0);
+        assert_eq!(reweight(1.0, 1.2), 1.0);
+        // Monotone in the factor across 1.
+        assert!(
+            reweight(0.8, 0.99) < reweight(0.8, 1.0) && reweight(0.8, 1.0) < reweight(0.8, 1.01)
+        );
     }
 }

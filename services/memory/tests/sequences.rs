@@ -601,3 +601,84 @@ fn the_configuration_reads_from_toml_and_refuses_unknown_or_bad_fields() {
     };
     assert!(bad.validate().is_err());
 }
+
+/// A static view; a target blob of `target` at grid (7, 7) from frame 0 and a persistent
+/// look-alike of `look_alike` at grid (11, 4) from frame `appears`. The frame at which the
+/// fused arg-max first leaves the target, if it does within `frames`, and whether the raw
+/// arg-max was the look-alike on every frame it was there.
+fn look_alike_takeover(
+    cfg: MemoryConfig,
+    target: f32,
+    look_alike: f32,
+    appears: u64,
+    frames: u64,
+) -> (Option<u64>, bool) {
+    use shared_types::geometry::intrinsics_for;
+    use shared_types::{Header, UavPose, GRID};
+    let mut mem = SequentialMemory::new(cfg).expect("valid config");
+    let mut out = fused();
+    let mut map = Box::new(SimilarityMap::zeroed());
+    map.pose = UavPose {
+        x: 0.0,
+        y: 0.0,
+        z: 20.0,
+        yaw: 0.4,
+    };
+    map.camera = intrinsics_for(480, 480, 70f32.to_radians(), 50f32.to_radians());
+    let target_idx = 7 * GRID + 7;
+    let mut raw_always_look_alike = true;
+    for frame in 0..frames {
+        map.header = Header {
+            run_id: 1,
+            frame_id: frame,
+            ..Header::default()
+        };
+        let mut values = [0.0f32; GRID_CELLS];
+        add_blob(&mut values, [7.5, 7.5], target, 0.6);
+        if frame >= appears {
+            add_blob(&mut values, [11.5, 4.5], look_alike, 0.6);
+        }
+        map.values = values;
+        mem.update(&map, &mut out).expect("valid frame");
+        if frame >= appears {
+            raw_always_look_alike &= cel_memory::arg_max(&out.raw) == Some(4 * GRID + 11);
+        }
+        if cel_memory::arg_max(&out.fused) != Some(target_idx) {
+            return (Some(frame), raw_always_look_alike);
+        }
+    }
+    (None, raw_always_look_alike)
+}
+
+#[test]
+fn a_persistent_look_alike_that_scores_higher_does_not_take_over_the_fused_map_at_once() {
+    // The target has been tracked for 60 frames when a look-alike that scores higher (0.95
+    // against 0.85) appears and stays: the raw arg-max jumps to it, the fused one stays on
+    // the target while the look-alike's persistence is far below the target's.
+    let (takeover, raw_jumped) = look_alike_takeover(MemoryConfig::default(), 0.85, 0.95, 60, 90);
+    assert!(raw_jumped, "the raw arg-max must be the look-alike");
+    assert_eq!(
+        takeover, None,
+        "the fused arg-max left the target at frame {takeover:?}"
+    );
+    // Without the dominance term the look-alike wins as soon as its track is consistent.
+    let off = MemoryConfig {
+        dominance_exponent: 0.0,
+        ..MemoryConfig::default()
+    };
+    let (takeover, _) = look_alike_takeover(off, 0.85, 0.95, 60, 90);
+    assert!(
+        takeover.is_some_and(|f| f <= 70),
+        "without dominance: {takeover:?}"
+    );
+}
+
+#[test]
+fn a_look_alike_that_stays_higher_for_long_takes_over_in_the_end() {
+    // The memory eliminates inconsistent peaks, not consistent ones: a look-alike that scores
+    // higher for long enough becomes the most persistent track (docs/memory.md, "Limits").
+    let (takeover, _) = look_alike_takeover(MemoryConfig::default(), 0.85, 0.95, 60, 600);
+    let f = takeover.expect("a consistently higher look-alike must win in the end");
+    eprintln!("the look-alike (from frame 60) took over the fused arg-max at frame {f}");
+    assert!(f > 90, "took over at frame {f}");
+}
