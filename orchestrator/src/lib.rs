@@ -2,6 +2,7 @@
 //! status and cleanup. The binary in `main.rs` is only its command line.
 
 pub mod cleanup;
+pub mod eval;
 pub mod metrics;
 pub mod pipeline;
 pub mod run;

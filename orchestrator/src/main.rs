@@ -37,6 +37,8 @@ struct Cli {
 enum Command {
     /// Run episodes of a pipeline on a scenario and report SR, RPL and latency.
     Run(RunArgs),
+    /// Run every agent on every scenario (lockstep) and write the SR / RPL tables.
+    Eval(EvalArgs),
     /// Train the policy through the whole pipeline in lockstep (writes weights, the training
     /// curve as CSV and SVG, and checkpoints).
     Train(TrainArgs),
@@ -90,6 +92,28 @@ enum SimCommand {
         #[arg(long)]
         out: PathBuf,
     },
+}
+
+#[derive(clap::Args)]
+struct EvalArgs {
+    /// Pipeline files of the agents (rows of the table).
+    #[arg(long = "pipeline", default_values = ["orchestrator/pipelines/cel-rules.toml", "orchestrator/pipelines/el-ea-si.toml", "orchestrator/pipelines/el-ea.toml"])]
+    pipelines: Vec<PathBuf>,
+    /// Scenario files (columns of the table).
+    #[arg(long = "scenario", default_values = ["scenarios/test-1.toml", "scenarios/test-2.toml", "scenarios/test-3.toml", "scenarios/test-4.toml", "scenarios/test-5.toml"])]
+    scenarios: Vec<PathBuf>,
+    /// Episodes per agent and scenario; every agent sees the same seeds.
+    #[arg(long, default_value_t = 10)]
+    episodes: u32,
+    /// Seed of the first episode; episode i uses seed + i.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Step limit per episode; 0 uses the scenario's.
+    #[arg(long, default_value_t = 0)]
+    max_steps: u32,
+    /// Directory for the runs and the tables (eval.md, eval.json); default: runs/<time>-eval.
+    #[arg(long)]
+    out: Option<PathBuf>,
 }
 
 #[derive(clap::Args)]
@@ -194,6 +218,7 @@ fn main() -> ExitCode {
     match command {
         Command::Run(args) => cmd_run(args),
         Command::Train(args) => cmd_train(args),
+        Command::Eval(args) => cmd_eval(args),
         Command::Status { domain, json } => cmd_status(&domain, json),
         Command::Clean { domain } => cmd_clean(&domain),
         Command::Sim {
@@ -328,6 +353,122 @@ fn cmd_run(args: RunArgs) -> ExitCode {
     }
     print!("{text}");
     summary_exit_code(&summary)
+}
+
+fn cmd_eval(args: EvalArgs) -> ExitCode {
+    // Every input is checked before the first run starts.
+    let mut pipelines = Vec::new();
+    for p in &args.pipelines {
+        match Pipeline::load(p) {
+            Ok(pl) => pipelines.push(pl),
+            Err(e) => return bad_input(e),
+        }
+    }
+    for s in &args.scenarios {
+        if !s.is_file() {
+            return bad_input(format!("{}: scenario file not found", s.display()));
+        }
+    }
+    if args.episodes == 0 {
+        return bad_input("--episodes must be at least 1");
+    }
+    let out = args.out.clone().unwrap_or_else(|| default_run_dir("eval"));
+    if let Err(e) = std::fs::create_dir_all(&out) {
+        return bad_input(format!("{}: {e}", out.display()));
+    }
+    let total = pipelines.len() * args.scenarios.len();
+    let mut cells = Vec::new();
+    let started = std::time::Instant::now();
+    for pipeline in &pipelines {
+        for scenario in &args.scenarios {
+            let k = cells.len() + 1;
+            let sname = cel_orchestrator::eval::scenario_name(&scenario.display().to_string());
+            let domain = match choose_domain(None, &format!("eval{k}x")) {
+                Ok(d) => d,
+                Err(code) => return code,
+            };
+            let slug: String = pipeline
+                .name
+                .chars()
+                .map(|c| {
+                    if c.is_ascii_alphanumeric() {
+                        c.to_ascii_lowercase()
+                    } else {
+                        '-'
+                    }
+                })
+                .collect();
+            let run_dir = out.join(format!("{slug}-{sname}"));
+            eprintln!(
+                "[{k}/{total}] {} on {sname}: {} episodes ({:.0} s so far)",
+                pipeline.name,
+                args.episodes,
+                started.elapsed().as_secs_f64()
+            );
+            let opts = RunOptions {
+                pipeline: pipeline.clone(),
+                scenario: scenario.clone(),
+                scenarios: Vec::new(),
+                episodes: args.episodes,
+                mode: TimeMode::Lockstep,
+                seed: args.seed,
+                max_steps: args.max_steps,
+                lockstep_timeout_ms: 1000,
+                domain,
+                run_dir: run_dir.clone(),
+                log_level: "info".into(),
+                startup_timeout: Duration::from_secs(20),
+                episode_timeout: Duration::from_secs(600),
+                stop_grace: Duration::from_millis(3000),
+                progress: false,
+            };
+            let summary = match run(&opts) {
+                Ok(s) => s,
+                Err(e) => {
+                    eprintln!("cel: {} on {sname}: {e}", pipeline.name);
+                    return ExitCode::from(code::RUN_FAILED);
+                }
+            };
+            let _ = std::fs::write(
+                run_dir.join("summary.json"),
+                serde_json::to_string_pretty(&summary).unwrap_or_default(),
+            );
+            let _ = std::fs::write(run_dir.join("summary.txt"), render_summary(&summary));
+            if summary.interrupted {
+                eprintln!("cel: interrupted");
+                return ExitCode::from(code::INTERRUPTED);
+            }
+            let cell = cel_orchestrator::eval::EvalCell::from_summary(&summary);
+            eprintln!(
+                "        SR {:.0} % ({}/{}), anomalies reacquired {}/{}",
+                100.0 * cell.success_rate,
+                cell.successes,
+                cell.episodes,
+                cell.reacquired,
+                cell.anomalies
+            );
+            cells.push(cell);
+        }
+    }
+    let md = format!(
+        "# cel eval: {} episodes per agent and scenario, seeds {}..{}, lockstep\n\n{}",
+        args.episodes,
+        args.seed,
+        args.seed + args.episodes as u64 - 1,
+        cel_orchestrator::eval::render_markdown(&cells)
+    );
+    let _ = std::fs::write(out.join("eval.md"), &md);
+    let _ = std::fs::write(
+        out.join("eval.json"),
+        serde_json::to_string_pretty(&cells).unwrap_or_default(),
+    );
+    print!("{md}");
+    println!("tables: {}  (and eval.json)", out.join("eval.md").display());
+    if cells.iter().any(|c| c.failure.is_some()) {
+        ExitCode::from(code::RUN_FAILED)
+    } else {
+        ExitCode::SUCCESS
+    }
 }
 
 /// `KEY=VALUE` with a TOML value; a bare word that is no TOML value is taken as a string.

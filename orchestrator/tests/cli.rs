@@ -121,6 +121,25 @@ fn a_missing_scenario_file_exits_2() {
 }
 
 #[test]
+fn eval_checks_every_scenario_before_the_first_run() {
+    let out = scratch("eval-bad-scenario");
+    let o = cel()
+        .args(["eval", "--pipeline"])
+        .arg(workspace().join("tests/pipelines/loop.toml"))
+        .arg("--scenario")
+        .arg(workspace().join("tests/scenarios/stand-in.toml"))
+        .args(["--scenario", "/no/such/test-9.toml", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr)
+        .contains("/no/such/test-9.toml: scenario file not found"));
+    // Nothing ran: no run directory was made.
+    assert!(!out.exists() || std::fs::read_dir(&out).unwrap().next().is_none());
+}
+
+#[test]
 fn a_bad_domain_name_exits_2() {
     let o = cel().args(["status", "--domain", "a_b"]).output().unwrap();
     assert_eq!(o.status.code(), Some(2));

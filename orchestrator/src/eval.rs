@@ -1,0 +1,196 @@
+//! `cel eval`: every agent on every scenario, and the table the paper reports (Results, Tables
+//! 1-2): success rate (SR), relative path length (RPL, mean and SD over successful episodes),
+//! and, per anomaly, whether the target was tracked again (by truth).
+
+use crate::run::RunSummary;
+use std::fmt::Write as _;
+
+/// One agent on one scenario.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct EvalCell {
+    pub agent: String,
+    pub pipeline_file: String,
+    pub scenario: String,
+    pub episodes: usize,
+    pub successes: usize,
+    pub success_rate: f64,
+    pub rpl_mean: Option<f64>,
+    pub rpl_sd: Option<f64>,
+    pub anomalies: usize,
+    pub reacquired: usize,
+    /// Episodes by how they ended ("success", "failed: target lost", ...), sorted by name.
+    pub outcomes: Vec<(String, usize)>,
+    pub e2e_ms_p50: f64,
+    pub run_dir: String,
+    /// Why the run did not finish, if it did not.
+    pub failure: Option<String>,
+}
+
+impl EvalCell {
+    pub fn from_summary(s: &RunSummary) -> EvalCell {
+        let mut outcomes: std::collections::BTreeMap<String, usize> = Default::default();
+        for e in &s.episode_results {
+            *outcomes.entry(e.status.clone()).or_default() += 1;
+        }
+        EvalCell {
+            agent: s.pipeline.clone(),
+            pipeline_file: s.pipeline_file.clone(),
+            scenario: scenario_name(&s.scenario),
+            episodes: s.episodes,
+            successes: s.successes,
+            success_rate: s.success_rate,
+            rpl_mean: s.rpl_mean,
+            rpl_sd: s.rpl_sd,
+            anomalies: s.mode_switches.anomalies,
+            reacquired: s.mode_switches.reacquired,
+            outcomes: outcomes.into_iter().collect(),
+            e2e_ms_p50: s.e2e_ms_p50,
+            run_dir: s.run_dir.clone(),
+            failure: s.failure.clone(),
+        }
+    }
+}
+
+/// `scenarios/test-2.toml` -> `test-2`.
+pub fn scenario_name(path: &str) -> String {
+    std::path::Path::new(path)
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_else(|| path.to_string())
+}
+
+fn rpl(c: &EvalCell) -> String {
+    match (c.rpl_mean, c.rpl_sd) {
+        (Some(m), Some(sd)) => format!("{m:.2} ± {sd:.2}"),
+        (Some(m), None) => format!("{m:.2}"),
+        _ => "-".into(),
+    }
+}
+
+/// The markdown tables: SR and RPL per agent (rows) and scenario (columns), then the anomalies
+/// and how the episodes ended.
+pub fn render_markdown(cells: &[EvalCell]) -> String {
+    let mut agents: Vec<&str> = Vec::new();
+    let mut scenarios: Vec<&str> = Vec::new();
+    for c in cells {
+        if !agents.contains(&c.agent.as_str()) {
+            agents.push(&c.agent);
+        }
+        if !scenarios.contains(&c.scenario.as_str()) {
+            scenarios.push(&c.scenario);
+        }
+    }
+    let find = |a: &str, s: &str| cells.iter().find(|c| c.agent == a && c.scenario == s);
+    let mut out = String::new();
+    let header = |out: &mut String, first: &str| {
+        let _ = write!(out, "| {first} |");
+        for s in &scenarios {
+            let _ = write!(out, " {s} |");
+        }
+        let _ = write!(out, "\n|---|");
+        for _ in &scenarios {
+            let _ = write!(out, "---:|");
+        }
+        out.push('\n');
+    };
+    let table = |out: &mut String, title: &str, f: &dyn Fn(&EvalCell) -> String| {
+        let _ = writeln!(out, "{title}\n");
+        header(out, "agent");
+        for a in &agents {
+            let _ = write!(out, "| {a} |");
+            for s in &scenarios {
+                let v = find(a, s).map(f).unwrap_or_else(|| "-".into());
+                let _ = write!(out, " {v} |");
+            }
+            out.push('\n');
+        }
+        out.push('\n');
+    };
+    table(&mut out, "Success rate (successes / episodes):", &|c| {
+        if c.failure.is_some() {
+            "run failed".into()
+        } else {
+            format!(
+                "{:.0} % ({}/{})",
+                100.0 * c.success_rate,
+                c.successes,
+                c.episodes
+            )
+        }
+    });
+    table(
+        &mut out,
+        "Relative path length of the successful episodes (mean ± SD):",
+        &rpl,
+    );
+    table(
+        &mut out,
+        "Anomalies after which truth saw the target tracked again (reacquired / anomalies):",
+        &|c| format!("{}/{}", c.reacquired, c.anomalies),
+    );
+    table(&mut out, "How the episodes ended:", &|c| {
+        c.outcomes
+            .iter()
+            .map(|(k, n)| format!("{n} {}", k.trim_start_matches("failed: ")))
+            .collect::<Vec<_>>()
+            .join(", ")
+    });
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cell(agent: &str, scenario: &str, successes: usize, rpl: Option<f64>) -> EvalCell {
+        EvalCell {
+            agent: agent.into(),
+            pipeline_file: String::new(),
+            scenario: scenario.into(),
+            episodes: 4,
+            successes,
+            success_rate: successes as f64 / 4.0,
+            rpl_mean: rpl,
+            rpl_sd: rpl.map(|_| 0.25),
+            anomalies: 3,
+            reacquired: 2,
+            outcomes: vec![
+                ("failed: target lost".into(), 4 - successes),
+                ("success".into(), successes),
+            ],
+            e2e_ms_p50: 2.0,
+            run_dir: String::new(),
+            failure: None,
+        }
+    }
+
+    #[test]
+    fn the_table_has_a_row_per_agent_and_a_column_per_scenario() {
+        let cells = vec![
+            cell("CEL(Rules)", "test-1", 3, Some(1.5)),
+            cell("CEL(Rules)", "test-2", 1, Some(2.0)),
+            cell("EL(EA)", "test-1", 0, None),
+        ];
+        let md = render_markdown(&cells);
+        assert!(md.contains("| agent | test-1 | test-2 |"), "{md}");
+        assert!(
+            md.contains("| CEL(Rules) | 75 % (3/4) | 25 % (1/4) |"),
+            "{md}"
+        );
+        // A pair that was not run shows a dash; an agent without successes has no RPL.
+        assert!(md.contains("| EL(EA) | 0 % (0/4) | - |"), "{md}");
+        assert!(
+            md.contains("| CEL(Rules) | 1.50 ± 0.25 | 2.00 ± 0.25 |"),
+            "{md}"
+        );
+        assert!(md.contains("| EL(EA) | - | - |"), "{md}");
+        assert!(md.contains("| CEL(Rules) | 2/3 | 2/3 |"), "{md}");
+        assert!(md.contains("1 target lost, 3 success"), "{md}");
+    }
+
+    #[test]
+    fn scenario_names_are_file_stems() {
+        assert_eq!(scenario_name("scenarios/test-2.toml"), "test-2");
+        assert_eq!(scenario_name("x"), "x");
+    }
+}
