@@ -1,1 +1,8 @@
-
+/// `a` of `b` as a share for the evaluation tables: "12.5 %", or "n/a" when `b` is 0.
+pub fn share(a: u64, b: u64) -> String {
+    if b == 0 {
+        "n/a".to_string()
+    } else {
+        format!("{:.1} %", 100.0 * a as f64 / b as f64)
+    }
+}

@@ -355,6 +355,20 @@ fn cmd_run(args: RunArgs) -> ExitCode {
     summary_exit_code(&summary)
 }
 
+/// Every scenario file exists and at least one episode is asked for (exit 2 otherwise).
+fn check_scenarios_and_episodes(scenarios: &[PathBuf], episodes: u32) -> Result<(), ExitCode> {
+    if let Some(s) = scenarios.iter().find(|s| !s.is_file()) {
+        return Err(bad_input(format!(
+            "{}: scenario file not found",
+            s.display()
+        )));
+    }
+    if episodes == 0 {
+        return Err(bad_input("--episodes must be at least 1"));
+    }
+    Ok(())
+}
+
 fn cmd_eval(args: EvalArgs) -> ExitCode {
     // Every input is checked before the first run starts.
     let mut pipelines = Vec::new();
@@ -364,13 +378,8 @@ fn cmd_eval(args: EvalArgs) -> ExitCode {
             Err(e) => return bad_input(e),
         }
     }
-    for s in &args.scenarios {
-        if !s.is_file() {
-            return bad_input(format!("{}: scenario file not found", s.display()));
-        }
-    }
-    if args.episodes == 0 {
-        return bad_input("--episodes must be at least 1");
+    if let Err(code) = check_scenarios_and_episodes(&args.scenarios, args.episodes) {
+        return code;
     }
     let out = args.out.clone().unwrap_or_else(|| default_run_dir("eval"));
     if let Err(e) = std::fs::create_dir_all(&out) {
@@ -493,13 +502,8 @@ fn cmd_train(args: TrainArgs) -> ExitCode {
         Ok(p) => p,
         Err(e) => return bad_input(e),
     };
-    for s in &args.scenarios {
-        if !s.is_file() {
-            return bad_input(format!("{}: scenario file not found", s.display()));
-        }
-    }
-    if args.episodes == 0 {
-        return bad_input("--episodes must be at least 1");
+    if let Err(code) = check_scenarios_and_episodes(&args.scenarios, args.episodes) {
+        return code;
     }
     if let Some(r) = &args.resume {
         if !r.is_file() {

@@ -313,13 +313,7 @@ fn main() -> ExitCode {
                 sim.apply(a);
             }
         }
-        let pct = |a: u64, b: u64| {
-            if b == 0 {
-                "n/a".to_string()
-            } else {
-                format!("{:.1} %", 100.0 * a as f64 / b as f64)
-            }
-        };
+        let pct = cel_benches::share;
         let per = |a: u64, b: u64| {
             if b == 0 {
                 "n/a".to_string()

@@ -175,12 +175,9 @@ fn main() {
                 sim.apply(a);
             }
         }
-        let pct = |a: usize, b: usize| {
-            if b == 0 {
-                "n/a".to_string()
-            } else {
-                format!("{:.1} % ({a}/{b})", 100.0 * a as f64 / b as f64)
-            }
+        let pct = |a: usize, b: usize| match cel_benches::share(a as u64, b as u64) {
+            s if b == 0 => s,
+            s => format!("{s} ({a}/{b})"),
         };
         let med = |v: &mut Vec<f32>| {
             v.sort_by(|a, b| a.total_cmp(b));

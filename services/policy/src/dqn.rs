@@ -490,10 +490,10 @@ mod tests {
         assert!((l.epsilon() - 0.05).abs() < 1e-6);
     }
 
-    #[test]
-    fn learning_lowers_the_td_error_on_a_fixed_buffer() {
-        let net = QNetwork::new(&[POLICY_STATE_DIM, 16, NUM_ACTIONS], 2);
-        let mut l = Learner::new(
+    /// A small learner that learns from the first 32 stored transitions, with no bootstrap.
+    fn fixed_buffer_learner(seed: u64) -> Learner {
+        let net = QNetwork::new(&[POLICY_STATE_DIM, 16, NUM_ACTIONS], seed);
+        Learner::new(
             net,
             TrainConfig {
                 learn_start: 32,
@@ -501,7 +501,12 @@ mod tests {
                 gamma: 0.0,
                 ..TrainConfig::default()
             },
-        );
+        )
+    }
+
+    #[test]
+    fn learning_lowers_the_td_error_on_a_fixed_buffer() {
+        let mut l = fixed_buffer_learner(2);
         let mut s = vec![0.0f32; POLICY_STATE_DIM];
         for k in 0..64 {
             // Two kinds of state, told apart by their first 100 features.
@@ -558,16 +563,7 @@ mod tests {
 
     #[test]
     fn the_demonstration_margin_makes_the_reference_action_greedy() {
-        let net = QNetwork::new(&[POLICY_STATE_DIM, 16, NUM_ACTIONS], 3);
-        let mut l = Learner::new(
-            net,
-            TrainConfig {
-                learn_start: 32,
-                learning_rate: 1e-3,
-                gamma: 0.0,
-                ..TrainConfig::default()
-            },
-        );
+        let mut l = fixed_buffer_learner(3);
         // Two kinds of state with different reference actions and no reward at all: only the
         // margin loss can tell the actions apart.
         let mut s = vec![0.0f32; POLICY_STATE_DIM];
