@@ -396,18 +396,7 @@ fn cmd_eval(args: EvalArgs) -> ExitCode {
                 Ok(d) => d,
                 Err(code) => return code,
             };
-            let slug: String = pipeline
-                .name
-                .chars()
-                .map(|c| {
-                    if c.is_ascii_alphanumeric() {
-                        c.to_ascii_lowercase()
-                    } else {
-                        '-'
-                    }
-                })
-                .collect();
-            let run_dir = out.join(format!("{slug}-{sname}"));
+            let run_dir = out.join(format!("{}-{sname}", slug(&pipeline.name)));
             eprintln!(
                 "[{k}/{total}] {} on {sname}: {} episodes ({:.0} s so far)",
                 pipeline.name,
@@ -625,13 +614,9 @@ fn cmd_train(args: TrainArgs) -> ExitCode {
     summary_exit_code(&summary)
 }
 
-fn default_run_dir(pipeline: &str) -> PathBuf {
-    let secs = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.as_secs())
-        .unwrap_or(0);
-    let slug: String = pipeline
-        .chars()
+/// A name for paths: ASCII letters and digits in lower case, everything else '-'.
+fn slug(name: &str) -> String {
+    name.chars()
         .map(|c| {
             if c.is_ascii_alphanumeric() {
                 c.to_ascii_lowercase()
@@ -639,7 +624,15 @@ fn default_run_dir(pipeline: &str) -> PathBuf {
                 '-'
             }
         })
-        .collect();
+        .collect()
+}
+
+fn default_run_dir(pipeline: &str) -> PathBuf {
+    let secs = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs())
+        .unwrap_or(0);
+    let slug = slug(pipeline);
     Path::new("runs").join(format!(
         "{}-{}-{}",
         utc_stamp(secs),

@@ -73,7 +73,7 @@ mod tests {
 
     #[test]
     fn a_frame_whose_declared_size_exceeds_its_buffer_is_refused() {
-        let mut frame: Box<Frame> = boxed_zeroed_frame();
+        let mut frame = Frame::boxed_zeroed();
         frame.encoding = encoding::RGB8;
         frame.width = 640;
         frame.height = 481;
@@ -89,17 +89,6 @@ mod tests {
             frame.rgb(),
             Err(FrameGeometryError::StrideTooSmall { .. })
         ));
-    }
-
-    fn boxed_zeroed_frame() -> Box<Frame> {
-        let layout = std::alloc::Layout::new::<Frame>();
-        // SAFETY: Frame is plain data (see `Message`), so zeroed memory is a valid Frame; the
-        // pointer comes from the global allocator with Frame's layout.
-        unsafe {
-            let ptr = std::alloc::alloc_zeroed(layout) as *mut Frame;
-            assert!(!ptr.is_null());
-            Box::from_raw(ptr)
-        }
     }
 
     #[test]

@@ -64,6 +64,24 @@ pub unsafe trait Message: ZeroCopySend + core::fmt::Debug + Sized + 'static {
         // SAFETY: implementors guarantee that all-zero bytes are a valid value.
         unsafe { core::mem::zeroed() }
     }
+    /// An all-zero message on the heap, built there (no stack copy): for any size, `Frame`
+    /// included.
+    fn boxed_zeroed() -> Box<Self>
+    where
+        Self: Sized,
+    {
+        let layout = std::alloc::Layout::new::<Self>();
+        // SAFETY: implementors guarantee that all-zero bytes are a valid value; the pointer
+        // comes from the global allocator with Self's layout (messages are never zero-sized)
+        // and is checked for null before Box takes it.
+        unsafe {
+            let ptr = std::alloc::alloc_zeroed(layout) as *mut Self;
+            if ptr.is_null() {
+                std::alloc::handle_alloc_error(layout);
+            }
+            Box::from_raw(ptr)
+        }
+    }
     fn header(&self) -> &crate::Header;
     fn header_mut(&mut self) -> &mut crate::Header;
 }

@@ -222,9 +222,9 @@ fn main() -> ExitCode {
     );
     println!("| scenario | frames | scored frames | arg-max on target, raw | fused | pseudo-peaks/frame, raw | fused |");
     println!("|---|---:|---:|---:|---:|---:|---:|");
-    let mut templates: Box<Templates> = boxed();
-    let mut map: Box<SimilarityMap> = boxed();
-    let mut out: Box<FusedState> = boxed();
+    let mut templates: Box<Templates> = Message::boxed_zeroed();
+    let mut map: Box<SimilarityMap> = Message::boxed_zeroed();
+    let mut out: Box<FusedState> = Message::boxed_zeroed();
     let mut best = [0u8; GRID_CELLS];
     for scenario in &scenarios {
         let (w, h) = (scenario.uav.image_width, scenario.uav.image_height);
@@ -400,15 +400,4 @@ fn write_trace(
         scores[1].1,
         tracks.trim_end()
     );
-}
-
-fn boxed<T: Message>() -> Box<T> {
-    let layout = std::alloc::Layout::new::<T>();
-    // SAFETY: contract messages are plain data (see `Message`): all-zero bytes are a valid
-    // value; the pointer comes from the global allocator with T's layout.
-    unsafe {
-        let p = std::alloc::alloc_zeroed(layout) as *mut T;
-        assert!(!p.is_null(), "out of memory");
-        Box::from_raw(p)
-    }
 }

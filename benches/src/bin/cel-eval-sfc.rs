@@ -68,7 +68,7 @@ fn main() {
         };
         let (w, h) = (scenario.uav.image_width, scenario.uav.image_height);
         let mut frame = vec![0u8; (w * h * 3) as usize];
-        let mut templates: Box<Templates> = boxed();
+        let mut templates: Box<Templates> = Message::boxed_zeroed();
         let (mut clear, mut clear_hit, mut occluded, mut occluded_zero, mut frames) =
             (0, 0, 0, 0, 0);
         let mut distractor_values = Vec::new();
@@ -216,16 +216,5 @@ fn main() {
             med(&mut distractor_values),
             distractor_values.len(),
         );
-    }
-}
-
-fn boxed<T: Message>() -> Box<T> {
-    let layout = std::alloc::Layout::new::<T>();
-    // SAFETY: contract messages are plain data (see `Message`): all-zero bytes are a valid
-    // value; the pointer comes from the global allocator with T's layout.
-    unsafe {
-        let p = std::alloc::alloc_zeroed(layout) as *mut T;
-        assert!(!p.is_null(), "out of memory");
-        Box::from_raw(p)
     }
 }

@@ -60,14 +60,7 @@ mod tests {
 
     #[test]
     fn a_template_set_is_new_only_when_its_generation_changes() {
-        let layout = std::alloc::Layout::new::<Templates>();
-        // SAFETY: Templates is plain data (shared_types::Message), so zeroed memory is a valid
-        // value; the pointer comes from the global allocator with Templates' layout.
-        let mut t: Box<Templates> = unsafe {
-            let ptr = std::alloc::alloc_zeroed(layout) as *mut Templates;
-            assert!(!ptr.is_null());
-            Box::from_raw(ptr)
-        };
+        let mut t = <Templates as shared_types::Message>::boxed_zeroed();
         let mut tracker = TemplateTracker::default();
         assert!(tracker.take(&t), "the first set is new, even generation 0");
         assert!(!tracker.take(&t), "the same set again is not");

@@ -9,10 +9,7 @@ fn main() {
         .unwrap_or_else(|| "/tmp/templates.png".into());
     let s = Scenario::load(std::path::Path::new(&path), &[]).expect("scenario");
     let mut sim = Simulation::new(&s, 1);
-    let layout = std::alloc::Layout::new::<shared_types::Templates>();
-    // SAFETY: Templates is plain data; zeroed memory is a valid value.
-    let mut t: Box<shared_types::Templates> =
-        unsafe { Box::from_raw(std::alloc::alloc_zeroed(layout) as *mut _) };
+    let mut t = <shared_types::Templates as shared_types::Message>::boxed_zeroed();
     sim.templates(&mut t, 48);
     let n = t.count as usize;
     let (w, h) = (t.images[0].width as usize, t.images[0].height as usize);
