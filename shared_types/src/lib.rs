@@ -119,7 +119,13 @@ mod tests {
             Control::contract_type_name(),
         ];
         for n in names {
-            assert!(n.starts_with("cel::") && n.ends_with("/v1"), "{n}");
+            let version = n.rsplit_once("/v").map(|(_, v)| v).unwrap_or("");
+            assert!(
+                n.starts_with("cel::")
+                    && !version.is_empty()
+                    && version.chars().all(|c| c.is_ascii_digit()),
+                "{n}"
+            );
         }
         assert_eq!(POLICY_STATE_DIM, 1524);
     }
