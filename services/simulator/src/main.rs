@@ -342,7 +342,7 @@ fn publish_truth(out: &Output<Truth>, r: &Running, status: u32) -> Result<u64, S
         m.rejected_actions = r.rejected;
         m.last_action = r.last;
         m.tracking = t.tracking as u32;
-        m.reference_action = cel_simulator::oracle::oracle_action(sim)
+        m.reference_action = cel_simulator::oracle::reference_action(sim)
             .map(|a| a.index() as u32)
             .unwrap_or(NO_ACTION as u32);
     })

@@ -319,6 +319,17 @@ impl Simulation {
         &self.truth
     }
 
+    /// The target's ground velocity over the next step, m/s (0 while it pauses or has
+    /// finished its route). For the reference controller's look-ahead.
+    pub fn target_velocity(&self) -> [f32; 2] {
+        if self.pause_left > 0 || self.route_done() {
+            return [0.0, 0.0];
+        }
+        let v = self.scenario.target.speed_mps;
+        let (s, c) = self.target.heading.sin_cos();
+        [v * c, v * s]
+    }
+
     pub fn route_done(&self) -> bool {
         self.route_s >= self.world.route.length()
     }
@@ -682,9 +693,12 @@ impl Simulation {
     }
 
     fn update_status(&mut self) {
+        // "Target lost" counts the frames the agent has lost the target, not the frames an
+        // obstacle hides it while the agent keeps the spot in view (the prolonged occlusion of
+        // the paper): those hold the count where it is. Looking away counts again.
         if self.truth.tracking {
             self.lost_steps = 0;
-        } else {
+        } else if self.truth.anomaly != anomaly::PROLONGED_OCCLUSION {
             self.lost_steps += 1;
         }
         let b = &self.world.bounds;

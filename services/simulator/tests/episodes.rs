@@ -1,6 +1,6 @@
 //! Episode logic on crafted trajectories: success, each failure, path length, determinism.
 
-use cel_simulator::oracle::oracle_action;
+use cel_simulator::oracle::{oracle_action, reference_action};
 use cel_simulator::{Scenario, Simulation};
 use shared_types::{episode_status, FlightAction};
 
@@ -215,4 +215,51 @@ fn distractor_levels_map_into_their_calibrated_blend_bands() {
     assert!(normal.0 > 0.2 && normal.1 < 0.8, "{normal:?}");
     assert!(intense.0 > 0.75 && intense.1 <= 0.9, "{intense:?}");
     assert!(appearance_blend(1.0) == 1.0);
+}
+
+#[test]
+fn the_look_ahead_reference_keeps_an_unhidden_target_tracked() {
+    // No occlusion and no look-alikes: the one-step look-ahead on truth must keep the target
+    // tracked almost all the time, and it always names an action.
+    let s = scenario("[occlusion]\nratio = 0.0\n[distractors]\ncount = 0\n[episode]\nmax_steps = 600\n");
+    let mut sim = Simulation::new(&s, 3);
+    let (mut tracked, mut steps) = (0, 0);
+    while sim.status == episode_status::RUNNING {
+        let a = reference_action(&sim);
+        assert!(a.is_some(), "step {}", sim.step);
+        sim.apply(a);
+        steps += 1;
+        tracked += sim.truth().tracking as u32;
+    }
+    assert!(
+        tracked as f32 >= 0.95 * steps as f32,
+        "tracked {tracked} of {steps} steps, ended {}",
+        episode_status::name(sim.status)
+    );
+}
+
+#[test]
+fn the_loss_count_holds_while_an_obstacle_hides_the_target_in_view() {
+    // A long canopy stretch and a short loss limit: a tracker that keeps the spot in view never
+    // "loses" the target while the trees hide it, though it is hidden longer than the limit.
+    let s = scenario("[occlusion]\nratio = 0.6\nkind = \"trees\"\nrandom_placement = false\n[target]\npause_probability = 0.0\n[episode]\nloss_limit_steps = 20\n");
+    let mut sim = Simulation::new(&s, 9);
+    let mut longest_hidden = 0u32;
+    let mut run = 0u32;
+    while sim.status == episode_status::RUNNING && sim.step < 3000 {
+        let a = oracle_action(&sim);
+        sim.apply(a);
+        let hidden =
+            sim.truth().anomaly == shared_types::anomaly::PROLONGED_OCCLUSION;
+        run = if hidden { run + 1 } else { 0 };
+        longest_hidden = longest_hidden.max(run);
+        if hidden {
+            assert!(sim.lost_steps <= 20, "lost count {} while hidden", sim.lost_steps);
+        }
+    }
+    assert!(
+        longest_hidden > 20,
+        "the target was never hidden longer than the limit ({longest_hidden})"
+    );
+    assert_ne!(sim.status, episode_status::FAILED_TARGET_LOST);
 }
