@@ -614,9 +614,11 @@ fn cmd_train(args: TrainArgs) -> ExitCode {
     summary_exit_code(&summary)
 }
 
-/// A name for paths: ASCII letters and digits in lower case, everything else '-'.
+/// A name for paths: ASCII letters and digits in lower case, everything else '-', none at the
+/// ends (`CEL(Rules)` -> `cel-rules`).
 fn slug(name: &str) -> String {
-    name.chars()
+    let s: String = name
+        .chars()
         .map(|c| {
             if c.is_ascii_alphanumeric() {
                 c.to_ascii_lowercase()
@@ -624,7 +626,8 @@ fn slug(name: &str) -> String {
                 '-'
             }
         })
-        .collect()
+        .collect();
+    s.trim_matches('-').to_string()
 }
 
 fn default_run_dir(pipeline: &str) -> PathBuf {
