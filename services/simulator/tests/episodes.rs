@@ -221,7 +221,9 @@ fn distractor_levels_map_into_their_calibrated_blend_bands() {
 fn the_look_ahead_reference_keeps_an_unhidden_target_tracked() {
     // No occlusion and no look-alikes: the one-step look-ahead on truth must keep the target
     // tracked almost all the time, and it always names an action.
-    let s = scenario("[occlusion]\nratio = 0.0\n[distractors]\ncount = 0\n[episode]\nmax_steps = 600\n");
+    let s = scenario(
+        "[occlusion]\nratio = 0.0\n[distractors]\ncount = 0\n[episode]\nmax_steps = 600\n",
+    );
     let mut sim = Simulation::new(&s, 3);
     let (mut tracked, mut steps) = (0, 0);
     while sim.status == episode_status::RUNNING {
@@ -249,12 +251,15 @@ fn the_loss_count_holds_while_an_obstacle_hides_the_target_in_view() {
     while sim.status == episode_status::RUNNING && sim.step < 3000 {
         let a = oracle_action(&sim);
         sim.apply(a);
-        let hidden =
-            sim.truth().anomaly == shared_types::anomaly::PROLONGED_OCCLUSION;
+        let hidden = sim.truth().anomaly == shared_types::anomaly::PROLONGED_OCCLUSION;
         run = if hidden { run + 1 } else { 0 };
         longest_hidden = longest_hidden.max(run);
         if hidden {
-            assert!(sim.lost_steps <= 20, "lost count {} while hidden", sim.lost_steps);
+            assert!(
+                sim.lost_steps <= 20,
+                "lost count {} while hidden",
+                sim.lost_steps
+            );
         }
     }
     assert!(
