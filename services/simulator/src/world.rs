@@ -17,6 +17,10 @@ pub struct Ground {
     pub rgb: Vec<u8>,
 }
 
+/// The end of the route kept clear of occluders, metres (more than a canopy's radius, so no
+/// crown overhangs the route's end).
+pub const ROUTE_CLEAR_TAIL_M: f32 = 8.0;
+
 impl Ground {
     /// Texel colour at world (x, y); outside the area, a dark border.
     #[inline]
@@ -169,8 +173,10 @@ impl World {
             };
             let piece = covered / pieces as f32;
             // Spread the pieces over the route (not its first 4 m: the UAV must first see the
-            // target), leaving gaps between them.
-            let free = (length - 4.0 - covered).max(0.0);
+            // target, nor its last ROUTE_CLEAR_TAIL_M: the episode succeeds only if the target
+            // is tracked where its route ends), leaving gaps between them.
+            let tail = (length - 4.0 - covered).clamp(0.0, ROUTE_CLEAR_TAIL_M);
+            let free = (length - 4.0 - covered - tail).max(0.0);
             let mut gaps: Vec<f32> = (0..pieces).map(|_| r.f32() + 0.2).collect();
             let sum: f32 = gaps.iter().sum::<f32>() + 0.2;
             gaps.iter_mut().for_each(|g| *g *= free / sum);

@@ -172,6 +172,19 @@ fn occluders_cover_about_the_asked_share_of_the_route() {
             (share - ratio).abs() < 0.05,
             "asked {ratio}, placed {share}"
         );
+        // The route's end is in the open, so a tracker can finish the episode there.
+        let end = sim.world.route.length();
+        let last = sim
+            .world
+            .occluded_stretches
+            .iter()
+            .map(|&(_, b)| b)
+            .fold(0.0f32, f32::max);
+        assert!(
+            end - last >= cel_simulator::world::ROUTE_CLEAR_TAIL_M - 1e-3,
+            "ratio {ratio}: last occluded stretch ends {:.1} m before the route's end",
+            end - last
+        );
     }
 }
 
