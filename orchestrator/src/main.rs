@@ -499,6 +499,13 @@ fn cmd_train(args: TrainArgs) -> ExitCode {
             return bad_input(format!("{}: weights file not found", r.display()));
         }
     }
+    let mut settings = Vec::with_capacity(args.train_set.len());
+    for kv in &args.train_set {
+        match parse_train_setting(kv) {
+            Ok(setting) => settings.push(setting),
+            Err(e) => return bad_input(format!("--train-set {kv}: {e}")),
+        }
+    }
     let domain = match choose_domain(args.domain.as_deref(), "train") {
         Ok(d) => d,
         Err(code) => return code,
@@ -548,13 +555,8 @@ fn cmd_train(args: TrainArgs) -> ExitCode {
     if args.store_all {
         train.insert("store_all".into(), toml::Value::Boolean(true));
     }
-    for kv in &args.train_set {
-        match parse_train_setting(kv) {
-            Ok((k, v)) => {
-                train.insert(k, v);
-            }
-            Err(e) => return bad_input(format!("--train-set {kv}: {e}")),
-        }
+    for (k, v) in settings {
+        train.insert(k, v);
     }
     if !train.is_empty() {
         policy

@@ -140,6 +140,35 @@ fn eval_checks_every_scenario_before_the_first_run() {
 }
 
 #[test]
+fn a_malformed_training_setting_exits_2_before_anything_runs() {
+    for (setting, says) in [
+        ("guide_start", "expected KEY=VALUE"),
+        ("bad key=1", "is not a setting name"),
+    ] {
+        let dir = scratch("train-bad-setting");
+        let out = dir.join("run");
+        let o = cel()
+            .args(["train", "--pipeline"])
+            .arg(workspace().join("orchestrator/pipelines/cel-rules.toml"))
+            .arg("--scenario")
+            .arg(workspace().join("tests/scenarios/stand-in.toml"))
+            .args(["--train-set", setting, "--out"])
+            .arg(&out)
+            .output()
+            .unwrap();
+        assert_eq!(o.status.code(), Some(2), "{setting}");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(
+            err.contains(&format!("--train-set {setting}:")) && err.contains(says),
+            "{setting}: {err}"
+        );
+        // Refused before the run directory was made.
+        assert!(!out.exists(), "{setting}: {} was created", out.display());
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}
+
+#[test]
 fn a_bad_domain_name_exits_2() {
     let o = cel().args(["status", "--domain", "a_b"]).output().unwrap();
     assert_eq!(o.status.code(), Some(2));
