@@ -8,6 +8,7 @@ pub mod constants;
 pub mod geometry;
 pub mod header;
 pub mod messages;
+pub mod rng;
 pub mod services;
 pub mod state;
 

@@ -118,30 +118,8 @@ pub struct SyntheticFrame {
     pub distractors: Vec<SyntheticDistractor>,
 }
 
-/// SplitMix64: small, fast, deterministic.
-#[derive(Debug, Clone)]
-pub struct Rng(u64);
-
-impl Rng {
-    pub fn new(seed: u64) -> Self {
-        Rng(seed ^ 0x9E37_79B9_7F4A_7C15)
-    }
-    pub fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-    /// Uniform in [0, 1).
-    pub fn unit(&mut self) -> f32 {
-        (self.next_u64() >> 40) as f32 / (1u64 << 24) as f32
-    }
-    /// Uniform in [a, b).
-    pub fn range(&mut self, a: f32, b: f32) -> f32 {
-        a + (b - a) * self.unit()
-    }
-}
+/// The synthetic scenes' generator: the workspace's SplitMix64.
+pub use shared_types::rng::SplitMix64 as Rng;
 
 /// The UAV pose of frame `t` following `target`.
 pub fn follow_pose(cfg: &SceneConfig, t: usize, target: [f32; 2]) -> UavPose {

@@ -6,6 +6,7 @@
 
 use crate::features::{map_reward, normalise_state, MapRewardWeights};
 use crate::qnet::{Adam, BatchScratch, Gradients, QNetwork, Scratch};
+use shared_types::rng::SplitMix64;
 use shared_types::state::layout;
 use shared_types::{action_source, mode, Decision, NO_ACTION, NUM_ACTIONS, POLICY_STATE_DIM};
 
@@ -169,7 +170,7 @@ pub struct Learner {
     xs2: Vec<f32>,
     d_out: Vec<f32>,
     pending: Option<Pending>,
-    rng: u64,
+    rng: SplitMix64,
     pub stats: LearnerStats,
     normalised: Box<[f32; POLICY_STATE_DIM]>,
 }
@@ -190,7 +191,7 @@ impl Learner {
             xs2: vec![0.0; b * POLICY_STATE_DIM],
             d_out: vec![0.0; b * NUM_ACTIONS],
             pending: None,
-            rng: cfg.seed ^ 0xA076_1D64_78BD_642F,
+            rng: SplitMix64::salted(cfg.seed, 0xA076_1D64_78BD_642F),
             stats: LearnerStats::default(),
             normalised: Box::new([0.0; POLICY_STATE_DIM]),
             online,
@@ -199,11 +200,7 @@ impl Learner {
     }
 
     fn rand(&mut self) -> u64 {
-        self.rng = self.rng.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.rng;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
+        self.rng.next_u64()
     }
 
     /// The probability of a guided step now.

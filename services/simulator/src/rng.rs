@@ -1,54 +1,8 @@
-//! A small deterministic random number generator (SplitMix64). The simulator must give the
-//! same frames bit for bit for the same seed on every machine, so it owns its generator
-//! instead of depending on a crate whose streams may change between versions.
+//! Randomness of world generation: the workspace's SplitMix64 (`shared_types::rng`; the same
+//! frames bit for bit for the same seed on every machine) and stateless value noise.
 
-/// SplitMix64: fast, 64-bit state, good enough statistical quality for world generation.
-#[derive(Debug, Clone)]
-pub struct Rng(u64);
-
-impl Rng {
-    pub fn new(seed: u64) -> Self {
-        Rng(seed ^ 0x9E37_79B9_7F4A_7C15)
-    }
-
-    /// A generator for a named sub-stream, so adding draws to one part of world generation
-    /// does not shift every other part.
-    pub fn fork(&self, stream: u64) -> Rng {
-        let mut r = Rng(self.0 ^ stream.wrapping_mul(0xD1B5_4A32_D192_ED03));
-        r.next_u64();
-        r
-    }
-
-    pub fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-
-    /// Uniform in [0, 1).
-    pub fn f32(&mut self) -> f32 {
-        (self.next_u64() >> 40) as f32 / (1u64 << 24) as f32
-    }
-
-    /// Uniform in [lo, hi).
-    pub fn range(&mut self, lo: f32, hi: f32) -> f32 {
-        lo + (hi - lo) * self.f32()
-    }
-
-    /// Uniform integer in [lo, hi] (inclusive).
-    pub fn int(&mut self, lo: u32, hi: u32) -> u32 {
-        if hi <= lo {
-            return lo;
-        }
-        lo + (self.next_u64() % (hi - lo + 1) as u64) as u32
-    }
-
-    pub fn chance(&mut self, p: f32) -> bool {
-        self.f32() < p
-    }
-}
+/// The simulator's generator: the workspace's SplitMix64 (`new(seed)`, `fork`, `unit`, `int`, ...).
+pub use shared_types::rng::SplitMix64 as Rng;
 
 /// Integer hash of a lattice point, for value noise (deterministic, no state).
 pub fn hash2(x: i32, y: i32, seed: u32) -> u32 {

@@ -177,7 +177,7 @@ impl World {
             // is tracked where its route ends), leaving gaps between them.
             let tail = (length - 4.0 - covered).clamp(0.0, ROUTE_CLEAR_TAIL_M);
             let free = (length - 4.0 - covered - tail).max(0.0);
-            let mut gaps: Vec<f32> = (0..pieces).map(|_| r.f32() + 0.2).collect();
+            let mut gaps: Vec<f32> = (0..pieces).map(|_| r.unit() + 0.2).collect();
             let sum: f32 = gaps.iter().sum::<f32>() + 0.2;
             gaps.iter_mut().for_each(|g| *g *= free / sum);
             let mut s = 4.0;
