@@ -25,14 +25,7 @@ fn similarity_map(c: &mut Criterion) {
             template_image(&sprite, 64, scale, angle, &mut rng)
         })
         .collect();
-    let views: Vec<TemplateView<'_>> = templates
-        .iter()
-        .map(|t| TemplateView {
-            width: t.width,
-            height: t.height,
-            rgb: &t.rgb,
-        })
-        .collect();
+    let views: Vec<TemplateView<'_>> = templates.iter().map(|t| t.template_view()).collect();
     let default = PerceptionConfig::default();
     let variants = [
         ("similarity_map_480x480_8_templates", default.clone()),

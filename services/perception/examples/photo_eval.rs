@@ -8,7 +8,7 @@
 //! `--set KEY=VALUE` overrides a field of the `[stage]` configuration (TOML syntax), e.g.
 //! `--set 'feature="hs"'`. PPM files are read by `cel_perception::ppm` (no image crate).
 
-use cel_perception::{ppm, PerceptionConfig, SimilarityEngine, TemplateView};
+use cel_perception::{ppm, PerceptionConfig, SimilarityEngine};
 use clap::Parser;
 use shared_types::{GRID, GRID_CELLS};
 use std::collections::BTreeMap;
@@ -137,11 +137,7 @@ fn run(args: &Args) -> Result<(), String> {
             .ok_or_else(|| format!("{}: no template {}", row.file, row.template))?;
         if loaded != row.template {
             engine
-                .set_template_images(&[TemplateView {
-                    width: t.width,
-                    height: t.height,
-                    rgb: &t.rgb,
-                }])
+                .set_template_images(&[t.template_view()])
                 .map_err(|e| format!("template {}: {e}", row.template))?;
             loaded = row.template;
         }

@@ -131,14 +131,7 @@ fn main() {
         .iter()
         .map(|&(a, s)| template_image(&sprite, side, s, a, &mut rng))
         .collect();
-    let views: Vec<TemplateView<'_>> = templates
-        .iter()
-        .map(|t| TemplateView {
-            width: t.width,
-            height: t.height,
-            rgb: &t.rgb,
-        })
-        .collect();
+    let views: Vec<TemplateView<'_>> = templates.iter().map(|t| t.template_view()).collect();
     if let Err(e) = engine.set_template_images(&views) {
         eprintln!("templates: {e}");
         std::process::exit(1);

@@ -893,11 +893,7 @@ mod tests {
         let template = template_image(&sprite, 64, 1.0, 0.0, &mut Rng::new(1));
         let mut engine = SimilarityEngine::new(PerceptionConfig::default()).expect("config");
         engine
-            .set_template_images(&[TemplateView {
-                width: template.width,
-                height: template.height,
-                rgb: &template.rgb,
-            }])
+            .set_template_images(&[template.template_view()])
             .expect("template");
         let mut frame = terrain(240, 240, &mut Rng::new(2));
         paste(&mut frame, &sprite, 120.0, 120.0, 0.8, 0.3);

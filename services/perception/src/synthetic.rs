@@ -50,6 +50,15 @@ impl Image {
         self.width * 3
     }
 
+    /// This image as a template for [`crate::SimilarityEngine::set_template_images`].
+    pub fn template_view(&self) -> crate::TemplateView<'_> {
+        crate::TemplateView {
+            width: self.width,
+            height: self.height,
+            rgb: &self.rgb,
+        }
+    }
+
     pub fn get(&self, x: usize, y: usize) -> [u8; 3] {
         let i = (y * self.width + x) * 3;
         [self.rgb[i], self.rgb[i + 1], self.rgb[i + 2]]

@@ -18,14 +18,7 @@ struct Scene {
 }
 
 fn views(images: &[Image]) -> Vec<TemplateView<'_>> {
-    images
-        .iter()
-        .map(|t| TemplateView {
-            width: t.width,
-            height: t.height,
-            rgb: &t.rgb,
-        })
-        .collect()
+    images.iter().map(|t| t.template_view()).collect()
 }
 
 /// An engine with the default configuration and three template views of the target, rendered

@@ -65,14 +65,7 @@ fn computing_a_map_allocates_nothing() {
     let templates: Vec<_> = (0..MAX_TEMPLATES)
         .map(|i| template_image(&sprite, 64, 1.0, i as f32, &mut rng))
         .collect();
-    let views: Vec<TemplateView<'_>> = templates
-        .iter()
-        .map(|t| TemplateView {
-            width: t.width,
-            height: t.height,
-            rgb: &t.rgb,
-        })
-        .collect();
+    let views: Vec<TemplateView<'_>> = templates.iter().map(|t| t.template_view()).collect();
     // The largest frame, a small one and a 480 x 480 one, for every feature kind.
     let frames: Vec<_> = [(640usize, 480usize), (96, 64), (480, 480)]
         .iter()
