@@ -76,7 +76,12 @@ pub struct Proc {
 
 impl Proc {
     /// Spawns `program args` with output to files in `scratch`.
-    pub fn spawn(program: &Path, args: &[&str], scratch: &Scratch, tag: &str) -> Proc {
+    pub fn spawn<S: AsRef<std::ffi::OsStr>>(
+        program: &Path,
+        args: &[S],
+        scratch: &Scratch,
+        tag: &str,
+    ) -> Proc {
         let stdout = scratch.path(&format!("{tag}.stdout"));
         let stderr = scratch.path(&format!("{tag}.stderr"));
         let child = Command::new(program)
@@ -155,8 +160,8 @@ impl Drop for Proc {
 }
 
 /// Runs `cel` to completion with a timeout; returns (status, stdout, stderr).
-pub fn run_cel(
-    args: &[&str],
+pub fn run_cel<S: AsRef<std::ffi::OsStr> + std::fmt::Debug>(
+    args: &[S],
     scratch: &Scratch,
     tag: &str,
     timeout: Duration,
@@ -224,6 +229,30 @@ pub fn loop_pipeline(scratch: &Scratch, name: &str, edit: impl Fn(String) -> Str
 }
 
 /// The stand-in scenario file.
+/// The arguments of `cel run` for `pipeline` on `scenario` in `domain`, with its run directory
+/// at `out`, followed by `extra`.
+pub fn cel_run_args(
+    pipeline: &Path,
+    scenario: &str,
+    domain: &str,
+    out: &Path,
+    extra: &[&str],
+) -> Vec<String> {
+    let mut args: Vec<String> = vec![
+        "run".into(),
+        "--pipeline".into(),
+        pipeline.display().to_string(),
+        "--scenario".into(),
+        scenario.into(),
+        "--domain".into(),
+        domain.into(),
+        "--out".into(),
+        out.display().to_string(),
+    ];
+    args.extend(extra.iter().map(|a| a.to_string()));
+    args
+}
+
 pub fn stand_in_scenario() -> String {
     workspace()
         .join("tests/scenarios/stand-in.toml")

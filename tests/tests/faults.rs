@@ -14,19 +14,8 @@ fn run(
 ) -> (Option<i32>, serde_json::Value, String) {
     let out = scratch.path("run");
     let scenario = stand_in_scenario();
-    let mut args = vec![
-        "run",
-        "--pipeline",
-        pipeline.to_str().unwrap(),
-        "--scenario",
-        &scenario,
-        "--domain",
-        domain,
-        "--out",
-        out.to_str().unwrap(),
-        "--quiet",
-    ];
-    args.extend_from_slice(extra);
+    let mut args = cel_run_args(pipeline, &scenario, domain, &out, &["--quiet"]);
+    args.extend(extra.iter().map(|a| a.to_string()));
     let (status, stdout, stderr) = run_cel(&args, scratch, "cel", Duration::from_secs(90));
     let summary = read_json(&out.join("summary.json"));
     (status.code(), summary, format!("{stdout}\n{stderr}"))

@@ -14,19 +14,14 @@ fn run_agent(
     let out = scratch.path(&format!("run-{tag}"));
     let pipeline = workspace().join(pipeline);
     let scenario = workspace().join("scenarios/test-1.toml");
-    let mut args = vec![
-        "run",
-        "--pipeline",
-        pipeline.to_str().unwrap(),
-        "--scenario",
+    let mut args = cel_run_args(
+        &pipeline,
         scenario.to_str().unwrap(),
-        "--domain",
         &domain,
-        "--out",
-        out.to_str().unwrap(),
-        "--quiet",
-    ];
-    args.extend_from_slice(extra);
+        &out,
+        &["--quiet"],
+    );
+    args.extend(extra.iter().map(|a| a.to_string()));
     let (status, stdout, stderr) = run_cel(&args, scratch, tag, Duration::from_secs(240));
     assert!(
         status.success(),

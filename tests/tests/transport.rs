@@ -12,21 +12,13 @@ fn spawn_endless_loop(domain: &str, scratch: &Scratch, out: &std::path::Path) ->
     let scenario = stand_in_scenario();
     Proc::spawn(
         &bin("cel"),
-        &[
-            "run",
-            "--pipeline",
-            pipeline.to_str().unwrap(),
-            "--scenario",
+        &cel_run_args(
+            &pipeline,
             &scenario,
-            "--domain",
             domain,
-            "--out",
-            out.to_str().unwrap(),
-            "--episodes",
-            "1000",
-            "--mode",
-            "realtime",
-        ],
+            out,
+            &["--episodes", "1000", "--mode", "realtime"],
+        ),
         scratch,
         "cel",
     )
@@ -37,20 +29,14 @@ fn run_loop(domain: &str, scratch: &Scratch, extra: &[&str]) -> serde_json::Valu
     let out = scratch.path("run");
     let pipeline = workspace().join("tests/pipelines/loop.toml");
     let scenario = stand_in_scenario();
-    let mut args = vec![
-        "run",
-        "--pipeline",
-        pipeline.to_str().unwrap(),
-        "--scenario",
+    let mut args = cel_run_args(
+        &pipeline,
         &scenario,
-        "--domain",
         domain,
-        "--out",
-        out.to_str().unwrap(),
-        "--json",
-        json.to_str().unwrap(),
-    ];
-    args.extend_from_slice(extra);
+        &out,
+        &["--json", json.to_str().unwrap()],
+    );
+    args.extend(extra.iter().map(|a| a.to_string()));
     let (status, stdout, stderr) = run_cel(&args, scratch, "cel", MIN);
     assert!(status.success(), "cel failed: {status}\n{stdout}\n{stderr}");
     read_json(&json)
@@ -264,23 +250,20 @@ fn two_domains_side_by_side_never_see_each_others_messages() {
         let json = scratch.path(&format!("{tag}.json"));
         let p = Proc::spawn(
             &bin("cel"),
-            &[
-                "run",
-                "--pipeline",
-                pipeline.to_str().unwrap(),
-                "--scenario",
+            &cel_run_args(
+                &pipeline,
                 &scenario,
-                "--domain",
                 domain,
-                "--out",
-                out.to_str().unwrap(),
-                "--json",
-                json.to_str().unwrap(),
-                "--episodes",
-                "3",
-                "--max-steps",
-                steps,
-            ],
+                &out,
+                &[
+                    "--json",
+                    json.to_str().unwrap(),
+                    "--episodes",
+                    "3",
+                    "--max-steps",
+                    steps,
+                ],
+            ),
             &scratch,
             tag,
         );
@@ -388,21 +371,13 @@ fn success_rate_and_rpl_are_computed_from_the_reported_episodes() {
     let out = scratch.path("run");
     let scenario = stand_in_scenario();
     let (status, _, stderr) = run_cel(
-        &[
-            "run",
-            "--pipeline",
-            pipeline.to_str().unwrap(),
-            "--scenario",
+        &cel_run_args(
+            &pipeline,
             &scenario,
-            "--domain",
             &domain,
-            "--out",
-            out.to_str().unwrap(),
-            "--json",
-            json.to_str().unwrap(),
-            "--episodes",
-            "4",
-        ],
+            &out,
+            &["--json", json.to_str().unwrap(), "--episodes", "4"],
+        ),
         &scratch,
         "cel",
         MIN,
