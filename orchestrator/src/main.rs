@@ -521,6 +521,16 @@ fn cmd_train(args: TrainArgs) -> ExitCode {
         .join("training")
         .canonicalize()
         .unwrap_or_else(|_| run_dir.join("training"));
+    // Guided exploration reads the simulator's reference action (docs/policy.md); only
+    // training asks the simulator to compute it.
+    if let Some(sim) = pipeline
+        .stages
+        .iter_mut()
+        .find(|s| s.role == shared_types::StageId::Simulator)
+    {
+        sim.config
+            .insert("reference_actions".into(), toml::Value::Boolean(true));
+    }
     let Some(policy) = pipeline
         .stages
         .iter_mut()

@@ -427,7 +427,8 @@ pub struct Truth {
     /// What happened to the previous frame's action.
     pub last_action: ActionOutcome,
     /// The truth-steered reference controller's action for this frame (it sees the target
-    /// through occluders), or [`NO_ACTION`]. Training reads it for guided exploration and the
+    /// through occluders), or [`NO_ACTION`] (always, unless the simulator's `reference_actions`
+    /// is on, as `cel train` sets it). Training reads it for guided exploration and the
     /// demonstration margin (docs/policy.md); no evaluated stage may use it.
     pub reference_action: u32,
     /// 1 when the target counts as tracked in this frame (visible enough and near the image

@@ -48,6 +48,10 @@ struct SimConfig {
     /// The image is the same whatever the count. Default 1: on a loaded machine a second
     /// band waits for a core and the frame comes later (docs/benchmarks.md).
     render_threads: usize,
+    /// Compute the look-ahead reference action (12 collision checks a frame) and publish it in
+    /// `Truth::reference_action`; otherwise it is `NO_ACTION`. `cel train` turns it on; no
+    /// evaluated run needs it.
+    reference_actions: bool,
 }
 
 impl Default for SimConfig {
@@ -56,6 +60,7 @@ impl Default for SimConfig {
             set: Vec::new(),
             template_side: 48,
             render_threads: 1,
+            reference_actions: false,
         }
     }
 }
@@ -71,6 +76,8 @@ struct Running {
     last: ActionOutcome,
     misses: u32,
     rejected: u32,
+    /// Publish the reference action on truth (training's guided exploration).
+    reference_actions: bool,
 }
 
 fn main() {
@@ -225,6 +232,7 @@ fn run(args: &Args) -> Result<cel_stage::StopReason, StageError> {
                                 },
                                 misses: 0,
                                 rejected: 0,
+                                reference_actions: cfg.reference_actions,
                             };
                             capture(&mut r)?;
                             running = Some(r);
@@ -342,8 +350,10 @@ fn publish_truth(out: &Output<Truth>, r: &Running, status: u32) -> Result<u64, S
         m.rejected_actions = r.rejected;
         m.last_action = r.last;
         m.tracking = t.tracking as u32;
-        m.reference_action = cel_simulator::oracle::reference_action(sim)
-            .map(|a| a.index() as u32)
-            .unwrap_or(NO_ACTION as u32);
+        m.reference_action = r
+            .reference_actions
+            .then(|| cel_simulator::oracle::reference_action(sim))
+            .flatten()
+            .map_or(NO_ACTION as u32, |a| a.index() as u32);
     })
 }
