@@ -118,28 +118,19 @@ fn main() {
                                 let near = dblocks
                                     .iter()
                                     .any(|&(c, r)| c.abs_diff(tc) <= 4 && r.abs_diff(tr) <= 4);
-                                let hit_here = {
-                                    let arg = (0..GRID_CELLS)
-                                        .max_by(|&a, &b| values[a].total_cmp(&values[b]))
-                                        .unwrap_or(0);
-                                    values[arg] > 0.0
-                                        && (arg % GRID).abs_diff(tc) <= 1
-                                        && (arg / GRID).abs_diff(tr) <= 1
-                                };
+                                let arg = (0..GRID_CELLS)
+                                    .max_by(|&a, &b| values[a].total_cmp(&values[b]))
+                                    .unwrap_or(0);
+                                let hit = values[arg] > 0.0
+                                    && (arg % GRID).abs_diff(tc) <= 1
+                                    && (arg / GRID).abs_diff(tr) <= 1;
                                 if dblocks.is_empty() {
                                     alone += 1;
-                                    alone_hit += hit_here as usize;
+                                    alone_hit += hit as usize;
                                 }
                                 if !near {
                                     clear += 1;
-                                    let arg = (0..GRID_CELLS)
-                                        .max_by(|&a, &b| values[a].total_cmp(&values[b]))
-                                        .unwrap_or(0);
-                                    let (ac, ar) = (arg % GRID, arg / GRID);
-                                    if values[arg] > 0.0
-                                        && ac.abs_diff(tc) <= 1
-                                        && ar.abs_diff(tr) <= 1
-                                    {
+                                    if hit {
                                         clear_hit += 1;
                                     } else if values[arg] == 0.0 {
                                         miss_zero += 1;
