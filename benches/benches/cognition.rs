@@ -77,7 +77,7 @@ fn fused_state(frame: u64, pose: UavPose, target: (f32, f32), occluded: bool) ->
                 world_x: x,
                 world_y: y,
                 cumulative: c,
-                _reserved: 0.0,
+                dominance: 1.0,
             };
             f.peaks.peaks[i] = Peak {
                 value: c,

@@ -187,7 +187,10 @@ pub struct TrackedPeak {
     pub world_y: f32,
     /// Cumulative (fused) similarity.
     pub cumulative: f32,
-    pub _reserved: f32,
+    /// How far the memory trusts this track to be the target rather than a look-alike, in
+    /// [0, 1]: (P / P_max)^kappa, its persistence relative to the most persistent track
+    /// (docs/memory.md, step 6). 1 when the memory's dominance term is off.
+    pub dominance: f32,
 }
 
 /// Where the target was last seen with confidence, in world coordinates.
@@ -204,10 +207,10 @@ pub struct Landmark {
     pub frame_id: u64,
 }
 
-/// The sequential memory's output (`cel::FusedState/v1`, service `fused`): S_t, m_t and the
+/// The sequential memory's output (`cel::FusedState/v2`, service `fused`): S_t, m_t and the
 /// history s_h, p_h, m_h of the last `HISTORY` steps.
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
-#[type_name("cel::FusedState/v1")]
+#[type_name("cel::FusedState/v2")]
 #[repr(C)]
 pub struct FusedState {
     pub header: Header,

@@ -10,8 +10,9 @@
 //!   below `intense_similarity_ratio` times the leader's and below it by `dominance_margin`
 //!   (as a window mean). Interference also needs a contest: at least two peaks in the window.
 //!
-//! Peaks are the memory's tracked peaks (stable ids, cumulative similarity); without tracked
-//! peaks (memory in passthrough, EL(EA)) the ranked peaks of m_t stand in, keyed by rank.
+//! Peaks are the memory's tracked peaks (stable ids, cumulative similarity, weighted by the
+//! memory's dominance factor with `weight_by_dominance`); without tracked peaks (memory in
+//! passthrough, EL(EA)) the ranked peaks of m_t stand in, keyed by rank.
 
 use crate::config::AcmConfig;
 use shared_types::{anomaly, FusedState, MAX_PEAKS};
@@ -200,15 +201,19 @@ impl Acm {
                     out.guarded += 1;
                     continue;
                 }
-                if tp.cumulative < cfg.min_peak_cumulative
-                    || cands[..n].iter().any(|c| c.id == tp.id)
-                {
+                let value = if cfg.weight_by_dominance {
+                    if !tp.dominance.is_finite() {
+                        out.guarded += 1;
+                        continue;
+                    }
+                    tp.cumulative * tp.dominance.clamp(0.0, 1.0)
+                } else {
+                    tp.cumulative
+                };
+                if value < cfg.min_peak_cumulative || cands[..n].iter().any(|c| c.id == tp.id) {
                     continue;
                 }
-                cands[n] = Candidate {
-                    id: tp.id,
-                    value: tp.cumulative,
-                };
+                cands[n] = Candidate { id: tp.id, value };
                 worlds[n] = (tp.world_x, tp.world_y);
                 n += 1;
             }

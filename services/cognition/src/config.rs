@@ -113,6 +113,12 @@ pub struct AcmConfig {
     /// dominated in this episode. Default true (paper: Rule 2 applies "when the task target
     /// is lost due to intense interference"); false flags ambiguous maps from the first frame.
     pub interference_requires_lock: bool,
+    /// A tracked peak's value is its cumulative similarity times the memory's dominance
+    /// factor (`TrackedPeak::dominance`, (P / P_max)^kappa): a look-alike that has just walked
+    /// into view does not contest the track the memory has followed longest. Default true;
+    /// false reads the cumulative similarity alone (the session-2 behaviour, which recognised
+    /// interference whenever a look-alike scored like the target for half a second).
+    pub weight_by_dominance: bool,
 }
 
 impl Default for AcmConfig {
@@ -125,6 +131,7 @@ impl Default for AcmConfig {
             dominance_margin: 0.02,
             min_peak_cumulative: 0.05,
             interference_requires_lock: true,
+            weight_by_dominance: true,
         }
     }
 }

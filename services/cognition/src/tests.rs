@@ -116,7 +116,7 @@ impl Scene {
                 world_x: x,
                 world_y: y,
                 cumulative,
-                _reserved: 0.0,
+                dominance: 1.0,
             };
             f.peaks.peaks[i] = shared_types::Peak {
                 value: cumulative,
@@ -593,6 +593,42 @@ fn without_rules_the_acm_reports_anomalies_but_the_mode_stays_normal() {
     }
     assert_eq!(scene.out.anomaly, anomaly::INTENSE_INTERFERENCE);
     assert_eq!(scene.out.aem, aem::IDLE);
+}
+
+/// Frames of ACM classes while a look-alike as strong as the target walks next to it; the
+/// memory trusts the look-alike's track with `dominance` (the target's: 1).
+fn classes_beside_a_look_alike(weight_by_dominance: bool, dominance: f32) -> Vec<AnomalyClass> {
+    let mut cfg = test_config(RuleSet::Both);
+    cfg.acm.weight_by_dominance = weight_by_dominance;
+    let mut scene = Scene::new(cfg, Some(world(&[])), start_pose());
+    track(&mut scene, (10.0, 0.0), 20);
+    (0..40)
+        .map(|_| {
+            scene.set_peaks(&[(1, 0.6, (10.0, 0.0)), (2, 0.6, (12.0, 1.0))]);
+            scene.fused.tracked[1].dominance = dominance;
+            scene.step().class
+        })
+        .collect()
+}
+
+#[test]
+fn a_look_alike_the_memory_does_not_trust_is_no_interference_when_weighted_by_dominance() {
+    // Weighted: a newcomer (dominance 0.3) does not contest the target's track.
+    let weighted = classes_beside_a_look_alike(true, 0.3);
+    assert!(
+        weighted.iter().all(|&c| c == AnomalyClass::Normal),
+        "{weighted:?}"
+    );
+    // Unweighted, or a look-alike the memory trusts as much: no peak dominates.
+    for classes in [
+        classes_beside_a_look_alike(false, 0.3),
+        classes_beside_a_look_alike(true, 1.0),
+    ] {
+        assert!(
+            classes.contains(&AnomalyClass::IntenseInterference),
+            "{classes:?}"
+        );
+    }
 }
 
 #[test]

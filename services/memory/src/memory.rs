@@ -620,19 +620,11 @@ impl SequentialMemory {
         let floor_v = cfg.peaks.min_value.max(1e-3);
         let mut sources = [([0.0f32; 2], 0.0f32); TRACK_CAPACITY];
         let mut n_src = 0;
-        let p_max = self.tracks[..self.n_tracks]
-            .iter()
-            .fold(0.0f32, |m, t| m.max(t.persistence));
-        let kappa = cfg.dominance_exponent;
+        let p_max = self.p_max();
         for t in &self.tracks[..self.n_tracks] {
             if let Some(g) = t.grid {
                 let consistency = (t.cumulative / t.peak_value.max(floor_v)).clamp(0.0, 1.0);
-                let dominance = if kappa > 0.0 && p_max > 0.0 {
-                    (t.persistence / p_max).clamp(0.0, 1.0).powf(kappa)
-                } else {
-                    1.0
-                };
-                let rho = consistency * dominance;
+                let rho = consistency * self.dominance(t, p_max);
                 if rho > 0.0 {
                     sources[n_src] = (g, rho);
                     n_src += 1;
@@ -657,6 +649,23 @@ impl SequentialMemory {
         }
     }
 
+    /// P_max, the persistence of the most persistent track (0 without tracks).
+    fn p_max(&self) -> f32 {
+        self.tracks[..self.n_tracks]
+            .iter()
+            .fold(0.0f32, |m, t| m.max(t.persistence))
+    }
+
+    /// The dominance factor (P_T / P_max)^kappa of step 6; 1 when kappa is 0 (the term off).
+    fn dominance(&self, t: &Track, p_max: f32) -> f32 {
+        let kappa = self.cfg.dominance_exponent;
+        if kappa > 0.0 && p_max > 0.0 {
+            (t.persistence / p_max).clamp(0.0, 1.0).powf(kappa)
+        } else {
+            1.0
+        }
+    }
+
     /// The `MAX_PEAKS` tracks with the highest cumulative similarity, strongest first.
     fn write_tracked(&self, out: &mut FusedState) {
         let n = self.n_tracks;
@@ -665,6 +674,7 @@ impl SequentialMemory {
         let frame = self.last.map_or(0, |l| l.2);
         out.tracked = [TrackedPeak::default(); MAX_PEAKS];
         let shown = n.min(MAX_PEAKS);
+        let p_max = self.p_max();
         for (slot, &ti) in out.tracked.iter_mut().zip(order[..shown].iter()) {
             let t = &self.tracks[ti];
             *slot = TrackedPeak {
@@ -673,7 +683,7 @@ impl SequentialMemory {
                 world_x: t.world[0],
                 world_y: t.world[1],
                 cumulative: t.cumulative,
-                _reserved: 0.0,
+                dominance: self.dominance(t, p_max),
             };
         }
         out.n_tracked = shown as u32;

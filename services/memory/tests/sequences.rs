@@ -682,3 +682,54 @@ fn a_look_alike_that_stays_higher_for_long_takes_over_in_the_end() {
     eprintln!("the look-alike (from frame 60) took over the fused arg-max at frame {f}");
     assert!(f > 90, "took over at frame {f}");
 }
+
+/// The published dominance of the target's and a look-alike's track, `frames_after` frames
+/// after the look-alike (scoring as high as the target) appeared beside it.
+fn published_dominance(cfg: MemoryConfig, frames_after: u64) -> (f32, f32) {
+    use shared_types::geometry::intrinsics_for;
+    use shared_types::{Header, UavPose};
+    let mut mem = SequentialMemory::new(cfg).expect("valid config");
+    let mut out = fused();
+    let mut map = Box::new(SimilarityMap::zeroed());
+    map.pose = UavPose {
+        x: 0.0,
+        y: 0.0,
+        z: 20.0,
+        yaw: 0.4,
+    };
+    map.camera = intrinsics_for(480, 480, 70f32.to_radians(), 50f32.to_radians());
+    let appears = 60;
+    for frame in 0..appears + frames_after {
+        map.header = Header {
+            run_id: 1,
+            frame_id: frame,
+            ..Header::default()
+        };
+        let mut values = [0.0f32; GRID_CELLS];
+        add_blob(&mut values, [7.5, 7.5], 0.9, 0.6);
+        if frame >= appears {
+            add_blob(&mut values, [11.5, 4.5], 0.9, 0.6);
+        }
+        map.values = values;
+        mem.update(&map, &mut out).expect("valid frame");
+    }
+    let n = out.n_tracked as usize;
+    assert!(n >= 2, "both must be tracked, got {n}");
+    // The target's track is the older one.
+    let mut tracks: Vec<_> = out.tracked[..n].to_vec();
+    tracks.sort_by_key(|t| std::cmp::Reverse(t.age));
+    (tracks[0].dominance, tracks[1].dominance)
+}
+
+#[test]
+fn the_published_dominance_trusts_the_longest_followed_track_over_a_newcomer() {
+    let (target, newcomer) = published_dominance(MemoryConfig::default(), 15);
+    assert_eq!(target, 1.0);
+    assert!(newcomer < 0.5, "newcomer dominance {newcomer}");
+    // With the term off every track is trusted alike.
+    let off = MemoryConfig {
+        dominance_exponent: 0.0,
+        ..MemoryConfig::default()
+    };
+    assert_eq!(published_dominance(off, 15), (1.0, 1.0));
+}
