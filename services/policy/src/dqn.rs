@@ -41,6 +41,11 @@ pub struct TrainConfig {
     /// every a other than the reference action.
     pub demo_margin: f32,
     pub demo_weight: f32,
+    /// Label every stored normal-state transition with the simulator's reference action, not
+    /// only the guided ones, so the margin loss applies to the states the agent's own actions
+    /// lead to (DAgger, Ross et al. 2011, with DQfD's margin loss as the imitation term; not in
+    /// the paper). Default false.
+    pub label_all_states: bool,
     pub map_reward: MapRewardWeights,
     pub seed: u64,
 }
@@ -63,6 +68,7 @@ impl Default for TrainConfig {
             guide_decay_steps: 100_000,
             demo_margin: 0.8,
             demo_weight: 1.0,
+            label_all_states: false,
             map_reward: MapRewardWeights::default(),
             seed: 7,
         }
@@ -79,8 +85,9 @@ pub struct Replay {
     a: Vec<u8>,
     r: Vec<f32>,
     done: Vec<bool>,
-    /// The action was the reference controller's (guided): the demonstration loss applies.
-    demo: Vec<bool>,
+    /// The reference controller's action for the state, when the demonstration loss applies
+    /// to it (guided steps, or every step with `label_all_states`); `NO_ACTION` otherwise.
+    label: Vec<u8>,
 }
 
 impl Replay {
@@ -95,7 +102,7 @@ impl Replay {
             a: vec![0; capacity],
             r: vec![0.0; capacity],
             done: vec![false; capacity],
-            demo: vec![false; capacity],
+            label: vec![NO_ACTION; capacity],
         }
     }
 
@@ -106,14 +113,14 @@ impl Replay {
         self.len == 0
     }
 
-    pub fn push(&mut self, s: &[f32], a: u8, r: f32, s2: &[f32], done: bool, demo: bool) {
+    pub fn push(&mut self, s: &[f32], a: u8, r: f32, s2: &[f32], done: bool, label: u8) {
         let i = self.next;
         self.s[i * POLICY_STATE_DIM..(i + 1) * POLICY_STATE_DIM].copy_from_slice(s);
         self.s2[i * POLICY_STATE_DIM..(i + 1) * POLICY_STATE_DIM].copy_from_slice(s2);
         self.a[i] = a;
         self.r[i] = r;
         self.done[i] = done;
-        self.demo[i] = demo;
+        self.label[i] = label;
         self.next = (self.next + 1) % self.capacity;
         self.len = (self.len + 1).min(self.capacity);
     }
@@ -125,8 +132,8 @@ struct Pending {
     action: u8,
     /// Decided by the network in a normal state: eligible for the replay buffer under the COF.
     eligible: bool,
-    /// Taken from the reference controller (guided exploration).
-    guided: bool,
+    /// The reference action the demonstration loss teaches for this state, or `NO_ACTION`.
+    label: u8,
 }
 
 /// What the learner chose for a decision.
@@ -222,7 +229,7 @@ impl Learner {
             let zeros = [0.0f32; POLICY_STATE_DIM];
             let s2 = next.map(|n| &n[..]).unwrap_or(&zeros[..]);
             self.replay
-                .push(&p.state[..], p.action, reward, s2, done, p.guided);
+                .push(&p.state[..], p.action, reward, s2, done, p.label);
             self.stats.stored += 1;
         } else {
             self.stats.withheld += 1;
@@ -279,11 +286,17 @@ impl Learner {
                 guided: false,
             }
         };
+        let reference = reference.filter(|&r| (r as usize) < NUM_ACTIONS);
+        let label = match reference {
+            Some(r) if choice.guided => r,
+            Some(r) if self.cfg.label_all_states && choice.source == action_source::POLICY => r,
+            _ => NO_ACTION,
+        };
         self.pending = Some(Pending {
             state: next,
             action: choice.action,
             eligible: d.mode == mode::NORMAL && choice.source == action_source::POLICY,
-            guided: choice.guided,
+            label,
         });
         choice
     }
@@ -362,23 +375,33 @@ impl Learner {
                 err.abs() - 0.5
             };
             self.d_out[o + a] = err.clamp(-1.0, 1.0) / b as f32;
-            if self.replay.demo[i] && self.cfg.demo_weight > 0.0 {
+            let label = self.replay.label[i] as usize;
+            if label < NUM_ACTIONS && self.cfg.demo_weight > 0.0 {
                 // DQfD's large-margin loss: the reference action must beat every other by
                 // the margin; its gradient lifts Q(s, a_ref) and lowers the best rival.
                 let row_q = &q[o..o + NUM_ACTIONS];
                 let (rival, rival_value) = row_q
                     .iter()
                     .enumerate()
-                    .map(|(k, &v)| (k, if k == a { v } else { v + self.cfg.demo_margin }))
+                    .map(|(k, &v)| {
+                        (
+                            k,
+                            if k == label {
+                                v
+                            } else {
+                                v + self.cfg.demo_margin
+                            },
+                        )
+                    })
                     .fold(
-                        (a, f32::MIN),
+                        (label, f32::MIN),
                         |(bk, bv), (k, v)| if v > bv { (k, v) } else { (bk, bv) },
                     );
-                if rival != a {
-                    loss += self.cfg.demo_weight * (rival_value - row_q[a]);
+                if rival != label {
+                    loss += self.cfg.demo_weight * (rival_value - row_q[label]);
                     let g = self.cfg.demo_weight / b as f32;
                     self.d_out[o + rival] += g;
-                    self.d_out[o + a] -= g;
+                    self.d_out[o + label] -= g;
                 }
             }
         }
@@ -515,7 +538,7 @@ mod tests {
                 if k % 2 == 0 { 1.0 } else { -1.0 },
                 &s,
                 true,
-                false,
+                NO_ACTION,
             );
         }
         let first = l.train_step().unwrap();
@@ -554,21 +577,52 @@ mod tests {
         );
         l.end_episode(0.0);
         assert_eq!(l.stats.guided, 20);
-        assert!(l.replay.demo[..20].iter().all(|&d| d));
-        assert!(!l.replay.demo[20]);
+        assert!(l.replay.label[..20].iter().all(|&d| d == 7));
+        assert_eq!(l.replay.label[20], NO_ACTION);
+    }
+
+    #[test]
+    fn with_label_all_states_the_agents_own_steps_carry_the_reference_action_too() {
+        for label_all_states in [false, true] {
+            let net = QNetwork::new(&[POLICY_STATE_DIM, 8, NUM_ACTIONS], 1);
+            let mut l = Learner::new(
+                net,
+                TrainConfig {
+                    guide_start: 0.0,
+                    label_all_states,
+                    learn_start: 1_000_000,
+                    ..TrainConfig::default()
+                },
+            );
+            for _ in 0..10 {
+                let c = l.step(&decision(mode::NORMAL, NO_ACTION), 0.0, Some(3));
+                assert!(!c.guided);
+            }
+            // A rule step is withheld (COF) whatever its label would be.
+            l.step(&decision(mode::ANOMALY, 4), 0.0, Some(3));
+            l.end_episode(0.0);
+            assert_eq!(l.replay.len(), 10);
+            let want = if label_all_states { 3 } else { NO_ACTION };
+            assert!(
+                l.replay.label[..10].iter().all(|&x| x == want),
+                "label_all_states {label_all_states}: {:?}",
+                &l.replay.label[..10]
+            );
+        }
     }
 
     #[test]
     fn the_demonstration_margin_makes_the_reference_action_greedy() {
         let mut l = fixed_buffer_learner(3);
         // Two kinds of state with different reference actions and no reward at all: only the
-        // margin loss can tell the actions apart.
+        // margin loss can tell the actions apart. The action taken is another one (0), as on
+        // the agent's own steps with `label_all_states`: the label is what is taught.
         let mut s = vec![0.0f32; POLICY_STATE_DIM];
         for k in 0..64 {
             let sign = if k % 2 == 0 { 1.0 } else { -1.0 };
             s[..100].fill(sign);
-            let a = if k % 2 == 0 { 2 } else { 9 };
-            l.replay.push(&s, a, 0.0, &s, true, true);
+            let label = if k % 2 == 0 { 2 } else { 9 };
+            l.replay.push(&s, 0, 0.0, &s, true, label);
         }
         for _ in 0..300 {
             l.train_step();
