@@ -13,4 +13,4 @@ pub mod sim;
 pub mod world;
 
 pub use scenario::{Scenario, ScenarioError};
-pub use sim::{Applied, FrameTruth, Simulation};
+pub use sim::{Applied, FrameTruth, SceneLabel, Simulation, WalkerPart};

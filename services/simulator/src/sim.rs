@@ -42,6 +42,30 @@ struct Vehicle {
     colour: [u8; 3],
 }
 
+/// The part of a walker a triangle belongs to (`SceneLabel`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum WalkerPart {
+    Legs,
+    Shirt,
+    Head,
+    Umbrella,
+}
+
+/// What a triangle of the scene shows: for diagnostics that need to know which object covers
+/// a pixel (`Simulation::labelled_triangles`). Ids are `Building::id` / `Tree::id` (the
+/// colliders' `user_data`, so `FrameTruth::occluder_id` names the same object); indices are
+/// into `Simulation::distractors` and the vehicles.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum SceneLabel {
+    BuildingWall { id: u32, passage: bool },
+    BuildingRoof { id: u32, passage: bool },
+    TreeTrunk { id: u32 },
+    TreeCanopy { id: u32 },
+    Target(WalkerPart),
+    Distractor { index: usize, part: WalkerPart },
+    Vehicle { index: usize },
+}
+
 /// What happened to an action.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Applied {
@@ -363,6 +387,68 @@ impl Simulation {
         )
     }
 
+    /// Every triangle of the scene in its current state, each with the object it shows: the
+    /// same geometry `render` draws (built by the same helpers), without the view culling.
+    /// For diagnostics only (labelling pixels by ray casting); `render` does not use it.
+    pub fn labelled_triangles(&self) -> Vec<(SceneLabel, Tri)> {
+        let box_tris = {
+            let mut v = Vec::new();
+            push_box(&mut v, [0.0; 3], [1.0; 3], 0.0, [0; 3], Pattern::Flat);
+            v.len()
+        };
+        let mut out = Vec::with_capacity(self.static_tris.len() + self.dynamic_tris.len());
+        let nb = self.world.buildings.len();
+        for (k, o) in self.objects.iter().enumerate() {
+            let tris = &self.static_tris[o.start..o.end];
+            if let Some(b) = self.world.buildings.get(k) {
+                // The last quad (two triangles) is the roof.
+                let roof = tris.len().saturating_sub(2);
+                out.extend(tris.iter().enumerate().map(|(i, t)| {
+                    let (id, passage) = (b.id, b.passage);
+                    let label = if i >= roof {
+                        SceneLabel::BuildingRoof { id, passage }
+                    } else {
+                        SceneLabel::BuildingWall { id, passage }
+                    };
+                    (label, *t)
+                }));
+            } else if let Some(tree) = self.world.trees.get(k - nb) {
+                // The trunk's box first, then the canopy.
+                out.extend(tris.iter().enumerate().map(|(i, t)| {
+                    let label = if i < box_tris {
+                        SceneLabel::TreeTrunk { id: tree.id }
+                    } else {
+                        SceneLabel::TreeCanopy { id: tree.id }
+                    };
+                    (label, *t)
+                }));
+            }
+        }
+        let walker = |w: &Walker, label: &dyn Fn(WalkerPart) -> SceneLabel, out: &mut Vec<_>| {
+            let mut tris = Vec::new();
+            Self::push_walker(&mut tris, w);
+            // push_walker draws legs, shirt, head (one box each), then the umbrella.
+            let parts = [WalkerPart::Legs, WalkerPart::Shirt, WalkerPart::Head];
+            out.extend(tris.into_iter().enumerate().map(|(i, t)| {
+                let part = parts
+                    .get(i / box_tris)
+                    .copied()
+                    .unwrap_or(WalkerPart::Umbrella);
+                (label(part), t)
+            }));
+        };
+        walker(&self.target, &SceneLabel::Target, &mut out);
+        for (index, d) in self.distractors.iter().enumerate() {
+            walker(d, &|part| SceneLabel::Distractor { index, part }, &mut out);
+        }
+        for (index, v) in self.vehicles.iter().enumerate() {
+            let mut tris = Vec::new();
+            Self::push_vehicle(&mut tris, v);
+            out.extend(tris.into_iter().map(|t| (SceneLabel::Vehicle { index }, t)));
+        }
+        out
+    }
+
     fn cull_static(&mut self) {
         let (f, r, d) = camera_axes(&self.uav, &self.camera);
         let (w, h) = (
@@ -443,15 +529,19 @@ impl Simulation {
             Self::push_walker(&mut self.dynamic_tris, d);
         }
         for v in &self.vehicles {
-            push_box(
-                &mut self.dynamic_tris,
-                [v.x, v.y, 0.75],
-                [2.2, 0.9, 0.75],
-                v.heading,
-                v.colour,
-                Pattern::Flat,
-            );
+            Self::push_vehicle(&mut self.dynamic_tris, v);
         }
+    }
+
+    fn push_vehicle(out: &mut Vec<Tri>, v: &Vehicle) {
+        push_box(
+            out,
+            [v.x, v.y, 0.75],
+            [2.2, 0.9, 0.75],
+            v.heading,
+            v.colour,
+            Pattern::Flat,
+        );
     }
 
     /// Applies one action (None = hold) and advances the world by one step; then updates the
