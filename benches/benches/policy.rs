@@ -36,7 +36,7 @@ fn policy(c: &mut Criterion) {
             0.5,
             &input[..],
             k % 50 == 0,
-            false,
+            shared_types::NO_ACTION,
         );
     }
     c.bench_function("policy/train_step_batch32", |b| {
