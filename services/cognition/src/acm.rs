@@ -322,6 +322,9 @@ impl Acm {
             && contested
             && !out.window_dominant
             && (self.locked.is_some() || !cfg.interference_requires_lock)
+            && !(cfg.interference_requires_lead_change
+                && self.locked.is_some()
+                && lead_id == self.locked)
         {
             out.onset_frame = self.nondominant_start;
             AnomalyClass::IntenseInterference

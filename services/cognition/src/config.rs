@@ -119,6 +119,11 @@ pub struct AcmConfig {
     /// false reads the cumulative similarity alone (the session-2 behaviour, which recognised
     /// interference whenever a look-alike scored like the target for half a second).
     pub weight_by_dominance: bool,
+    /// Interference also needs the target to have lost its lead: the window's leader is not
+    /// the peak that last dominated (paper, Methods, Rule 2: "when the task target is lost due
+    /// to intense interference"; Fig. 6a: the true peak drops while pseudo-peaks rise). A
+    /// locked target that still leads a contested window is tracked, not lost. Default true.
+    pub interference_requires_lead_change: bool,
 }
 
 impl Default for AcmConfig {
@@ -132,6 +137,7 @@ impl Default for AcmConfig {
             min_peak_cumulative: 0.05,
             interference_requires_lock: true,
             weight_by_dominance: true,
+            interference_requires_lead_change: true,
         }
     }
 }

@@ -595,16 +595,22 @@ fn without_rules_the_acm_reports_anomalies_but_the_mode_stays_normal() {
     assert_eq!(scene.out.aem, aem::IDLE);
 }
 
-/// Frames of ACM classes while a look-alike as strong as the target walks next to it; the
-/// memory trusts the look-alike's track with `dominance` (the target's: 1).
-fn classes_beside_a_look_alike(weight_by_dominance: bool, dominance: f32) -> Vec<AnomalyClass> {
+/// Frames of ACM classes while a look-alike walks next to the target, the target's
+/// cumulative similarity `target` and the look-alike's `look_alike`; the memory trusts the
+/// look-alike's track with `dominance` (the target's: 1).
+fn classes_beside_a_look_alike(
+    acm: impl Fn(&mut crate::config::AcmConfig),
+    target: f32,
+    look_alike: f32,
+    dominance: f32,
+) -> Vec<AnomalyClass> {
     let mut cfg = test_config(RuleSet::Both);
-    cfg.acm.weight_by_dominance = weight_by_dominance;
+    acm(&mut cfg.acm);
     let mut scene = Scene::new(cfg, Some(world(&[])), start_pose());
     track(&mut scene, (10.0, 0.0), 20);
     (0..40)
         .map(|_| {
-            scene.set_peaks(&[(1, 0.6, (10.0, 0.0)), (2, 0.6, (12.0, 1.0))]);
+            scene.set_peaks(&[(1, target, (10.0, 0.0)), (2, look_alike, (12.0, 1.0))]);
             scene.fused.tracked[1].dominance = dominance;
             scene.step().class
         })
@@ -612,17 +618,38 @@ fn classes_beside_a_look_alike(weight_by_dominance: bool, dominance: f32) -> Vec
 }
 
 #[test]
+fn a_target_that_keeps_its_lead_in_a_contested_window_is_not_lost_to_interference() {
+    // The look-alike scores within 90 % of the target (no dominance) but the target, locked
+    // before, still leads: tracked, not lost.
+    let kept = classes_beside_a_look_alike(|_| {}, 0.62, 0.6, 1.0);
+    assert!(kept.iter().all(|&c| c == AnomalyClass::Normal), "{kept:?}");
+    // Without the lead-change condition the contest alone is interference.
+    let contest = classes_beside_a_look_alike(
+        |a| a.interference_requires_lead_change = false,
+        0.62,
+        0.6,
+        1.0,
+    );
+    assert!(
+        contest.contains(&AnomalyClass::IntenseInterference),
+        "{contest:?}"
+    );
+}
+
+#[test]
 fn a_look_alike_the_memory_does_not_trust_is_no_interference_when_weighted_by_dominance() {
-    // Weighted: a newcomer (dominance 0.3) does not contest the target's track.
-    let weighted = classes_beside_a_look_alike(true, 0.3);
+    // A look-alike slightly stronger than the target. Weighted: a newcomer (dominance 0.3)
+    // does not contest the target's track.
+    let weighted = classes_beside_a_look_alike(|_| {}, 0.6, 0.62, 0.3);
     assert!(
         weighted.iter().all(|&c| c == AnomalyClass::Normal),
         "{weighted:?}"
     );
-    // Unweighted, or a look-alike the memory trusts as much: no peak dominates.
+    // Unweighted, or a look-alike the memory trusts as much: it takes the lead and no peak
+    // dominates.
     for classes in [
-        classes_beside_a_look_alike(false, 0.3),
-        classes_beside_a_look_alike(true, 1.0),
+        classes_beside_a_look_alike(|a| a.weight_by_dominance = false, 0.6, 0.62, 0.3),
+        classes_beside_a_look_alike(|_| {}, 0.6, 0.62, 1.0),
     ] {
         assert!(
             classes.contains(&AnomalyClass::IntenseInterference),
