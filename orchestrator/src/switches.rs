@@ -41,6 +41,11 @@ pub struct Switch {
     pub recovery_ms: Option<f64>,
 }
 
+/// A recognition counts for an anomaly only while truth says it lasts, or at most this many
+/// frames (1 s at 30 fps) after it ended: a mode switch later than that answers another
+/// anomaly (or none), and counting it would give that one's latency to this one.
+pub const RECOGNITION_GRACE_FRAMES: u64 = 30;
+
 /// Collects frame records and derives the switches.
 #[derive(Debug, Default)]
 pub struct SwitchLog {
@@ -97,14 +102,23 @@ impl SwitchLog {
             let mut recov_ns = None;
             let mut reacquired = None;
             let mut anomaly_over = false;
+            let mut end_frame = None;
             for (f, r) in later.clone() {
                 anomaly_over |= r.truth_anomaly.is_some_and(|a| a == anomaly::NONE);
+                if anomaly_over && end_frame.is_none() {
+                    end_frame = Some(f);
+                }
                 if anomaly_over && r.truth_tracking {
                     reacquired = Some(f);
                     break;
                 }
             }
             for (f, r) in later {
+                if recognised.is_none()
+                    && end_frame.is_some_and(|e| f > e + RECOGNITION_GRACE_FRAMES)
+                {
+                    break;
+                }
                 if recognised.is_none() && r.decision_mode == Some(mode::ANOMALY) {
                     recognised = Some(f);
                     rec_ns = Some(r.capture_ns);
@@ -304,6 +318,48 @@ mod tests {
         assert_eq!(summarize(&s).recognised, 0);
         // Tracked by truth all along, but the interference never ended: not reacquired.
         assert_eq!(s[0].reacquired_frame, None);
+    }
+
+    #[test]
+    fn a_mode_switch_long_after_the_anomaly_ended_is_not_its_recognition() {
+        let mut log = SwitchLog::default();
+        for f in 0..200u64 {
+            let truth = if (10..20).contains(&f) {
+                anomaly::INTENSE_INTERFERENCE
+            } else {
+                anomaly::NONE
+            };
+            log.record_truth(4, f, f, truth, true);
+            // The ACM switches at frame 150, for something else.
+            let m = if f >= 150 {
+                mode::ANOMALY
+            } else {
+                mode::NORMAL
+            };
+            log.record_decision(4, f, m, aem::IDLE);
+        }
+        let s = log.switches();
+        assert_eq!((s.len(), s[0].recognised_frame), (1, None));
+        // Within the grace after the end it still counts.
+        let mut log = SwitchLog::default();
+        for f in 0..200u64 {
+            let truth = if (10..20).contains(&f) {
+                anomaly::INTENSE_INTERFERENCE
+            } else {
+                anomaly::NONE
+            };
+            log.record_truth(4, f, f, truth, true);
+            let m = if f >= 20 + RECOGNITION_GRACE_FRAMES {
+                mode::ANOMALY
+            } else {
+                mode::NORMAL
+            };
+            log.record_decision(4, f, m, aem::IDLE);
+        }
+        assert_eq!(
+            log.switches()[0].recognised_frame,
+            Some(20 + RECOGNITION_GRACE_FRAMES)
+        );
     }
 
     #[test]
