@@ -327,7 +327,10 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
                 }
             });
         }
-        if got_heartbeat {
+        // On every tick too: a lost wake-up must not starve the hang check of the heartbeats
+        // already waiting in the queue (one eval run once declared all five stages hung at
+        // once; docs/architecture.md).
+        if got_heartbeat || got_tick {
             heartbeats.drain_events();
             let mut beats = Vec::new();
             let _ = heartbeats.take_all(|hb| beats.push(*hb));
