@@ -320,45 +320,37 @@ mod tests {
         assert_eq!(s[0].reacquired_frame, None);
     }
 
+    /// Interference by truth on frames 10..20 of 200, the decision in anomaly mode from frame
+    /// `switch_at` on.
+    fn interference_then_switch_at(switch_at: u64) -> Vec<Switch> {
+        let mut log = SwitchLog::default();
+        for f in 0..200u64 {
+            let truth = if (10..20).contains(&f) {
+                anomaly::INTENSE_INTERFERENCE
+            } else {
+                anomaly::NONE
+            };
+            log.record_truth(4, f, f, truth, true);
+            let m = if f >= switch_at {
+                mode::ANOMALY
+            } else {
+                mode::NORMAL
+            };
+            log.record_decision(4, f, m, aem::IDLE);
+        }
+        log.switches()
+    }
+
     #[test]
     fn a_mode_switch_long_after_the_anomaly_ended_is_not_its_recognition() {
-        let mut log = SwitchLog::default();
-        for f in 0..200u64 {
-            let truth = if (10..20).contains(&f) {
-                anomaly::INTENSE_INTERFERENCE
-            } else {
-                anomaly::NONE
-            };
-            log.record_truth(4, f, f, truth, true);
-            // The ACM switches at frame 150, for something else.
-            let m = if f >= 150 {
-                mode::ANOMALY
-            } else {
-                mode::NORMAL
-            };
-            log.record_decision(4, f, m, aem::IDLE);
-        }
-        let s = log.switches();
+        // The ACM switches at frame 150, for something else.
+        let s = interference_then_switch_at(150);
         assert_eq!((s.len(), s[0].recognised_frame), (1, None));
-        // Within the grace after the end it still counts.
-        let mut log = SwitchLog::default();
-        for f in 0..200u64 {
-            let truth = if (10..20).contains(&f) {
-                anomaly::INTENSE_INTERFERENCE
-            } else {
-                anomaly::NONE
-            };
-            log.record_truth(4, f, f, truth, true);
-            let m = if f >= 20 + RECOGNITION_GRACE_FRAMES {
-                mode::ANOMALY
-            } else {
-                mode::NORMAL
-            };
-            log.record_decision(4, f, m, aem::IDLE);
-        }
+        // Within the grace after the end (frame 20) it still counts.
+        let late = 20 + RECOGNITION_GRACE_FRAMES;
         assert_eq!(
-            log.switches()[0].recognised_frame,
-            Some(20 + RECOGNITION_GRACE_FRAMES)
+            interference_then_switch_at(late)[0].recognised_frame,
+            Some(late)
         );
     }
 

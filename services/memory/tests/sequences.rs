@@ -602,6 +602,20 @@ fn the_configuration_reads_from_toml_and_refuses_unknown_or_bad_fields() {
     assert!(bad.validate().is_err());
 }
 
+/// An empty map seen from a fixed pose: 20 m up, the 480x480 camera pitched 50 degrees.
+fn static_view() -> Box<SimilarityMap> {
+    use shared_types::geometry::intrinsics_for;
+    let mut map = Box::new(SimilarityMap::zeroed());
+    map.pose = shared_types::UavPose {
+        x: 0.0,
+        y: 0.0,
+        z: 20.0,
+        yaw: 0.4,
+    };
+    map.camera = intrinsics_for(480, 480, 70f32.to_radians(), 50f32.to_radians());
+    map
+}
+
 /// A static view; a target blob of `target` at grid (7, 7) from frame 0 and a persistent
 /// look-alike of `look_alike` at grid (11, 4) from frame `appears`. The frame at which the
 /// fused arg-max first leaves the target, if it does within `frames`, and whether the raw
@@ -613,18 +627,10 @@ fn look_alike_takeover(
     appears: u64,
     frames: u64,
 ) -> (Option<u64>, bool) {
-    use shared_types::geometry::intrinsics_for;
-    use shared_types::{Header, UavPose, GRID};
+    use shared_types::{Header, GRID};
     let mut mem = SequentialMemory::new(cfg).expect("valid config");
     let mut out = fused();
-    let mut map = Box::new(SimilarityMap::zeroed());
-    map.pose = UavPose {
-        x: 0.0,
-        y: 0.0,
-        z: 20.0,
-        yaw: 0.4,
-    };
-    map.camera = intrinsics_for(480, 480, 70f32.to_radians(), 50f32.to_radians());
+    let mut map = static_view();
     let target_idx = 7 * GRID + 7;
     let mut raw_always_look_alike = true;
     for frame in 0..frames {
@@ -686,18 +692,10 @@ fn a_look_alike_that_stays_higher_for_long_takes_over_in_the_end() {
 /// The published dominance of the target's and a look-alike's track, `frames_after` frames
 /// after the look-alike (scoring as high as the target) appeared beside it.
 fn published_dominance(cfg: MemoryConfig, frames_after: u64) -> (f32, f32) {
-    use shared_types::geometry::intrinsics_for;
-    use shared_types::{Header, UavPose};
+    use shared_types::Header;
     let mut mem = SequentialMemory::new(cfg).expect("valid config");
     let mut out = fused();
-    let mut map = Box::new(SimilarityMap::zeroed());
-    map.pose = UavPose {
-        x: 0.0,
-        y: 0.0,
-        z: 20.0,
-        yaw: 0.4,
-    };
-    map.camera = intrinsics_for(480, 480, 70f32.to_radians(), 50f32.to_radians());
+    let mut map = static_view();
     let appears = 60;
     for frame in 0..appears + frames_after {
         map.header = Header {
