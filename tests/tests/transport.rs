@@ -298,8 +298,18 @@ fn two_domains_side_by_side_never_see_each_others_messages() {
         .expect("sink ended");
     let text = std::fs::read_to_string(&record).unwrap();
     let run_a = sa["run_id"].as_u64().unwrap().to_string();
-    assert_eq!(text.lines().count(), 150, "observer of A saw other traffic");
-    assert!(text.lines().all(|l| l.starts_with(&format!("{run_a} "))));
+    // Every line is one of A's 150 actions. The observer reads with the action service's
+    // buffer (2, safe overflow), so when the machine deschedules it a few may be missed
+    // (seen once in CI: 140 of 150); what it must never see is B's.
+    let lines = text.lines().count();
+    assert!(
+        (1..=150).contains(&lines),
+        "observer of A saw {lines} actions; A sent 150"
+    );
+    assert!(
+        text.lines().all(|l| l.starts_with(&format!("{run_a} "))),
+        "observer of A saw another run's actions"
+    );
     let (status, _, _) = run_cel(&["clean", "--domain", &a], &scratch, "clean", MIN);
     assert!(status.success());
     assert_clean(&a);
