@@ -14,6 +14,18 @@ use cel_simulator::{Scenario, Simulation};
 use shared_types::geometry::{pixel_to_block, world_to_pixel};
 use shared_types::*;
 
+/// Heights of the points of a look-alike's body tested for "in view", metres (feet, legs,
+/// shirt, head).
+const LOOK_ALIKE_HEIGHTS_M: [f32; 4] = [0.15, 0.9, 1.1, 1.65];
+/// Horizontal offsets of those points from its centre, metres (a body's half width).
+const LOOK_ALIKE_OFFSETS_M: [(f32, f32); 5] = [
+    (0.0, 0.0),
+    (0.25, 0.0),
+    (-0.25, 0.0),
+    (0.0, 0.25),
+    (0.0, -0.25),
+];
+
 /// Perception (SFC) quality on simulator frames labelled by truth, per scenario.
 #[derive(clap::Parser)]
 struct Args {
@@ -104,14 +116,33 @@ fn main() {
                     {
                         frames += 1;
                         let t = *sim.truth();
-                        let dblocks: Vec<(usize, usize)> = sim
-                            .distractors
-                            .iter()
-                            .filter_map(|d| world_to_pixel(&sim.uav, &sim.camera, [d.x, d.y, 1.1]))
-                            .filter_map(|(u, v)| pixel_to_block(u, v, w, h))
-                            .collect();
-                        for &(c, r) in &dblocks {
-                            distractor_values.push(values[r * GRID + c]);
+                        // A look-alike's value at its centre point (1.1 m), for the band
+                        // statistics.
+                        for d in &sim.distractors {
+                            if let Some((c, r)) =
+                                world_to_pixel(&sim.uav, &sim.camera, [d.x, d.y, 1.1])
+                                    .and_then(|(u, v)| pixel_to_block(u, v, w, h))
+                            {
+                                distractor_values.push(values[r * GRID + c]);
+                            }
+                        }
+                        // "In view" and "near": every block that any point of a look-alike's
+                        // body falls in (feet to head, a body's width either side), so one
+                        // cut by the image edge counts (docs/perception-eval.md).
+                        let mut dblocks: Vec<(usize, usize)> = Vec::new();
+                        for d in &sim.distractors {
+                            for z in LOOK_ALIKE_HEIGHTS_M {
+                                for (dx, dy) in LOOK_ALIKE_OFFSETS_M {
+                                    let p = [d.x + dx, d.y + dy, z];
+                                    if let Some(b) = world_to_pixel(&sim.uav, &sim.camera, p)
+                                        .and_then(|(u, v)| pixel_to_block(u, v, w, h))
+                                    {
+                                        if !dblocks.contains(&b) {
+                                            dblocks.push(b);
+                                        }
+                                    }
+                                }
+                            }
                         }
                         if let Some((tc, tr)) = t.block {
                             if t.visible_fraction >= 0.99 {
