@@ -243,7 +243,9 @@ pub struct AemConfig {
     /// Consecutive frames the recovery test must pass. Default 1: the windowed ACM already
     /// smooths, and every extra frame is a frame the policy does not fly.
     pub confirm_frames: u32,
-    /// Frames Rule 1 may run before escalating (or giving up). Default 450 (15 s).
+    /// Frames Rule 1 may run before escalating to Rule 2 (or giving up). Default 150 (5 s):
+    /// measured on training-2, the landmark search of Rule 2 reacquires what Rule 1's far-side
+    /// viewpoint does not (5 of 27 anomalies against 0 of 31 with 450; docs/cognition.md).
     pub rule_one_max_frames: u32,
     /// Frames Rule 2 may run before giving up. Default 450 (15 s).
     pub rule_two_max_frames: u32,
@@ -262,7 +264,7 @@ impl Default for AemConfig {
         AemConfig {
             theta: 0.5,
             confirm_frames: 1,
-            rule_one_max_frames: 450,
+            rule_one_max_frames: 150,
             rule_two_max_frames: 450,
             give_up_frames: 900,
             escalate: true,
