@@ -248,15 +248,14 @@ impl Learner {
         let next = self.normalised.clone();
         self.complete(env_reward + r_m, Some(&next), false);
         self.stats.env_steps += 1;
+        // A reference action outside the action set is no reference (guidance and labels).
+        let reference = reference.filter(|&r| (r as usize) < NUM_ACTIONS);
         let choice = if d.mode == mode::NORMAL || d.rule_action == NO_ACTION {
             let q = self.online.forward(&next[..], &mut self.scratch);
             let (best, qv) = argmax(q);
             let draw = (self.rand() >> 40) as f32 / (1u64 << 24) as f32;
             let guide_draw = (self.rand() >> 40) as f32 / (1u64 << 24) as f32;
-            let guided = match reference {
-                Some(r) if (r as usize) < NUM_ACTIONS => guide_draw < self.guide(),
-                _ => false,
-            };
+            let guided = reference.is_some() && guide_draw < self.guide();
             let explore = !guided && draw < self.epsilon();
             let action = if guided {
                 self.stats.guided += 1;
@@ -286,7 +285,6 @@ impl Learner {
                 guided: false,
             }
         };
-        let reference = reference.filter(|&r| (r as usize) < NUM_ACTIONS);
         let label = match reference {
             Some(r) if choice.guided => r,
             Some(r) if self.cfg.label_all_states && choice.source == action_source::POLICY => r,
