@@ -101,14 +101,13 @@ impl SwitchLog {
             let mut rec_ns = None;
             let mut recov_ns = None;
             let mut reacquired = None;
-            let mut anomaly_over = false;
+            // The first frame after the anomaly, by truth.
             let mut end_frame = None;
             for (f, r) in later.clone() {
-                anomaly_over |= r.truth_anomaly.is_some_and(|a| a == anomaly::NONE);
-                if anomaly_over && end_frame.is_none() {
+                if end_frame.is_none() && r.truth_anomaly.is_some_and(|a| a == anomaly::NONE) {
                     end_frame = Some(f);
                 }
-                if anomaly_over && r.truth_tracking {
+                if end_frame.is_some() && r.truth_tracking {
                     reacquired = Some(f);
                     break;
                 }
