@@ -13,4 +13,6 @@ pub mod sim;
 pub mod world;
 
 pub use scenario::{Scenario, ScenarioError};
-pub use sim::{Applied, FrameTruth, SceneLabel, Simulation, WalkerPart};
+pub use sim::{
+    Applied, FrameTruth, LabelledPixels, PixelShows, SceneLabel, Simulation, WalkerPart,
+};

@@ -161,18 +161,27 @@ pub struct Renderer {
     threads: usize,
 }
 
-/// The rows `row0..row0 + rows` of the image and of the depth buffer.
+/// The rows `row0..row0 + rows` of the image, of the depth buffer and, in a labelled
+/// render, of the label buffer.
 struct Band<'a> {
     row0: usize,
     rows: usize,
     out: &'a mut [u8],
     depth: &'a mut [f32],
+    labels: Option<&'a mut [u16]>,
 }
+
+/// The label of a pixel that shows the ground (`Renderer::render_labelled`).
+pub const LABEL_GROUND: u16 = 0;
+/// The label of a pixel that shows the sky.
+pub const LABEL_SKY: u16 = u16::MAX;
 
 /// What every band needs to know of the frame.
 struct View<'a> {
     ground: &'a Ground,
     tris: &'a [&'a [Tri]],
+    /// In a labelled render, one label per triangle of `tris`, set by set.
+    tri_labels: Option<&'a [&'a [u16]]>,
     sun: [f32; 3],
     pose: &'a UavPose,
     cam: &'a CameraIntrinsics,
@@ -230,29 +239,79 @@ impl Renderer {
         stride: usize,
         out: &mut [u8],
     ) -> RenderStats {
-        let n = width * height;
-        if self.depth.len() < n {
-            self.depth.resize(n, 0.0);
-        }
         let view = View {
             ground,
             tris,
+            tri_labels: None,
             sun,
             pose,
             cam,
             width,
             stride,
         };
+        self.render_view(&view, height, out, None)
+    }
+
+    /// `render`, and also what every pixel shows: `labels[v * width + u]` is the label of the
+    /// triangle drawn there (`tri_labels` holds one per triangle of `tris`, set by set),
+    /// `LABEL_GROUND` or `LABEL_SKY`. The image is the same bit for bit as `render`'s. For
+    /// diagnostics and evaluation truth (which object a pixel shows); the pipeline's frames use
+    /// `render`. Sets whose label count differs from their triangle count are labelled by
+    /// their first label (or `LABEL_GROUND` when they have none): give every triangle one.
+    #[allow(clippy::too_many_arguments)]
+    pub fn render_labelled(
+        &mut self,
+        ground: &Ground,
+        tris: &[&[Tri]],
+        tri_labels: &[&[u16]],
+        sun: [f32; 3],
+        pose: &UavPose,
+        cam: &CameraIntrinsics,
+        width: usize,
+        height: usize,
+        stride: usize,
+        out: &mut [u8],
+        labels: &mut [u16],
+    ) -> RenderStats {
+        let view = View {
+            ground,
+            tris,
+            tri_labels: Some(tri_labels),
+            sun,
+            pose,
+            cam,
+            width,
+            stride,
+        };
+        let n = (width * height).min(labels.len());
+        self.render_view(&view, height, out, Some(&mut labels[..n]))
+    }
+
+    fn render_view(
+        &mut self,
+        view: &View<'_>,
+        height: usize,
+        out: &mut [u8],
+        labels: Option<&mut [u16]>,
+    ) -> RenderStats {
+        let (width, stride) = (view.width, view.stride);
+        let n = width * height;
+        if self.depth.len() < n {
+            self.depth.resize(n, 0.0);
+        }
+        // A label buffer too short for the frame is not written (the caller sized it wrong).
+        let labels = labels.filter(|l| l.len() >= n);
         let bands = self.threads.min(height.max(1));
         let depth = &mut self.depth[..n];
         if bands <= 1 || out.len() < height * stride {
             return render_band(
-                &view,
+                view,
                 Band {
                     row0: 0,
                     rows: height,
                     out,
                     depth,
+                    labels,
                 },
             );
         }
@@ -260,19 +319,29 @@ impl Renderer {
         let per = height.div_ceil(bands);
         let mut parts = Vec::with_capacity(bands);
         let (mut out_rest, mut depth_rest) = (&mut out[..height * stride], depth);
+        let mut labels_rest = labels;
         let mut row0 = 0;
         while row0 < height {
             let rows = per.min(height - row0);
             let (o, o_rest) = out_rest.split_at_mut((rows * stride).min(out_rest.len()));
             let (d, d_rest) = depth_rest.split_at_mut(rows * width);
+            let (l, l_rest) = match labels_rest {
+                Some(l) => {
+                    let (a, b) = l.split_at_mut(rows * width);
+                    (Some(a), Some(b))
+                }
+                None => (None, None),
+            };
             parts.push(Band {
                 row0,
                 rows,
                 out: o,
                 depth: d,
+                labels: l,
             });
             out_rest = o_rest;
             depth_rest = d_rest;
+            labels_rest = l_rest;
             row0 += rows;
         }
         let mut stats = RenderStats::default();
@@ -283,12 +352,11 @@ impl Renderer {
                 if k == 0 {
                     last = Some(band);
                 } else {
-                    let view = &view;
                     handles.push(scope.spawn(move || render_band(view, band)));
                 }
             }
             if let Some(band) = last {
-                stats.add(render_band(&view, band));
+                stats.add(render_band(view, band));
             }
             for h in handles {
                 if let Ok(s) = h.join() {
@@ -312,6 +380,7 @@ fn render_band(view: &View<'_>, band: Band<'_>) -> RenderStats {
     let View {
         ground,
         tris,
+        tri_labels,
         sun,
         pose,
         cam,
@@ -323,6 +392,7 @@ fn render_band(view: &View<'_>, band: Band<'_>) -> RenderStats {
         rows,
         out,
         depth,
+        mut labels,
     } = band;
     let (f, r, d) = camera_axes(pose, cam);
     let mut stats = RenderStats::default();
@@ -333,12 +403,21 @@ fn render_band(view: &View<'_>, band: Band<'_>) -> RenderStats {
         let dz = f[2] + y * d[2];
         let row = &mut out[local * stride..local * stride + width * 3];
         let depth_row = &mut depth[local * width..(local + 1) * width];
+        let label_row = labels
+            .as_deref_mut()
+            .map(|l| &mut l[local * width..(local + 1) * width]);
         if dz >= -1e-6 {
             for px in row.chunks_exact_mut(3) {
                 px.copy_from_slice(&SKY);
             }
             depth_row.fill(0.0);
+            if let Some(l) = label_row {
+                l.fill(LABEL_SKY);
+            }
             continue;
+        }
+        if let Some(l) = label_row {
+            l.fill(LABEL_GROUND);
         }
         let t = -pose.z / dz;
         let x0 = (0.5 - cam.cx) / cam.fx;
@@ -362,8 +441,15 @@ fn render_band(view: &View<'_>, band: Band<'_>) -> RenderStats {
             f[0] * q[0] + f[1] * q[1] + f[2] * q[2],
         ]
     };
-    for set in tris {
-        for tri in set.iter() {
+    for (set_index, set) in tris.iter().enumerate() {
+        let set_labels = tri_labels.and_then(|l| l.get(set_index)).copied();
+        for (tri_index, tri) in set.iter().enumerate() {
+            let label = set_labels.map(|l| {
+                l.get(tri_index)
+                    .or(l.first())
+                    .copied()
+                    .unwrap_or(LABEL_GROUND)
+            });
             let c = [to_cam(tri.v[0]), to_cam(tri.v[1]), to_cam(tri.v[2])];
             if c[0][2] < NEAR && c[1][2] < NEAR && c[2][2] < NEAR {
                 continue;
@@ -382,17 +468,25 @@ fn render_band(view: &View<'_>, band: Band<'_>) -> RenderStats {
             let mut poly = [([0.0f32; 3], [0.0f32; 3]); 4];
             let count = clip_near(&verts, &mut poly);
             for k in 1..count.saturating_sub(1) {
-                let drawn = raster(
-                    [poly[0], poly[k], poly[k + 1]],
-                    tri,
-                    shade,
-                    cam,
-                    width,
-                    stride,
-                    (row0, rows),
-                    out,
-                    depth,
-                );
+                let v = [poly[0], poly[k], poly[k + 1]];
+                let band = (row0, rows);
+                // Two call sites of the inlined rasteriser, so the plain render's inner loop
+                // has no label test at all.
+                let drawn = match (label, labels.as_deref_mut()) {
+                    (Some(id), Some(l)) => raster(
+                        v,
+                        tri,
+                        shade,
+                        cam,
+                        width,
+                        stride,
+                        band,
+                        out,
+                        depth,
+                        Some((id, l)),
+                    ),
+                    _ => raster(v, tri, shade, cam, width, stride, band, out, depth, None),
+                };
                 if drawn > 0 {
                     stats.triangles_drawn += 1;
                     stats.pixels_written += drawn;
@@ -408,6 +502,7 @@ fn render_band(view: &View<'_>, band: Band<'_>) -> RenderStats {
 /// pixels inside the triangle are visited (the row's span is solved from the three edge
 /// functions), and the depth buffer holds inverse depth so the test needs no division.
 #[allow(clippy::too_many_arguments)]
+#[inline(always)]
 fn raster(
     v: [([f32; 3], [f32; 3]); 3],
     tri: &Tri,
@@ -418,6 +513,7 @@ fn raster(
     (row0, rows): (usize, usize),
     out: &mut [u8],
     depth: &mut [f32],
+    mut labels: Option<(u16, &mut [u16])>,
 ) -> u32 {
     let proj = |c: [f32; 3]| {
         (
@@ -517,9 +613,15 @@ fn raster(
         let local = py as usize - row0;
         let row_depth = &mut depth[local * width..(local + 1) * width];
         let row_out = &mut out[local * stride..local * stride + width * 3];
+        let mut row_labels = labels
+            .as_mut()
+            .map(|(id, l)| (*id, &mut l[local * width..(local + 1) * width]));
         for px in x0..=x1 as usize {
             if inv_z > row_depth[px] {
                 row_depth[px] = inv_z;
+                if let Some((id, l)) = row_labels.as_mut() {
+                    l[px] = *id;
+                }
                 let col = if patterned {
                     let z = 1.0 / inv_z;
                     pattern_colour(tri.pattern, base, [ax * z, ay * z, az * z], shade)

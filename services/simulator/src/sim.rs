@@ -2,7 +2,10 @@
 //! the distractors and vehicles, the truth of every frame, and the episode's end (success and
 //! failure exactly as DESIGN.md defines them).
 
-use crate::render::{push_box, push_disc, push_ellipsoid, Pattern, RenderStats, Renderer, Tri};
+use crate::render::{
+    push_box, push_disc, push_ellipsoid, Pattern, RenderStats, Renderer, Tri, LABEL_GROUND,
+    LABEL_SKY,
+};
 use crate::rng::Rng;
 use crate::scenario::{Scenario, ShirtPattern};
 use crate::world::World;
@@ -64,6 +67,98 @@ pub enum SceneLabel {
     Target(WalkerPart),
     Distractor { index: usize, part: WalkerPart },
     Vehicle { index: usize },
+}
+
+/// What one pixel of a labelled render shows (`Simulation::render_labelled`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum PixelShows {
+    Ground,
+    Sky,
+    Object(SceneLabel),
+}
+
+/// The label buffer of a labelled render: one id per pixel, row-major, and the table of the
+/// objects the ids name. Reusable across frames.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct LabelledPixels {
+    width: usize,
+    height: usize,
+    ids: Vec<u16>,
+    table: Vec<SceneLabel>,
+    index: std::collections::HashMap<SceneLabel, u16>,
+}
+
+impl LabelledPixels {
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    fn prepare(&mut self, width: usize, height: usize) {
+        self.width = width;
+        self.height = height;
+        self.ids.clear();
+        self.ids.resize(width * height, LABEL_GROUND);
+        self.table.clear();
+        self.index.clear();
+    }
+
+    /// The id of `label`, 1.. (0 and `LABEL_SKY` are the ground and the sky). A scene has
+    /// far fewer distinct labels than 65,534 (a few per object).
+    fn id_of(&mut self, label: SceneLabel) -> u16 {
+        if let Some(&id) = self.index.get(&label) {
+            return id;
+        }
+        let id = (self.table.len() + 1).min(LABEL_SKY as usize - 1) as u16;
+        self.table.push(label);
+        self.index.insert(label, id);
+        id
+    }
+
+    pub fn width(&self) -> usize {
+        self.width
+    }
+
+    pub fn height(&self) -> usize {
+        self.height
+    }
+
+    /// What pixel (u, v) shows; the sky outside the image.
+    pub fn at(&self, u: usize, v: usize) -> PixelShows {
+        if u >= self.width || v >= self.height {
+            return PixelShows::Sky;
+        }
+        match self.ids[v * self.width + u] {
+            LABEL_GROUND => PixelShows::Ground,
+            LABEL_SKY => PixelShows::Sky,
+            id => self
+                .table
+                .get(id as usize - 1)
+                .map_or(PixelShows::Sky, |&l| PixelShows::Object(l)),
+        }
+    }
+
+    /// Pixels that show the target.
+    pub fn target_pixels(&self) -> usize {
+        self.count(|l| matches!(l, SceneLabel::Target(_)))
+    }
+
+    /// Pixels that show a look-alike (any distractor walker).
+    pub fn look_alike_pixels(&self) -> usize {
+        self.count(|l| matches!(l, SceneLabel::Distractor { .. }))
+    }
+
+    /// Pixels that show an object `pred` accepts.
+    pub fn count(&self, pred: impl Fn(&SceneLabel) -> bool) -> usize {
+        let wanted: Vec<bool> = self.table.iter().map(&pred).collect();
+        self.ids
+            .iter()
+            .filter(|&&id| {
+                id != LABEL_GROUND
+                    && id != LABEL_SKY
+                    && wanted.get(id as usize - 1).copied().unwrap_or(false)
+            })
+            .count()
+    }
 }
 
 /// What happened to an action.
@@ -387,9 +482,77 @@ impl Simulation {
         )
     }
 
+    /// `render`, and what every pixel shows (`labels`). The image is the same bit for bit as
+    /// `render`'s (the same triangles in the same order; the view culling only skips objects
+    /// that draw no pixel). For evaluation truth and diagnostics: slower than `render` (the
+    /// scene's triangles are rebuilt with their labels).
+    pub fn render_labelled(
+        &mut self,
+        out: &mut [u8],
+        stride: usize,
+        labels: &mut LabelledPixels,
+    ) -> RenderStats {
+        let (w, h) = (
+            self.scenario.uav.image_width as usize,
+            self.scenario.uav.image_height as usize,
+        );
+        let scene = self.labelled_triangles();
+        labels.prepare(w, h);
+        let mut ids = Vec::with_capacity(scene.len());
+        let mut tris = Vec::with_capacity(scene.len());
+        for (label, tri) in scene {
+            ids.push(labels.id_of(label));
+            tris.push(tri);
+        }
+        let (pose, cam) = (self.uav, self.camera);
+        self.renderer.render_labelled(
+            &self.world.ground,
+            &[&tris],
+            &[&ids],
+            self.world.sun,
+            &pose,
+            &cam,
+            w,
+            h,
+            stride,
+            out,
+            &mut labels.ids,
+        )
+    }
+
+    /// How many pixels of the image the target would cover if nothing stood in front of it
+    /// (the target alone over the ground): with `LabelledPixels::target_pixels` of a
+    /// `render_labelled` frame, the share of the target that is visible.
+    pub fn target_footprint_pixels(&mut self) -> usize {
+        let (w, h) = (
+            self.scenario.uav.image_width as usize,
+            self.scenario.uav.image_height as usize,
+        );
+        let mut tris = Vec::new();
+        Self::push_walker(&mut tris, &self.target);
+        let ids = vec![1u16; tris.len()];
+        let mut rgb = vec![0u8; w * h * 3];
+        let mut labels = vec![LABEL_GROUND; w * h];
+        let (pose, cam) = (self.uav, self.camera);
+        self.renderer.render_labelled(
+            &self.world.ground,
+            &[&tris],
+            &[&ids],
+            self.world.sun,
+            &pose,
+            &cam,
+            w,
+            h,
+            w * 3,
+            &mut rgb,
+            &mut labels,
+        );
+        labels.iter().filter(|&&l| l == 1).count()
+    }
+
     /// Every triangle of the scene in its current state, each with the object it shows: the
     /// same geometry `render` draws (built by the same helpers), without the view culling.
-    /// For diagnostics only (labelling pixels by ray casting); `render` does not use it.
+    /// For diagnostics (`render_labelled` draws them); `render` does not use it.
     pub fn labelled_triangles(&self) -> Vec<(SceneLabel, Tri)> {
         let box_tris = {
             let mut v = Vec::new();

@@ -1,7 +1,7 @@
 //! Episode logic on crafted trajectories: success, each failure, path length, determinism.
 
 use cel_simulator::oracle::{oracle_action, reference_action};
-use cel_simulator::{Scenario, Simulation};
+use cel_simulator::{LabelledPixels, PixelShows, Scenario, Simulation};
 use shared_types::{episode_status, FlightAction};
 
 fn scenario(extra: &str) -> Scenario {
@@ -148,6 +148,65 @@ fn rendering_in_bands_on_several_threads_gives_the_same_image() {
     for threads in [2, 3, 7] {
         assert_eq!(frames(threads), one, "{threads} threads");
     }
+}
+
+#[test]
+fn the_labelled_render_draws_the_same_image_and_labels_the_walkers_it_shows() {
+    let s = scenario("[occlusion]\nratio = 0.4\n[distractors]\ncount = 4\nnear_route = 2\n[vehicles]\ncount = 2\n");
+    let mut sim = Simulation::new(&s, 5);
+    let (mut plain, mut labelled) = (vec![0u8; 480 * 480 * 3], vec![0u8; 480 * 480 * 3]);
+    let mut labels = LabelledPixels::new();
+    let (mut seen_target, mut checked) = (0, 0);
+    for step in 0..90 {
+        if step % 3 == 0 {
+            sim.render(&mut plain, 480 * 3);
+            sim.render_labelled(&mut labelled, 480 * 3, &mut labels);
+            assert!(plain == labelled, "step {step}: the images differ");
+            sim.set_render_threads(3);
+            let mut banded = LabelledPixels::new();
+            sim.render_labelled(&mut labelled, 480 * 3, &mut banded);
+            sim.set_render_threads(1);
+            assert!(banded == labels, "step {step}: labels differ on 3 threads");
+            let target = labels.target_pixels();
+            let footprint = sim.target_footprint_pixels();
+            assert!(
+                target <= footprint,
+                "step {step}: {target} target pixels, footprint {footprint}"
+            );
+            let t = *sim.truth();
+            if t.visible_fraction >= 0.99 && t.in_image {
+                checked += 1;
+                // A fully visible target shows most of its footprint.
+                assert!(
+                    target as f32 >= 0.5 * footprint as f32 && footprint > 0,
+                    "step {step}: visible target shows {target} of {footprint} pixels"
+                );
+                seen_target += 1;
+            }
+            if t.in_image && t.visible_fraction == 0.0 {
+                // Hidden by the 9 body points: at most a sliver shows.
+                assert!(
+                    (target as f32) < 0.5 * footprint.max(1) as f32,
+                    "step {step}: a hidden target shows {target} of {footprint} pixels"
+                );
+            }
+            for v in (0..480).step_by(7) {
+                for u in (0..480).step_by(7) {
+                    if labels.at(u, v) == PixelShows::Sky {
+                        let i = (v * 480 + u) * 3;
+                        assert_eq!(&plain[i..i + 3], &[150, 185, 220], "sky at ({u}, {v})");
+                    }
+                }
+            }
+        }
+        let a = oracle_action(&sim);
+        sim.apply(a);
+    }
+    assert!(
+        checked > 10 && seen_target == checked,
+        "{seen_target} of {checked}"
+    );
+    assert!(matches!(labels.at(480, 0), PixelShows::Sky));
 }
 
 fn fnv(bytes: &[u8]) -> u64 {
