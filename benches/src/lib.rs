@@ -1,3 +1,7 @@
+//! Shared helpers of the benchmark and evaluation binaries.
+
+pub mod sfc;
+
 /// `a` of `b` as a share for the evaluation tables: "12.5 %", or "n/a" when `b` is 0.
 pub fn share(a: u64, b: u64) -> String {
     if b == 0 {
