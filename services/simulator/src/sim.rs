@@ -307,12 +307,13 @@ impl Simulation {
         let route_len = world.route.length();
         for k in 0..scenario.distractors.count {
             let level = rng.range(lo, hi);
-            let other = [
-                rng.int(30, 230) as u8,
-                rng.int(30, 230) as u8,
-                rng.int(30, 230) as u8,
-            ];
-            let (shirt, alt, pattern) = distractor_look(&target, other, appearance_blend(level));
+            // Three draws are left from an earlier look (a colour blended towards the
+            // target's), so every later draw of the world, and so every position, stays
+            // what it was; the first one's parity turns the hue one way or the other.
+            let turn = rng.int(30, 230);
+            let _ = (rng.int(30, 230), rng.int(30, 230));
+            let shift = hue_shift_for(level, if turn.is_multiple_of(2) { 1.0 } else { -1.0 });
+            let (shirt, alt, pattern) = hue_shifted_look(&target, shift);
             let near = k < scenario.distractors.near_route;
             let (x, y) = if near {
                 let (p, _) = world.route.at(rng.range(0.0, route_len));
@@ -1066,63 +1067,122 @@ fn start_view_is_clear(
         .is_none()
 }
 
-/// A distractor's look for an appearance blend `b` in 0..1: its shirt colour is blended from
-/// `other` (b = 0) to the target's (b = 1), its stripe colour likewise, and from b = 0.5 on
-/// it wears the target's pattern.
-pub fn distractor_look(
-    target: &Walker,
-    other: [u8; 3],
-    b: f32,
-) -> ([u8; 3], [u8; 3], ShirtPattern) {
-    let b = b.clamp(0.0, 1.0);
-    let mix = |t: [u8; 3], o: [u8; 3]| {
-        [
-            (t[0] as f32 * b + o[0] as f32 * (1.0 - b)) as u8,
-            (t[1] as f32 * b + o[1] as f32 * (1.0 - b)) as u8,
-            (t[2] as f32 * b + o[2] as f32 * (1.0 - b)) as u8,
-        ]
-    };
-    let shirt = mix(target.shirt, other);
-    let alt = mix(target.alt, shirt_alt(other));
-    let pattern = if b >= 0.5 {
-        target.pattern
+/// `c` with its hue turned by `degrees` (HSV: saturation and value kept).
+pub fn hue_rotated(c: [u8; 3], degrees: f32) -> [u8; 3] {
+    let [r, g, b] = c.map(|x| x as f32 / 255.0);
+    let max = r.max(g).max(b);
+    let min = r.min(g).min(b);
+    let delta = max - min;
+    if delta <= 0.0 {
+        return c;
+    }
+    let hue = if max == r {
+        60.0 * ((g - b) / delta).rem_euclid(6.0)
+    } else if max == g {
+        60.0 * ((b - r) / delta + 2.0)
     } else {
-        ShirtPattern::Plain
+        60.0 * ((r - g) / delta + 4.0)
     };
-    (shirt, alt, pattern)
+    let h = (hue + degrees).rem_euclid(360.0) / 60.0;
+    let x = delta * (1.0 - (h.rem_euclid(2.0) - 1.0).abs());
+    let (r1, g1, b1) = match h as u32 {
+        0 => (delta, x, 0.0),
+        1 => (x, delta, 0.0),
+        2 => (0.0, delta, x),
+        3 => (0.0, x, delta),
+        4 => (x, 0.0, delta),
+        _ => (delta, 0.0, x),
+    };
+    [r1, g1, b1].map(|v| ((v + min) * 255.0).round().clamp(0.0, 255.0) as u8)
 }
 
-/// The appearance blend that gives a distractor the perception similarity `level` (the
-/// paper's 55-75 / 75-90 / >90 % bands). Inverse of the measured curve in CALIBRATION
-/// (blend, median perception score at the distractor's block), see docs/scenarios.md.
-pub fn appearance_blend(level: f32) -> f32 {
-    let c = CALIBRATION;
-    if level <= c[0].1 {
-        // Below the least similar look we can make: the least similar look.
-        return c[0].0;
-    }
-    for w in c.windows(2) {
-        let ((b0, s0), (b1, s1)) = (w[0], w[1]);
-        if level <= s1 && s1 > s0 {
-            return b0 + (b1 - b0) * (level - s0) / (s1 - s0);
+/// A look-alike's look: the target's, its shirt and stripe colours turned by `hue_shift`
+/// degrees (the feature sees hue: docs/perception.md, "Similarity levels").
+pub fn hue_shifted_look(target: &Walker, hue_shift: f32) -> ([u8; 3], [u8; 3], ShirtPattern) {
+    (
+        hue_rotated(target.shirt, hue_shift),
+        hue_rotated(target.alt, hue_shift),
+        target.pattern,
+    )
+}
+
+/// The hue shift (degrees, of the sign of `direction`: up or down the hue circle) that gives
+/// a look-alike the perception similarity `level` (the paper's 55-75 / 75-90 / >90 % bands):
+/// the inverse of the measured, decreasing curve of that direction (`CALIBRATION_UP`,
+/// `CALIBRATION_DOWN`; docs/scenarios.md). Levels below a curve's last point get its shift.
+pub fn hue_shift_for(level: f32, direction: f32) -> f32 {
+    let c: &[(f32, f32)] = if direction < 0.0 {
+        &CALIBRATION_DOWN
+    } else {
+        &CALIBRATION_UP
+    };
+    let magnitude = (|| {
+        if level >= c[0].1 {
+            return c[0].0;
         }
+        for w in c.windows(2) {
+            let ((d0, s0), (d1, s1)) = (w[0], w[1]);
+            if level >= s1 && s0 > s1 {
+                return d0 + (d1 - d0) * (s0 - level) / (s0 - s1);
+            }
+        }
+        c[c.len() - 1].0
+    })();
+    if direction < 0.0 {
+        -magnitude
+    } else {
+        magnitude
     }
-    1.0
 }
 
-/// (appearance blend, median SFC score of that look relative to the target's under the same
-/// view), measured with `cel-calibrate-distractors` on training-4 (4 seeds, 120 frames per
-/// blend) with perception's template_sigma 0.15, made monotone by dropping the raw 0.4 point
-/// (0.498, just below 0.3's 0.499).
+/// (hue shift of the shirt in degrees, median SFC score of that look relative to the target's
+/// under the same view), turning the hue up; measured with `cel-calibrate-distractors
+/// --pixel-step 2 --set background_exponent=0.5 --direction 1` (the pipelines' perception) on
+/// training-4: 4 seeds, 120 frames per shift. Decreasing; it flattens out after 47.5 degrees.
 /// Re-measure when the perception stage's feature changes.
-pub const CALIBRATION: [(f32, f32); 9] = [
-    (0.0, 0.394),
-    (0.2, 0.410),
-    (0.3, 0.499),
-    (0.5, 0.541),
-    (0.6, 0.546),
-    (0.7, 0.553),
-    (0.8, 0.948),
-    (0.9, 0.999),
-    (1.0, 1.0),
+pub const CALIBRATION_UP: [(f32, f32); 20] = [
+    (0e+00, 1.0),
+    (2e+00, 0.99),
+    (5e+00, 0.983),
+    (8e+00, 0.967),
+    (1e+01, 0.929),
+    (1e+01, 0.903),
+    (2e+01, 0.819),
+    (2e+01, 0.797),
+    (2e+01, 0.789),
+    (2e+01, 0.777),
+    (2e+01, 0.762),
+    (3e+01, 0.753),
+    (3e+01, 0.735),
+    (3e+01, 0.709),
+    (4e+01, 0.69),
+    (4e+01, 0.65),
+    (4e+01, 0.613),
+    (4e+01, 0.538),
+    (4e+01, 0.528),
+    (5e+01, 0.518),
+];
+
+/// As `CALIBRATION_UP`, turning the hue down (`--direction -1`).
+pub const CALIBRATION_DOWN: [(f32, f32); 20] = [
+    (0e+00, 1.0),
+    (2e+00, 0.99),
+    (5e+00, 0.983),
+    (8e+00, 0.967),
+    (1e+01, 0.929),
+    (1e+01, 0.903),
+    (2e+01, 0.816),
+    (2e+01, 0.765),
+    (2e+01, 0.744),
+    (2e+01, 0.718),
+    (2e+01, 0.695),
+    (3e+01, 0.687),
+    (3e+01, 0.658),
+    (3e+01, 0.622),
+    (4e+01, 0.598),
+    (4e+01, 0.568),
+    (4e+01, 0.522),
+    (4e+01, 0.48),
+    (4e+01, 0.48),
+    (5e+01, 0.474),
 ];

@@ -273,20 +273,73 @@ fn the_target_under_a_canopy_is_hidden_from_the_camera() {
 }
 
 #[test]
-fn distractor_levels_map_into_their_calibrated_blend_bands() {
-    use cel_simulator::sim::appearance_blend;
-    // Monotone, and each of the paper's bands lands where the calibration puts it.
-    let mut prev = 0.0;
-    for k in 0..=100 {
-        let b = appearance_blend(k as f32 / 100.0);
-        assert!(b >= prev - 1e-6, "not monotone at {k}");
-        prev = b;
+fn distractor_levels_map_into_their_calibrated_hue_shifts() {
+    use cel_simulator::sim::{hue_shift_for, CALIBRATION_DOWN, CALIBRATION_UP};
+    for (direction, curve) in [(1.0f32, &CALIBRATION_UP[..]), (-1.0, &CALIBRATION_DOWN[..])] {
+        // The more similar the level, the smaller the shift, in the asked direction.
+        let mut prev = f32::MAX;
+        for k in 0..=100 {
+            let d = hue_shift_for(k as f32 / 100.0, direction);
+            assert!(d * direction >= 0.0, "{direction}: {d} at {k}");
+            assert!(d.abs() <= prev + 1e-6, "{direction}: not decreasing at {k}");
+            prev = d.abs();
+        }
+        assert_eq!(hue_shift_for(1.0, direction), 0.0);
+        // Each of the paper's bands lands where the calibration puts it.
+        let band = |lo: f32, hi: f32| {
+            (
+                hue_shift_for(hi, direction).abs(),
+                hue_shift_for(lo, direction).abs(),
+            )
+        };
+        let (intense, moderate, normal) = (band(0.9, 0.99), band(0.75, 0.9), band(0.55, 0.75));
+        assert!(
+            intense.0 > 0.0 && intense.1 < 15.0,
+            "{direction}: {intense:?}"
+        );
+        assert!(
+            moderate.0 > 10.0 && moderate.1 < 35.0,
+            "{direction}: {moderate:?}"
+        );
+        assert!(
+            normal.0 > 15.0 && normal.1 <= 47.5,
+            "{direction}: {normal:?}"
+        );
+        // The measured points come back.
+        for (d, s) in curve.iter().skip(1) {
+            let back = hue_shift_for(*s, direction).abs();
+            assert!((back - d).abs() < 1e-3, "{direction}: {d} -> {s} -> {back}");
+        }
     }
-    let normal = (appearance_blend(0.55), appearance_blend(0.75));
-    let intense = (appearance_blend(0.9), appearance_blend(0.99));
-    assert!(normal.0 > 0.2 && normal.1 < 0.8, "{normal:?}");
-    assert!(intense.0 > 0.75 && intense.1 <= 0.9, "{intense:?}");
-    assert!(appearance_blend(1.0) == 1.0);
+}
+
+#[test]
+fn turning_the_hue_keeps_saturation_and_value_and_a_full_turn_is_the_same_colour() {
+    use cel_simulator::sim::hue_rotated;
+    let hsv = |c: [u8; 3]| {
+        let max = *c.iter().max().unwrap_or(&0) as i32;
+        let min = *c.iter().min().unwrap_or(&0) as i32;
+        (max, max - min)
+    };
+    for c in [
+        [220u8, 40, 40],
+        [145, 235, 235],
+        [30, 200, 90],
+        [90, 90, 90],
+    ] {
+        assert_eq!(hue_rotated(c, 360.0), c);
+        assert_eq!(hue_rotated(c, 0.0), c);
+        for d in [-30.0f32, 10.0, 120.0] {
+            let (v0, s0) = hsv(c);
+            let (v1, s1) = hsv(hue_rotated(c, d));
+            assert!((v0 - v1).abs() <= 1 && (s0 - s1).abs() <= 2, "{c:?} by {d}");
+        }
+    }
+    // Red turned by +120 degrees is green.
+    let g = hue_rotated([220, 40, 40], 120.0);
+    assert!(g[1] > g[0] && g[1] > g[2], "{g:?}");
+    // Grey has no hue to turn.
+    assert_eq!(hue_rotated([90, 90, 90], 45.0), [90, 90, 90]);
 }
 
 #[test]
