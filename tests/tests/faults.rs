@@ -204,3 +204,52 @@ fn a_stage_built_against_another_contract_is_reported_by_service_and_type() {
     }
     assert_clean(&domain);
 }
+
+#[test]
+fn every_relay_hanging_at_once_is_replaced_and_the_run_completes() {
+    // All four stages behind the simulator stop at the same frame: the supervisor must see
+    // four silent heartbeats, replace all four, and the replacements must come up and finish
+    // the run (an eval run once failed this way, with all stages restarted at once and the
+    // new ones never ready: weights/README.md).
+    let domain = unique_domain("hangall");
+    let scratch = Scratch::new("hangall");
+    let p = loop_pipeline(&scratch, "p.toml", |t| {
+        let mut t = t.to_string();
+        for role in ["perception", "memory", "cognition", "policy"] {
+            t = t.replace(
+                &format!("args = [\"--role\", \"{role}\"]"),
+                &format!(
+                    "args = [\"--role\", \"{role}\", \"--hang-after\", \"40\"]\nheartbeat_timeout_ms = 500"
+                ),
+            );
+        }
+        t
+    });
+    let (code, s, out) = run(
+        &domain,
+        &scratch,
+        &p,
+        &[
+            "--episodes",
+            "2",
+            "--max-steps",
+            "30",
+            "--lockstep-timeout-ms",
+            "100",
+        ],
+    );
+    assert_eq!(code, Some(0), "{out}");
+    for role in ["perception", "memory", "cognition", "policy"] {
+        let st = stage(&s, role);
+        assert_eq!(st["restarts"], 1, "{role}: {st:#}");
+        let reason = st["exits"][0]["reason"].as_str().unwrap();
+        assert!(
+            reason.contains("no heartbeat for 500 ms"),
+            "{role}: {reason}"
+        );
+    }
+    assert_eq!(s["restarts"], 4, "{out}");
+    assert_eq!(s["episodes"], 2);
+    assert_eq!(s["frames"], 60);
+    assert_clean(&domain);
+}
