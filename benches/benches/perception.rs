@@ -30,6 +30,16 @@ fn similarity_map(c: &mut Criterion) {
     let variants = [
         ("similarity_map_480x480_8_templates", default.clone()),
         (
+            // orchestrator/pipelines/*.toml
+            "pipelines_settings_480x480_8_templates",
+            PerceptionConfig {
+                threshold: 0.7,
+                pixel_step: 2,
+                background_exponent: 0.5,
+                ..default.clone()
+            },
+        ),
+        (
             "alternative/hs_gradient_pixel_step_2",
             PerceptionConfig {
                 feature: FeatureKind::HsGradient,

@@ -75,11 +75,23 @@ fn computing_a_map_allocates_nothing() {
             f
         })
         .collect();
-    for feature in [FeatureKind::HsGradient, FeatureKind::Hs, FeatureKind::Rgb] {
-        let config = PerceptionConfig {
-            feature,
-            ..PerceptionConfig::default()
-        };
+    let mut configs: Vec<PerceptionConfig> =
+        [FeatureKind::HsGradient, FeatureKind::Hs, FeatureKind::Rgb]
+            .into_iter()
+            .map(|feature| PerceptionConfig {
+                feature,
+                ..PerceptionConfig::default()
+            })
+            .collect();
+    // The pipelines' settings (orchestrator/pipelines/*.toml).
+    configs.push(PerceptionConfig {
+        threshold: 0.7,
+        pixel_step: 2,
+        background_exponent: 0.5,
+        ..PerceptionConfig::default()
+    });
+    for config in configs {
+        let feature = config.feature;
         let mut engine = SimilarityEngine::new(config).expect("config");
         engine.set_template_images(&views).expect("templates");
         let mut values = [0.0f32; GRID_CELLS];
