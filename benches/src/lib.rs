@@ -10,3 +10,15 @@ pub fn share(a: u64, b: u64) -> String {
         format!("{:.1} %", 100.0 * a as f64 / b as f64)
     }
 }
+
+/// The exit of an evaluation binary: success, or its error on stderr (prefixed by `tool`) and
+/// exit code 2.
+pub fn finish(tool: &str, result: Result<(), String>) -> std::process::ExitCode {
+    match result {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("{tool}: {e}");
+            std::process::ExitCode::from(2)
+        }
+    }
+}

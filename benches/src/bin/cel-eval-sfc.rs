@@ -166,11 +166,5 @@ fn run(args: &Args) -> Result<(), String> {
 
 fn main() -> ExitCode {
     let args = <Args as clap::Parser>::parse();
-    match run(&args) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("cel-eval-sfc: {e}");
-            ExitCode::from(2)
-        }
-    }
+    cel_benches::finish("cel-eval-sfc", run(&args))
 }

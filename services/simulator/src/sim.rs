@@ -505,11 +505,27 @@ impl Simulation {
             ids.push(labels.id_of(label));
             tris.push(tri);
         }
+        self.draw_labelled(&tris, &ids, out, stride, &mut labels.ids)
+    }
+
+    /// Draws `tris` (one label each in `ids`) over the ground from the UAV's camera.
+    fn draw_labelled(
+        &mut self,
+        tris: &[Tri],
+        ids: &[u16],
+        out: &mut [u8],
+        stride: usize,
+        labels: &mut [u16],
+    ) -> RenderStats {
+        let (w, h) = (
+            self.scenario.uav.image_width as usize,
+            self.scenario.uav.image_height as usize,
+        );
         let (pose, cam) = (self.uav, self.camera);
         self.renderer.render_labelled(
             &self.world.ground,
-            &[&tris],
-            &[&ids],
+            &[tris],
+            &[ids],
             self.world.sun,
             &pose,
             &cam,
@@ -517,7 +533,7 @@ impl Simulation {
             h,
             stride,
             out,
-            &mut labels.ids,
+            labels,
         )
     }
 
@@ -534,20 +550,7 @@ impl Simulation {
         let ids = vec![1u16; tris.len()];
         let mut rgb = vec![0u8; w * h * 3];
         let mut labels = vec![LABEL_GROUND; w * h];
-        let (pose, cam) = (self.uav, self.camera);
-        self.renderer.render_labelled(
-            &self.world.ground,
-            &[&tris],
-            &[&ids],
-            self.world.sun,
-            &pose,
-            &cam,
-            w,
-            h,
-            w * 3,
-            &mut rgb,
-            &mut labels,
-        );
+        self.draw_labelled(&tris, &ids, &mut rgb, w * 3, &mut labels);
         labels.iter().filter(|&&l| l == 1).count()
     }
 
