@@ -2,7 +2,8 @@
 //! `cel-eval-sfc` (quality per scenario) and `cel-explain-sfc` (what its misses show), so both
 //! see the same frames and call a target "visible" or a look-alike "in view" the same way.
 //!
-//! Frames: `seeds` seeds per scenario (100, 101, ...), every third frame of up to 900 steps,
+//! Frames: `seeds` seeds per scenario (100, 101, ...), every third frame of up to `max_steps`
+//! (900) steps,
 //! the UAV flown by the truth-steered reference controller so the target stays in view. Every
 //! frame is rendered with labels (`Simulation::render_labelled`, the same image the pipeline
 //! gets), so the truth is what the pixels show:
@@ -23,8 +24,6 @@ pub const VISIBLE_SHARE: f32 = 0.9;
 pub const NEAR_BLOCKS: usize = 4;
 /// Every this many steps a frame is evaluated.
 pub const FRAME_EVERY: u32 = 3;
-/// Steps per episode at most.
-pub const MAX_STEPS: u32 = 900;
 
 /// The options both tools share.
 #[derive(clap::Args, Debug, Clone)]
@@ -43,6 +42,9 @@ pub struct SfcArgs {
     /// Seeds per scenario (100, 101, ...).
     #[arg(long, default_value_t = 3)]
     pub seeds: u64,
+    /// Steps per episode at most (every third frame is evaluated).
+    #[arg(long, default_value_t = 900)]
+    pub max_steps: u32,
     /// Scenario files.
     #[arg(required = true)]
     pub scenarios: Vec<String>,
@@ -127,9 +129,9 @@ impl SfcFrame<'_> {
         self.truth.block.is_some() && self.visible_share() >= VISIBLE_SHARE
     }
 
-    /// The target's centre is in the image and no pixel shows it.
+    /// The target's centre is in the image, its body would show there, and no pixel shows it.
     pub fn target_occluded(&self) -> bool {
-        self.truth.in_image && self.target_pixels == 0
+        self.truth.in_image && self.target_footprint > 0 && self.target_pixels == 0
     }
 
     /// Some pixel shows a look-alike.
@@ -214,7 +216,7 @@ pub fn for_each_frame(
         engine
             .set_templates(&templates)
             .map_err(|e| format!("{}: templates: {e}", scenario.name))?;
-        while sim.status == episode_status::RUNNING && sim.step < MAX_STEPS {
+        while sim.status == episode_status::RUNNING && sim.step < args.max_steps {
             if sim.step.is_multiple_of(FRAME_EVERY) {
                 sim.render_labelled(&mut rgb, w * 3, &mut labels);
                 let target_footprint = sim.target_footprint_pixels();
@@ -255,6 +257,72 @@ pub fn load_scenario(path: &str) -> Result<Scenario, String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn args_for(max_steps: u32) -> SfcArgs {
+        SfcArgs {
+            threshold: Some(0.7),
+            pixel_step: Some(2),
+            set: vec!["background_exponent = 0.5".into()],
+            seeds: 1,
+            max_steps,
+            scenarios: Vec::new(),
+        }
+    }
+    #[test]
+    fn an_unhidden_target_alone_is_visible_and_found_in_every_frame() {
+        let scenario = Scenario::parse(
+            "alone.toml",
+            "[target]\nroute_length_m = 15.0\npause_probability = 0.0\n[buildings]\ncount = 0\n[trees]\ncount = 0\n",
+            &[],
+        )
+        .expect("scenario");
+        let args = args_for(90);
+        let mut engine = args.engine().expect("engine");
+        let (mut frames, mut visible, mut hits, mut look_alikes) = (0, 0, 0, 0);
+        for_each_frame(&args, &scenario, &mut engine, |f| {
+            frames += 1;
+            visible += f.target_visible() as usize;
+            hits += f.arg_max_on_target() as usize;
+            look_alikes += f.look_alike_in_view() as usize;
+            assert!(!f.target_occluded(), "step {}", f.sim.step);
+            assert!(f.target_pixels <= f.target_footprint);
+        })
+        .expect("frames");
+        assert_eq!(frames, 30);
+        assert_eq!(look_alikes, 0);
+        assert!(visible >= 28, "{visible} of {frames} visible");
+        assert!(
+            hits >= visible - 1,
+            "{hits} hits of {visible} visible frames"
+        );
+    }
+
+    #[test]
+    fn look_alikes_beside_the_route_are_seen_in_view_by_their_pixels() {
+        let scenario = Scenario::parse(
+            "crowd.toml",
+            "[buildings]\ncount = 0\n[trees]\ncount = 0\n[distractors]\ncount = 6\nnear_route = 6\n",
+            &[],
+        )
+        .expect("scenario");
+        let args = args_for(150);
+        let mut engine = args.engine().expect("engine");
+        let (mut in_view, mut near, mut frames) = (0, 0, 0);
+        for_each_frame(&args, &scenario, &mut engine, |f| {
+            frames += 1;
+            let seen = f.look_alike_in_view();
+            in_view += seen as usize;
+            near += f.look_alike_near() as usize;
+            // Near implies in view; in view means some block holds look-alike pixels.
+            assert!(!f.look_alike_near() || seen);
+            assert_eq!(seen, f.labels.look_alike_pixels() > 0);
+        })
+        .expect("frames");
+        assert!(
+            in_view > 0 && near > 0,
+            "{in_view} in view, {near} near, of {frames}"
+        );
+    }
 
     #[test]
     fn block_bounds_invert_the_block_of_a_pixel() {

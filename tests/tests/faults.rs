@@ -207,10 +207,10 @@ fn a_stage_built_against_another_contract_is_reported_by_service_and_type() {
 
 #[test]
 fn every_relay_hanging_at_once_is_replaced_and_the_run_completes() {
-    // All four stages behind the simulator stop at the same frame: the supervisor must see
-    // four silent heartbeats, replace all four, and the replacements must come up and finish
-    // the run (an eval run once failed this way, with all stages restarted at once and the
-    // new ones never ready: weights/README.md).
+    // All four stages behind the simulator pass frame 40 on and then stop, within microseconds
+    // of each other: the supervisor must see four silent heartbeats, replace all four at once,
+    // and the replacements must come up and finish the run (an eval run once failed this way,
+    // with all stages restarted at once and the new ones never ready: weights/README.md).
     let domain = unique_domain("hangall");
     let scratch = Scratch::new("hangall");
     let p = loop_pipeline(&scratch, "p.toml", |t| {
@@ -219,7 +219,7 @@ fn every_relay_hanging_at_once_is_replaced_and_the_run_completes() {
             t = t.replace(
                 &format!("args = [\"--role\", \"{role}\"]"),
                 &format!(
-                    "args = [\"--role\", \"{role}\", \"--hang-after\", \"40\"]\nheartbeat_timeout_ms = 500"
+                    "args = [\"--role\", \"{role}\", \"--hang-after-publishing\", \"40\"]\nheartbeat_timeout_ms = 500"
                 ),
             );
         }
@@ -246,6 +246,12 @@ fn every_relay_hanging_at_once_is_replaced_and_the_run_completes() {
         assert!(
             reason.contains("no heartbeat for 500 ms"),
             "{role}: {reason}"
+        );
+        // The replacement came up: its recovery time was measured.
+        assert_eq!(
+            st["recovery_ms"].as_array().map(|a| a.len()),
+            Some(1),
+            "{role}: {st:#}"
         );
     }
     assert_eq!(s["restarts"], 4, "{out}");

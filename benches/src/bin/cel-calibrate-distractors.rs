@@ -7,7 +7,8 @@
 //! look-alike's look (its shirt's hue turned, `hue_shifted_look`), and the ratio of the two
 //! raw scores at the target's block is taken.
 //! - Default: the ratio per hue shift 0, 2.5, ..., 50 degrees (either direction), for
-//!   `cel_simulator::sim::CALIBRATION`; docs/scenarios.md records the table.
+//!   `cel_simulator::sim::CALIBRATION_UP` / `CALIBRATION_DOWN` (`--direction 1` / `-1`);
+//!   docs/scenarios.md records the tables.
 //! - `--check-bands`: per level (normal 55-75 %, moderate 75-90 %, intense > 90 %), looks drawn
 //!   the way the simulator draws them (a level uniform in the band, either direction, the
 //!   shift `hue_shift_for(level)`), and the share of their frames whose ratio falls in the
@@ -32,8 +33,8 @@ struct Args {
     #[arg(long)]
     check_bands: bool,
     /// The curve for one direction only: 1 turns the hue up, -1 down (default: both, seed by
-    /// seed).
-    #[arg(long, allow_hyphen_values = true)]
+    /// seed). Not with --check-bands, which draws directions as the simulator does.
+    #[arg(long, allow_hyphen_values = true, conflicts_with = "check_bands")]
     direction: Option<f32>,
     /// Looks drawn per level with --check-bands.
     #[arg(long, default_value_t = 12)]
@@ -167,7 +168,8 @@ fn run(args: &Args) -> Result<(), String> {
         for k in 0..args.looks {
             // As `Simulation::new` draws a look-alike: a level in the band, a direction.
             let l = rng.range(lo, hi);
-            let sign = if rng.int(0, 2) == 0 { 1.0 } else { -1.0 };
+            // `int` is inclusive: 0 or 1, as even or odd in `Simulation::new`.
+            let sign = if rng.int(0, 1) == 0 { 1.0 } else { -1.0 };
             let d = hue_shift_for(l, sign);
             let mut one = ratios(&mut engine, &scenario, 800 + k as u64, |t| {
                 hue_shifted_look(t, d)

@@ -108,6 +108,7 @@ impl LabelledPixels {
         if let Some(&id) = self.index.get(&label) {
             return id;
         }
+        debug_assert!(self.table.len() + 1 < LABEL_SKY as usize, "too many labels");
         let id = (self.table.len() + 1).min(LABEL_SKY as usize - 1) as u16;
         self.table.push(label);
         self.index.insert(label, id);
@@ -137,9 +138,10 @@ impl LabelledPixels {
         }
     }
 
-    /// Pixels that show the target.
+    /// Pixels that show the target's body (its umbrella, which hides it from above, is not
+    /// counted).
     pub fn target_pixels(&self) -> usize {
-        self.count(|l| matches!(l, SceneLabel::Target(_)))
+        self.count(|l| matches!(l, SceneLabel::Target(p) if *p != WalkerPart::Umbrella))
     }
 
     /// Pixels that show a look-alike (any distractor walker).
@@ -301,7 +303,7 @@ impl Simulation {
             level: 1.0,
             goal: p0,
         };
-        // Distractors: appearance blended towards the target's by their similarity level.
+        // Distractors: the target's look with its hue turned, by their similarity level.
         let (lo, hi) = scenario.distractors.level.band();
         let mut distractors = Vec::new();
         let route_len = world.route.length();
@@ -537,16 +539,21 @@ impl Simulation {
         )
     }
 
-    /// How many pixels of the image the target would cover if nothing stood in front of it
-    /// (the target alone over the ground): with `LabelledPixels::target_pixels` of a
+    /// How many pixels of the image the target's body would cover if nothing stood in front
+    /// of it (the body alone over the ground, without its umbrella): with `LabelledPixels::target_pixels` of a
     /// `render_labelled` frame, the share of the target that is visible.
     pub fn target_footprint_pixels(&mut self) -> usize {
         let (w, h) = (
             self.scenario.uav.image_width as usize,
             self.scenario.uav.image_height as usize,
         );
+        // The body only: the umbrella is what hides it (`LabelledPixels::target_pixels`).
+        let body = Walker {
+            umbrella: false,
+            ..self.target.clone()
+        };
         let mut tris = Vec::new();
-        Self::push_walker(&mut tris, &self.target);
+        Self::push_walker(&mut tris, &body);
         let ids = vec![1u16; tris.len()];
         let mut rgb = vec![0u8; w * h * 3];
         let mut labels = vec![LABEL_GROUND; w * h];
@@ -1144,48 +1151,48 @@ pub fn hue_shift_for(level: f32, direction: f32) -> f32 {
 /// training-4: 4 seeds, 120 frames per shift. Decreasing; it flattens out after 47.5 degrees.
 /// Re-measure when the perception stage's feature changes.
 pub const CALIBRATION_UP: [(f32, f32); 20] = [
-    (0e+00, 1.0),
-    (2e+00, 0.99),
-    (5e+00, 0.983),
-    (8e+00, 0.967),
-    (1e+01, 0.929),
-    (1e+01, 0.903),
-    (2e+01, 0.819),
-    (2e+01, 0.797),
-    (2e+01, 0.789),
-    (2e+01, 0.777),
-    (2e+01, 0.762),
-    (3e+01, 0.753),
-    (3e+01, 0.735),
-    (3e+01, 0.709),
-    (4e+01, 0.69),
-    (4e+01, 0.65),
-    (4e+01, 0.613),
-    (4e+01, 0.538),
-    (4e+01, 0.528),
-    (5e+01, 0.518),
+    (0.0, 1.000),
+    (2.5, 0.990),
+    (5.0, 0.983),
+    (7.5, 0.967),
+    (10.0, 0.929),
+    (12.5, 0.903),
+    (15.0, 0.819),
+    (17.5, 0.797),
+    (20.0, 0.789),
+    (22.5, 0.777),
+    (25.0, 0.762),
+    (27.5, 0.753),
+    (30.0, 0.735),
+    (32.5, 0.709),
+    (35.0, 0.690),
+    (37.5, 0.650),
+    (40.0, 0.613),
+    (42.5, 0.538),
+    (45.0, 0.528),
+    (47.5, 0.518),
 ];
 
 /// As `CALIBRATION_UP`, turning the hue down (`--direction -1`).
 pub const CALIBRATION_DOWN: [(f32, f32); 20] = [
-    (0e+00, 1.0),
-    (2e+00, 0.99),
-    (5e+00, 0.983),
-    (8e+00, 0.967),
-    (1e+01, 0.929),
-    (1e+01, 0.903),
-    (2e+01, 0.816),
-    (2e+01, 0.765),
-    (2e+01, 0.744),
-    (2e+01, 0.718),
-    (2e+01, 0.695),
-    (3e+01, 0.687),
-    (3e+01, 0.658),
-    (3e+01, 0.622),
-    (4e+01, 0.598),
-    (4e+01, 0.568),
-    (4e+01, 0.522),
-    (4e+01, 0.48),
-    (4e+01, 0.48),
-    (5e+01, 0.474),
+    (0.0, 1.000),
+    (2.5, 0.990),
+    (5.0, 0.983),
+    (7.5, 0.967),
+    (10.0, 0.929),
+    (12.5, 0.903),
+    (15.0, 0.816),
+    (17.5, 0.765),
+    (20.0, 0.744),
+    (22.5, 0.718),
+    (25.0, 0.695),
+    (27.5, 0.687),
+    (30.0, 0.658),
+    (32.5, 0.622),
+    (35.0, 0.598),
+    (37.5, 0.568),
+    (40.0, 0.522),
+    (42.5, 0.480),
+    (45.0, 0.480),
+    (47.5, 0.474),
 ];

@@ -156,7 +156,7 @@ fn the_labelled_render_draws_the_same_image_and_labels_the_walkers_it_shows() {
     let mut sim = Simulation::new(&s, 5);
     let (mut plain, mut labelled) = (vec![0u8; 480 * 480 * 3], vec![0u8; 480 * 480 * 3]);
     let mut labels = LabelledPixels::new();
-    let (mut seen_target, mut checked) = (0, 0);
+    let mut checked = 0;
     for step in 0..90 {
         if step % 3 == 0 {
             sim.render(&mut plain, 480 * 3);
@@ -181,7 +181,6 @@ fn the_labelled_render_draws_the_same_image_and_labels_the_walkers_it_shows() {
                     target as f32 >= 0.5 * footprint as f32 && footprint > 0,
                     "step {step}: visible target shows {target} of {footprint} pixels"
                 );
-                seen_target += 1;
             }
             if t.in_image && t.visible_fraction == 0.0 {
                 // Hidden by the 9 body points: at most a sliver shows.
@@ -202,10 +201,7 @@ fn the_labelled_render_draws_the_same_image_and_labels_the_walkers_it_shows() {
         let a = oracle_action(&sim);
         sim.apply(a);
     }
-    assert!(
-        checked > 10 && seen_target == checked,
-        "{seen_target} of {checked}"
-    );
+    assert!(checked > 10, "only {checked} frames with the target fully visible");
     assert!(matches!(labels.at(480, 0), PixelShows::Sky));
 }
 
@@ -285,6 +281,15 @@ fn distractor_levels_map_into_their_calibrated_hue_shifts() {
             prev = d.abs();
         }
         assert_eq!(hue_shift_for(1.0, direction), 0.0);
+        // Measured at distinct, increasing shifts.
+        for w in curve.windows(2) {
+            assert!(
+                w[1].0 > w[0].0,
+                "{direction}: shifts {} then {}",
+                w[0].0,
+                w[1].0
+            );
+        }
         // Each of the paper's bands lands where the calibration puts it.
         let band = |lo: f32, hi: f32| {
             (
@@ -305,10 +310,13 @@ fn distractor_levels_map_into_their_calibrated_hue_shifts() {
             normal.0 > 15.0 && normal.1 <= 47.5,
             "{direction}: {normal:?}"
         );
-        // The measured points come back.
-        for (d, s) in curve.iter().skip(1) {
-            let back = hue_shift_for(*s, direction).abs();
-            assert!((back - d).abs() < 1e-3, "{direction}: {d} -> {s} -> {back}");
+        // The measured points come back (on a plateau of equal scores, its first shift).
+        for w in curve.windows(2) {
+            let ((_, s0), (d, s)) = (w[0], w[1]);
+            if s < s0 {
+                let back = hue_shift_for(s, direction).abs();
+                assert!((back - d).abs() < 1e-3, "{direction}: {d} -> {s} -> {back}");
+            }
         }
     }
 }

@@ -33,6 +33,10 @@ struct Args {
     /// Stop doing anything (no output, no heartbeat) after this many messages (a hang).
     #[arg(long)]
     hang_after: Option<u64>,
+    /// Hang right after publishing the output of this many messages: every relay given the
+    /// same N hangs on the same frame, one after the other within microseconds.
+    #[arg(long)]
+    hang_after_publishing: Option<u64>,
     /// Ignore SIGTERM (the supervisor must escalate to SIGKILL).
     #[arg(long)]
     ignore_sigterm: bool,
@@ -151,6 +155,12 @@ fn relay<I: Message, O: Message>(
             stage.note_run(msg.header().run_id);
             busy(args.work_us);
             output.publish_derived(&msg, |o| map(&msg, o))?;
+            if args.hang_after_publishing.is_some_and(|n| count >= n) {
+                cel_stage::warn!("hanging as asked (--hang-after-publishing)");
+                loop {
+                    std::thread::sleep(std::time::Duration::from_secs(3600));
+                }
+            }
         }
         Ok(Flow::Continue)
     })
