@@ -201,7 +201,10 @@ fn the_labelled_render_draws_the_same_image_and_labels_the_walkers_it_shows() {
         let a = oracle_action(&sim);
         sim.apply(a);
     }
-    assert!(checked > 10, "only {checked} frames with the target fully visible");
+    assert!(
+        checked > 10,
+        "only {checked} frames with the target fully visible"
+    );
     assert!(matches!(labels.at(480, 0), PixelShows::Sky));
 }
 
