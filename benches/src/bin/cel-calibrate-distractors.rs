@@ -27,7 +27,6 @@ use std::process::ExitCode;
 
 /// Distractor similarity levels against the perception stage's own score.
 #[derive(clap::Parser)]
-#[command(about)]
 struct Args {
     /// Check the simulator's level bands instead of measuring the hue-shift curve.
     #[arg(long)]

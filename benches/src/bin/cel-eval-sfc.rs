@@ -16,7 +16,6 @@ use std::process::ExitCode;
 
 /// Perception (SFC) quality on simulator frames labelled by truth (per pixel), per scenario.
 #[derive(clap::Parser)]
-#[command(about)]
 struct Args {
     #[command(flatten)]
     sfc: SfcArgs,
@@ -56,6 +55,12 @@ fn quantile(v: &mut [f32], q: f32) -> Option<f32> {
 
 fn run(args: &Args) -> Result<(), String> {
     let a = &args.sfc;
+    // Every file is read before the first line of the table.
+    let scenarios = a
+        .scenarios
+        .iter()
+        .map(|p| sfc::load_scenario(p))
+        .collect::<Result<Vec<_>, _>>()?;
     println!(
         "threshold {}, pixel step {}, {} seeds; visible: >= {:.0} % of the target's footprint \
          shows it; look-alike in view: any pixel shows one\n",
@@ -76,10 +81,9 @@ fn run(args: &Args) -> Result<(), String> {
     );
     println!("|---|---:|---:|---:|---:|---:|---:|---:|");
     let mut engine = a.engine()?;
-    for path in &a.scenarios {
-        let scenario = sfc::load_scenario(path)?;
+    for scenario in &scenarios {
         let mut t = Tally::default();
-        sfc::for_each_frame(a, &scenario, &mut engine, |f| {
+        sfc::for_each_frame(a, scenario, &mut engine, |f| {
             t.frames += 1;
             let (w, h) = (f.width as u32, f.height as u32);
             // A look-alike's value at its centre point (1.1 m), for the band statistics.

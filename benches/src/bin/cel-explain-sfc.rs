@@ -25,7 +25,6 @@ use std::process::ExitCode;
 
 /// What the SFC's misses on simulator frames show, pixel by pixel.
 #[derive(clap::Parser)]
-#[command(about)]
 struct Args {
     #[command(flatten)]
     sfc: SfcArgs,
@@ -311,15 +310,20 @@ fn table(title: &str, blocks: &[Block], key: impl Fn(&Block) -> String) {
 
 fn run(args: &Args) -> Result<(), String> {
     let mut engine = args.sfc.engine()?;
-    for path in &args.sfc.scenarios {
-        let scenario = sfc::load_scenario(path)?;
+    let scenarios = args
+        .sfc
+        .scenarios
+        .iter()
+        .map(|p| sfc::load_scenario(p))
+        .collect::<Result<Vec<_>, _>>()?;
+    for scenario in &scenarios {
         let (mut selected, mut flagged) = (0usize, 0usize);
         let mut lines: Vec<Block> = Vec::new();
         let mut image_error: Option<String> = None;
         if let Some(dir) = &args.images {
             std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
         }
-        sfc::for_each_frame(&args.sfc, &scenario, &mut engine, |f| {
+        sfc::for_each_frame(&args.sfc, scenario, &mut engine, |f| {
             if f.look_alike_in_view() {
                 return;
             }
