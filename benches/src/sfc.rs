@@ -15,7 +15,7 @@
 
 use cel_perception::{PerceptionConfig, SimilarityEngine};
 use cel_simulator::oracle::oracle_action;
-use cel_simulator::{FrameTruth, LabelledPixels, PixelShows, Scenario, SceneLabel, Simulation};
+use cel_simulator::{FrameTruth, LabelledPixels, PixelShows, Scenario, Simulation};
 use shared_types::{episode_status, Message, Templates, GRID, GRID_CELLS};
 
 /// The share of its unoccluded footprint the target must show to count as visible.
@@ -65,7 +65,8 @@ impl SfcArgs {
     }
 }
 
-/// Which walker pixels fall in each block.
+/// Which walker pixels fall in each block: the target's body (`SceneLabel::is_target_body`)
+/// and look-alikes.
 #[derive(Debug, Clone)]
 pub struct BlockPixels {
     pub target: [u32; GRID_CELLS],
@@ -83,12 +84,12 @@ impl BlockPixels {
             let row = v * GRID / h.max(1);
             for u in 0..w {
                 let col = u * GRID / w.max(1);
-                match labels.at(u, v) {
-                    PixelShows::Object(SceneLabel::Target(_)) => out.target[row * GRID + col] += 1,
-                    PixelShows::Object(SceneLabel::Distractor { .. }) => {
-                        out.look_alike[row * GRID + col] += 1
+                if let PixelShows::Object(l) = labels.at(u, v) {
+                    if l.is_target_body() {
+                        out.target[row * GRID + col] += 1;
+                    } else if l.is_look_alike() {
+                        out.look_alike[row * GRID + col] += 1;
                     }
-                    _ => {}
                 }
             }
         }
@@ -108,7 +109,8 @@ pub struct SfcFrame<'a> {
     /// The published map (after the threshold) and the scores before it.
     pub values: &'a [f32; GRID_CELLS],
     pub raw: &'a [f32; GRID_CELLS],
-    /// Pixels showing the target, and those it would cover with nothing in front of it.
+    /// Pixels showing the target's body (the sum of `blocks.target`), and those it would
+    /// cover with nothing in front of it.
     pub target_pixels: usize,
     pub target_footprint: usize,
     pub blocks: BlockPixels,
@@ -225,6 +227,7 @@ pub fn for_each_frame(
                     .is_ok()
                 {
                     let raw = *engine.raw_values();
+                    let blocks = BlockPixels::count(&labels);
                     let frame = SfcFrame {
                         sim: &sim,
                         seed,
@@ -235,9 +238,9 @@ pub fn for_each_frame(
                         labels: &labels,
                         values: &values,
                         raw: &raw,
-                        target_pixels: labels.target_pixels(),
+                        target_pixels: blocks.target.iter().map(|&n| n as usize).sum(),
                         target_footprint,
-                        blocks: BlockPixels::count(&labels),
+                        blocks,
                     };
                     visit(&frame);
                 }

@@ -208,8 +208,23 @@ fn mean_rgb(
     (n > 0).then(|| sum.map(|s| (s / n) as u8))
 }
 
-/// Labels block (col, row) of frame `f`.
-fn label_block(f: &SfcFrame<'_>, col: usize, row: usize, role: &'static str) -> Block {
+/// The mean colour of the pixels that show the target's body in frame `f`.
+fn target_rgb(f: &SfcFrame<'_>) -> Option<[u8; 3]> {
+    mean_rgb(
+        f,
+        (0, f.width, 0, f.height),
+        |u, v| matches!(f.labels.at(u, v), PixelShows::Object(l) if l.is_target_body()),
+    )
+}
+
+/// Labels block (col, row) of frame `f`, whose target's body has the mean colour
+/// `target_rgb` (`target_rgb()`, once per frame).
+fn label_block(
+    f: &SfcFrame<'_>,
+    (col, row): (usize, usize),
+    role: &'static str,
+    target_rgb: Option<[u8; 3]>,
+) -> Block {
     let bounds = f.block_bounds(col, row);
     let (u0, u1, v0, v1) = bounds;
     let mut counts: BTreeMap<String, usize> = BTreeMap::new();
@@ -233,8 +248,6 @@ fn label_block(f: &SfcFrame<'_>, col: usize, row: usize, role: &'static str) -> 
         .first()
         .cloned()
         .unwrap_or_else(|| ("nothing".into(), 0));
-    let whole = (0, f.width, 0, f.height);
-    let is_target = |u, v| matches!(f.labels.at(u, v), PixelShows::Object(SceneLabel::Target(_)));
     Block {
         seed: f.seed,
         step: f.sim.step,
@@ -253,7 +266,7 @@ fn label_block(f: &SfcFrame<'_>, col: usize, row: usize, role: &'static str) -> 
         lookalike_px,
         mean_rgb: mean_rgb(f, bounds, |_, _| true).unwrap_or([0; 3]),
         target_shown: (f.target_pixels, f.target_footprint),
-        target_rgb: mean_rgb(f, whole, is_target),
+        target_rgb,
         top: false,
     }
 }
@@ -334,10 +347,15 @@ fn run(args: &Args) -> Result<(), String> {
                         return;
                     }
                     selected += 1;
-                    flagged += f.values.iter().any(|v| *v > 0.0) as usize;
+                    if f.values.iter().all(|v| *v == 0.0) {
+                        return;
+                    }
+                    flagged += 1;
+                    let rgb = target_rgb(f);
                     for i in 0..f.values.len() {
                         if f.values[i] > 0.0 {
-                            blocks.push(label_block(f, i % GRID, i / GRID, "non-zero block"));
+                            let cell = (i % GRID, i / GRID);
+                            blocks.push(label_block(f, cell, "non-zero block", rgb));
                         }
                     }
                 }
@@ -350,12 +368,13 @@ fn run(args: &Args) -> Result<(), String> {
                         return;
                     }
                     flagged += 1;
+                    let rgb = target_rgb(f);
                     let (arg, zero) = f.arg_max();
-                    if let Some((c, r)) = f.truth.block {
-                        blocks.push(label_block(f, c, r, "the target's block"));
+                    if let Some(cell) = f.truth.block {
+                        blocks.push(label_block(f, cell, "the target's block", rgb));
                     }
                     if !zero {
-                        blocks.push(label_block(f, arg % GRID, arg / GRID, "the arg-max"));
+                        blocks.push(label_block(f, (arg % GRID, arg / GRID), "the arg-max", rgb));
                     }
                 }
             }

@@ -69,6 +69,19 @@ pub enum SceneLabel {
     Vehicle { index: usize },
 }
 
+impl SceneLabel {
+    /// The target's body: its legs, shirt or head, not its umbrella (which hides the body from
+    /// above, as an occluder does).
+    pub fn is_target_body(&self) -> bool {
+        matches!(self, SceneLabel::Target(p) if *p != WalkerPart::Umbrella)
+    }
+
+    /// Any part of a look-alike (a distractor walker).
+    pub fn is_look_alike(&self) -> bool {
+        matches!(self, SceneLabel::Distractor { .. })
+    }
+}
+
 /// What one pixel of a labelled render shows (`Simulation::render_labelled`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum PixelShows {
@@ -138,15 +151,14 @@ impl LabelledPixels {
         }
     }
 
-    /// Pixels that show the target's body (its umbrella, which hides it from above, is not
-    /// counted).
+    /// Pixels that show the target's body (`SceneLabel::is_target_body`).
     pub fn target_pixels(&self) -> usize {
-        self.count(|l| matches!(l, SceneLabel::Target(p) if *p != WalkerPart::Umbrella))
+        self.count(SceneLabel::is_target_body)
     }
 
-    /// Pixels that show a look-alike (any distractor walker).
+    /// Pixels that show a look-alike (`SceneLabel::is_look_alike`).
     pub fn look_alike_pixels(&self) -> usize {
-        self.count(|l| matches!(l, SceneLabel::Distractor { .. }))
+        self.count(SceneLabel::is_look_alike)
     }
 
     /// Pixels that show an object `pred` accepts.
@@ -547,7 +559,7 @@ impl Simulation {
             self.scenario.uav.image_width as usize,
             self.scenario.uav.image_height as usize,
         );
-        // The body only: the umbrella is what hides it (`LabelledPixels::target_pixels`).
+        // The body only: the umbrella is what hides it (`SceneLabel::is_target_body`).
         let body = Walker {
             umbrella: false,
             ..self.target.clone()
