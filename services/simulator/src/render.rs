@@ -189,6 +189,30 @@ struct View<'a> {
     stride: usize,
 }
 
+impl<'a> View<'a> {
+    /// The view of a plain render (no labels).
+    fn new(
+        ground: &'a Ground,
+        tris: &'a [&'a [Tri]],
+        sun: [f32; 3],
+        pose: &'a UavPose,
+        cam: &'a CameraIntrinsics,
+        width: usize,
+        stride: usize,
+    ) -> Self {
+        View {
+            ground,
+            tris,
+            tri_labels: None,
+            sun,
+            pose,
+            cam,
+            width,
+            stride,
+        }
+    }
+}
+
 /// What one render produced, for tests and stats.
 #[derive(Debug, Default, Clone, Copy)]
 pub struct RenderStats {
@@ -239,16 +263,7 @@ impl Renderer {
         stride: usize,
         out: &mut [u8],
     ) -> RenderStats {
-        let view = View {
-            ground,
-            tris,
-            tri_labels: None,
-            sun,
-            pose,
-            cam,
-            width,
-            stride,
-        };
+        let view = View::new(ground, tris, sun, pose, cam, width, stride);
         self.render_view(&view, height, out, None)
     }
 
@@ -258,6 +273,7 @@ impl Renderer {
     /// diagnostics and evaluation truth (which object a pixel shows); the pipeline's frames use
     /// `render`. Sets whose label count differs from their triangle count are labelled by
     /// their first label (or `LABEL_GROUND` when they have none): give every triangle one.
+    /// A label buffer shorter than `width * height` is not written.
     #[allow(clippy::too_many_arguments)]
     pub fn render_labelled(
         &mut self,
@@ -274,17 +290,10 @@ impl Renderer {
         labels: &mut [u16],
     ) -> RenderStats {
         let view = View {
-            ground,
-            tris,
             tri_labels: Some(tri_labels),
-            sun,
-            pose,
-            cam,
-            width,
-            stride,
+            ..View::new(ground, tris, sun, pose, cam, width, stride)
         };
-        let n = (width * height).min(labels.len());
-        self.render_view(&view, height, out, Some(&mut labels[..n]))
+        self.render_view(&view, height, out, Some(labels))
     }
 
     fn render_view(
@@ -300,7 +309,7 @@ impl Renderer {
             self.depth.resize(n, 0.0);
         }
         // A label buffer too short for the frame is not written (the caller sized it wrong).
-        let labels = labels.filter(|l| l.len() >= n);
+        let labels = labels.and_then(|l| l.get_mut(..n));
         let bands = self.threads.min(height.max(1));
         let depth = &mut self.depth[..n];
         if bands <= 1 || out.len() < height * stride {

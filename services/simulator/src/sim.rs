@@ -474,12 +474,17 @@ impl Simulation {
         self.renderer.set_threads(threads);
     }
 
-    /// Renders the current camera image into `out` (RGB8, `stride` bytes per row).
-    pub fn render(&mut self, out: &mut [u8], stride: usize) -> RenderStats {
-        let (w, h) = (
+    /// The camera image's width and height in pixels.
+    fn image_size(&self) -> (usize, usize) {
+        (
             self.scenario.uav.image_width as usize,
             self.scenario.uav.image_height as usize,
-        );
+        )
+    }
+
+    /// Renders the current camera image into `out` (RGB8, `stride` bytes per row).
+    pub fn render(&mut self, out: &mut [u8], stride: usize) -> RenderStats {
+        let (w, h) = self.image_size();
         self.build_dynamic();
         self.cull_static();
         let pose = self.uav;
@@ -507,10 +512,7 @@ impl Simulation {
         stride: usize,
         labels: &mut LabelledPixels,
     ) -> RenderStats {
-        let (w, h) = (
-            self.scenario.uav.image_width as usize,
-            self.scenario.uav.image_height as usize,
-        );
+        let (w, h) = self.image_size();
         let scene = self.labelled_triangles();
         labels.prepare(w, h);
         let mut ids = Vec::with_capacity(scene.len());
@@ -531,10 +533,7 @@ impl Simulation {
         stride: usize,
         labels: &mut [u16],
     ) -> RenderStats {
-        let (w, h) = (
-            self.scenario.uav.image_width as usize,
-            self.scenario.uav.image_height as usize,
-        );
+        let (w, h) = self.image_size();
         let (pose, cam) = (self.uav, self.camera);
         self.renderer.render_labelled(
             &self.world.ground,
@@ -555,10 +554,7 @@ impl Simulation {
     /// of it (the body alone over the ground, without its umbrella): with `LabelledPixels::target_pixels` of a
     /// `render_labelled` frame, the share of the target that is visible.
     pub fn target_footprint_pixels(&mut self) -> usize {
-        let (w, h) = (
-            self.scenario.uav.image_width as usize,
-            self.scenario.uav.image_height as usize,
-        );
+        let (w, h) = self.image_size();
         // The body only: the umbrella is what hides it (`SceneLabel::is_target_body`).
         let body = Walker {
             umbrella: false,
@@ -1138,23 +1134,31 @@ pub fn hue_shift_for(level: f32, direction: f32) -> f32 {
     } else {
         &CALIBRATION_UP
     };
-    let magnitude = (|| {
-        if level >= c[0].1 {
-            return c[0].0;
-        }
-        for w in c.windows(2) {
-            let ((d0, s0), (d1, s1)) = (w[0], w[1]);
-            if level >= s1 && s0 > s1 {
-                return d0 + (d1 - d0) * (s0 - level) / (s0 - s1);
-            }
-        }
-        c[c.len() - 1].0
-    })();
+    let magnitude = inverse_of_decreasing(c, level);
     if direction < 0.0 {
         -magnitude
     } else {
         magnitude
     }
+}
+
+/// The x at which the decreasing curve `c` of (x, y) points, linearly interpolated, takes
+/// the value `y`: its first x above its first y, its last x below its last y; on a plateau
+/// of equal y, the plateau's first x.
+fn inverse_of_decreasing(c: &[(f32, f32)], y: f32) -> f32 {
+    let (Some(&(x_first, y_first)), Some(&(x_last, _))) = (c.first(), c.last()) else {
+        return 0.0;
+    };
+    if y >= y_first {
+        return x_first;
+    }
+    for w in c.windows(2) {
+        let ((x0, y0), (x1, y1)) = (w[0], w[1]);
+        if y >= y1 && y0 > y1 {
+            return x0 + (x1 - x0) * (y0 - y) / (y0 - y1);
+        }
+    }
+    x_last
 }
 
 /// (hue shift of the shirt in degrees, median SFC score of that look relative to the target's
