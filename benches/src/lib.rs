@@ -11,6 +11,14 @@ pub fn share(a: u64, b: u64) -> String {
     }
 }
 
+/// The `q` quantile of `v` (sorted in place): the element at index floor(len * q), or None
+/// when `v` is empty. `quantile(v, 0.5)` is the upper median.
+pub fn quantile(v: &mut [f32], q: f32) -> Option<f32> {
+    v.sort_by(|a, b| a.total_cmp(b));
+    let last = v.len().checked_sub(1)?;
+    v.get(((v.len() as f32 * q) as usize).min(last)).copied()
+}
+
 /// The exit of an evaluation binary: success, or its error on stderr (prefixed by `tool`) and
 /// exit code 2.
 pub fn finish(tool: &str, result: Result<(), String>) -> std::process::ExitCode {

@@ -104,8 +104,12 @@ fn ratios(
 }
 
 fn median(v: &mut [f32]) -> f32 {
-    v.sort_by(|a, b| a.total_cmp(b));
-    v.get(v.len() / 2).copied().unwrap_or(f32::NAN)
+    cel_benches::quantile(v, 0.5).unwrap_or(f32::NAN)
+}
+
+/// p10, p50 and p90 of `v` (NaN when it is empty).
+fn quantiles(v: &mut [f32]) -> [f32; 3] {
+    [0.1, 0.5, 0.9].map(|q| cel_benches::quantile(v, q).unwrap_or(f32::NAN))
 }
 
 fn run(args: &Args) -> Result<(), String> {
@@ -140,14 +144,8 @@ fn run(args: &Args) -> Result<(), String> {
             if all.is_empty() {
                 return Err(format!("shift {d}: no frame with the target fully visible"));
             }
-            let m = median(&mut all);
-            let q = |p: f32| all[((all.len() as f32 * p) as usize).min(all.len() - 1)];
-            println!(
-                "| {d:.1} | {m:.3} / {:.3} / {:.3} | {} |",
-                q(0.1),
-                q(0.9),
-                all.len()
-            );
+            let [p10, m, p90] = quantiles(&mut all);
+            println!("| {d:.1} | {m:.3} / {p10:.3} / {p90:.3} | {} |", all.len());
         }
         return Ok(());
     }
@@ -161,6 +159,8 @@ fn run(args: &Args) -> Result<(), String> {
         InterferenceLevel::Intense,
     ] {
         let (lo, hi) = level.band();
+        // The intense band's top is the target itself (a ratio of 1.0 is in it).
+        let top = if hi >= 0.99 { 1.0 } else { hi };
         let mut rng = Rng::new(0x5eed ^ (lo * 100.0) as u64);
         let mut all = Vec::new();
         let mut looks_in = 0;
@@ -174,16 +174,13 @@ fn run(args: &Args) -> Result<(), String> {
                 hue_shifted_look(t, d)
             })?;
             let m = median(&mut one);
-            looks_in += (m >= lo && m <= if hi >= 0.99 { 1.0 } else { hi }) as u32;
+            looks_in += (m >= lo && m <= top) as u32;
             all.extend(one);
         }
         if all.is_empty() {
             return Err(format!("{level:?}: no frame with the target fully visible"));
         }
-        all.sort_by(|a, b| a.total_cmp(b));
-        let q = |p: f32| all[((all.len() as f32 * p) as usize).min(all.len() - 1)];
-        // The intense band's top is the target itself (a ratio of 1.0 is in it).
-        let top = if hi >= 0.99 { 1.0 } else { hi };
+        let [p10, p50, p90] = quantiles(&mut all);
         let inside = all.iter().filter(|&&r| r >= lo && r <= top).count();
         let below = all.iter().filter(|&&r| r < lo).count();
         println!(
@@ -193,9 +190,9 @@ fn run(args: &Args) -> Result<(), String> {
             100.0 * hi,
             args.looks,
             all.len(),
-            q(0.1),
-            q(0.5),
-            q(0.9),
+            p10,
+            p50,
+            p90,
             cel_benches::share(inside as u64, all.len() as u64),
             all.len() - inside - below,
             args.looks,

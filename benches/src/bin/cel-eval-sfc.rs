@@ -9,6 +9,7 @@
 //! The frames and their truth by pixel are `cel_benches::sfc`'s (shared with
 //! `cel-explain-sfc`).
 
+use cel_benches::quantile;
 use cel_benches::sfc::{self, SfcArgs};
 use shared_types::geometry::{pixel_to_block, world_to_pixel};
 use shared_types::GRID;
@@ -44,13 +45,6 @@ struct Tally {
     /// Partly visible (some pixels, under the visible share).
     partly: usize,
     look_alike_values: Vec<f32>,
-}
-
-fn quantile(v: &mut [f32], q: f32) -> Option<f32> {
-    v.sort_by(|a, b| a.total_cmp(b));
-    v.get(((v.len() as f32 * q) as usize).min(v.len().saturating_sub(1)))
-        .copied()
-        .filter(|_| !v.is_empty())
 }
 
 fn run(args: &Args) -> Result<(), String> {

@@ -272,10 +272,7 @@ fn label_block(
 }
 
 fn p50(v: &mut [f32]) -> String {
-    v.sort_by(|a, b| a.total_cmp(b));
-    v.get(v.len() / 2)
-        .map(|x| format!("{x:.3}"))
-        .unwrap_or_else(|| "n/a".into())
+    cel_benches::quantile(v, 0.5).map_or_else(|| "n/a".into(), |x| format!("{x:.3}"))
 }
 
 /// A table of `key` -> frames (counted by their highest block), blocks, the blocks' p50 value
@@ -304,13 +301,8 @@ fn table(title: &str, blocks: &[Block], key: impl Fn(&Block) -> String) {
     );
     println!("|---|---:|---:|---:|---:|---:|");
     for (k, (frames, mut values, mut raw, mut walker)) in rows {
-        let share = {
-            walker.sort_by(|a, b| a.total_cmp(b));
-            walker
-                .get(walker.len() / 2)
-                .map(|x| format!("{:.0} %", 100.0 * x))
-                .unwrap_or_else(|| "n/a".into())
-        };
+        let share = cel_benches::quantile(&mut walker, 0.5)
+            .map_or_else(|| "n/a".into(), |x| format!("{:.0} %", 100.0 * x));
         println!(
             "| {k} | {frames} | {} | {} | {} | {share} |",
             values.len(),
