@@ -17,6 +17,7 @@ use std::hint::black_box;
 
 fn world() -> WorldMap {
     let mut m = WorldMap::zeroed();
+    m.steps = shared_types::geometry::ActionSteps::default();
     m.bounds = Bounds {
         x_min: -100.0,
         x_max: 100.0,

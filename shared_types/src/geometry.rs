@@ -15,6 +15,7 @@
 use crate::constants::GRID;
 use crate::constants::{FlightAction, NUM_ACTIONS};
 use crate::messages::{CameraIntrinsics, UavPose};
+use iceoryx2::prelude::ZeroCopySend;
 
 /// The camera's axes in world coordinates: forward (optical axis), right (image +u) and down
 /// (image +v), all unit length and orthogonal; right is horizontal.
@@ -114,10 +115,12 @@ pub fn intrinsics_for(width: u32, height: u32, hfov: f32, pitch: f32) -> CameraI
     }
 }
 
-/// Step sizes of the discrete actions (configuration, with these defaults: DESIGN.md leaves
-/// them open; docs/scenarios.md gives the reasons).
-#[derive(Debug, Clone, Copy, PartialEq, serde::Deserialize, serde::Serialize)]
+/// Step sizes of the discrete actions. The simulator owns them (the scenario's `[steps]`,
+/// with these defaults: docs/scenarios.md gives the reasons) and sends them to the other
+/// stages in the `world` message.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Deserialize, serde::Serialize, ZeroCopySend)]
 #[serde(deny_unknown_fields, default)]
+#[repr(C)]
 pub struct ActionSteps {
     /// Horizontal move per step, metres (forward, back, left, right; diagonals move this far
     /// in total).
@@ -130,10 +133,11 @@ pub struct ActionSteps {
 
 impl Default for ActionSteps {
     fn default() -> Self {
+        // 4.5 m/s, 3 m/s and 60 deg/s at 30 fps.
         ActionSteps {
-            horizontal_m: 0.6,
-            vertical_m: 0.5,
-            yaw_deg: 6.0,
+            horizontal_m: 0.15,
+            vertical_m: 0.1,
+            yaw_deg: 2.0,
         }
     }
 }

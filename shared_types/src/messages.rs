@@ -472,14 +472,20 @@ pub struct Bounds {
     pub z_max: f32,
 }
 
-/// The obstacle map (`cel::WorldMap/v1`, service `world`, history 1): the LiDAR / prior-map
-/// stand-in Rule 1 needs.
+/// The obstacle map (`cel::WorldMap/v2`, service `world`, history 1): the LiDAR / prior-map
+/// stand-in Rule 1 needs, and the world's settings that other stages must not guess: the step
+/// sizes of the actions the simulator applies (v2; DESIGN.md, "a setting that more than one
+/// process needs travels in a message from its owner").
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
-#[type_name("cel::WorldMap/v1")]
+#[type_name("cel::WorldMap/v2")]
 #[repr(C)]
 pub struct WorldMap {
     pub header: Header,
     pub bounds: Bounds,
+    /// The step sizes in force: how far one action moves the UAV in this world.
+    pub steps: crate::geometry::ActionSteps,
+    /// Camera frames per second: what turns a budget in seconds into frames.
+    pub frame_rate_hz: f32,
     pub n_obstacles: u32,
     pub _pad: u32,
     pub obstacles: [Obstacle; MAX_OBSTACLES],

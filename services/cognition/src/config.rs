@@ -4,7 +4,6 @@
 //! `[stage]` section and deserialises into [`CognitionConfig`].
 
 use serde::{Deserialize, Serialize};
-use shared_types::geometry::ActionSteps;
 
 /// The rule base of the RRM (paper, Results, "Experiment setting": CEL(Rule1), CEL(Rule2),
 /// CEL(Rules); EL(EA+SI) has none).
@@ -46,6 +45,11 @@ pub enum RouteChoice {
     Over,
     /// Always go around the obstacle's boundary circle.
     Around,
+    /// Fly over the occluder and watch where the target must come out: climb to
+    /// `rule_one.watch_altitude_m` while keeping the target's predicted position (last
+    /// sighting moved along its heading) at the image centre, so the whole stretch it may
+    /// walk hidden stays in view.
+    Watch,
 }
 
 /// The whole stage configuration.
@@ -57,8 +61,6 @@ pub struct CognitionConfig {
     /// Camera rate used to turn frames into seconds (C_t, heading speed). Default 30 (the
     /// pod's 30 fps, paper, real-world experiments).
     pub frame_rate_hz: f32,
-    /// Step sizes of the discrete actions; must match the simulator's.
-    pub steps: ActionSteps,
     pub acm: AcmConfig,
     pub rule_one: RuleOneConfig,
     pub rule_two: RuleTwoConfig,
@@ -72,7 +74,6 @@ impl Default for CognitionConfig {
         CognitionConfig {
             rules: RuleSet::Both,
             frame_rate_hz: 30.0,
-            steps: ActionSteps::default(),
             acm: AcmConfig::default(),
             rule_one: RuleOneConfig::default(),
             rule_two: RuleTwoConfig::default(),
@@ -180,8 +181,15 @@ pub struct RuleOneConfig {
     /// metres (clamped below the flight ceiling). Default 30.
     pub safe_height_m: f32,
     /// A waypoint is reached within this horizontal distance, metres. Default 0.5 (the
-    /// 8-direction moves of 0.6 m always converge into it).
+    /// 8-direction moves of 0.15 m always converge into it).
     pub waypoint_reach_m: f32,
+    /// Route "watch": the altitude to climb to, metres (clamped below the flight ceiling).
+    /// Default 30: at the default 50 degree pitch the image then covers the ground from 8 m
+    /// to 64 m ahead, more than a target walks in 20 s hidden.
+    pub watch_altitude_m: f32,
+    /// Route "watch": how long the prediction follows the last heading before it holds,
+    /// seconds. Default 4 (a route turns every 10-15 m: 8-12 s of walking).
+    pub watch_horizon_s: f32,
 }
 
 impl Default for RuleOneConfig {
@@ -201,6 +209,8 @@ impl Default for RuleOneConfig {
             heading_window_frames: 60,
             safe_height_m: 30.0,
             waypoint_reach_m: 0.5,
+            watch_altitude_m: 30.0,
+            watch_horizon_s: 4.0,
         }
     }
 }
@@ -397,9 +407,6 @@ impl CognitionConfig {
     /// Checks every field's range.
     pub fn validate(&self) -> Result<(), ConfigError> {
         positive("frame_rate_hz", self.frame_rate_hz)?;
-        positive("steps.horizontal_m", self.steps.horizontal_m)?;
-        positive("steps.vertical_m", self.steps.vertical_m)?;
-        positive("steps.yaw_deg", self.steps.yaw_deg)?;
         let a = &self.acm;
         check(
             a.occlusion_window_frames >= 1,
@@ -461,6 +468,8 @@ impl CognitionConfig {
         )?;
         positive("rule_one.safe_height_m", r.safe_height_m)?;
         positive("rule_one.waypoint_reach_m", r.waypoint_reach_m)?;
+        positive("rule_one.watch_altitude_m", r.watch_altitude_m)?;
+        positive("rule_one.watch_horizon_s", r.watch_horizon_s)?;
         let t = &self.rule_two;
         positive("rule_two.breadcrumb_spacing_m", t.breadcrumb_spacing_m)?;
         positive("rule_two.search_sweep_step_deg", t.search_sweep_step_deg)?;

@@ -32,6 +32,7 @@ pub use safety::{SafetyOutcome, WorldError, WorldSummary, WorldView};
 use acm::Acm;
 use cof::{Cof, CofFrame};
 use rules::{PlanContext, StepParams};
+use shared_types::geometry::ActionSteps;
 use shared_types::state::flatten_policy_state;
 use shared_types::{
     aem, mode, rule, Decision, FusedState, Landmark, WorldMap, NO_ACTION, POLICY_STATE_DIM,
@@ -153,7 +154,7 @@ impl Cognition {
     pub fn new(cfg: CognitionConfig) -> Result<Self, ConfigError> {
         cfg.validate()?;
         Ok(Cognition {
-            params: StepParams::from_config(&cfg),
+            params: StepParams::from_config(&cfg, ActionSteps::default()),
             acm: Acm::new(cfg.acm.clone()),
             cof: Cof::new(cfg.cof.clone(), cfg.frame_rate_hz),
             world: None,
@@ -176,10 +177,18 @@ impl Cognition {
         &self.cfg
     }
 
+    /// The step sizes the rules plan with: the world map's, or `ActionSteps::default()` until
+    /// a map arrives.
+    pub fn steps(&self) -> ActionSteps {
+        self.params.steps
+    }
+
     /// Takes a new obstacle map (service `world`). A map with unusable bounds is refused and
     /// the previous one kept.
     pub fn set_world(&mut self, map: &WorldMap) -> Result<WorldSummary, WorldError> {
         let (view, summary) = WorldView::from_map(map)?;
+        // The rules plan and the safety check predicts with the steps the simulator applies.
+        self.params.steps = view.steps;
         self.world = Some(view);
         Ok(summary)
     }
@@ -486,7 +495,7 @@ impl Cognition {
                     wanted,
                     self.world.as_ref(),
                     &self.cfg.safety,
-                    &self.cfg.steps,
+                    &self.params.steps,
                 );
                 stats.safety = outcome;
                 stats.route = Some(handler.plan.route);

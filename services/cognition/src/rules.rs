@@ -9,7 +9,7 @@ use crate::config::{CognitionConfig, RouteChoice};
 use crate::path::{around_circle, dist, segment_hits_circle, unit, wrap_angle, P2};
 use crate::safety::{self, WorldView};
 use crate::track::Breadcrumbs;
-use shared_types::geometry::{action_towards, ActionSteps};
+use shared_types::geometry::{action_towards, world_to_pixel, ActionSteps};
 use shared_types::{rule, CameraIntrinsics, FlightAction, Landmark, Obstacle, UavPose};
 use std::f32::consts::FRAC_PI_2;
 
@@ -46,6 +46,8 @@ pub enum Route {
     Direct,
     /// Rule 1 fallback: climb to the safe height, then (with bounds) approach the target.
     SafeHeight,
+    /// Rule 1: over the occluder, watching the target's predicted position (`Watch`).
+    Watch,
     /// Rule 2: back along the recorded path to the landmark.
     Retrace,
     /// Search where the UAV is (no landmark, no target estimate).
@@ -120,6 +122,64 @@ pub struct Plan {
     pub occluder: Option<Obstacle>,
     pub phase: Phase,
     sweep: Sweep,
+    /// Route "watch": what the UAV keeps in view.
+    watch: Option<Watch>,
+}
+
+/// Rule 1's watch (route "watch"): the target's last sighting and velocity, how long it has
+/// been hidden, and the altitude to watch from.
+#[derive(Debug, Clone, Copy)]
+pub struct Watch {
+    pub from: P2,
+    pub velocity: P2,
+    pub hidden_s: f32,
+    pub frame_s: f32,
+    pub horizon_s: f32,
+    pub lead_max_m: f32,
+    pub altitude_m: f32,
+    pub camera: CameraIntrinsics,
+}
+
+impl Watch {
+    /// Where the target should be now: the last sighting moved along its velocity for the
+    /// time hidden (at most `horizon_s`, at most `lead_max_m`).
+    pub fn predicted(&self) -> P2 {
+        let t = self.hidden_s.min(self.horizon_s).max(0.0);
+        let (dx, dy) = (self.velocity.0 * t, self.velocity.1 * t);
+        let d = dx.hypot(dy);
+        let k = if d > self.lead_max_m && d > 0.0 {
+            self.lead_max_m / d
+        } else {
+            1.0
+        };
+        (self.from.0 + dx * k, self.from.1 + dy * k)
+    }
+
+    /// The action after which the predicted point appears closest to the image centre, with
+    /// altitude away from the watch altitude costing a little (one-step look-ahead over the
+    /// 12 actions with the world's step sizes).
+    fn action(&self, pose: &UavPose, steps: &ActionSteps) -> FlightAction {
+        let p = self.predicted();
+        let mut best = (f32::INFINITY, FlightAction::Up);
+        for a in FlightAction::ALL {
+            let next = a.apply(pose, steps);
+            let cost = match world_to_pixel(&next, &self.camera, [p.0, p.1, 1.1]) {
+                Some((u, v)) if self.camera.cx > 0.0 && self.camera.cy > 0.0 => {
+                    let du = (u - self.camera.cx) / (2.0 * self.camera.cx);
+                    let dv = (v - self.camera.cy) / (2.0 * self.camera.cy);
+                    du * du + dv * dv
+                }
+                _ => {
+                    let bearing = (p.1 - next.y).atan2(p.0 - next.x);
+                    10.0 + wrap_angle(bearing - next.yaw).abs()
+                }
+            } + 0.002 * (next.z - self.altitude_m).powi(2);
+            if cost < best.0 {
+                best = (cost, a);
+            }
+        }
+        best.1
+    }
 }
 
 /// Parameters of following a plan.
@@ -132,9 +192,11 @@ pub struct StepParams {
 }
 
 impl StepParams {
-    pub fn from_config(cfg: &CognitionConfig) -> Self {
+    /// The parameters with the step sizes of `steps` (the world's, or
+    /// `ActionSteps::default()` before a world map arrived).
+    pub fn from_config(cfg: &CognitionConfig, steps: ActionSteps) -> Self {
         StepParams {
-            steps: cfg.steps,
+            steps,
             reach_m: cfg.rule_one.waypoint_reach_m,
             sweep_step: cfg.rule_two.search_sweep_step_deg.to_radians(),
             // +-180 degrees is one heading: stop just short so the sweep keeps turning.
@@ -190,7 +252,13 @@ impl Plan {
                 dir: 1.0,
                 amplitude: 0.0,
             },
+            watch: None,
         }
+    }
+
+    /// Route "watch": what the UAV keeps in view.
+    pub fn watch(&self) -> Option<&Watch> {
+        self.watch.as_ref()
     }
 
     fn push(&mut self, wp: Waypoint) {
@@ -219,6 +287,12 @@ impl Plan {
 
     /// The action this plan wants from `pose` (before the safety check).
     pub fn step(&mut self, pose: &UavPose, p: &StepParams) -> FlightAction {
+        if let Some(w) = self.watch.as_mut() {
+            w.hidden_s += w.frame_s;
+            self.target_estimate = Some(w.predicted());
+            self.face_point = self.target_estimate;
+            return w.action(pose, &p.steps);
+        }
         // A frame never goes without an action: finishing a phase falls through to the next.
         for _ in 0..(MAX_WAYPOINTS + 3) {
             match self.phase {
@@ -368,6 +442,35 @@ fn safe_height_plan(
     (plan, Some(notice))
 }
 
+/// Rule 1, route "watch": over the occluder, keeping the target's predicted position at the
+/// image centre from `rule_one.watch_altitude_m` (clamped below the ceiling, never below the
+/// current altitude), so that wherever it comes out it comes out in view (paper, Results: the
+/// UAV "flies directly over the obstructions"). Without a target estimate: the safe-height
+/// fallback.
+fn plan_watch(ctx: &PlanContext) -> (Plan, Option<Notice>) {
+    let cfg = ctx.cfg;
+    let r1 = &cfg.rule_one;
+    let Some(from) = ctx.target_last else {
+        return safe_height_plan(ctx, None, Notice::RuleOneNoTargetEstimate);
+    };
+    let ceiling = ctx.world.map_or(f32::INFINITY, |w| w.ceiling(&cfg.safety));
+    let mut plan = Plan::new(RuleId::One, Route::Watch);
+    let watch = Watch {
+        from,
+        velocity: ctx.target_velocity.unwrap_or((0.0, 0.0)),
+        hidden_s: ctx.seconds_since_seen.max(0.0),
+        frame_s: 1.0 / cfg.frame_rate_hz,
+        horizon_s: r1.watch_horizon_s,
+        lead_max_m: r1.target_lead_max_m,
+        altitude_m: r1.watch_altitude_m.min(ceiling).max(ctx.pose.z),
+        camera: ctx.camera,
+    };
+    plan.target_estimate = Some(watch.predicted());
+    plan.face_point = plan.target_estimate;
+    plan.watch = Some(watch);
+    (plan, None)
+}
+
 /// The obstacle nearest to `t` (by distance to its boundary), if within `radius` of it.
 fn nearest_occluder(world: &WorldView, t: P2, radius: f32) -> Option<Obstacle> {
     world
@@ -403,6 +506,9 @@ pub fn plan_rule_one(ctx: &PlanContext) -> (Plan, Option<Notice>) {
     let cfg = ctx.cfg;
     let r1 = &cfg.rule_one;
     let s = &cfg.safety;
+    if r1.route == RouteChoice::Watch {
+        return plan_watch(ctx);
+    }
     let target = predict(ctx);
     let Some(world) = ctx.world else {
         return safe_height_plan(ctx, target, Notice::RuleOneNoWorldMap);
@@ -438,8 +544,9 @@ pub fn plan_rule_one(ctx: &PlanContext) -> (Plan, Option<Notice>) {
     let over_z = obs.height + r1.over_margin_m;
     let over_ok = r1.route != RouteChoice::Around && over_z <= ceiling;
     let around_ok = r1.route != RouteChoice::Over || !over_ok;
-    let h = cfg.steps.horizontal_m;
-    let v = cfg.steps.vertical_m;
+    // Costs in actions, with the step sizes the simulator applies (the world map's).
+    let h = world.steps.horizontal_m;
+    let v = world.steps.vertical_m;
 
     let plan_for = |route: Route| -> (Plan, f32) {
         let mut plan = Plan::new(RuleId::One, route);

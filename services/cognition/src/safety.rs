@@ -21,6 +21,12 @@ pub enum WorldError {
         z_min: f32,
         z_max: f32,
     },
+    #[error("world map step sizes are not positive and finite (horizontal {horizontal_m} m, vertical {vertical_m} m, yaw {yaw_deg} deg)")]
+    BadSteps {
+        horizontal_m: f32,
+        vertical_m: f32,
+        yaw_deg: f32,
+    },
 }
 
 /// What was taken from a world map.
@@ -37,6 +43,8 @@ pub struct WorldSummary {
 #[derive(Debug, Clone)]
 pub struct WorldView {
     pub bounds: Bounds,
+    /// The step sizes the simulator applies in this world.
+    pub steps: ActionSteps,
     obstacles: [Obstacle; MAX_OBSTACLES],
     n: usize,
 }
@@ -59,6 +67,17 @@ impl WorldView {
                 z_max: b.z_max,
             });
         }
+        let st = map.steps;
+        if [st.horizontal_m, st.vertical_m, st.yaw_deg]
+            .iter()
+            .any(|v| !v.is_finite() || *v <= 0.0)
+        {
+            return Err(WorldError::BadSteps {
+                horizontal_m: st.horizontal_m,
+                vertical_m: st.vertical_m,
+                yaw_deg: st.yaw_deg,
+            });
+        }
         let claimed = map.n_obstacles as usize;
         let mut summary = WorldSummary {
             truncated: claimed > MAX_OBSTACLES,
@@ -66,6 +85,7 @@ impl WorldView {
         };
         let mut view = WorldView {
             bounds: b,
+            steps: st,
             obstacles: [Obstacle::default(); MAX_OBSTACLES],
             n: 0,
         };
@@ -253,6 +273,7 @@ mod tests {
             z_min: 0.0,
             z_max: 40.0,
         };
+        m.steps = ActionSteps::default();
         m.n_obstacles = obstacles.len() as u32;
         m.obstacles[..obstacles.len()].copy_from_slice(obstacles);
         WorldView::from_map(&m).expect("valid").0
@@ -302,6 +323,12 @@ mod tests {
             Some(WorldError::NonFiniteBounds)
         );
         m.bounds.y_max = 10.0;
+        // Step sizes that move nothing are refused: the rules could not plan with them.
+        assert!(matches!(
+            WorldView::from_map(&m),
+            Err(WorldError::BadSteps { .. })
+        ));
+        m.steps = ActionSteps::default();
         m.n_obstacles = 3;
         m.obstacles[0] = Obstacle {
             radius: 1.0,

@@ -35,6 +35,8 @@ fn bounds() -> Bounds {
 fn world(obstacles: &[Obstacle]) -> WorldMap {
     let mut m = WorldMap::zeroed();
     m.bounds = bounds();
+    m.steps = shared_types::geometry::ActionSteps::default();
+    m.frame_rate_hz = 30.0;
     m.n_obstacles = obstacles.len() as u32;
     m.obstacles[..obstacles.len()].copy_from_slice(obstacles);
     m
@@ -139,7 +141,7 @@ impl Scene {
             .decide(&self.fused, &mut self.out)
             .expect("decides");
         if let Some(a) = FlightAction::from_index(self.out.rule_action) {
-            self.fused.pose = a.apply(&self.fused.pose, &self.cog.config().steps);
+            self.fused.pose = a.apply(&self.fused.pose, &self.cog.steps());
             self.trail.push(self.fused.pose);
         }
         self.frame += 1;
@@ -293,7 +295,7 @@ fn assert_far_side_and_facing(scene: &Scene, o: &Obstacle, target: (f32, f32)) {
         "ends at {end:?}, not beyond the obstacle from {start:?}"
     );
     let bearing = (target.1 - end.y).atan2(target.0 - end.x);
-    let half_turn = scene.cog.config().steps.yaw_deg.to_radians() / 2.0;
+    let half_turn = scene.cog.steps().yaw_deg.to_radians() / 2.0;
     // The search starts where the face phase ended: on the first search frame the UAV looks
     // at the target to within one turn step.
     assert!(
@@ -675,9 +677,11 @@ fn rule_one_alone_recognises_interference_without_handling_it() {
 
 #[test]
 fn an_empty_obstacle_map_makes_rule_one_climb_to_the_safe_height_and_say_so() {
-    let cfg = test_config(RuleSet::RuleOne);
+    let mut cfg = test_config(RuleSet::RuleOne);
+    // 20 m at 0.1 m per action: more than the default budget of Rule 1.
+    cfg.aem.rule_one_max_frames = 600;
     let safe = cfg.rule_one.safe_height_m;
-    let vstep = cfg.steps.vertical_m;
+    let vstep = shared_types::geometry::ActionSteps::default().vertical_m;
     let window = cfg.acm.occlusion_window_frames as usize;
     let mut scene = Scene::new(cfg, Some(world(&[])), start_pose());
     track(&mut scene, (12.0, 0.0), 20);
@@ -716,13 +720,15 @@ fn an_empty_obstacle_map_makes_rule_one_climb_to_the_safe_height_and_say_so() {
 
 #[test]
 fn without_any_world_map_rule_one_only_climbs_and_turns() {
-    let cfg = test_config(RuleSet::RuleOne);
+    let mut cfg = test_config(RuleSet::RuleOne);
+    cfg.aem.rule_one_max_frames = 600;
     let window = cfg.acm.occlusion_window_frames as usize;
     let safe = cfg.rule_one.safe_height_m;
     let mut scene = Scene::new(cfg, None, start_pose());
     track(&mut scene, (12.0, 5.0), 20);
     let mut notice = None;
-    for _ in 0..window + 120 {
+    // 20 m of climb at the default 0.1 m per action, and some turning.
+    for _ in 0..window + 260 {
         scene.occlude();
         notice = notice.or(scene.step().notice);
     }
@@ -847,12 +853,12 @@ fn the_safety_check_replaces_a_move_out_of_bounds_with_the_closest_safe_one_or_h
     let (view, _) = WorldView::from_map(&world(&[])).expect("valid");
     let b = bounds();
     let pose = UavPose {
-        x: b.x_max - cfg.bounds_margin_m - 0.3,
+        x: b.x_max - cfg.bounds_margin_m - 0.1,
         y: 0.0,
         z: 10.0,
         yaw: 0.0,
     };
-    // Forward-left would cross x_max - margin; pure left keeps the left component.
+    // Forward-left (0.106 m forward) would cross x_max - margin; pure left keeps the left component.
     let (a, o) = safety::filter(&pose, FlightAction::UpLeft, Some(&view), &cfg, &steps);
     assert_eq!(a, Some(FlightAction::Left));
     assert_eq!(
@@ -877,7 +883,7 @@ fn the_safety_check_replaces_a_move_out_of_bounds_with_the_closest_safe_one_or_h
     // Into an obstacle from the side.
     let (view, _) = WorldView::from_map(&world(&[building(5.0, 0.0, 2.0, 20.0)])).expect("valid");
     let near = UavPose {
-        x: 5.0 - 2.0 - cfg.obstacle_margin_m - 0.3,
+        x: 5.0 - 2.0 - cfg.obstacle_margin_m - 0.1,
         y: 0.0,
         z: 10.0,
         yaw: 0.0,
@@ -1077,4 +1083,61 @@ fn deciding_a_frame_never_allocates_not_even_when_a_rule_plans() {
     }
     assert_eq!(scene.out.rule, rule::RULE_TWO);
     assert_eq!(allocations(), before, "decide allocated");
+}
+
+/// The step sizes in force come with the world map (`cel::WorldMap/v2`): the same low, wide
+/// obstacle is crossed over when climbing is cheap and gone round when the simulator's
+/// vertical step is tiny (a scenario's `[steps]`), because Rule 1 counts each route in the
+/// actions it takes.
+#[test]
+fn the_world_maps_step_sizes_change_what_rule_one_plans() {
+    let mut cfg = test_config(RuleSet::RuleOne);
+    cfg.acm.occlusion_window_frames = 5;
+    // Over it means climbing 1 m from the start altitude of 10 m (8 m + 3 m margin): 10
+    // actions at 0.1 m, 500 at 0.002 m, against about 300 more for the way round.
+    let low = building(25.0, 0.0, 12.0, 8.0);
+    let plan_with = |vertical_m: f32| {
+        let mut map = world(&[low]);
+        map.steps.vertical_m = vertical_m;
+        let mut scene = Scene::new(cfg.clone(), Some(map), start_pose());
+        assert_eq!(scene.cog.steps().vertical_m, vertical_m);
+        track(&mut scene, (38.0, 0.0), 12);
+        for _ in 0..5 {
+            scene.occlude();
+            scene.step();
+        }
+        scene.cog.plan().map(|p| p.route)
+    };
+    assert_eq!(plan_with(0.1), Some(Route::Over));
+    assert_eq!(plan_with(0.002), Some(Route::Around));
+}
+
+/// Route "watch": Rule 1 climbs towards the watch altitude while it keeps the target's last
+/// position at the image centre.
+#[test]
+fn rule_one_watch_climbs_and_keeps_the_predicted_target_in_view() {
+    let mut cfg = test_config(RuleSet::RuleOne);
+    cfg.acm.occlusion_window_frames = 5;
+    cfg.rule_one.route = RouteChoice::Watch;
+    cfg.rule_one.watch_altitude_m = 20.0;
+    cfg.aem.rule_one_max_frames = 600;
+    let tree = building(25.0, 0.0, 3.0, 6.0);
+    let mut scene = Scene::new(cfg, Some(world(&[tree])), start_pose());
+    track(&mut scene, (22.0, 0.0), 12);
+    for _ in 0..250 {
+        scene.occlude();
+        scene.step();
+    }
+    let plan = scene.cog.plan().expect("rule 1 in force");
+    assert_eq!(plan.route, Route::Watch);
+    let p = scene.pose();
+    assert!(p.z > 19.0, "climbed towards the watch altitude: {p:?}");
+    let estimate = plan.target_estimate.expect("estimate");
+    let cam = scene.fused.camera;
+    let (u, v) = shared_types::geometry::world_to_pixel(&p, &cam, [estimate.0, estimate.1, 1.1])
+        .expect("in front of the camera");
+    assert!(
+        (u - cam.cx).abs() < 0.2 * cam.cx * 2.0 && (v - cam.cy).abs() < 0.2 * cam.cy * 2.0,
+        "the estimate at pixel ({u}, {v})"
+    );
 }

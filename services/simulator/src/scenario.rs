@@ -34,11 +34,7 @@ impl Default for Scenario {
             area: Area::default(),
             layout: Layout::default(),
             uav: Uav::default(),
-            steps: ActionSteps {
-                horizontal_m: 0.15,
-                vertical_m: 0.1,
-                yaw_deg: 2.0,
-            },
+            steps: ActionSteps::default(),
             episode: EpisodeRules::default(),
             target: Target::default(),
             occlusion: Occlusion::default(),

@@ -995,6 +995,8 @@ impl Simulation {
     /// Fills the obstacle map for `world`.
     pub fn world_map(&self, out: &mut WorldMap) {
         out.bounds = self.world.bounds;
+        out.steps = self.scenario.steps;
+        out.frame_rate_hz = FRAME_RATE_HZ as f32;
         let obstacles = self.world.obstacles();
         out.n_obstacles = obstacles.len() as u32;
         for (slot, o) in out.obstacles.iter_mut().zip(obstacles.iter()) {
