@@ -18,6 +18,10 @@ pub struct EvalCell {
     pub rpl_sd: Option<f64>,
     pub anomalies: usize,
     pub reacquired: usize,
+    /// Frames in which the target was not tracked, by cause, and the same after the anomalies
+    /// that were never recovered (`crate::lost`).
+    pub lost_causes: crate::lost::LostCauses,
+    pub lost_causes_unrecovered: crate::lost::LostCauses,
     /// Episodes by how they ended ("success", "failed: target lost", ...), sorted by name.
     pub outcomes: Vec<(String, usize)>,
     pub e2e_ms_p50: f64,
@@ -43,6 +47,8 @@ impl EvalCell {
             rpl_sd: s.rpl_sd,
             anomalies: s.mode_switches.anomalies,
             reacquired: s.mode_switches.reacquired,
+            lost_causes: s.lost_causes,
+            lost_causes_unrecovered: s.lost_causes_unrecovered,
             outcomes: outcomes.into_iter().collect(),
             e2e_ms_p50: s.e2e_ms_p50,
             run_dir: s.run_dir.clone(),
@@ -128,6 +134,43 @@ pub fn render_markdown(cells: &[EvalCell]) -> String {
         "Anomalies after which truth saw the target tracked again (reacquired / anomalies):",
         &|c| format!("{}/{}", c.reacquired, c.anomalies),
     );
+    let pct = |v: u64, n: u64| {
+        if n == 0 {
+            "-".to_string()
+        } else {
+            format!("{:.0}", 100.0 * v as f64 / n as f64)
+        }
+    };
+    table(
+        &mut out,
+        "Why the target was not tracked (% of untracked frames: hidden / look-alike / off-centre / out of view):",
+        &|c| {
+            let l = &c.lost_causes;
+            let n = l.total();
+            format!(
+                "{} / {} / {} / {}",
+                pct(l.hidden, n),
+                pct(l.lookalike, n),
+                pct(l.off_centre, n),
+                pct(l.out_of_view, n)
+            )
+        },
+    );
+    table(
+        &mut out,
+        "The same after the anomalies never recovered:",
+        &|c| {
+            let l = &c.lost_causes_unrecovered;
+            let n = l.total();
+            format!(
+                "{} / {} / {} / {}",
+                pct(l.hidden, n),
+                pct(l.lookalike, n),
+                pct(l.off_centre, n),
+                pct(l.out_of_view, n)
+            )
+        },
+    );
     table(&mut out, "How the episodes ended:", &|c| {
         c.outcomes
             .iter()
@@ -154,6 +197,13 @@ mod tests {
             rpl_sd: rpl.map(|_| 0.25),
             anomalies: 3,
             reacquired: 2,
+            lost_causes: crate::lost::LostCauses {
+                hidden: 10,
+                lookalike: 20,
+                off_centre: 30,
+                out_of_view: 40,
+            },
+            lost_causes_unrecovered: Default::default(),
             outcomes: vec![
                 ("failed: target lost".into(), 4 - successes),
                 ("success".into(), successes),
@@ -186,6 +236,7 @@ mod tests {
         assert!(md.contains("| EL(EA) | - | - |"), "{md}");
         assert!(md.contains("| CEL(Rules) | 2/3 | 2/3 |"), "{md}");
         assert!(md.contains("1 target lost, 3 success"), "{md}");
+        assert!(md.contains("| EL(EA) | 10 / 20 / 30 / 40 |"), "{md}");
     }
 
     #[test]

@@ -3,6 +3,7 @@
 
 pub mod cleanup;
 pub mod eval;
+pub mod lost;
 pub mod metrics;
 pub mod pipeline;
 pub mod run;

@@ -19,6 +19,8 @@ pub struct EpisodeResult {
     pub deadline_misses: u32,
     pub rejected_actions: u32,
     pub wall_s: f64,
+    /// Frames of this episode in which the target was not tracked, by cause.
+    pub lost_causes: crate::lost::LostCauses,
 }
 
 impl EpisodeResult {
@@ -39,6 +41,7 @@ impl EpisodeResult {
             deadline_misses: t.deadline_misses,
             rejected_actions: t.rejected_actions,
             wall_s,
+            lost_causes: Default::default(),
         }
     }
 
@@ -56,6 +59,7 @@ impl EpisodeResult {
             deadline_misses: 0,
             rejected_actions: 0,
             wall_s,
+            lost_causes: Default::default(),
         }
     }
 }

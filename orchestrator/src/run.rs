@@ -120,6 +120,11 @@ pub struct RunSummary {
     pub cleanup: CleanupSummary,
     /// Mode-switch timing medians (details in switches.json in the run directory).
     pub mode_switches: crate::switches::SwitchSummary,
+    /// Frames in which the target was not tracked, by cause (`crate::lost`).
+    pub lost_causes: crate::lost::LostCauses,
+    /// The same, over the frames from the onset of an anomaly after which the target was never
+    /// tracked again to the end of its episode.
+    pub lost_causes_unrecovered: crate::lost::LostCauses,
 }
 
 #[derive(Debug, Clone, Copy, serde::Serialize)]
@@ -324,6 +329,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
             let _ = decisions.take_all(|d| {
                 if d.header.run_id == run_id {
                     switch_log.record_decision(d.header.episode, d.header.frame_id, d.mode, d.aem);
+                    switch_log.record_lead(d.header.episode, d.header.frame_id, lead_peak(&d));
                 }
             });
         }
@@ -356,6 +362,17 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
                     t.header.capture_ns,
                     t.anomaly_truth as u8,
                     t.tracking != 0,
+                );
+                switch_log.record_view(
+                    t.header.episode,
+                    t.header.frame_id,
+                    crate::lost::TruthView {
+                        tracking: t.tracking != 0,
+                        anomaly: t.anomaly_truth as u8,
+                        in_image: t.in_image != 0,
+                        block: (t.block_x >= 0 && t.block_y >= 0).then_some((t.block_x, t.block_y)),
+                        distractors_in_view: t.distractors_in_view,
+                    },
                 );
                 if t.last_action.outcome == action_outcome::APPLIED {
                     switch_log.record_applied(
@@ -580,6 +597,12 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
         },
     );
     summary.mode_switches = crate::switches::summarize(&switches);
+    let by_episode = switch_log.lost_causes_by_episode();
+    for r in summary.episode_results.iter_mut() {
+        r.lost_causes = by_episode.get(&r.episode).copied().unwrap_or_default();
+        summary.lost_causes.merge(&r.lost_causes);
+    }
+    summary.lost_causes_unrecovered = switch_log.lost_causes_unrecovered(&switches);
     Ok(summary)
 }
 
@@ -717,7 +740,17 @@ fn summarize(
         episode_results: results,
         cleanup,
         mode_switches: Default::default(),
+        lost_causes: Default::default(),
+        lost_causes_unrecovered: Default::default(),
     }
+}
+
+/// The memory's leading peak as a decision carries it: m_t's first peak (block units), or
+/// `None` for an empty map or a decision without a state.
+fn lead_peak(d: &Decision) -> Option<(f32, f32)> {
+    use shared_types::state::layout::M_T;
+    let s = &d.policy_state;
+    (d.policy_state_len as usize > M_T + 3 && s[M_T] >= 1.0).then(|| (s[M_T + 2], s[M_T + 3]))
 }
 
 /// The human-readable summary.
@@ -787,6 +820,14 @@ pub fn render_summary(s: &RunSummary) -> String {
             out,
             "  target tracked again (truth) after {} of {} anomalies",
             m.reacquired, m.anomalies
+        );
+    }
+    if s.lost_causes.total() > 0 {
+        let _ = writeln!(out, "  target not tracked: {}", s.lost_causes.shares());
+        let _ = writeln!(
+            out,
+            "  after the anomalies never recovered: {}",
+            s.lost_causes_unrecovered.shares()
         );
     }
     if let Some(f) = &s.failure {

@@ -2,6 +2,7 @@
 //! its recognition (ACM: the decision switches to anomaly mode), of the first rule action the
 //! simulator applied, and of its recovery (AEM reports recovered) - in frames and ms.
 
+use crate::lost::{lost_cause, LostCauses, TruthView};
 use shared_types::{aem, anomaly, mode};
 use std::collections::BTreeMap;
 
@@ -18,6 +19,10 @@ pub struct FrameRecord {
     pub decision_aem: Option<u8>,
     /// Source of the action the simulator applied for this frame, if it applied one.
     pub applied_source: Option<u8>,
+    /// What truth says of the frame for its cause of loss, if truth was seen.
+    pub truth_view: Option<TruthView>,
+    /// The memory's leading peak as the decision carries it (m_t's first peak, block units).
+    pub lead: Option<(f32, f32)>,
 }
 
 /// The timing of one anomaly.
@@ -70,6 +75,14 @@ impl SwitchLog {
         let r = self.frames.entry((episode, frame)).or_default();
         r.decision_mode = Some(mode_);
         r.decision_aem = Some(aem_);
+    }
+    /// Truth's view of the frame, for the cause of loss ([`crate::lost`]).
+    pub fn record_view(&mut self, episode: u32, frame: u64, view: TruthView) {
+        self.frames.entry((episode, frame)).or_default().truth_view = Some(view);
+    }
+    /// The memory's lead peak of the frame's decision (`None`: an empty map).
+    pub fn record_lead(&mut self, episode: u32, frame: u64, lead: Option<(f32, f32)>) {
+        self.frames.entry((episode, frame)).or_default().lead = lead;
     }
     pub fn record_applied(&mut self, episode: u32, frame: u64, source: u8) {
         self.frames
@@ -150,6 +163,40 @@ impl SwitchLog {
                 recognition_ms: ms(rec_ns),
                 recovery_ms: ms(recov_ns),
             });
+        }
+        out
+    }
+}
+
+impl SwitchLog {
+    /// The causes of loss of every untracked frame, per episode.
+    pub fn lost_causes_by_episode(&self) -> BTreeMap<u32, LostCauses> {
+        let mut out: BTreeMap<u32, LostCauses> = BTreeMap::new();
+        for (&(ep, _), r) in &self.frames {
+            let entry = out.entry(ep).or_default();
+            if let Some(c) = r.truth_view.and_then(|v| lost_cause(&v, r.lead)) {
+                entry.add(c);
+            }
+        }
+        out
+    }
+
+    /// The causes of loss of the frames from the onset of each anomaly after which the target
+    /// was never tracked again, to the end of its episode (each frame counted once, however
+    /// many such anomalies it follows).
+    pub fn lost_causes_unrecovered(&self, switches: &[Switch]) -> LostCauses {
+        let mut first_unrecovered: BTreeMap<u32, u64> = BTreeMap::new();
+        for s in switches.iter().filter(|s| s.reacquired_frame.is_none()) {
+            let e = first_unrecovered.entry(s.episode).or_insert(s.onset_frame);
+            *e = (*e).min(s.onset_frame);
+        }
+        let mut out = LostCauses::default();
+        for (&(ep, frame), r) in &self.frames {
+            if first_unrecovered.get(&ep).is_some_and(|&f| frame >= f) {
+                if let Some(c) = r.truth_view.and_then(|v| lost_cause(&v, r.lead)) {
+                    out.add(c);
+                }
+            }
         }
         out
     }
