@@ -4,6 +4,7 @@
 pub mod dqn;
 pub mod features;
 pub mod qnet;
+pub mod tracker;
 pub mod weights;
 
 use serde::{Deserialize, Serialize};
@@ -20,11 +21,26 @@ pub enum Mode {
     Train,
 }
 
+/// What acts in normal states.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum Controller {
+    /// The Q-network (the paper's policy).
+    #[default]
+    Network,
+    /// The learning-free map-steered reference agent (`tracker::MapTracker`): no weights;
+    /// eval mode only.
+    Tracker,
+}
+
 /// The policy stage's `[stage]` configuration.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct PolicyConfig {
     pub mode: Mode,
+    /// What acts in normal states: "network" (default) or "tracker".
+    pub controller: Controller,
+    pub tracker: tracker::TrackerConfig,
     /// Weights file; in train mode the starting point (absent: fresh network).
     pub weights: Option<PathBuf>,
     /// Hidden layer widths of a fresh network.
@@ -40,6 +56,8 @@ impl Default for PolicyConfig {
     fn default() -> Self {
         PolicyConfig {
             mode: Mode::Eval,
+            controller: Controller::Network,
+            tracker: tracker::TrackerConfig::default(),
             weights: None,
             hidden: vec![128, 64],
             out_dir: None,

@@ -6,7 +6,8 @@
 use cel_policy::dqn::{argmax, Learner};
 use cel_policy::features::normalise_state;
 use cel_policy::qnet::QNetwork;
-use cel_policy::{weights, Mode, PolicyConfig};
+use cel_policy::tracker::MapTracker;
+use cel_policy::{weights, Controller, Mode, PolicyConfig};
 use cel_stage::{exit_code, exit_with, CommonArgs, Flow, Stage, StageError, Wake};
 use clap::Parser;
 use shared_types::*;
@@ -46,6 +47,13 @@ fn run(args: &Args) -> Result<cel_stage::StopReason, StageError> {
         if w.is_relative() {
             cfg.weights = Some(dir.join(w));
         }
+    }
+    if cfg.controller == Controller::Tracker {
+        if cfg.mode == Mode::Train {
+            fail("the tracker controller learns nothing: it runs in eval mode only".into());
+        }
+        cel_stage::info!("controller: map-steered tracker (no network)");
+        return run_tracker(&stage, &cfg);
     }
     let net = match &cfg.weights {
         Some(path) => weights::load(path, POLICY_STATE_DIM).unwrap_or_else(|e| fail(e.to_string())),
@@ -102,6 +110,38 @@ fn run(args: &Args) -> Result<cel_stage::StopReason, StageError> {
         }
         Mode::Train => train(&stage, &cfg, net, &decisions, &actions),
     }
+}
+
+/// Eval mode with the map-steered reference agent in normal states.
+fn run_tracker(stage: &Stage, cfg: &PolicyConfig) -> Result<cel_stage::StopReason, StageError> {
+    let decisions = stage.input::<Decision>()?;
+    let actions = stage.output::<Action>()?;
+    let mut tracker = MapTracker::new(cfg.tracker.clone());
+    let mut episode: Option<(u64, u32)> = None;
+    stage.run(&[&decisions], None, |wake| {
+        if wake != Wake::Input(0) {
+            return Ok(Flow::Continue);
+        }
+        if let Some(d) = decisions.take_latest()? {
+            stage.note_run(d.header.run_id);
+            let key = (d.header.run_id, d.header.episode);
+            if episode != Some(key) {
+                tracker.reset();
+                episode = Some(key);
+            }
+            let (action, source) = if d.mode != mode::NORMAL && d.rule_action != NO_ACTION {
+                (d.rule_action, rule_source(d.rule))
+            } else {
+                (tracker.act(&d.policy_state), action_source::POLICY)
+            };
+            actions.publish_derived(&d, |a| {
+                a.action = action;
+                a.source = source;
+                a.q_value = 0.0;
+            })?;
+        }
+        Ok(Flow::Continue)
+    })
 }
 
 fn rule_source(rule_in_force: u8) -> u8 {
