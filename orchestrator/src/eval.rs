@@ -57,6 +57,36 @@ impl EvalCell {
     }
 }
 
+impl EvalCell {
+    /// The cell of a run that could not run or finish: its row says why.
+    pub fn failed(
+        agent: &str,
+        pipeline_file: &str,
+        scenario: &str,
+        run_dir: &str,
+        why: String,
+    ) -> EvalCell {
+        EvalCell {
+            agent: agent.into(),
+            pipeline_file: pipeline_file.into(),
+            scenario: scenario.into(),
+            episodes: 0,
+            successes: 0,
+            success_rate: 0.0,
+            rpl_mean: None,
+            rpl_sd: None,
+            anomalies: 0,
+            reacquired: 0,
+            lost_causes: Default::default(),
+            lost_causes_unrecovered: Default::default(),
+            outcomes: Vec::new(),
+            e2e_ms_p50: 0.0,
+            run_dir: run_dir.into(),
+            failure: Some(why),
+        }
+    }
+}
+
 /// `scenarios/test-2.toml` -> `test-2`.
 pub fn scenario_name(path: &str) -> String {
     std::path::Path::new(path)

@@ -114,6 +114,10 @@ struct EvalArgs {
     /// Directory for the runs and the tables (eval.md, eval.json); default: runs/<time>-eval.
     #[arg(long)]
     out: Option<PathBuf>,
+    /// Runs side by side, each pipeline in its own domain (lockstep results do not depend on
+    /// it); default: the number of cores.
+    #[arg(long)]
+    jobs: Option<usize>,
 }
 
 #[derive(clap::Args)]
@@ -385,69 +389,65 @@ fn cmd_eval(args: EvalArgs) -> ExitCode {
     if let Err(e) = std::fs::create_dir_all(&out) {
         return bad_input(format!("{}: {e}", out.display()));
     }
-    let total = pipelines.len() * args.scenarios.len();
-    let mut cells = Vec::new();
-    let started = std::time::Instant::now();
+    let jobs = args
+        .jobs
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+        .max(1);
+    // Every (agent, scenario) pair, in table order; workers take them in that order.
+    let mut plan = Vec::new();
     for pipeline in &pipelines {
         for scenario in &args.scenarios {
-            let k = cells.len() + 1;
-            let sname = cel_orchestrator::eval::scenario_name(&scenario.display().to_string());
+            let k = plan.len() + 1;
             let domain = match choose_domain(None, &format!("eval{k}x")) {
                 Ok(d) => d,
                 Err(code) => return code,
             };
-            let run_dir = out.join(format!("{}-{sname}", slug(&pipeline.name)));
-            eprintln!(
-                "[{k}/{total}] {} on {sname}: {} episodes ({:.0} s so far)",
-                pipeline.name,
-                args.episodes,
-                started.elapsed().as_secs_f64()
-            );
-            let opts = RunOptions {
-                pipeline: pipeline.clone(),
-                scenario: scenario.clone(),
-                scenarios: Vec::new(),
-                episodes: args.episodes,
-                mode: TimeMode::Lockstep,
-                seed: args.seed,
-                max_steps: args.max_steps,
-                lockstep_timeout_ms: 1000,
-                domain,
-                run_dir: run_dir.clone(),
-                log_level: "info".into(),
-                startup_timeout: Duration::from_secs(20),
-                episode_timeout: Duration::from_secs(600),
-                stop_grace: Duration::from_millis(3000),
-                progress: false,
-            };
-            let summary = match run(&opts) {
-                Ok(s) => s,
-                Err(e) => {
-                    eprintln!("cel: {} on {sname}: {e}", pipeline.name);
-                    return ExitCode::from(code::RUN_FAILED);
-                }
-            };
-            let _ = std::fs::write(
-                run_dir.join("summary.json"),
-                serde_json::to_string_pretty(&summary).unwrap_or_default(),
-            );
-            let _ = std::fs::write(run_dir.join("summary.txt"), render_summary(&summary));
-            if summary.interrupted {
-                eprintln!("cel: interrupted");
-                return ExitCode::from(code::INTERRUPTED);
-            }
-            let cell = cel_orchestrator::eval::EvalCell::from_summary(&summary);
-            eprintln!(
-                "        SR {:.0} % ({}/{}), anomalies reacquired {}/{}",
-                100.0 * cell.success_rate,
-                cell.successes,
-                cell.episodes,
-                cell.reacquired,
-                cell.anomalies
-            );
-            cells.push(cell);
+            plan.push((pipeline.clone(), scenario.clone(), domain));
         }
     }
+    let total = plan.len();
+    let started = std::time::Instant::now();
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let stop = std::sync::atomic::AtomicBool::new(false);
+    let results: std::sync::Mutex<Vec<Option<cel_orchestrator::eval::EvalCell>>> =
+        std::sync::Mutex::new(vec![None; total]);
+    std::thread::scope(|scope| {
+        for _ in 0..jobs.min(total) {
+            scope.spawn(|| loop {
+                use std::sync::atomic::Ordering;
+                if stop.load(Ordering::SeqCst) {
+                    break;
+                }
+                let i = next.fetch_add(1, Ordering::SeqCst);
+                let Some((pipeline, scenario, domain)) = plan.get(i) else {
+                    break;
+                };
+                let cell = eval_cell(
+                    &args,
+                    &out,
+                    pipeline,
+                    scenario,
+                    domain.clone(),
+                    i,
+                    total,
+                    started,
+                );
+                if cell.interrupted {
+                    stop.store(true, Ordering::SeqCst);
+                }
+                if let Ok(mut r) = results.lock() {
+                    r[i] = Some(cell.cell);
+                }
+            });
+        }
+    });
+    let interrupted = stop.load(std::sync::atomic::Ordering::SeqCst);
+    let cells: Vec<_> = results
+        .into_inner()
+        .unwrap_or_default()
+        .into_iter()
+        .flatten()
+        .collect();
     let md = format!(
         "# cel eval: {} episodes per agent and scenario, seeds {}..{}, lockstep\n\n{}",
         args.episodes,
@@ -462,10 +462,104 @@ fn cmd_eval(args: EvalArgs) -> ExitCode {
     );
     print!("{md}");
     println!("tables: {}  (and eval.json)", out.join("eval.md").display());
+    if interrupted {
+        eprintln!(
+            "cel: interrupted; the tables hold the {} runs that finished",
+            cells.len()
+        );
+        return ExitCode::from(code::INTERRUPTED);
+    }
     if cells.iter().any(|c| c.failure.is_some()) {
         ExitCode::from(code::RUN_FAILED)
     } else {
         ExitCode::SUCCESS
+    }
+}
+
+struct CellOutcome {
+    cell: cel_orchestrator::eval::EvalCell,
+    interrupted: bool,
+}
+
+/// One (agent, scenario) run of `cel eval`: its run directory, summary files and table cell.
+/// A run that cannot start or fails is reported in its cell; the others go on.
+#[allow(clippy::too_many_arguments)]
+fn eval_cell(
+    args: &EvalArgs,
+    out: &std::path::Path,
+    pipeline: &Pipeline,
+    scenario: &std::path::Path,
+    domain: Domain,
+    index: usize,
+    total: usize,
+    started: std::time::Instant,
+) -> CellOutcome {
+    let sname = cel_orchestrator::eval::scenario_name(&scenario.display().to_string());
+    let run_dir = out.join(format!("{}-{sname}", slug(&pipeline.name)));
+    eprintln!(
+        "[{}/{total}] {} on {sname}: {} episodes ({:.0} s so far)",
+        index + 1,
+        pipeline.name,
+        args.episodes,
+        started.elapsed().as_secs_f64()
+    );
+    let opts = RunOptions {
+        pipeline: pipeline.clone(),
+        scenario: scenario.to_path_buf(),
+        scenarios: Vec::new(),
+        episodes: args.episodes,
+        mode: TimeMode::Lockstep,
+        seed: args.seed,
+        max_steps: args.max_steps,
+        lockstep_timeout_ms: 1000,
+        domain,
+        run_dir: run_dir.clone(),
+        log_level: "info".into(),
+        startup_timeout: Duration::from_secs(20),
+        episode_timeout: Duration::from_secs(600),
+        stop_grace: Duration::from_millis(3000),
+        progress: false,
+    };
+    let summary = match run(&opts) {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("cel: {} on {sname}: {e}", pipeline.name);
+            return CellOutcome {
+                cell: cel_orchestrator::eval::EvalCell::failed(
+                    &pipeline.name,
+                    &pipeline.path.display().to_string(),
+                    &sname,
+                    &run_dir.display().to_string(),
+                    e.to_string(),
+                ),
+                interrupted: false,
+            };
+        }
+    };
+    for (file, text) in [
+        (
+            "summary.json",
+            serde_json::to_string_pretty(&summary).unwrap_or_default(),
+        ),
+        ("summary.txt", render_summary(&summary)),
+    ] {
+        if let Err(e) = std::fs::write(run_dir.join(file), text) {
+            eprintln!("cel: {}: {e}", run_dir.join(file).display());
+        }
+    }
+    let cell = cel_orchestrator::eval::EvalCell::from_summary(&summary);
+    eprintln!(
+        "        {} on {sname}: SR {:.0} % ({}/{}), anomalies reacquired {}/{}",
+        pipeline.name,
+        100.0 * cell.success_rate,
+        cell.successes,
+        cell.episodes,
+        cell.reacquired,
+        cell.anomalies
+    );
+    CellOutcome {
+        cell,
+        interrupted: summary.interrupted,
     }
 }
 
