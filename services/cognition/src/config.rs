@@ -190,6 +190,9 @@ pub struct RuleOneConfig {
     /// Route "watch": how long the prediction follows the last heading before it holds,
     /// seconds. Default 4 (a route turns every 10-15 m: 8-12 s of walking).
     pub watch_horizon_s: f32,
+    /// Route "watch": once the target is seen again, the watch follows it back down and hands
+    /// back within this height above the altitude Rule 1 took over at, metres. Default 1.
+    pub watch_return_tolerance_m: f32,
 }
 
 impl Default for RuleOneConfig {
@@ -211,6 +214,7 @@ impl Default for RuleOneConfig {
             waypoint_reach_m: 0.5,
             watch_altitude_m: 30.0,
             watch_horizon_s: 4.0,
+            watch_return_tolerance_m: 1.0,
         }
     }
 }
@@ -470,6 +474,10 @@ impl CognitionConfig {
         positive("rule_one.waypoint_reach_m", r.waypoint_reach_m)?;
         positive("rule_one.watch_altitude_m", r.watch_altitude_m)?;
         positive("rule_one.watch_horizon_s", r.watch_horizon_s)?;
+        positive(
+            "rule_one.watch_return_tolerance_m",
+            r.watch_return_tolerance_m,
+        )?;
         let t = &self.rule_two;
         positive("rule_two.breadcrumb_spacing_m", t.breadcrumb_spacing_m)?;
         positive("rule_two.search_sweep_step_deg", t.search_sweep_step_deg)?;

@@ -294,12 +294,27 @@ impl Cognition {
         a: &AcmFrame,
         frame: u64,
         landmark: Option<Landmark>,
+        z: f32,
     ) -> Verdict {
         let e = &self.cfg.aem;
         let s_new = a.leader.map_or(0.0, |l| l.cumulative);
         let delta = cof::correction(h.s_before, s_new, e.theta);
         // Back to s_n: a peak dominates, M != 0, and delta(s, s_new) > 0.
-        if a.class == AnomalyClass::Normal && !a.map_zero && a.instant_dominant && delta > 0.0 {
+        let seen = a.class == AnomalyClass::Normal && !a.map_zero && a.instant_dominant;
+        // Rule 1's watch hands back only once it has brought the UAV back down to the altitude
+        // it took over at, following the target it sees again (docs/cognition.md).
+        let watch_done = match h.plan.watch_mut() {
+            Some(w) => {
+                if seen {
+                    if let Some(at) = a.leader.and_then(|l| l.world) {
+                        w.sighted(at);
+                    }
+                }
+                !w.reacquired || w.returned(z, self.cfg.rule_one.watch_return_tolerance_m)
+            }
+            None => true,
+        };
+        if seen && delta > 0.0 && watch_done {
             h.streak += 1;
             if h.streak >= e.confirm_frames {
                 return Verdict::Recovered { delta };
@@ -412,7 +427,7 @@ impl Cognition {
 
         // AEM for the rule in force, or the RRM taking over.
         if let Some(mut handler) = self.handler.take() {
-            match self.evaluate(&mut handler, &a, frame, landmark) {
+            match self.evaluate(&mut handler, &a, frame, landmark, p.z) {
                 Verdict::Continue => self.handler = Some(handler),
                 Verdict::Recovered { delta } => {
                     stats.transition = Transition::Recovered;

@@ -137,10 +137,32 @@ pub struct Watch {
     pub horizon_s: f32,
     pub lead_max_m: f32,
     pub altitude_m: f32,
+    /// The altitude Rule 1 took over at: once the target is seen again the watch brings the
+    /// UAV back down to it, keeping the target centred, before it hands back (the network
+    /// flies from the altitudes it was trained at).
+    pub return_altitude_m: f32,
+    /// The target was seen again (and is being approached).
+    pub reacquired: bool,
     pub camera: CameraIntrinsics,
 }
 
 impl Watch {
+    /// The target seen again at world (x, y): follow it there and head back down.
+    pub fn sighted(&mut self, at: P2) {
+        self.from = at;
+        self.velocity = (0.0, 0.0);
+        self.hidden_s = 0.0;
+        if !self.reacquired {
+            self.reacquired = true;
+            self.altitude_m = self.return_altitude_m;
+        }
+    }
+
+    /// Back at the altitude Rule 1 took over at (within `tolerance_m`).
+    pub fn returned(&self, z: f32, tolerance_m: f32) -> bool {
+        z <= self.return_altitude_m + tolerance_m
+    }
+
     /// Where the target should be now: the last sighting moved along its velocity for the
     /// time hidden (at most `horizon_s`, at most `lead_max_m`).
     pub fn predicted(&self) -> P2 {
@@ -259,6 +281,10 @@ impl Plan {
     /// Route "watch": what the UAV keeps in view.
     pub fn watch(&self) -> Option<&Watch> {
         self.watch.as_ref()
+    }
+
+    pub fn watch_mut(&mut self) -> Option<&mut Watch> {
+        self.watch.as_mut()
     }
 
     fn push(&mut self, wp: Waypoint) {
@@ -463,6 +489,8 @@ fn plan_watch(ctx: &PlanContext) -> (Plan, Option<Notice>) {
         horizon_s: r1.watch_horizon_s,
         lead_max_m: r1.target_lead_max_m,
         altitude_m: r1.watch_altitude_m.min(ceiling).max(ctx.pose.z),
+        return_altitude_m: ctx.pose.z,
+        reacquired: false,
         camera: ctx.camera,
     };
     plan.target_estimate = Some(watch.predicted());

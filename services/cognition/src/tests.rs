@@ -1141,3 +1141,44 @@ fn rule_one_watch_climbs_and_keeps_the_predicted_target_in_view() {
         "the estimate at pixel ({u}, {v})"
     );
 }
+
+/// Route "watch": when the target shows again, Rule 1 keeps control, follows it and brings the
+/// UAV back down to the altitude it took over at; only then does the AEM hand back.
+#[test]
+fn rule_one_watch_hands_back_only_after_bringing_the_uav_back_down() {
+    let mut cfg = test_config(RuleSet::RuleOne);
+    cfg.acm.occlusion_window_frames = 5;
+    cfg.rule_one.route = RouteChoice::Watch;
+    cfg.rule_one.watch_altitude_m = 20.0;
+    cfg.aem.rule_one_max_frames = 900;
+    let tree = building(25.0, 0.0, 3.0, 6.0);
+    let mut scene = Scene::new(cfg, Some(world(&[tree])), start_pose());
+    let start_z = scene.pose().z;
+    track(&mut scene, (22.0, 0.0), 12);
+    for _ in 0..150 {
+        scene.occlude();
+        scene.step();
+    }
+    assert!(
+        scene.pose().z > start_z + 5.0,
+        "climbed: {:?}",
+        scene.pose()
+    );
+    // The target is back in view: the rule stays in force while the UAV is high.
+    let mut handed_back_at = None;
+    for i in 0..400 {
+        scene.see_target((24.0, 1.0), 0.9);
+        scene.step();
+        if scene.out.mode == mode::NORMAL {
+            handed_back_at = Some(i);
+            break;
+        }
+        assert_eq!(scene.out.rule, rule::RULE_ONE);
+    }
+    assert!(handed_back_at.is_some_and(|i| i > 10), "{handed_back_at:?}");
+    assert!(
+        scene.pose().z <= start_z + 1.0 + 1e-3,
+        "handed back at {:?}",
+        scene.pose()
+    );
+}
