@@ -1,6 +1,7 @@
 //! The `cel` supervisor as a library: pipeline files, process supervision, runs, metrics,
 //! status and cleanup. The binary in `main.rs` is only its command line.
 
+pub mod bench;
 pub mod cleanup;
 pub mod eval;
 pub mod lost;

@@ -42,6 +42,10 @@ enum Command {
     /// Train the policy through the whole pipeline in lockstep (writes weights, the training
     /// curve as CSV and SVG, and checkpoints).
     Train(TrainArgs),
+    /// Latency on constrained CPUs: the pipeline in realtime at 30 fps, pinned to CPUs and
+    /// optionally under a CPU quota; end-to-end and per-stage percentiles, transport per hop,
+    /// deadline misses, drops, CPU per process (docs/benchmarks.md).
+    Bench(BenchArgs),
     /// List the live stages and services of a domain.
     Status {
         /// The domain to inspect.
@@ -118,6 +122,42 @@ struct EvalArgs {
     /// it); default: the number of cores.
     #[arg(long)]
     jobs: Option<usize>,
+}
+
+#[derive(clap::Args)]
+struct BenchArgs {
+    /// Pipeline file.
+    #[arg(long, default_value = "orchestrator/pipelines/cel-rules.toml")]
+    pipeline: PathBuf,
+    /// Scenario file.
+    #[arg(long, default_value = "scenarios/test-1.toml")]
+    scenario: PathBuf,
+    /// Frames to capture (episodes follow each other until then).
+    #[arg(long, default_value_t = 1800)]
+    frames: u64,
+    /// CPUs every process of the pipeline may run on, e.g. `0` or `0,1` or `0-3`
+    /// (sched_setaffinity); default: all.
+    #[arg(long, value_name = "LIST")]
+    cpus: Option<String>,
+    /// CPU quota for the whole pipeline, in % of one core (cgroup v2 cpu.max, or cgroup v1
+    /// cpu.cfs_quota_us where only v1 is mounted); needs root. Exit 2 where neither works.
+    #[arg(long, value_name = "PCT")]
+    cpu_quota: Option<f64>,
+    /// Seed of the first episode.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Write the report as JSON here (also bench.json in the run directory).
+    #[arg(long)]
+    json: Option<PathBuf>,
+    /// Run directory; default: runs/<time>-bench.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Domain (isolates this run's services); default: a fresh one.
+    #[arg(long)]
+    domain: Option<String>,
+    /// Compare two reports (`--json` files of earlier benches) side by side; runs nothing.
+    #[arg(long, num_args = 2, value_names = ["A.json", "B.json"])]
+    compare: Option<Vec<PathBuf>>,
 }
 
 #[derive(clap::Args)]
@@ -223,6 +263,7 @@ fn main() -> ExitCode {
         Command::Run(args) => cmd_run(args),
         Command::Train(args) => cmd_train(args),
         Command::Eval(args) => cmd_eval(args),
+        Command::Bench(args) => cmd_bench(args),
         Command::Status { domain, json } => cmd_status(&domain, json),
         Command::Clean { domain } => cmd_clean(&domain),
         Command::Sim {
@@ -337,6 +378,7 @@ fn cmd_run(args: RunArgs) -> ExitCode {
         episode_timeout: Duration::from_secs(args.episode_timeout_s),
         stop_grace: Duration::from_millis(args.stop_grace_ms),
         progress: !args.quiet,
+        stop_after_frames: None,
     };
     let summary = match run(&opts) {
         Ok(s) => s,
@@ -356,6 +398,145 @@ fn cmd_run(args: RunArgs) -> ExitCode {
         }
     }
     print!("{text}");
+    summary_exit_code(&summary)
+}
+
+fn cmd_bench(args: BenchArgs) -> ExitCode {
+    use cel_orchestrator::bench::{self, BenchReport};
+    if let Some(files) = &args.compare {
+        let mut reports = Vec::new();
+        for f in files {
+            let text = match std::fs::read_to_string(f) {
+                Ok(t) => t,
+                Err(e) => return bad_input(format!("{}: {e}", f.display())),
+            };
+            match serde_json::from_str::<BenchReport>(&text) {
+                Ok(r) => reports.push(r),
+                Err(e) => {
+                    return bad_input(format!(
+                        "{}: not a cel bench report (line {}, column {}): {e}",
+                        f.display(),
+                        e.line(),
+                        e.column()
+                    ))
+                }
+            }
+        }
+        print!(
+            "{}",
+            bench::render_comparison(
+                &reports[0],
+                &reports[1],
+                &files[0].display().to_string(),
+                &files[1].display().to_string()
+            )
+        );
+        return ExitCode::SUCCESS;
+    }
+    let pipeline = match Pipeline::load(&args.pipeline) {
+        Ok(p) => p,
+        Err(e) => return bad_input(e),
+    };
+    if !args.scenario.is_file() {
+        return bad_input(format!(
+            "{}: scenario file not found",
+            args.scenario.display()
+        ));
+    }
+    if args.frames == 0 {
+        return bad_input("--frames must be at least 1");
+    }
+    let cpus = match args.cpus.as_deref().map(bench::parse_cpu_list).transpose() {
+        Ok(c) => c,
+        Err(e) => return bad_input(e),
+    };
+    if let (Some(c), Some(list)) = (&cpus, args.cpus.as_deref()) {
+        if let Err(e) = bench::pin_to_cpus(c, list) {
+            return bad_input(e);
+        }
+    }
+    let group = match args.cpu_quota.map(bench::QuotaGroup::join).transpose() {
+        Ok(g) => g,
+        Err(e) => return bad_input(e),
+    };
+    let domain = match choose_domain(args.domain.as_deref(), "bench") {
+        Ok(d) => d,
+        Err(code) => return code,
+    };
+    let run_dir = args.out.clone().unwrap_or_else(|| default_run_dir("bench"));
+    let opts = RunOptions {
+        pipeline,
+        scenario: args.scenario.clone(),
+        scenarios: Vec::new(),
+        episodes: 1000,
+        mode: TimeMode::Realtime,
+        seed: args.seed,
+        max_steps: 0,
+        lockstep_timeout_ms: 1000,
+        domain,
+        run_dir: run_dir.clone(),
+        log_level: "info".into(),
+        startup_timeout: Duration::from_secs(20),
+        episode_timeout: Duration::from_secs(600),
+        stop_grace: Duration::from_millis(3000),
+        progress: false,
+        stop_after_frames: Some(args.frames),
+    };
+    eprintln!(
+        "cel bench: {} frames in realtime ({:.0} s){}{}",
+        args.frames,
+        args.frames as f64 / 30.0,
+        args.cpus
+            .as_deref()
+            .map(|c| format!(", CPUs {c}"))
+            .unwrap_or_default(),
+        group
+            .as_ref()
+            .map(|g| format!(
+                ", quota {} % of a core ({})",
+                args.cpu_quota.unwrap_or(0.0),
+                g.kind
+            ))
+            .unwrap_or_default()
+    );
+    let result = run(&opts);
+    drop(group);
+    let summary = match result {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("cel: {e}");
+            return ExitCode::from(code::RUN_FAILED);
+        }
+    };
+    let report = BenchReport::from_summary(&summary, cpus, args.cpu_quota);
+    let json = serde_json::to_string_pretty(&report).unwrap_or_default();
+    let md = report.render_markdown();
+    let mut failed = false;
+    for (path, text) in [
+        (run_dir.join("bench.json"), json.clone()),
+        (run_dir.join("bench.md"), md.clone()),
+        (run_dir.join("bench-histogram.svg"), report.histogram_svg()),
+        (
+            run_dir.join("summary.json"),
+            serde_json::to_string_pretty(&summary).unwrap_or_default(),
+        ),
+    ]
+    .into_iter()
+    .chain(args.json.clone().map(|p| (p, json.clone())))
+    {
+        if let Err(e) = std::fs::write(&path, text) {
+            eprintln!("cel: cannot write {}: {e}", path.display());
+            failed = true;
+        }
+    }
+    print!("{md}");
+    println!(
+        "\nreport: {} (and bench.json, bench-histogram.svg)",
+        run_dir.join("bench.md").display()
+    );
+    if failed {
+        return ExitCode::from(code::RUN_FAILED);
+    }
     summary_exit_code(&summary)
 }
 
@@ -519,6 +700,7 @@ fn eval_cell(
         episode_timeout: Duration::from_secs(600),
         stop_grace: Duration::from_millis(3000),
         progress: false,
+        stop_after_frames: None,
     };
     let summary = match run(&opts) {
         Ok(s) => s,
@@ -684,6 +866,7 @@ fn cmd_train(args: TrainArgs) -> ExitCode {
         episode_timeout: Duration::from_secs(1200),
         stop_grace: Duration::from_millis(5000),
         progress: !args.quiet,
+        stop_after_frames: None,
     };
     let summary = match run(&opts) {
         Ok(s) => s,

@@ -71,6 +71,7 @@ pub struct Percentiles {
     pub p50: f64,
     pub p90: f64,
     pub p99: f64,
+    pub p999: f64,
     pub max: f64,
 }
 
@@ -90,8 +91,22 @@ pub fn percentiles(values: &[u64], scale: f64) -> Percentiles {
         p50: at(0.50),
         p90: at(0.90),
         p99: at(0.99),
+        p999: at(0.999),
         max: *v.last().unwrap_or(&0) as f64 / scale,
     }
+}
+
+/// Counts of `values` in `bins` bins of `width` (same unit), from 0; the last bin is open.
+pub fn histogram(values: &[u64], width: f64, bins: usize) -> Vec<u64> {
+    let mut out = vec![0u64; bins];
+    if bins == 0 || width <= 0.0 {
+        return out;
+    }
+    for &v in values {
+        let i = ((v as f64 / width) as usize).min(bins - 1);
+        out[i] += 1;
+    }
+    out
 }
 
 /// Mean and sample standard deviation.

@@ -51,6 +51,9 @@ pub struct RunOptions {
     pub stop_grace: Duration,
     /// Print a line per episode on stderr.
     pub progress: bool,
+    /// End the run once this many frames have been captured (`cel bench`); the episode in
+    /// flight is stopped and reported as aborted.
+    pub stop_after_frames: Option<u64>,
 }
 
 /// Why a run could not be carried out.
@@ -77,6 +80,8 @@ pub struct StageSummary {
     pub recovery_ms: Vec<f64>,
     pub gave_up: Option<String>,
     pub log: String,
+    /// Inputs the stage skipped (latest wins: it processed a newer one instead).
+    pub skipped: u64,
 }
 
 /// One hop's latency.
@@ -86,6 +91,11 @@ pub struct HopSummary {
     pub to: String,
     pub latency_us: Percentiles,
 }
+
+/// Width of one bin of `RunSummary::e2e_histogram`, ms.
+pub const E2E_BIN_MS: f64 = 0.25;
+/// Bins of `RunSummary::e2e_histogram` (the last holds everything from 39.75 ms up).
+pub const E2E_BINS: usize = 160;
 
 /// The summary `cel run` prints and writes as JSON.
 #[derive(Debug, Clone, serde::Serialize)]
@@ -107,6 +117,8 @@ pub struct RunSummary {
     pub e2e_ms_p50: f64,
     pub e2e_ms_p99: f64,
     pub e2e_ms: Percentiles,
+    /// End-to-end latency histogram: `E2E_BIN_MS`-wide bins from 0, the last one open.
+    pub e2e_histogram: Vec<u64>,
     pub deadline_misses: u64,
     pub rejected_actions: u64,
     pub restarts: u32,
@@ -415,6 +427,27 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
                     }
                 }
             });
+            let captured = stats.applied + stats.missed + stats.rejected;
+            if let (Some(limit), Phase::Episode { index, started }) =
+                (opts.stop_after_frames, &phase)
+            {
+                if captured >= limit && finals.is_empty() {
+                    results.push(EpisodeResult::aborted(
+                        *index,
+                        seed_of(*index),
+                        "frame budget reached",
+                        started.elapsed().as_secs_f64(),
+                    ));
+                    let header = Header {
+                        run_id,
+                        episode: *index,
+                        ..Header::default()
+                    };
+                    let _ = control.publish(header, None, |c| c.command = command::STOP_EPISODE);
+                    phase = Phase::Done;
+                    continue;
+                }
+            }
             if let (Some(t), Phase::Episode { index, started }) = (finals.first(), &phase) {
                 let result = EpisodeResult::from_final_truth(
                     t,
@@ -439,7 +472,14 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
                 }
                 results.push(result);
                 max_rejected_this_episode = 0;
-                phase = next_episode(*index + 1, opts.episodes);
+                phase = if opts
+                    .stop_after_frames
+                    .is_some_and(|limit| captured >= limit)
+                {
+                    Phase::Done
+                } else {
+                    next_episode(*index + 1, opts.episodes)
+                };
                 if let Phase::Episode { index, .. } = phase {
                     if let Err(e) = start_episode(index) {
                         failure = Some(format!("cannot send control: {e}"));
@@ -698,6 +738,7 @@ fn summarize(
             recovery_ms: s.recovery_ms.clone(),
             gave_up: s.gave_up.clone(),
             log: s.log_path.display().to_string(),
+            skipped: s.skipped_by_pid.values().sum(),
         })
         .collect();
     RunSummary {
@@ -722,6 +763,7 @@ fn summarize(
         e2e_ms_p50: e2e.p50,
         e2e_ms_p99: e2e.p99,
         e2e_ms: e2e,
+        e2e_histogram: crate::metrics::histogram(&stats.e2e_ns, E2E_BIN_MS * 1e6, E2E_BINS),
         deadline_misses: stats.missed,
         rejected_actions: results.iter().map(|r| r.rejected_actions as u64).sum(),
         restarts: sup.stages.iter().map(|s| s.restarts).sum(),

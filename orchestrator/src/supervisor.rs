@@ -51,6 +51,8 @@ pub struct ManagedStage {
     /// When the stage last went down, for the recovery time once it is ready again.
     down_since: Option<Instant>,
     pub recovery_ms: Vec<f64>,
+    /// Inputs skipped (latest wins), as each process's last heartbeat reported, by pid.
+    pub skipped_by_pid: std::collections::BTreeMap<u32, u64>,
 }
 
 /// Something that happened to a stage, for the run loop to act on and report.
@@ -156,6 +158,7 @@ impl Supervisor {
                 cpu_ticks_current: 0,
                 down_since: None,
                 recovery_ms: Vec::new(),
+                skipped_by_pid: Default::default(),
             });
         }
         Ok(Supervisor {
@@ -270,6 +273,7 @@ impl Supervisor {
             .iter_mut()
             .find(|s| s.spec.role as u32 == hb.stage && s.pid == Some(hb.pid))?;
         stage.last_heartbeat = Some(Instant::now());
+        stage.skipped_by_pid.insert(hb.pid, hb.skipped);
         if hb.state == stage_state::READY && !stage.ready {
             stage.ready = true;
             if let Some(down) = stage.down_since.take() {

@@ -190,3 +190,35 @@ fn status_of_an_empty_domain_says_so() {
     assert_eq!(o.status.code(), Some(0));
     assert!(String::from_utf8_lossy(&o.stdout).contains("no stages and no services"));
 }
+
+#[test]
+fn cel_bench_refuses_a_cpu_that_does_not_exist_and_a_bad_quota_before_starting() {
+    for (args, needle) in [
+        (vec!["bench", "--cpus", "4096"], "--cpus 4096"),
+        (vec!["bench", "--cpus", "1-0"], "--cpus 1-0"),
+        (vec!["bench", "--cpu-quota", "0"], "--cpu-quota 0"),
+        (vec!["bench", "--frames", "0"], "--frames"),
+    ] {
+        let o = cel().current_dir(workspace()).args(&args).output().unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(needle), "{args:?}: {err}");
+    }
+}
+
+#[test]
+fn cel_bench_compare_reads_two_reports_and_names_a_bad_one() {
+    let dir = scratch("bench-compare");
+    let bad = dir.join("bad.json");
+    std::fs::write(&bad, "{\"not\": \"a report\"}").unwrap();
+    let o = cel()
+        .args(["bench", "--compare"])
+        .arg(&bad)
+        .arg(&bad)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("not a cel bench report"), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -108,3 +108,63 @@ fn lockstep_runs_with_the_same_seeds_give_the_same_trajectory() {
     );
     assert_ne!(a, c, "another seed should give another trajectory");
 }
+
+#[test]
+fn cel_bench_reports_the_real_pipeline_pinned_to_one_cpu() {
+    let scratch = Scratch::new("bench");
+    let domain = unique_domain("bench");
+    let out = scratch.path("bench");
+    let json = scratch.path("bench.json");
+    let pipeline = workspace().join("orchestrator/pipelines/cel-rules.toml");
+    let scenario = workspace().join("scenarios/test-1.toml");
+    let args: Vec<String> = [
+        "bench",
+        "--pipeline",
+        pipeline.to_str().unwrap(),
+        "--scenario",
+        scenario.to_str().unwrap(),
+        "--frames",
+        "90",
+        "--cpus",
+        "0",
+        "--domain",
+        &domain,
+        "--out",
+        out.to_str().unwrap(),
+        "--json",
+        json.to_str().unwrap(),
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    let (status, stdout, stderr) = run_cel(&args, &scratch, "bench", Duration::from_secs(120));
+    assert!(
+        status.success(),
+        "cel bench failed: {status}\n{stdout}\n{stderr}"
+    );
+    assert_clean(&domain);
+    let r = read_json(&json);
+    let frames = r["frames"].as_u64().unwrap();
+    assert!((90..200).contains(&frames), "{r:#}");
+    assert_eq!(r["cpus"], serde_json::json!([0]));
+    let e2e = &r["e2e_ms"];
+    let (p50, p99, max) = (
+        e2e["p50"].as_f64().unwrap(),
+        e2e["p99"].as_f64().unwrap(),
+        e2e["max"].as_f64().unwrap(),
+    );
+    assert!(p50 > 0.0 && p50 <= p99 && p99 <= max, "{e2e:#}");
+    assert_eq!(r["stages"].as_array().unwrap().len(), 5, "{r:#}");
+    assert_eq!(r["transport_us"].as_array().unwrap().len(), 5, "{r:#}");
+    // Every applied frame is in the histogram.
+    let binned: u64 = r["e2e_histogram"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| c.as_u64().unwrap())
+        .sum();
+    let misses = r["deadline_misses"].as_u64().unwrap();
+    assert!(binned + misses <= frames && binned > 0, "{r:#}");
+    assert!(out.join("bench.md").is_file() && out.join("bench-histogram.svg").is_file());
+    assert!(stdout.contains("| end to end"), "{stdout}");
+}
