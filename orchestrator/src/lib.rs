@@ -2,6 +2,7 @@
 //! status and cleanup. The binary in `main.rs` is only its command line.
 
 pub mod bench;
+pub mod chaos;
 pub mod cleanup;
 pub mod eval;
 pub mod lost;

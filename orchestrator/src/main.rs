@@ -46,6 +46,10 @@ enum Command {
     /// optionally under a CPU quota; end-to-end and per-stage percentiles, transport per hop,
     /// deadline misses, drops, CPU per process (docs/benchmarks.md).
     Bench(BenchArgs),
+    /// Fault injection: a realtime run whose stages are killed (SIGKILL) or hung (SIGSTOP) while
+    /// the UAV flies; a report of every fault's detection and recovery (docs/faults.md). Exit 0
+    /// only if every fault was recovered, the run completed and nothing leaked.
+    Chaos(ChaosArgs),
     /// List the live stages and services of a domain.
     Status {
         /// The domain to inspect.
@@ -161,6 +165,57 @@ struct BenchArgs {
 }
 
 #[derive(clap::Args)]
+struct ChaosArgs {
+    /// Pipeline file.
+    #[arg(long, default_value = "orchestrator/pipelines/cel-rules.toml")]
+    pipeline: PathBuf,
+    /// Scenario file.
+    #[arg(long, default_value = "scenarios/test-1.toml")]
+    scenario: PathBuf,
+    /// Episodes at most (realtime); the run ends when the faults are all sent and the last
+    /// replacement had 5 s to come up, or after this many episodes, whichever comes first.
+    #[arg(long, default_value_t = 100)]
+    episodes: u32,
+    /// Stages to hit, in turn (e.g. `perception,memory`).
+    #[arg(long, value_delimiter = ',', conflicts_with = "random")]
+    kill: Vec<String>,
+    /// This many faults on stages drawn at random (the simulator included).
+    #[arg(long, value_name = "N")]
+    random: Option<usize>,
+    /// With --kill: how many times each listed stage is hit, in turn.
+    #[arg(long, default_value_t = 1)]
+    rounds: u32,
+    /// Time between faults, seconds (`3` or `3s`).
+    #[arg(long, default_value = "3s")]
+    every: String,
+    /// Signals to send, drawn at random per fault: kill (SIGKILL), stop (SIGSTOP).
+    #[arg(long, value_delimiter = ',', default_value = "kill")]
+    signals: Vec<String>,
+    /// Seed of the first episode and of the fault draws.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Restarts allowed per stage within `--restart-window-s` for this run (raised above the
+    /// pipeline's so the faults themselves do not end it).
+    #[arg(long, default_value_t = 1000)]
+    max_restarts: u32,
+    #[arg(long, default_value_t = 60.0)]
+    restart_window_s: f64,
+    /// Heartbeat timeout for this run, ms: a stopped stage is declared hung this long after
+    /// its last heartbeat (stages beat every 100 ms).
+    #[arg(long, default_value_t = 500)]
+    hang_timeout_ms: u64,
+    /// Write the report as JSON here (also chaos.json in the run directory).
+    #[arg(long)]
+    json: Option<PathBuf>,
+    /// Run directory; default: runs/<time>-chaos.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Domain (isolates this run's services); default: a fresh one.
+    #[arg(long)]
+    domain: Option<String>,
+}
+
+#[derive(clap::Args)]
 struct TrainArgs {
     /// Pipeline file of the agent to train.
     #[arg(long, default_value = "orchestrator/pipelines/cel-rules.toml")]
@@ -264,6 +319,7 @@ fn main() -> ExitCode {
         Command::Train(args) => cmd_train(args),
         Command::Eval(args) => cmd_eval(args),
         Command::Bench(args) => cmd_bench(args),
+        Command::Chaos(args) => cmd_chaos(args),
         Command::Status { domain, json } => cmd_status(&domain, json),
         Command::Clean { domain } => cmd_clean(&domain),
         Command::Sim {
@@ -379,6 +435,7 @@ fn cmd_run(args: RunArgs) -> ExitCode {
         stop_grace: Duration::from_millis(args.stop_grace_ms),
         progress: !args.quiet,
         stop_after_frames: None,
+        control: None,
     };
     let summary = match run(&opts) {
         Ok(s) => s,
@@ -481,6 +538,7 @@ fn cmd_bench(args: BenchArgs) -> ExitCode {
         stop_grace: Duration::from_millis(3000),
         progress: false,
         stop_after_frames: Some(args.frames),
+        control: None,
     };
     eprintln!(
         "cel bench: {} frames in realtime ({:.0} s){}{}",
@@ -538,6 +596,150 @@ fn cmd_bench(args: BenchArgs) -> ExitCode {
         return ExitCode::from(code::RUN_FAILED);
     }
     summary_exit_code(&summary)
+}
+
+fn cmd_chaos(args: ChaosArgs) -> ExitCode {
+    use cel_orchestrator::chaos::{self, ChaosPlan, ChaosReport, FaultSignal};
+    let mut pipeline = match Pipeline::load(&args.pipeline) {
+        Ok(p) => p,
+        Err(e) => return bad_input(e),
+    };
+    if let Err(code) =
+        check_scenarios_and_episodes(std::slice::from_ref(&args.scenario), args.episodes)
+    {
+        return code;
+    }
+    let mut targets = Vec::new();
+    for name in &args.kill {
+        match shared_types::StageId::PIPELINE
+            .iter()
+            .find(|s| s.name() == name.trim())
+        {
+            Some(s) => targets.push(*s),
+            None => {
+                return bad_input(format!(
+                    "--kill {name}: not a stage (simulator, perception, memory, cognition, policy)"
+                ))
+            }
+        }
+    }
+    if targets.is_empty() && args.random.is_none() {
+        return bad_input("say what to hit: --kill STAGE[,STAGE...] or --random N");
+    }
+    let mut signals = Vec::new();
+    for s in &args.signals {
+        match FaultSignal::parse(s) {
+            Some(sig) => signals.push(sig),
+            None => return bad_input(format!("--signals {s}: expected kill or stop")),
+        }
+    }
+    let every_s: f64 = match args.every.trim().trim_end_matches('s').parse() {
+        Ok(v) if v > 0.0 && f64::is_finite(v) => v,
+        _ => {
+            return bad_input(format!(
+                "--every {}: expected seconds, e.g. 3 or 0.5s",
+                args.every
+            ))
+        }
+    };
+    if !(args.restart_window_s.is_finite() && args.restart_window_s > 0.0) {
+        return bad_input("--restart-window-s must be above 0");
+    }
+    for st in pipeline.stages.iter_mut() {
+        st.max_restarts = args.max_restarts;
+        st.restart_window = Duration::from_secs_f64(args.restart_window_s);
+        st.heartbeat_timeout_ms = args.hang_timeout_ms.max(150);
+    }
+    let domain = match choose_domain(args.domain.as_deref(), "chaos") {
+        Ok(d) => d,
+        Err(code) => return code,
+    };
+    let run_dir = args.out.clone().unwrap_or_else(|| default_run_dir("chaos"));
+    let plan = ChaosPlan {
+        count: args
+            .random
+            .unwrap_or(targets.len() * args.rounds.max(1) as usize),
+        random: args.random.is_some(),
+        targets,
+        every: Duration::from_secs_f64(every_s),
+        first_after: Duration::from_secs(3),
+        settle: Duration::from_secs(1),
+        signals,
+        seed: args.seed,
+    };
+    let opts = RunOptions {
+        pipeline,
+        scenario: args.scenario.clone(),
+        scenarios: Vec::new(),
+        episodes: args.episodes,
+        mode: TimeMode::Realtime,
+        seed: args.seed,
+        max_steps: 0,
+        lockstep_timeout_ms: 1000,
+        domain: domain.clone(),
+        run_dir: run_dir.clone(),
+        log_level: "info".into(),
+        startup_timeout: Duration::from_secs(20),
+        episode_timeout: Duration::from_secs(600),
+        stop_grace: Duration::from_millis(3000),
+        progress: true,
+        stop_after_frames: None,
+        control: Some(std::sync::Arc::new(Default::default())),
+    };
+    let faults = std::sync::Mutex::new(Vec::new());
+    let started_ns = shared_types::monotonic_ns();
+    let control = opts.control.clone().unwrap_or_default();
+    let result = std::thread::scope(|scope| {
+        scope.spawn(|| {
+            chaos::inject(domain.as_str(), &plan, &control.stopping, &faults);
+            // The last replacement gets time to come up; then the run ends.
+            let until = std::time::Instant::now() + Duration::from_secs(5);
+            while std::time::Instant::now() < until
+                && !control.stopping.load(std::sync::atomic::Ordering::SeqCst)
+            {
+                std::thread::sleep(Duration::from_millis(20));
+            }
+            control
+                .stop
+                .store(true, std::sync::atomic::Ordering::SeqCst);
+        });
+        run(&opts)
+    });
+    let summary = match result {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("cel: {e}");
+            return ExitCode::from(code::RUN_FAILED);
+        }
+    };
+    let orphans = chaos::processes_in_domain(domain.as_str()).len();
+    let faults = faults.into_inner().unwrap_or_default();
+    let report = ChaosReport::new(&summary, &faults, started_ns, orphans);
+    let json = serde_json::to_string_pretty(&report).unwrap_or_default();
+    let md = report.render_markdown();
+    let mut failed = false;
+    for (path, text) in [
+        (run_dir.join("chaos.json"), json.clone()),
+        (run_dir.join("chaos.md"), md.clone()),
+        (
+            run_dir.join("summary.json"),
+            serde_json::to_string_pretty(&summary).unwrap_or_default(),
+        ),
+    ]
+    .into_iter()
+    .chain(args.json.clone().map(|p| (p, json.clone())))
+    {
+        if let Err(e) = std::fs::write(&path, text) {
+            eprintln!("cel: cannot write {}: {e}", path.display());
+            failed = true;
+        }
+    }
+    print!("{md}");
+    if failed || !report.all_recovered() {
+        ExitCode::from(code::RUN_FAILED)
+    } else {
+        ExitCode::SUCCESS
+    }
 }
 
 /// Every scenario file exists and at least one episode is asked for (exit 2 otherwise).
@@ -701,6 +903,7 @@ fn eval_cell(
         stop_grace: Duration::from_millis(3000),
         progress: false,
         stop_after_frames: None,
+        control: None,
     };
     let summary = match run(&opts) {
         Ok(s) => s,
@@ -867,6 +1070,7 @@ fn cmd_train(args: TrainArgs) -> ExitCode {
         stop_grace: Duration::from_millis(5000),
         progress: !args.quiet,
         stop_after_frames: None,
+        control: None,
     };
     let summary = match run(&opts) {
         Ok(s) => s,

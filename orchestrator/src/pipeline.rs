@@ -8,7 +8,8 @@
 //! args = ["--threads", "1"]       # to this file
 //! env = { MY_VAR = "1" }
 //! restart = "on-failure"          # never | on-failure | always
-//! max_restarts = 3
+//! max_restarts = 3                # at most this many restarts within
+//! restart_window_s = 60           # any window of this many seconds (then the run fails)
 //! heartbeat_timeout_ms = 3000
 //! [stages.perception.config]      # written to the stage's --config file
 //! threshold = 0.6
@@ -51,10 +52,18 @@ struct StageFile {
     restart: RestartPolicy,
     #[serde(default = "default_max_restarts")]
     max_restarts: u32,
+    #[serde(default = "default_restart_window_s")]
+    restart_window_s: f64,
     #[serde(default = "default_heartbeat_timeout_ms")]
     heartbeat_timeout_ms: u64,
     #[serde(default)]
     config: toml::Table,
+}
+
+/// Restarts count within a sliding window of this many seconds (dora-rs style): a long run
+/// survives isolated faults, a stage that keeps dying fails the run.
+fn default_restart_window_s() -> f64 {
+    60.0
 }
 
 fn default_max_restarts() -> u32 {
@@ -76,6 +85,8 @@ pub struct StageSpec {
     pub env: BTreeMap<String, String>,
     pub restart: RestartPolicy,
     pub max_restarts: u32,
+    /// `max_restarts` counts the restarts within any window of this length.
+    pub restart_window: std::time::Duration,
     pub heartbeat_timeout_ms: u64,
     pub config: toml::Table,
 }
@@ -192,6 +203,13 @@ impl Pipeline {
                 env: spec.env.clone(),
                 restart: spec.restart,
                 max_restarts: spec.max_restarts,
+                restart_window: std::time::Duration::from_secs_f64(
+                    if spec.restart_window_s.is_finite() {
+                        spec.restart_window_s.clamp(0.1, 1e7)
+                    } else {
+                        1e7
+                    },
+                ),
                 heartbeat_timeout_ms: spec.heartbeat_timeout_ms.max(100),
                 config: spec.config.clone(),
             });

@@ -54,6 +54,16 @@ pub struct RunOptions {
     /// End the run once this many frames have been captured (`cel bench`); the episode in
     /// flight is stopped and reported as aborted.
     pub stop_after_frames: Option<u64>,
+    /// Lets another thread end the run and see it ending (`cel chaos`).
+    pub control: Option<std::sync::Arc<RunControl>>,
+}
+
+/// Set from another thread: `stop` ends the run at the next tick (the episode in flight is
+/// reported as aborted); the run sets `stopping` once it stops its stages.
+#[derive(Debug, Default)]
+pub struct RunControl {
+    pub stop: std::sync::atomic::AtomicBool,
+    pub stopping: std::sync::atomic::AtomicBool,
 }
 
 /// Why a run could not be carried out.
@@ -488,6 +498,28 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
                 }
             }
         }
+        if got_tick
+            && opts
+                .control
+                .as_ref()
+                .is_some_and(|c| c.stop.load(std::sync::atomic::Ordering::SeqCst))
+        {
+            if let Phase::Episode { index, started } = phase {
+                results.push(EpisodeResult::aborted(
+                    index,
+                    seed_of(index),
+                    "run stopped",
+                    started.elapsed().as_secs_f64(),
+                ));
+                let header = Header {
+                    run_id,
+                    episode: index,
+                    ..Header::default()
+                };
+                let _ = control.publish(header, None, |c| c.command = command::STOP_EPISODE);
+            }
+            break;
+        }
         if got_tick {
             if last_cpu_sample.elapsed() >= Duration::from_millis(500) {
                 sup.sample_cpu();
@@ -600,6 +632,9 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
     }
     // Stop everything, then leave the shared memory as we found it.
     let wall_s = run_started.elapsed().as_secs_f64();
+    if let Some(c) = &opts.control {
+        c.stopping.store(true, std::sync::atomic::Ordering::SeqCst);
+    }
     let killed = sup.stop_all(opts.stop_grace);
     drop(g_truth);
     drop(g_heartbeat);

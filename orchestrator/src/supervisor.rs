@@ -26,6 +26,12 @@ pub struct ExitRecord {
     pub reason: String,
     /// Last line the stage wrote to its log.
     pub last_log_line: String,
+    /// CLOCK_MONOTONIC (ns) when the supervisor saw the exit: comparable with the stages'
+    /// stamps and with the time a fault was sent (`cel chaos`).
+    pub at_ns: u64,
+    /// Its replacement reported ready this long after the exit, ms (`None`: never, or no
+    /// restart).
+    pub ready_again_ms: Option<f64>,
 }
 
 /// One supervised stage.
@@ -53,6 +59,8 @@ pub struct ManagedStage {
     pub recovery_ms: Vec<f64>,
     /// Inputs skipped (latest wins), as each process's last heartbeat reported, by pid.
     pub skipped_by_pid: std::collections::BTreeMap<u32, u64>,
+    /// When each restart was made, for the budget of `max_restarts` per `restart_window`.
+    restart_times: std::collections::VecDeque<Instant>,
 }
 
 /// Something that happened to a stage, for the run loop to act on and report.
@@ -159,6 +167,7 @@ impl Supervisor {
                 down_since: None,
                 recovery_ms: Vec::new(),
                 skipped_by_pid: Default::default(),
+                restart_times: Default::default(),
             });
         }
         Ok(Supervisor {
@@ -277,7 +286,11 @@ impl Supervisor {
         if hb.state == stage_state::READY && !stage.ready {
             stage.ready = true;
             if let Some(down) = stage.down_since.take() {
-                stage.recovery_ms.push(down.elapsed().as_secs_f64() * 1e3);
+                let ms = down.elapsed().as_secs_f64() * 1e3;
+                stage.recovery_ms.push(ms);
+                if let Some(last) = stage.exits.last_mut() {
+                    last.ready_again_ms.get_or_insert(ms);
+                }
             }
             return Some(stage.spec.role);
         }
@@ -333,6 +346,8 @@ impl Supervisor {
                     at_s: elapsed,
                     reason: reason.clone(),
                     last_log_line: last_log_line(&stage.log_path),
+                    at_ns: shared_types::monotonic_ns(),
+                    ready_again_ms: None,
                 });
                 let allowed = match stage.spec.restart {
                     RestartPolicy::Never => false,
@@ -341,10 +356,20 @@ impl Supervisor {
                 };
                 // A contract mismatch or a configuration error (exit 2) would fail again.
                 let contract = code == Some(EXIT_CONTRACT) || code == Some(EXIT_USAGE);
+                // The budget: restarts within the last `restart_window`.
+                let window = stage.spec.restart_window;
+                while stage
+                    .restart_times
+                    .front()
+                    .is_some_and(|t| now.duration_since(*t) > window)
+                {
+                    stage.restart_times.pop_front();
+                }
+                let recent = stage.restart_times.len() as u32;
                 let restarting =
-                    !stopping && !contract && allowed && stage.restarts < stage.spec.max_restarts;
+                    !stopping && !contract && allowed && recent < stage.spec.max_restarts;
                 if restarting {
-                    let backoff = Duration::from_millis(100 << stage.restarts.min(4));
+                    let backoff = Duration::from_millis(100 << recent.min(4));
                     stage.next_start = Some(now + backoff);
                 } else if !stopping {
                     let why = if contract {
@@ -357,7 +382,10 @@ impl Supervisor {
                                 .unwrap_or("")
                         )
                     } else if allowed {
-                        format!("{reason}; gave up after {} restarts", stage.restarts)
+                        format!(
+                            "{reason}; gave up after {recent} restarts within {:.0} s",
+                            window.as_secs_f64()
+                        )
                     } else {
                         format!("{reason}; restart policy {:?}", stage.spec.restart)
                     };
@@ -393,6 +421,7 @@ impl Supervisor {
             // A restart that is due.
             if stage.next_start.is_some_and(|t| now >= t) && !stopping {
                 self.stages[i].restarts += 1;
+                self.stages[i].restart_times.push_back(now);
                 match self.spawn(i) {
                     Ok(()) => events.push(StageEvent::Restarted {
                         role,

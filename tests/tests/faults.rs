@@ -51,7 +51,7 @@ fn a_stage_that_crashes_at_start_is_retried_then_reported() {
     assert_eq!(perception["starts"], 3, "{perception:#}");
     let failure = s["failure"].as_str().unwrap();
     assert!(
-        failure.contains("perception") && failure.contains("gave up after 2 restarts"),
+        failure.contains("perception") && failure.contains("gave up after 2 restarts within 60 s"),
         "{failure}"
     );
     assert!(
