@@ -50,6 +50,13 @@ enum Command {
     /// the UAV flies; a report of every fault's detection and recovery (docs/faults.md). Exit 0
     /// only if every fault was recovered, the run completed and nothing leaked.
     Chaos(ChaosArgs),
+    /// The message contract: every service with its type and QoS, every message field by
+    /// field (name, type, offset, size), as markdown (docs/stages.md) or JSON.
+    Contract {
+        /// Print JSON instead of markdown.
+        #[arg(long)]
+        json: bool,
+    },
     /// List the live stages and services of a domain.
     Status {
         /// The domain to inspect.
@@ -320,6 +327,18 @@ fn main() -> ExitCode {
         Command::Eval(args) => cmd_eval(args),
         Command::Bench(args) => cmd_bench(args),
         Command::Chaos(args) => cmd_chaos(args),
+        Command::Contract { json } => {
+            if json {
+                let v = serde_json::json!({
+                    "services": shared_types::contract::services(),
+                    "types": shared_types::contract::types(),
+                });
+                println!("{}", serde_json::to_string_pretty(&v).unwrap_or_default());
+            } else {
+                print!("{}", shared_types::contract::markdown());
+            }
+            ExitCode::SUCCESS
+        }
         Command::Status { domain, json } => cmd_status(&domain, json),
         Command::Clean { domain } => cmd_clean(&domain),
         Command::Sim {

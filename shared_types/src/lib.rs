@@ -5,6 +5,7 @@
 //! See `docs/contract.md` for the wire layout and the rules for changing it.
 
 pub mod constants;
+pub mod contract;
 pub mod geometry;
 pub mod header;
 pub mod messages;
