@@ -127,3 +127,72 @@ pub fn clean_domain(domain: &Domain, config: &Config) -> CleanupReport {
     };
     CleanupReport { dead_nodes, files }
 }
+
+/// Every domain with files under /dev/shm or the iceoryx2 root (`cel_<domain>_...`).
+pub fn domains_with_files() -> Vec<Domain> {
+    let mut names = std::collections::BTreeSet::new();
+    let mut scan = |dir: &Path| {
+        if let Ok(entries) = std::fs::read_dir(dir) {
+            for e in entries.flatten() {
+                let name = e.file_name().to_string_lossy().into_owned();
+                if let Some(rest) = name.strip_prefix("cel_") {
+                    if let Some((domain, _)) = rest.split_once('_') {
+                        names.insert(domain.to_string());
+                    }
+                }
+            }
+        }
+    };
+    scan(Path::new(SHM_DIR));
+    scan(&iceoryx_root(&Config::default()));
+    names
+        .into_iter()
+        .filter_map(|n| Domain::new(&n).ok())
+        .collect()
+}
+
+/// What `remove_dead_domains` removed of one domain.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct DeadDomain {
+    pub domain: String,
+    pub dead_nodes: usize,
+    pub files: usize,
+}
+
+/// Removes the files of every domain that has files but no live node (its supervisor and
+/// stages are gone: a SIGKILLed `cel`, a crashed test), except `keep`. A domain with a live
+/// node is left alone.
+pub fn remove_dead_domains(keep: Option<&Domain>) -> Vec<DeadDomain> {
+    let mut out = Vec::new();
+    for domain in domains_with_files() {
+        if keep == Some(&domain) {
+            continue;
+        }
+        let Ok(config) = domain.iceoryx_config() else {
+            continue;
+        };
+        // Dead only when some node is known dead and none is alive or in any other state
+        // (a node being created is not yet alive: its domain must not be touched).
+        let (mut alive, mut dead, mut other) = (0, 0, 0);
+        let _ = Node::<ipc::Service>::list(&config, |state| {
+            match state {
+                NodeState::Alive(_) => alive += 1,
+                NodeState::Dead(_) => dead += 1,
+                _ => other += 1,
+            }
+            CallbackProgression::Continue
+        });
+        if alive > 0 || other > 0 || dead == 0 {
+            continue;
+        }
+        let report = clean_domain(&domain, &config);
+        if report.files > 0 || report.dead_nodes > 0 {
+            out.push(DeadDomain {
+                domain: domain.as_str().to_string(),
+                dead_nodes: report.dead_nodes,
+                files: report.files,
+            });
+        }
+    }
+    out
+}

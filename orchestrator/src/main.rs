@@ -66,10 +66,13 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
-    /// Remove what a crashed run left of a domain in /dev/shm and /tmp/iceoryx2.
+    /// Remove what a crashed run left of a domain in /dev/shm and /tmp/iceoryx2 (`--domain D`),
+    /// or of every domain none of whose nodes is alive (`--dead`; `cel run` does this at start).
     Clean {
+        #[arg(long, required_unless_present = "dead", conflicts_with = "dead")]
+        domain: Option<String>,
         #[arg(long)]
-        domain: String,
+        dead: bool,
     },
     /// Simulator tools.
     Sim {
@@ -340,7 +343,22 @@ fn main() -> ExitCode {
             ExitCode::SUCCESS
         }
         Command::Status { domain, json } => cmd_status(&domain, json),
-        Command::Clean { domain } => cmd_clean(&domain),
+        Command::Clean { domain, dead } => match domain {
+            Some(d) if !dead => cmd_clean(&d),
+            _ => {
+                let removed = cleanup::remove_dead_domains(None);
+                for d in &removed {
+                    println!(
+                        "domain '{}': no live node; removed {} dead nodes and {} files",
+                        d.domain, d.dead_nodes, d.files
+                    );
+                }
+                if removed.is_empty() {
+                    println!("no dead domain left files behind");
+                }
+                ExitCode::from(code::OK)
+            }
+        },
         Command::Sim {
             command:
                 SimCommand::Render {

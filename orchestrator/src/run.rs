@@ -175,6 +175,14 @@ fn new_run_id() -> u64 {
 /// Runs the pipeline. Returns the summary even when the run failed or was interrupted; the
 /// error is for what stopped it from starting at all.
 pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
+    // What runs whose supervisor is gone (SIGKILLed, crashed) left behind, whatever their
+    // domain: removed, and said (docs/architecture.md).
+    for d in cleanup::remove_dead_domains(Some(&opts.domain)) {
+        eprintln!(
+            "cel: removed what the dead run in domain '{}' left: {} dead nodes, {} files",
+            d.domain, d.dead_nodes, d.files
+        );
+    }
     let config = opts
         .domain
         .iceoryx_config()

@@ -220,14 +220,52 @@ fn a_supervisor_killed_with_sigkill_takes_every_child_with_it() {
     for pid in &children {
         assert!(!pid_alive(*pid), "stage {pid} outlived its supervisor");
     }
-    // Killed processes leave their files: `cel clean` removes them.
-    assert!(
-        !leftovers(&domain).is_empty(),
-        "SIGKILL should have left stale files to clean"
-    );
+    // Killed processes leave their files: `cel clean --domain` removes them (unless the start
+    // of another test's `cel run` already swept this dead domain: that is the next test).
     let (status, stdout, stderr) = run_cel(&["clean", "--domain", &domain], &scratch, "clean", MIN);
     assert!(status.success(), "{stdout}{stderr}");
     assert_clean(&domain);
+}
+
+#[test]
+fn the_next_run_removes_what_a_killed_supervisor_left_whatever_its_domain() {
+    let domain = unique_domain("sigkill2");
+    let scratch = Scratch::new("sigkill2");
+    let out = scratch.path("run");
+    let mut cel = spawn_endless_loop(&domain, &scratch, &out);
+    assert!(
+        cel.wait_for_stderr("episode 1/1000", MIN),
+        "no episode finished: {}",
+        cel.stderr_text()
+    );
+    cel.signal(libc::SIGKILL);
+    cel.wait_timeout(Duration::from_secs(10))
+        .expect("SIGKILL did not end cel");
+    let children_gone = std::time::Instant::now() + Duration::from_secs(10);
+    while !leftovers(&domain).is_empty()
+        && children_of(cel.pid()).iter().any(|p| pid_alive(*p))
+        && std::time::Instant::now() < children_gone
+    {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    // A run in another domain sweeps it at its start.
+    let other = unique_domain("sweeper");
+    let pipeline = workspace().join("tests/pipelines/loop.toml");
+    let args = cel_run_args(
+        &pipeline,
+        &stand_in_scenario(),
+        &other,
+        &scratch.path("other"),
+        &["--episodes", "1", "--quiet"],
+    );
+    let (status, stdout, stderr) = run_cel(&args, &scratch, "sweeper", MIN);
+    assert!(status.success(), "{stdout}{stderr}");
+    assert_clean(&domain);
+    assert_clean(&other);
+    // And `cel clean --dead` finds nothing of it left.
+    let (status, stdout, _) = run_cel(&["clean", "--dead"], &scratch, "dead", MIN);
+    assert!(status.success());
+    assert!(!stdout.contains(&format!("'{domain}'")), "{stdout}");
 }
 
 #[test]
