@@ -61,7 +61,13 @@ pub struct ManagedStage {
     pub skipped_by_pid: std::collections::BTreeMap<u32, u64>,
     /// When each restart was made, for the budget of `max_restarts` per `restart_window`.
     restart_times: std::collections::VecDeque<Instant>,
+    /// Incarnations in a row that died within `CRASH_LOOP_LIFETIME` (the restart backoff).
+    quick_failures: u32,
 }
+
+/// A stage that dies sooner than this after its start is in a crash loop: its restarts back
+/// off.
+pub const CRASH_LOOP_LIFETIME: Duration = Duration::from_secs(1);
 
 /// Something that happened to a stage, for the run loop to act on and report.
 #[derive(Debug, Clone, PartialEq)]
@@ -168,6 +174,7 @@ impl Supervisor {
                 recovery_ms: Vec::new(),
                 skipped_by_pid: Default::default(),
                 restart_times: Default::default(),
+                quick_failures: 0,
             });
         }
         Ok(Supervisor {
@@ -368,8 +375,17 @@ impl Supervisor {
                 let recent = stage.restart_times.len() as u32;
                 let restarting =
                     !stopping && !contract && allowed && recent < stage.spec.max_restarts;
+                // Back off only in a crash loop: each incarnation in a row that died within
+                // `CRASH_LOOP_LIFETIME` of its start doubles the delay (100 ms to 1.6 s); one
+                // that ran longer resets it, so isolated faults are restarted at once.
+                if now.duration_since(stage.spawned_at) < CRASH_LOOP_LIFETIME {
+                    stage.quick_failures += 1;
+                } else {
+                    stage.quick_failures = 0;
+                }
                 if restarting {
-                    let backoff = Duration::from_millis(100 << recent.min(4));
+                    let backoff =
+                        Duration::from_millis(100 << stage.quick_failures.saturating_sub(1).min(4));
                     stage.next_start = Some(now + backoff);
                 } else if !stopping {
                     let why = if contract {
