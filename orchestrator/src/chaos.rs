@@ -116,7 +116,8 @@ fn is_zombie(pid: u32) -> bool {
         .unwrap_or(true)
 }
 
-fn children_of(pid: u32) -> Vec<u32> {
+/// The direct children of a process (every thread's).
+pub fn children_of(pid: u32) -> Vec<u32> {
     let mut out = Vec::new();
     if let Ok(tasks) = std::fs::read_dir(format!("/proc/{pid}/task")) {
         for t in tasks.flatten() {

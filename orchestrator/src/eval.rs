@@ -164,42 +164,32 @@ pub fn render_markdown(cells: &[EvalCell]) -> String {
         "Anomalies after which truth saw the target tracked again (reacquired / anomalies):",
         &|c| format!("{}/{}", c.reacquired, c.anomalies),
     );
-    let pct = |v: u64, n: u64| {
-        if n == 0 {
-            "-".to_string()
-        } else {
-            format!("{:.0}", 100.0 * v as f64 / n as f64)
-        }
+    let shares = |l: &crate::lost::LostCauses| {
+        let n = l.total();
+        let pct = |v: u64| {
+            if n == 0 {
+                "-".to_string()
+            } else {
+                format!("{:.0}", 100.0 * v as f64 / n as f64)
+            }
+        };
+        format!(
+            "{} / {} / {} / {}",
+            pct(l.hidden),
+            pct(l.lookalike),
+            pct(l.off_centre),
+            pct(l.out_of_view)
+        )
     };
     table(
         &mut out,
         "Why the target was not tracked (% of untracked frames: hidden / look-alike / off-centre / out of view):",
-        &|c| {
-            let l = &c.lost_causes;
-            let n = l.total();
-            format!(
-                "{} / {} / {} / {}",
-                pct(l.hidden, n),
-                pct(l.lookalike, n),
-                pct(l.off_centre, n),
-                pct(l.out_of_view, n)
-            )
-        },
+        &|c| shares(&c.lost_causes),
     );
     table(
         &mut out,
         "The same after the anomalies never recovered:",
-        &|c| {
-            let l = &c.lost_causes_unrecovered;
-            let n = l.total();
-            format!(
-                "{} / {} / {} / {}",
-                pct(l.hidden, n),
-                pct(l.lookalike, n),
-                pct(l.off_centre, n),
-                pct(l.out_of_view, n)
-            )
-        },
+        &|c| shares(&c.lost_causes_unrecovered),
     );
     table(&mut out, "How the episodes ended:", &|c| {
         c.outcomes

@@ -180,6 +180,42 @@ impl FlightAction {
     }
 }
 
+/// The move that re-centres something seen at normalised image offset (du right, dv down)
+/// from the image centre, in the camera-frame terms of the 12 actions: turn when it is far to
+/// the side, fly forward (diagonally when also off to a side) when it is above the centre, back
+/// when it is below, sidestep when slightly off; `None` when it is centred. The simulator's
+/// truth-steered controller applies it to the target's true pixel, the policy's map-steered
+/// tracker to the fused map's lead peak.
+pub fn recentre_action(du: f32, dv: f32) -> Option<FlightAction> {
+    if du.abs() > 0.12 {
+        return Some(if du > 0.0 {
+            FlightAction::RotateRight
+        } else {
+            FlightAction::RotateLeft
+        });
+    }
+    if dv < -0.04 {
+        return Some(if du > 0.03 {
+            FlightAction::UpRight
+        } else if du < -0.03 {
+            FlightAction::UpLeft
+        } else {
+            FlightAction::Forward
+        });
+    }
+    if dv > 0.08 {
+        return Some(FlightAction::Back);
+    }
+    if du.abs() > 0.04 {
+        return Some(if du > 0.0 {
+            FlightAction::Right
+        } else {
+            FlightAction::Left
+        });
+    }
+    None
+}
+
 /// The action among the horizontal moves whose world direction is closest to (dx, dy), for
 /// a UAV with heading `yaw`. Used by the rules to follow a planned path.
 pub fn action_towards(yaw: f32, dx: f32, dy: f32) -> FlightAction {

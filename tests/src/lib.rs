@@ -205,18 +205,7 @@ pub fn pid_alive(pid: u32) -> bool {
 
 /// The direct children of a process.
 pub fn children_of(pid: u32) -> Vec<u32> {
-    let mut out = Vec::new();
-    if let Ok(tasks) = std::fs::read_dir(format!("/proc/{pid}/task")) {
-        for t in tasks.flatten() {
-            if let Ok(text) = std::fs::read_to_string(t.path().join("children")) {
-                out.extend(
-                    text.split_whitespace()
-                        .filter_map(|s| s.parse::<u32>().ok()),
-                );
-            }
-        }
-    }
-    out
+    cel_orchestrator::chaos::children_of(pid)
 }
 
 /// Writes a copy of the stand-in loop pipeline with `edit` applied to its text.

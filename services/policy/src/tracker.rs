@@ -105,35 +105,9 @@ impl MapTracker {
 }
 
 /// The move that re-centres a lead at normalised offset (du right, dv down) from the image
-/// centre: the thresholds of `cel_simulator::oracle::oracle_action`, on the map's block.
+/// centre: the rule the simulator's truth-steered controller applies to truth.
 fn centre(du: f32, dv: f32) -> Option<FlightAction> {
-    if du.abs() > 0.12 {
-        return Some(if du > 0.0 {
-            FlightAction::RotateRight
-        } else {
-            FlightAction::RotateLeft
-        });
-    }
-    if dv < -0.04 {
-        return Some(if du > 0.03 {
-            FlightAction::UpRight
-        } else if du < -0.03 {
-            FlightAction::UpLeft
-        } else {
-            FlightAction::Forward
-        });
-    }
-    if dv > 0.08 {
-        return Some(FlightAction::Back);
-    }
-    if du.abs() > 0.04 {
-        return Some(if du > 0.0 {
-            FlightAction::Right
-        } else {
-            FlightAction::Left
-        });
-    }
-    None
+    shared_types::geometry::recentre_action(du, dv)
 }
 
 #[cfg(test)]

@@ -45,34 +45,7 @@ pub fn oracle_action(sim: &Simulation) -> Option<FlightAction> {
     };
     let du = (u - w / 2.0) / w;
     let dv = (v - h / 2.0) / h;
-    if du.abs() > 0.12 {
-        return Some(if du > 0.0 {
-            FlightAction::RotateRight
-        } else {
-            FlightAction::RotateLeft
-        });
-    }
-    if dv < -0.04 {
-        // Target above the centre: it is ahead of the look-at point.
-        return Some(if du > 0.03 {
-            FlightAction::UpRight
-        } else if du < -0.03 {
-            FlightAction::UpLeft
-        } else {
-            FlightAction::Forward
-        });
-    }
-    if dv > 0.08 {
-        return Some(FlightAction::Back);
-    }
-    if du.abs() > 0.04 {
-        return Some(if du > 0.0 {
-            FlightAction::Right
-        } else {
-            FlightAction::Left
-        });
-    }
-    None
+    shared_types::geometry::recentre_action(du, dv)
 }
 
 /// THE PREDICTIVE BOUND (issue 13, "scenarios that a seeing agent can win"): a controller that
