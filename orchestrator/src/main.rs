@@ -456,23 +456,22 @@ fn cmd_run(args: RunArgs) -> ExitCode {
         .clone()
         .unwrap_or_else(|| default_run_dir(&pipeline.name));
     let opts = RunOptions {
-        pipeline,
-        scenario: args.scenario.clone(),
-        scenarios: Vec::new(),
         episodes: args.episodes,
-        mode: args.mode,
         seed: args.seed,
         max_steps: args.max_steps,
         lockstep_timeout_ms: args.lockstep_timeout_ms,
-        domain,
-        run_dir: run_dir.clone(),
         log_level: args.log_level.clone(),
         startup_timeout: Duration::from_secs(args.startup_timeout_s),
         episode_timeout: Duration::from_secs(args.episode_timeout_s),
         stop_grace: Duration::from_millis(args.stop_grace_ms),
         progress: !args.quiet,
-        stop_after_frames: None,
-        control: None,
+        ..RunOptions::new(
+            pipeline,
+            args.scenario.clone(),
+            args.mode,
+            domain,
+            run_dir.clone(),
+        )
     };
     let summary = match run(&opts) {
         Ok(s) => s,
@@ -493,6 +492,22 @@ fn cmd_run(args: RunArgs) -> ExitCode {
     }
     print!("{text}");
     summary_exit_code(&summary)
+}
+
+/// Writes every (path, text), and `json` to `json_path` if given; each failure is reported.
+/// Returns whether all were written.
+fn write_all(files: Vec<(PathBuf, String)>, json_path: Option<&Path>, json: &str) -> bool {
+    let mut ok = true;
+    for (path, text) in files
+        .into_iter()
+        .chain(json_path.map(|p| (p.to_path_buf(), json.to_string())))
+    {
+        if let Err(e) = std::fs::write(&path, text) {
+            eprintln!("cel: cannot write {}: {e}", path.display());
+            ok = false;
+        }
+    }
+    ok
 }
 
 fn cmd_bench(args: BenchArgs) -> ExitCode {
@@ -559,23 +574,16 @@ fn cmd_bench(args: BenchArgs) -> ExitCode {
     };
     let run_dir = args.out.clone().unwrap_or_else(|| default_run_dir("bench"));
     let opts = RunOptions {
-        pipeline,
-        scenario: args.scenario.clone(),
-        scenarios: Vec::new(),
         episodes: 1000,
-        mode: TimeMode::Realtime,
         seed: args.seed,
-        max_steps: 0,
-        lockstep_timeout_ms: 1000,
-        domain,
-        run_dir: run_dir.clone(),
-        log_level: "info".into(),
-        startup_timeout: Duration::from_secs(20),
-        episode_timeout: Duration::from_secs(600),
-        stop_grace: Duration::from_millis(3000),
-        progress: false,
         stop_after_frames: Some(args.frames),
-        control: None,
+        ..RunOptions::new(
+            pipeline,
+            args.scenario.clone(),
+            TimeMode::Realtime,
+            domain,
+            run_dir.clone(),
+        )
     };
     eprintln!(
         "cel bench: {} frames in realtime ({:.0} s){}{}",
@@ -606,24 +614,19 @@ fn cmd_bench(args: BenchArgs) -> ExitCode {
     let report = BenchReport::from_summary(&summary, cpus, args.cpu_quota);
     let json = serde_json::to_string_pretty(&report).unwrap_or_default();
     let md = report.render_markdown();
-    let mut failed = false;
-    for (path, text) in [
-        (run_dir.join("bench.json"), json.clone()),
-        (run_dir.join("bench.md"), md.clone()),
-        (run_dir.join("bench-histogram.svg"), report.histogram_svg()),
-        (
-            run_dir.join("summary.json"),
-            serde_json::to_string_pretty(&summary).unwrap_or_default(),
-        ),
-    ]
-    .into_iter()
-    .chain(args.json.clone().map(|p| (p, json.clone())))
-    {
-        if let Err(e) = std::fs::write(&path, text) {
-            eprintln!("cel: cannot write {}: {e}", path.display());
-            failed = true;
-        }
-    }
+    let failed = !write_all(
+        vec![
+            (run_dir.join("bench.json"), json.clone()),
+            (run_dir.join("bench.md"), md.clone()),
+            (run_dir.join("bench-histogram.svg"), report.histogram_svg()),
+            (
+                run_dir.join("summary.json"),
+                serde_json::to_string_pretty(&summary).unwrap_or_default(),
+            ),
+        ],
+        args.json.as_deref(),
+        &json,
+    );
     print!("{md}");
     println!(
         "\nreport: {} (and bench.json, bench-histogram.svg)",
@@ -705,23 +708,17 @@ fn cmd_chaos(args: ChaosArgs) -> ExitCode {
         seed: args.seed,
     };
     let opts = RunOptions {
-        pipeline,
-        scenario: args.scenario.clone(),
-        scenarios: Vec::new(),
         episodes: args.episodes,
-        mode: TimeMode::Realtime,
         seed: args.seed,
-        max_steps: 0,
-        lockstep_timeout_ms: 1000,
-        domain: domain.clone(),
-        run_dir: run_dir.clone(),
-        log_level: "info".into(),
-        startup_timeout: Duration::from_secs(20),
-        episode_timeout: Duration::from_secs(600),
-        stop_grace: Duration::from_millis(3000),
         progress: true,
-        stop_after_frames: None,
         control: Some(std::sync::Arc::new(Default::default())),
+        ..RunOptions::new(
+            pipeline,
+            args.scenario.clone(),
+            TimeMode::Realtime,
+            domain.clone(),
+            run_dir.clone(),
+        )
     };
     let faults = std::sync::Mutex::new(Vec::new());
     let started_ns = shared_types::monotonic_ns();
@@ -754,23 +751,18 @@ fn cmd_chaos(args: ChaosArgs) -> ExitCode {
     let report = ChaosReport::new(&summary, &faults, started_ns, orphans);
     let json = serde_json::to_string_pretty(&report).unwrap_or_default();
     let md = report.render_markdown();
-    let mut failed = false;
-    for (path, text) in [
-        (run_dir.join("chaos.json"), json.clone()),
-        (run_dir.join("chaos.md"), md.clone()),
-        (
-            run_dir.join("summary.json"),
-            serde_json::to_string_pretty(&summary).unwrap_or_default(),
-        ),
-    ]
-    .into_iter()
-    .chain(args.json.clone().map(|p| (p, json.clone())))
-    {
-        if let Err(e) = std::fs::write(&path, text) {
-            eprintln!("cel: cannot write {}: {e}", path.display());
-            failed = true;
-        }
-    }
+    let failed = !write_all(
+        vec![
+            (run_dir.join("chaos.json"), json.clone()),
+            (run_dir.join("chaos.md"), md.clone()),
+            (
+                run_dir.join("summary.json"),
+                serde_json::to_string_pretty(&summary).unwrap_or_default(),
+            ),
+        ],
+        args.json.as_deref(),
+        &json,
+    );
     print!("{md}");
     if failed || !report.all_recovered() {
         ExitCode::from(code::RUN_FAILED)
@@ -924,23 +916,16 @@ fn eval_cell(
         started.elapsed().as_secs_f64()
     );
     let opts = RunOptions {
-        pipeline: pipeline.clone(),
-        scenario: scenario.to_path_buf(),
-        scenarios: Vec::new(),
         episodes: args.episodes,
-        mode: TimeMode::Lockstep,
         seed: args.seed,
         max_steps: args.max_steps,
-        lockstep_timeout_ms: 1000,
-        domain,
-        run_dir: run_dir.clone(),
-        log_level: "info".into(),
-        startup_timeout: Duration::from_secs(20),
-        episode_timeout: Duration::from_secs(600),
-        stop_grace: Duration::from_millis(3000),
-        progress: false,
-        stop_after_frames: None,
-        control: None,
+        ..RunOptions::new(
+            pipeline.clone(),
+            scenario.to_path_buf(),
+            TimeMode::Lockstep,
+            domain,
+            run_dir.clone(),
+        )
     };
     let summary = match run(&opts) {
         Ok(s) => s,
@@ -1091,23 +1076,22 @@ fn cmd_train(args: TrainArgs) -> ExitCode {
     }
     let name = pipeline.name.clone();
     let opts = RunOptions {
-        pipeline,
-        scenario: args.scenarios[0].clone(),
         scenarios: args.scenarios.clone(),
         episodes: args.episodes,
-        mode: TimeMode::Lockstep,
         seed: args.seed,
         max_steps: args.max_steps,
         lockstep_timeout_ms: 2000,
-        domain,
-        run_dir: run_dir.clone(),
-        log_level: "info".into(),
         startup_timeout: Duration::from_secs(30),
         episode_timeout: Duration::from_secs(1200),
         stop_grace: Duration::from_millis(5000),
         progress: !args.quiet,
-        stop_after_frames: None,
-        control: None,
+        ..RunOptions::new(
+            pipeline,
+            args.scenarios[0].clone(),
+            TimeMode::Lockstep,
+            domain,
+            run_dir.clone(),
+        )
     };
     let summary = match run(&opts) {
         Ok(s) => s,

@@ -58,6 +58,39 @@ pub struct RunOptions {
     pub control: Option<std::sync::Arc<RunControl>>,
 }
 
+impl RunOptions {
+    /// Options with the defaults every command starts from: one episode from seed 1 at the
+    /// scenario's step limit, a 1 s lockstep timeout, 20 s to start, 600 s per episode, 3 s
+    /// between SIGTERM and SIGKILL, no progress lines.
+    pub fn new(
+        pipeline: Pipeline,
+        scenario: PathBuf,
+        mode: TimeMode,
+        domain: Domain,
+        run_dir: PathBuf,
+    ) -> RunOptions {
+        RunOptions {
+            pipeline,
+            scenario,
+            scenarios: Vec::new(),
+            episodes: 1,
+            mode,
+            seed: 1,
+            max_steps: 0,
+            lockstep_timeout_ms: 1000,
+            domain,
+            run_dir,
+            log_level: "info".into(),
+            startup_timeout: Duration::from_secs(20),
+            episode_timeout: Duration::from_secs(600),
+            stop_grace: Duration::from_millis(3000),
+            progress: false,
+            stop_after_frames: None,
+            control: None,
+        }
+    }
+}
+
 /// Set from another thread: `stop` ends the run at the next tick (the episode in flight is
 /// reported as aborted); the run sets `stopping` once it stops its stages.
 #[derive(Debug, Default)]
@@ -456,12 +489,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
                         "frame budget reached",
                         started.elapsed().as_secs_f64(),
                     ));
-                    let header = Header {
-                        run_id,
-                        episode: *index,
-                        ..Header::default()
-                    };
-                    let _ = control.publish(header, None, |c| c.command = command::STOP_EPISODE);
+                    stop_episode(&control, run_id, *index);
                     phase = Phase::Done;
                     continue;
                 }
@@ -519,12 +547,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
                     "run stopped",
                     started.elapsed().as_secs_f64(),
                 ));
-                let header = Header {
-                    run_id,
-                    episode: index,
-                    ..Header::default()
-                };
-                let _ = control.publish(header, None, |c| c.command = command::STOP_EPISODE);
+                stop_episode(&control, run_id, index);
             }
             break;
         }
@@ -616,12 +639,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
                         "episode timeout",
                         started.elapsed().as_secs_f64(),
                     ));
-                    let header = Header {
-                        run_id,
-                        episode: index,
-                        ..Header::default()
-                    };
-                    let _ = control.publish(header, None, |c| c.command = command::STOP_EPISODE);
+                    stop_episode(&control, run_id, index);
                     phase = next_episode(index + 1, opts.episodes);
                     if let Phase::Episode { index, .. } = phase {
                         if let Err(e) = start_episode(index) {
@@ -828,6 +846,16 @@ fn summarize(
         lost_causes: Default::default(),
         lost_causes_unrecovered: Default::default(),
     }
+}
+
+/// Tells the simulator to end episode `episode` of run `run_id` (it reports it as aborted).
+fn stop_episode(control: &Output<Control>, run_id: u64, episode: u32) {
+    let header = Header {
+        run_id,
+        episode,
+        ..Header::default()
+    };
+    let _ = control.publish(header, None, |c| c.command = command::STOP_EPISODE);
 }
 
 /// The memory's leading peak as a decision carries it: m_t's first peak (block units), or
