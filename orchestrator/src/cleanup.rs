@@ -25,18 +25,18 @@ pub struct CleanupReport {
     pub files: usize,
 }
 
-/// Nodes of `domain` by state: (alive, dead).
-pub fn node_counts(config: &Config) -> (usize, usize) {
-    let (mut alive, mut dead) = (0, 0);
+/// Nodes of a domain by state: (alive, dead, any other state, e.g. one being created).
+pub fn node_counts(config: &Config) -> (usize, usize, usize) {
+    let (mut alive, mut dead, mut other) = (0, 0, 0);
     let _ = Node::<ipc::Service>::list(config, |state| {
         match state {
             NodeState::Alive(_) => alive += 1,
             NodeState::Dead(_) => dead += 1,
-            _ => {}
+            _ => other += 1,
         }
         CallbackProgression::Continue
     });
-    (alive, dead)
+    (alive, dead, other)
 }
 
 /// Removes the stale resources of every dead node of the domain.
@@ -119,7 +119,7 @@ fn collect_prefixed(dir: &Path, prefix: &str, recurse: bool, out: &mut Vec<PathB
 /// supervisor (an observer, a user's stage) is still alive in the domain, its files stay.
 pub fn clean_domain(domain: &Domain, config: &Config) -> CleanupReport {
     let dead_nodes = remove_dead_nodes(config);
-    let (alive, _) = node_counts(config);
+    let (alive, _, _) = node_counts(config);
     let files = if alive == 0 {
         remove_domain_files(domain, config)
     } else {
@@ -173,15 +173,7 @@ pub fn remove_dead_domains(keep: Option<&Domain>) -> Vec<DeadDomain> {
         };
         // Dead only when some node is known dead and none is alive or in any other state
         // (a node being created is not yet alive: its domain must not be touched).
-        let (mut alive, mut dead, mut other) = (0, 0, 0);
-        let _ = Node::<ipc::Service>::list(&config, |state| {
-            match state {
-                NodeState::Alive(_) => alive += 1,
-                NodeState::Dead(_) => dead += 1,
-                _ => other += 1,
-            }
-            CallbackProgression::Continue
-        });
+        let (alive, dead, other) = node_counts(&config);
         if alive > 0 || other > 0 || dead == 0 {
             continue;
         }

@@ -164,22 +164,9 @@ pub fn render_markdown(cells: &[EvalCell]) -> String {
         "Anomalies after which truth saw the target tracked again (reacquired / anomalies):",
         &|c| format!("{}/{}", c.reacquired, c.anomalies),
     );
-    let shares = |l: &crate::lost::LostCauses| {
-        let n = l.total();
-        let pct = |v: u64| {
-            if n == 0 {
-                "-".to_string()
-            } else {
-                format!("{:.0}", 100.0 * v as f64 / n as f64)
-            }
-        };
-        format!(
-            "{} / {} / {} / {}",
-            pct(l.hidden),
-            pct(l.lookalike),
-            pct(l.off_centre),
-            pct(l.out_of_view)
-        )
+    let shares = |l: &crate::lost::LostCauses| match l.percentages() {
+        Some(p) => format!("{:.0} / {:.0} / {:.0} / {:.0}", p[0], p[1], p[2], p[3]),
+        None => "- / - / - / -".to_string(),
     };
     table(
         &mut out,

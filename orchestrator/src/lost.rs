@@ -95,20 +95,32 @@ impl LostCauses {
     pub fn total(&self) -> u64 {
         self.hidden + self.lookalike + self.off_centre + self.out_of_view
     }
+    /// Each cause's share of the total in %, in the order hidden, look-alike, off-centre,
+    /// out of view; `None` when no frame was lost.
+    pub fn percentages(&self) -> Option<[f64; 4]> {
+        let n = self.total();
+        (n > 0).then(|| {
+            [
+                self.hidden,
+                self.lookalike,
+                self.off_centre,
+                self.out_of_view,
+            ]
+            .map(|v| 100.0 * v as f64 / n as f64)
+        })
+    }
     /// "hidden 40 % / look-alike 10 % / off-centre 20 % / out of view 30 % of 1234 frames".
     pub fn shares(&self) -> String {
-        let n = self.total();
-        if n == 0 {
+        let Some(p) = self.percentages() else {
             return "none".into();
-        }
-        let p = |v: u64| 100.0 * v as f64 / n as f64;
+        };
         format!(
             "hidden {:.0} % / look-alike {:.0} % / off-centre {:.0} % / out of view {:.0} % of {} frames",
-            p(self.hidden),
-            p(self.lookalike),
-            p(self.off_centre),
-            p(self.out_of_view),
-            n
+            p[0],
+            p[1],
+            p[2],
+            p[3],
+            self.total()
         )
     }
 }

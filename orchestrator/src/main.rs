@@ -1247,7 +1247,7 @@ fn cmd_clean(domain: &str) -> ExitCode {
         Ok(c) => c,
         Err(e) => return bad_input(e),
     };
-    let (alive, _) = cleanup::node_counts(&config);
+    let (alive, _, _) = cleanup::node_counts(&config);
     if alive > 0 {
         eprintln!("cel: domain '{domain}' has {alive} live nodes; stop them first (cel status --domain {domain})");
         return ExitCode::from(code::RUN_FAILED);

@@ -423,12 +423,6 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
                     t.header.episode,
                     t.header.frame_id,
                     t.header.capture_ns,
-                    t.anomaly_truth as u8,
-                    t.tracking != 0,
-                );
-                switch_log.record_view(
-                    t.header.episode,
-                    t.header.frame_id,
                     crate::lost::TruthView {
                         tracking: t.tracking != 0,
                         anomaly: t.anomaly_truth as u8,
@@ -698,12 +692,12 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
         },
     );
     summary.mode_switches = crate::switches::summarize(&switches);
-    let by_episode = switch_log.lost_causes_by_episode();
+    let (by_episode, unrecovered) = switch_log.lost_causes(&switches);
     for r in summary.episode_results.iter_mut() {
         r.lost_causes = by_episode.get(&r.episode).copied().unwrap_or_default();
         summary.lost_causes.merge(&r.lost_causes);
     }
-    summary.lost_causes_unrecovered = switch_log.lost_causes_unrecovered(&switches);
+    summary.lost_causes_unrecovered = unrecovered;
     Ok(summary)
 }
 
@@ -796,7 +790,7 @@ fn summarize(
                 .map(|v| percentiles(v, 1e3))
                 .unwrap_or_default(),
             exits: s.exits.clone(),
-            recovery_ms: s.recovery_ms.clone(),
+            recovery_ms: s.recovery_ms(),
             gave_up: s.gave_up.clone(),
             log: s.log_path.display().to_string(),
             skipped: s.skipped_by_pid.values().sum(),

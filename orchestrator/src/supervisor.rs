@@ -56,7 +56,6 @@ pub struct ManagedStage {
     cpu_ticks_current: u64,
     /// When the stage last went down, for the recovery time once it is ready again.
     down_since: Option<Instant>,
-    pub recovery_ms: Vec<f64>,
     /// Inputs skipped (latest wins), as each process's last heartbeat reported, by pid.
     pub skipped_by_pid: std::collections::BTreeMap<u32, u64>,
     /// When each restart was made, for the budget of `max_restarts` per `restart_window`.
@@ -68,6 +67,13 @@ pub struct ManagedStage {
 /// A stage that dies sooner than this after its start is in a crash loop: its restarts back
 /// off.
 pub const CRASH_LOOP_LIFETIME: Duration = Duration::from_secs(1);
+
+impl ManagedStage {
+    /// Down to ready again for every restart that came up, ms, in order.
+    pub fn recovery_ms(&self) -> Vec<f64> {
+        self.exits.iter().filter_map(|e| e.ready_again_ms).collect()
+    }
+}
 
 /// Something that happened to a stage, for the run loop to act on and report.
 #[derive(Debug, Clone, PartialEq)]
@@ -171,7 +177,6 @@ impl Supervisor {
                 cpu_ticks_done: 0,
                 cpu_ticks_current: 0,
                 down_since: None,
-                recovery_ms: Vec::new(),
                 skipped_by_pid: Default::default(),
                 restart_times: Default::default(),
                 quick_failures: 0,
@@ -293,10 +298,9 @@ impl Supervisor {
         if hb.state == stage_state::READY && !stage.ready {
             stage.ready = true;
             if let Some(down) = stage.down_since.take() {
-                let ms = down.elapsed().as_secs_f64() * 1e3;
-                stage.recovery_ms.push(ms);
                 if let Some(last) = stage.exits.last_mut() {
-                    last.ready_again_ms.get_or_insert(ms);
+                    last.ready_again_ms
+                        .get_or_insert(down.elapsed().as_secs_f64() * 1e3);
                 }
             }
             return Some(stage.spec.role);

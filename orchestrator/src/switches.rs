@@ -10,17 +10,14 @@ use std::collections::BTreeMap;
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct FrameRecord {
     pub capture_ns: u64,
-    /// Truth's anomaly class for the frame (`anomaly::*`), if truth was seen.
-    pub truth_anomaly: Option<u8>,
-    /// Truth says the target is tracked in this frame.
-    pub truth_tracking: bool,
     /// The decision's mode and AEM status, if the decision was seen.
     pub decision_mode: Option<u8>,
     pub decision_aem: Option<u8>,
     /// Source of the action the simulator applied for this frame, if it applied one.
     pub applied_source: Option<u8>,
-    /// What truth says of the frame for its cause of loss, if truth was seen.
-    pub truth_view: Option<TruthView>,
+    /// What truth says of the frame (anomaly class, tracked, where the target is), if truth
+    /// was seen.
+    pub truth: Option<TruthView>,
     /// The memory's leading peak as the decision carries it (m_t's first peak, block units).
     pub lead: Option<(f32, f32)>,
 }
@@ -58,27 +55,15 @@ pub struct SwitchLog {
 }
 
 impl SwitchLog {
-    pub fn record_truth(
-        &mut self,
-        episode: u32,
-        frame: u64,
-        capture_ns: u64,
-        truth_anomaly: u8,
-        tracking: bool,
-    ) {
+    pub fn record_truth(&mut self, episode: u32, frame: u64, capture_ns: u64, view: TruthView) {
         let r = self.frames.entry((episode, frame)).or_default();
         r.capture_ns = capture_ns;
-        r.truth_anomaly = Some(truth_anomaly);
-        r.truth_tracking = tracking;
+        r.truth = Some(view);
     }
     pub fn record_decision(&mut self, episode: u32, frame: u64, mode_: u8, aem_: u8) {
         let r = self.frames.entry((episode, frame)).or_default();
         r.decision_mode = Some(mode_);
         r.decision_aem = Some(aem_);
-    }
-    /// Truth's view of the frame, for the cause of loss ([`crate::lost`]).
-    pub fn record_view(&mut self, episode: u32, frame: u64, view: TruthView) {
-        self.frames.entry((episode, frame)).or_default().truth_view = Some(view);
     }
     /// The memory's lead peak of the frame's decision (`None`: an empty map).
     pub fn record_lead(&mut self, episode: u32, frame: u64, lead: Option<(f32, f32)>) {
@@ -98,7 +83,7 @@ impl SwitchLog {
         let keys: Vec<(u32, u64)> = self.frames.keys().copied().collect();
         for (i, &(ep, frame)) in keys.iter().enumerate() {
             let rec = self.frames[&(ep, frame)];
-            let anomalous = rec.truth_anomaly.is_some_and(|a| a != anomaly::NONE);
+            let anomalous = rec.truth.is_some_and(|t| t.anomaly != anomaly::NONE);
             let was = prev_anomalous.insert(ep, anomalous).unwrap_or(false);
             if !anomalous || was {
                 continue;
@@ -117,10 +102,10 @@ impl SwitchLog {
             // The first frame after the anomaly, by truth.
             let mut end_frame = None;
             for (f, r) in later.clone() {
-                if end_frame.is_none() && r.truth_anomaly.is_some_and(|a| a == anomaly::NONE) {
+                if end_frame.is_none() && r.truth.is_some_and(|t| t.anomaly == anomaly::NONE) {
                     end_frame = Some(f);
                 }
-                if end_frame.is_some() && r.truth_tracking {
+                if end_frame.is_some() && r.truth.is_some_and(|t| t.tracking) {
                     reacquired = Some(f);
                     break;
                 }
@@ -153,7 +138,7 @@ impl SwitchLog {
             let ms = |t: Option<u64>| t.map(|t| t.saturating_sub(onset_ns) as f64 / 1e6);
             out.push(Switch {
                 episode: ep,
-                class: rec.truth_anomaly.unwrap_or(0),
+                class: rec.truth.map_or(0, |t| t.anomaly),
                 onset_frame: frame,
                 already_in_anomaly_mode: rec.decision_mode == Some(mode::ANOMALY),
                 recognised_frame: recognised,
@@ -169,36 +154,27 @@ impl SwitchLog {
 }
 
 impl SwitchLog {
-    /// The causes of loss of every untracked frame, per episode.
-    pub fn lost_causes_by_episode(&self) -> BTreeMap<u32, LostCauses> {
-        let mut out: BTreeMap<u32, LostCauses> = BTreeMap::new();
-        for (&(ep, _), r) in &self.frames {
-            let entry = out.entry(ep).or_default();
-            if let Some(c) = r.truth_view.and_then(|v| lost_cause(&v, r.lead)) {
-                entry.add(c);
-            }
-        }
-        out
-    }
-
-    /// The causes of loss of the frames from the onset of each anomaly after which the target
-    /// was never tracked again, to the end of its episode (each frame counted once, however
-    /// many such anomalies it follows).
-    pub fn lost_causes_unrecovered(&self, switches: &[Switch]) -> LostCauses {
+    /// The causes of loss of every untracked frame, per episode; and of the frames from the
+    /// onset of each anomaly after which the target was never tracked again to the end of its
+    /// episode (each frame counted once, however many such anomalies it follows).
+    pub fn lost_causes(&self, switches: &[Switch]) -> (BTreeMap<u32, LostCauses>, LostCauses) {
         let mut first_unrecovered: BTreeMap<u32, u64> = BTreeMap::new();
         for s in switches.iter().filter(|s| s.reacquired_frame.is_none()) {
             let e = first_unrecovered.entry(s.episode).or_insert(s.onset_frame);
             *e = (*e).min(s.onset_frame);
         }
-        let mut out = LostCauses::default();
+        let mut by_episode: BTreeMap<u32, LostCauses> = BTreeMap::new();
+        let mut unrecovered = LostCauses::default();
         for (&(ep, frame), r) in &self.frames {
-            if first_unrecovered.get(&ep).is_some_and(|&f| frame >= f) {
-                if let Some(c) = r.truth_view.and_then(|v| lost_cause(&v, r.lead)) {
-                    out.add(c);
+            let entry = by_episode.entry(ep).or_default();
+            if let Some(c) = r.truth.and_then(|v| lost_cause(&v, r.lead)) {
+                entry.add(c);
+                if first_unrecovered.get(&ep).is_some_and(|&f| frame >= f) {
+                    unrecovered.add(c);
                 }
             }
         }
-        out
+        (by_episode, unrecovered)
     }
 }
 
@@ -266,6 +242,24 @@ pub fn summarize(all: &[Switch]) -> SwitchSummary {
 mod tests {
     use super::*;
 
+    /// Truth of one frame with only the anomaly class and tracking set.
+    fn record_truth(
+        log: &mut SwitchLog,
+        episode: u32,
+        frame: u64,
+        capture_ns: u64,
+        anomaly: u8,
+        tracking: bool,
+    ) {
+        let view = TruthView {
+            tracking,
+            anomaly,
+            in_image: true,
+            ..TruthView::default()
+        };
+        log.record_truth(episode, frame, capture_ns, view);
+    }
+
     #[test]
     fn an_occlusion_is_timed_from_onset_to_recovery() {
         let mut log = SwitchLog::default();
@@ -276,7 +270,14 @@ mod tests {
                 anomaly::NONE
             };
             // Tracked before the occlusion and again from frame 27 on.
-            log.record_truth(0, f, f * 33_333_333, truth, !(10..27).contains(&f));
+            record_truth(
+                &mut log,
+                0,
+                f,
+                f * 33_333_333,
+                truth,
+                !(10..27).contains(&f),
+            );
             let (m, a) = if (14..30).contains(&f) {
                 (mode::ANOMALY, aem::HANDLING)
             } else if f >= 30 {
@@ -315,7 +316,8 @@ mod tests {
     fn an_onset_during_anomaly_handling_is_kept_out_of_the_latency_medians() {
         let mut log = SwitchLog::default();
         for f in 0..10u64 {
-            log.record_truth(
+            record_truth(
+                &mut log,
                 1,
                 f,
                 f,
@@ -345,7 +347,8 @@ mod tests {
     fn an_unrecognised_anomaly_is_reported_as_such() {
         let mut log = SwitchLog::default();
         for f in 0..10u64 {
-            log.record_truth(
+            record_truth(
+                &mut log,
                 2,
                 f,
                 f,
@@ -376,7 +379,7 @@ mod tests {
             } else {
                 anomaly::NONE
             };
-            log.record_truth(4, f, f, truth, true);
+            record_truth(&mut log, 4, f, f, truth, true);
             let m = if f >= switch_at {
                 mode::ANOMALY
             } else {
@@ -411,7 +414,7 @@ mod tests {
                 anomaly::NONE
             };
             // The occluder is passed at frame 12 but the agent never finds the target again.
-            log.record_truth(3, f, f, truth, f < 5);
+            record_truth(&mut log, 3, f, f, truth, f < 5);
             log.record_decision(3, f, mode::NORMAL, aem::IDLE);
         }
         let s = log.switches();

@@ -216,6 +216,28 @@ pub fn recentre_action(du: f32, dv: f32) -> Option<FlightAction> {
     None
 }
 
+/// How far from centred the ground point `p` appears from pose `next`, for a one-step
+/// look-ahead over the actions: the squared normalised image offset when `p` is in front of
+/// the camera, else 10 plus the bearing error (worse than anything in view, better turned
+/// towards it); plus 0.002 per square metre away from `altitude_m`, so the height stays there
+/// unless moving helps. The simulator's reference controller and Rule 1's watch share it.
+pub fn centring_cost(next: &UavPose, cam: &CameraIntrinsics, p: [f32; 3], altitude_m: f32) -> f32 {
+    let view = match world_to_pixel(next, cam, p) {
+        Some((u, v)) if cam.cx > 0.0 && cam.cy > 0.0 => {
+            let du = (u - cam.cx) / (2.0 * cam.cx);
+            let dv = (v - cam.cy) / (2.0 * cam.cy);
+            du * du + dv * dv
+        }
+        _ => {
+            let bearing = (p[1] - next.y).atan2(p[0] - next.x);
+            let off = (bearing - next.yaw + std::f32::consts::PI).rem_euclid(std::f32::consts::TAU)
+                - std::f32::consts::PI;
+            10.0 + off.abs()
+        }
+    };
+    view + 0.002 * (next.z - altitude_m).powi(2)
+}
+
 /// The action among the horizontal moves whose world direction is closest to (dx, dy), for
 /// a UAV with heading `yaw`. Used by the rules to follow a planned path.
 pub fn action_towards(yaw: f32, dx: f32, dy: f32) -> FlightAction {

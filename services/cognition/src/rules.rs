@@ -9,7 +9,7 @@ use crate::config::{CognitionConfig, RouteChoice};
 use crate::path::{around_circle, dist, segment_hits_circle, unit, wrap_angle, P2};
 use crate::safety::{self, WorldView};
 use crate::track::Breadcrumbs;
-use shared_types::geometry::{action_towards, world_to_pixel, ActionSteps};
+use shared_types::geometry::{action_towards, centring_cost, ActionSteps};
 use shared_types::{rule, CameraIntrinsics, FlightAction, Landmark, Obstacle, UavPose};
 use std::f32::consts::FRAC_PI_2;
 
@@ -185,17 +185,7 @@ impl Watch {
         let mut best = (f32::INFINITY, FlightAction::Up);
         for a in FlightAction::ALL {
             let next = a.apply(pose, steps);
-            let cost = match world_to_pixel(&next, &self.camera, [p.0, p.1, 1.1]) {
-                Some((u, v)) if self.camera.cx > 0.0 && self.camera.cy > 0.0 => {
-                    let du = (u - self.camera.cx) / (2.0 * self.camera.cx);
-                    let dv = (v - self.camera.cy) / (2.0 * self.camera.cy);
-                    du * du + dv * dv
-                }
-                _ => {
-                    let bearing = (p.1 - next.y).atan2(p.0 - next.x);
-                    10.0 + wrap_angle(bearing - next.yaw).abs()
-                }
-            } + 0.002 * (next.z - self.altitude_m).powi(2);
+            let cost = centring_cost(&next, &self.camera, [p.0, p.1, 1.1], self.altitude_m);
             if cost < best.0 {
                 best = (cost, a);
             }

@@ -5,7 +5,7 @@
 //! guided exploration (docs/policy.md). Neither steers a pipeline.
 
 use crate::sim::Simulation;
-use shared_types::geometry::world_to_pixel;
+use shared_types::geometry::{centring_cost, world_to_pixel};
 use shared_types::{FlightAction, FRAME_RATE_HZ};
 
 /// The action, among all 12, after which the target will appear closest to the image centre
@@ -109,10 +109,6 @@ pub fn centring_action(
     vel: [f32; 2],
     altitude_m: f32,
 ) -> Option<FlightAction> {
-    let (w, h) = (
-        sim.scenario.uav.image_width as f32,
-        sim.scenario.uav.image_height as f32,
-    );
     let dt = 1.0 / FRAME_RATE_HZ as f32;
     let target = [p[0] + vel[0] * dt, p[1] + vel[1] * dt, 1.1];
     let b = &sim.world.bounds;
@@ -130,20 +126,7 @@ pub fn centring_action(
         {
             continue;
         }
-        let cost = match world_to_pixel(&next, &sim.camera, target) {
-            Some((u, v)) => {
-                let du = (u - w / 2.0) / w;
-                let dv = (v - h / 2.0) / h;
-                du * du + dv * dv
-            }
-            None => {
-                let bearing = (target[1] - next.y).atan2(target[0] - next.x);
-                let off = (bearing - next.yaw + std::f32::consts::PI)
-                    .rem_euclid(std::f32::consts::TAU)
-                    - std::f32::consts::PI;
-                10.0 + off.abs()
-            }
-        } + 0.002 * (next.z - altitude_m).powi(2);
+        let cost = centring_cost(&next, &sim.camera, target, altitude_m);
         if best.is_none_or(|(c, _)| cost < c) {
             best = Some((cost, a));
         }
