@@ -4,6 +4,7 @@
 pub mod bench;
 pub mod chaos;
 pub mod cleanup;
+pub mod conformance;
 pub mod eval;
 pub mod lost;
 pub mod metrics;

@@ -50,6 +50,14 @@ enum Command {
     /// the UAV flies; a report of every fault's detection and recovery (docs/faults.md). Exit 0
     /// only if every fault was recovered, the run completed and nothing leaked.
     Chaos(ChaosArgs),
+    /// Check a candidate stage process alone against the contract: the harness plays its
+    /// neighbours (inputs from a scenario), then reports pass/fail per check (services, types,
+    /// qos, ports, heartbeat, answers, header, trace, order, latency, payload, sigterm).
+    /// Exit 0 if all pass, 1 if any fails, 2 for bad input (docs/stages.md).
+    #[command(
+        after_help = "Examples:\n  cel conformance perception -- python3 examples/python-perception/perception.py\n  cel conformance memory                  (the pipeline's own memory stage)\n  cel conformance policy --frames 30 --json policy.json -- ./my-policy --fast"
+    )]
+    Conformance(ConformanceArgs),
     /// The message contract: every service with its type and QoS, every message field by
     /// field (name, type, offset, size), as markdown (docs/stages.md) or JSON.
     Contract {
@@ -136,6 +144,48 @@ struct EvalArgs {
     /// it); default: the number of cores.
     #[arg(long)]
     jobs: Option<usize>,
+}
+
+#[derive(clap::Args)]
+struct ConformanceArgs {
+    /// The stage the candidate replaces: simulator, perception, memory, cognition or policy.
+    stage: String,
+    /// Inputs sent one by one (each waits for its answer); then 4 more back to back.
+    #[arg(long, default_value_t = 60)]
+    frames: u64,
+    /// Write the report as JSON here.
+    #[arg(long)]
+    json: Option<PathBuf>,
+    /// Pipeline whose `[stages.NAME]` gives the candidate its `[stage]` configuration (and
+    /// its command when none is given).
+    #[arg(long, default_value = "orchestrator/pipelines/cel-rules.toml")]
+    pipeline: PathBuf,
+    /// Scenario the inputs come from (frames, templates, world, poses, the target's block).
+    #[arg(long, default_value = "scenarios/test-1.toml")]
+    scenario: PathBuf,
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Latency budget per input, ms: 95 % of the answers must come within it.
+    #[arg(long, default_value_t = 33.3)]
+    budget_ms: f64,
+    /// Seconds the candidate may take to open its services and report ready.
+    #[arg(long, default_value_t = 20)]
+    startup_timeout_s: u64,
+    /// Milliseconds the candidate may take to exit after SIGTERM.
+    #[arg(long, default_value_t = 3000)]
+    stop_grace_ms: u64,
+    /// Domain; default: a fresh one. It must have no live node.
+    #[arg(long)]
+    domain: Option<String>,
+    /// Directory for the candidate's config and log; default: runs/<time>-conformance-STAGE.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Log level passed to the candidate.
+    #[arg(long, default_value = "info")]
+    log_level: String,
+    /// The candidate: program and arguments, after `--` (default: the pipeline's command).
+    #[arg(last = true, value_name = "CMD")]
+    command: Vec<String>,
 }
 
 #[derive(clap::Args)]
@@ -330,6 +380,7 @@ fn main() -> ExitCode {
         Command::Eval(args) => cmd_eval(args),
         Command::Bench(args) => cmd_bench(args),
         Command::Chaos(args) => cmd_chaos(args),
+        Command::Conformance(args) => cmd_conformance(args),
         Command::Contract { json } => {
             if json {
                 let v = serde_json::json!({
@@ -768,6 +819,66 @@ fn cmd_chaos(args: ChaosArgs) -> ExitCode {
         ExitCode::from(code::RUN_FAILED)
     } else {
         ExitCode::SUCCESS
+    }
+}
+
+fn cmd_conformance(args: ConformanceArgs) -> ExitCode {
+    use cel_orchestrator::conformance::{self, ConformanceError, ConformanceOptions};
+    let pipeline = match Pipeline::load(&args.pipeline) {
+        Ok(p) => p,
+        Err(e) => return bad_input(e),
+    };
+    if !(args.budget_ms.is_finite() && args.budget_ms > 0.0) {
+        return bad_input("--budget-ms must be above 0");
+    }
+    if args.frames == 0 {
+        return bad_input("--frames must be at least 1");
+    }
+    let domain = match choose_domain(args.domain.as_deref(), "conf") {
+        Ok(d) => d,
+        Err(code) => return code,
+    };
+    let out = args
+        .out
+        .clone()
+        .unwrap_or_else(|| default_run_dir(&format!("conformance-{}", args.stage)));
+    let mut opts = match ConformanceOptions::new(
+        &args.stage,
+        &pipeline,
+        &args.command,
+        args.scenario.clone(),
+        domain,
+        out,
+    ) {
+        Ok(o) => o,
+        Err(e) => return bad_input(e),
+    };
+    opts.frames = args.frames;
+    opts.seed = args.seed;
+    opts.budget = Duration::from_secs_f64(args.budget_ms / 1e3);
+    opts.startup_timeout = Duration::from_secs(args.startup_timeout_s.max(1));
+    opts.stop_grace = Duration::from_millis(args.stop_grace_ms);
+    opts.log_level = args.log_level.clone();
+    let report = match conformance::run(&opts) {
+        Ok(r) => r,
+        Err(ConformanceError::BadInput(e)) => return bad_input(e),
+        Err(e) => {
+            eprintln!("cel: {e}");
+            return ExitCode::from(code::RUN_FAILED);
+        }
+    };
+    print!("{}", report.render_text());
+    if let Some(path) = &args.json {
+        let json = serde_json::to_string_pretty(&report).unwrap_or_default();
+        if let Err(e) = std::fs::write(path, json) {
+            eprintln!("cel: cannot write {}: {e}", path.display());
+            return ExitCode::from(code::RUN_FAILED);
+        }
+    }
+    if report.passed {
+        ExitCode::from(code::OK)
+    } else {
+        ExitCode::from(code::RUN_FAILED)
     }
 }
 

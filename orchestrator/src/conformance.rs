@@ -1,0 +1,1944 @@
+//! `cel conformance`: a candidate stage process alone against the contract.
+//!
+//! The harness plays the candidate's neighbours. It starts the candidate in a fresh domain
+//! where no service exists yet, so the services the candidate opens are the ones it *creates*:
+//! their payload types and QoS are read back from iceoryx2 and compared with the contract
+//! (`shared_types::contract`), whatever language the candidate is written in. Then it feeds
+//! the candidate's inputs with messages derived from a scenario (the simulator library renders
+//! real frames and templates; maps, fused states and decisions are synthesised from the
+//! scenario's truth), reads its outputs and heartbeats, and finally sends SIGTERM.
+//!
+//! Checks, each pass / fail / skipped (docs/stages.md, "Checking a drop-in stage"):
+//! `services`, `types`, `qos`, `ports`, `heartbeat`, `answers`, `header`, `trace`, `order`,
+//! `latency`, `payload`, `sigterm`.
+
+use crate::metrics::{percentiles, Percentiles};
+use crate::pipeline::{resolve_command, Pipeline, RestartPolicy, StageSpec};
+use crate::supervisor::Supervisor;
+use cel_simulator::oracle::oracle_action;
+use cel_simulator::{Scenario, Simulation};
+use cel_stage::{Input, Output, Wakeable};
+use iceoryx2::prelude::*;
+use iceoryx2::service::static_config::messaging_pattern::MessagingPattern as StaticPattern;
+use shared_types::*;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+/// Inputs sent back to back at the end of a run (latest wins: the newest must be answered).
+pub const BURST: u64 = 4;
+/// Longest gap between two heartbeats a stage may leave (it should beat every ~100 ms).
+pub const MAX_HEARTBEAT_GAP: Duration = Duration::from_millis(1000);
+/// Shortest time heartbeats are watched, so the gap check means something.
+const MIN_WATCH: Duration = Duration::from_millis(1200);
+/// Share of inputs that must be answered within the budget.
+pub const LATENCY_QUANTILE: f64 = 0.95;
+
+/// Why a conformance run could not be carried out at all (not a failed check).
+#[derive(Debug, thiserror::Error)]
+pub enum ConformanceError {
+    /// Bad input: unknown stage, command not found, unreadable scenario, ... (exit 2).
+    #[error("{0}")]
+    BadInput(String),
+    /// The harness itself failed (iceoryx2, files, spawning).
+    #[error("{0}")]
+    Setup(String),
+}
+
+fn setup<E: std::fmt::Display>(what: &'static str) -> impl Fn(E) -> ConformanceError {
+    move |e| ConformanceError::Setup(format!("{what}: {e}"))
+}
+
+fn setup_dbg<E: std::fmt::Debug>(what: &'static str) -> impl Fn(E) -> ConformanceError {
+    move |e| ConformanceError::Setup(format!("{what}: {e:?}"))
+}
+
+/// What to check and how.
+#[derive(Debug, Clone)]
+pub struct ConformanceOptions {
+    pub stage: StageId,
+    /// The candidate: its command, and the pipeline's `[stages.NAME.config]` as `[stage]`.
+    pub spec: StageSpec,
+    pub pipeline_name: String,
+    /// `[run] pipeline_dir`: stages resolve relative paths in their configuration against it.
+    pub pipeline_dir: PathBuf,
+    pub scenario: PathBuf,
+    pub seed: u64,
+    /// Inputs answered one by one (then a burst of `BURST`).
+    pub frames: u64,
+    /// Latency budget per input (default: the frame period).
+    pub budget: Duration,
+    /// Time the candidate has to open its services and report ready.
+    pub startup_timeout: Duration,
+    /// SIGTERM to exit, at most.
+    pub stop_grace: Duration,
+    pub domain: Domain,
+    /// Directory for the candidate's config and log.
+    pub work_dir: PathBuf,
+    pub log_level: String,
+    /// Side of the template images sent to a perception candidate.
+    pub template_side: usize,
+}
+
+impl ConformanceOptions {
+    /// Options for `stage` (a name) with the candidate `command` (program and arguments; empty:
+    /// the pipeline's own command for that stage), checked for bad input.
+    pub fn new(
+        stage: &str,
+        pipeline: &Pipeline,
+        command: &[String],
+        scenario: PathBuf,
+        domain: Domain,
+        work_dir: PathBuf,
+    ) -> Result<Self, ConformanceError> {
+        let role = StageId::from_name(stage.trim())
+            .filter(|r| *r != StageId::Supervisor)
+            .ok_or_else(|| {
+                ConformanceError::BadInput(format!(
+                    "'{stage}' is not a stage: simulator, perception, memory, cognition or policy"
+                ))
+            })?;
+        let mut spec = pipeline
+            .stages
+            .iter()
+            .find(|s| s.role == role)
+            .cloned()
+            .ok_or_else(|| {
+                ConformanceError::BadInput(format!(
+                    "{}: the pipeline has no {} stage",
+                    pipeline.path.display(),
+                    role.name()
+                ))
+            })?;
+        if let Some((program, args)) = command.split_first() {
+            spec.program = resolve_command(program, Path::new(".")).ok_or_else(|| {
+                ConformanceError::BadInput(format!(
+                    "command '{program}' not found (a path with '/' is taken relative to the \
+                     working directory, a bare name is looked up next to cel and on $PATH)"
+                ))
+            })?;
+            spec.args = args.to_vec();
+            spec.command_text = command.join(" ");
+        }
+        // The harness alone decides about the candidate's health: no restarts, and no
+        // heartbeat or startup deadline of the supervisor's (it would SIGKILL it).
+        spec.restart = RestartPolicy::Never;
+        spec.max_restarts = 0;
+        spec.heartbeat_timeout_ms = u64::MAX / 4;
+        if !scenario.is_file() {
+            return Err(ConformanceError::BadInput(format!(
+                "{}: scenario file not found",
+                scenario.display()
+            )));
+        }
+        let template_side = pipeline
+            .stages
+            .iter()
+            .find(|s| s.role == StageId::Simulator)
+            .and_then(|s| s.config.get("template_side"))
+            .and_then(|v| v.as_integer())
+            .map_or(48, |v| v.clamp(8, MAX_TEMPLATE_SIDE as i64) as usize);
+        let pipeline_dir = pipeline
+            .path
+            .canonicalize()
+            .ok()
+            .and_then(|p| p.parent().map(Path::to_path_buf))
+            .unwrap_or_else(|| PathBuf::from("."));
+        Ok(ConformanceOptions {
+            stage: role,
+            spec,
+            pipeline_name: pipeline.name.clone(),
+            pipeline_dir,
+            scenario,
+            seed: 1,
+            frames: 60,
+            budget: Duration::from_nanos(FRAME_PERIOD_NS),
+            startup_timeout: Duration::from_secs(20),
+            stop_grace: Duration::from_secs(3),
+            domain,
+            work_dir,
+            log_level: "info".into(),
+            template_side,
+        })
+    }
+}
+
+/// Outcome of one check.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Status {
+    Pass,
+    Fail,
+    /// Could not be checked (an earlier failure made it impossible); counts as a failure.
+    Skipped,
+}
+
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Check {
+    pub name: &'static str,
+    pub status: Status,
+    pub detail: String,
+}
+
+/// The report `cel conformance` prints (text) and writes (`--json`).
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct ConformanceReport {
+    pub stage: String,
+    pub command: String,
+    pub domain: String,
+    pub log: String,
+    pub pid: Option<u32>,
+    /// Inputs sent one by one (actions, for a simulator).
+    pub inputs_sent: u64,
+    /// Inputs sent back to back after them (none for a simulator).
+    pub burst: u64,
+    pub answers: u64,
+    /// Input sent to answer received, over the inputs sent one by one, ms.
+    pub latency_ms: Percentiles,
+    /// The candidate's own stamp (send - receive), ms.
+    pub stage_time_ms: Percentiles,
+    pub budget_ms: f64,
+    pub heartbeats: u64,
+    /// Inputs the candidate reported as skipped in its last heartbeat.
+    pub skipped_reported: u64,
+    pub checks: Vec<Check>,
+    pub passed: bool,
+}
+
+impl ConformanceReport {
+    pub fn check(&self, name: &str) -> Option<&Check> {
+        self.checks.iter().find(|c| c.name == name)
+    }
+
+    pub fn failed_checks(&self) -> Vec<&'static str> {
+        self.checks
+            .iter()
+            .filter(|c| c.status != Status::Pass)
+            .map(|c| c.name)
+            .collect()
+    }
+
+    pub fn render_text(&self) -> String {
+        use std::fmt::Write;
+        let mut out = String::new();
+        let _ = writeln!(
+            out,
+            "cel conformance {}: {}",
+            self.stage,
+            if self.command.is_empty() {
+                "?"
+            } else {
+                &self.command
+            }
+        );
+        let _ = writeln!(
+            out,
+            "  domain {}, pid {}, log {}",
+            self.domain,
+            self.pid.map_or("-".into(), |p| p.to_string()),
+            self.log
+        );
+        let _ = writeln!(
+            out,
+            "  inputs {} (then {} back to back), answers {}, latency p50 {:.2} ms p99 {:.2} ms max {:.2} ms (budget {:.1} ms), own stamp p50 {:.2} ms, heartbeats {}",
+            self.inputs_sent,
+            self.burst,
+            self.answers,
+            self.latency_ms.p50,
+            self.latency_ms.p99,
+            self.latency_ms.max,
+            self.budget_ms,
+            self.stage_time_ms.p50,
+            self.heartbeats
+        );
+        for c in &self.checks {
+            let mark = match c.status {
+                Status::Pass => "PASS",
+                Status::Fail => "FAIL",
+                Status::Skipped => "SKIP",
+            };
+            let _ = writeln!(out, "  {mark}  {:<9} {}", c.name, c.detail);
+        }
+        let failed = self.failed_checks();
+        if failed.is_empty() {
+            let _ = writeln!(out, "  conformant: all {} checks pass", self.checks.len());
+        } else {
+            let _ = writeln!(
+                out,
+                "  NOT conformant: {} of {} checks fail ({})",
+                failed.len(),
+                self.checks.len(),
+                failed.join(", ")
+            );
+        }
+        out
+    }
+}
+
+/// The services a stage subscribes (inputs) and publishes (outputs), heartbeat aside.
+pub fn stage_services(stage: StageId) -> (&'static [&'static str], &'static [&'static str]) {
+    match stage {
+        StageId::Simulator => (
+            &[Control::SERVICE, Action::SERVICE],
+            &[
+                Frame::SERVICE,
+                Truth::SERVICE,
+                Templates::SERVICE,
+                WorldMap::SERVICE,
+            ],
+        ),
+        StageId::Perception => (
+            &[Frame::SERVICE, Templates::SERVICE],
+            &[SimilarityMap::SERVICE],
+        ),
+        StageId::Memory => (&[SimilarityMap::SERVICE], &[FusedState::SERVICE]),
+        StageId::Cognition => (
+            &[FusedState::SERVICE, WorldMap::SERVICE],
+            &[Decision::SERVICE],
+        ),
+        StageId::Policy => (&[Decision::SERVICE], &[Action::SERVICE]),
+        StageId::Supervisor => (&[], &[]),
+    }
+}
+
+/// A service as the candidate left it: its static configuration.
+#[derive(Debug, Clone, Default)]
+struct Found {
+    pubsub: Option<PubSubDetails>,
+    event: Option<EventDetails>,
+}
+
+#[derive(Debug, Clone)]
+struct PubSubDetails {
+    type_name: String,
+    size: usize,
+    align: usize,
+    subscriber_max_buffer: usize,
+    history: usize,
+    max_subscribers: usize,
+    max_publishers: usize,
+    max_nodes: usize,
+    max_borrowed: usize,
+    safe_overflow: bool,
+}
+
+#[derive(Debug, Clone)]
+struct EventDetails {
+    max_notifiers: usize,
+    max_listeners: usize,
+    max_nodes: usize,
+}
+
+/// Event-service limits every process asks for (`shared_types::open_event`).
+const EVENT_MAX_NOTIFIERS: usize = 16;
+const EVENT_MAX_LISTENERS: usize = 8;
+
+fn list_services(
+    config: &iceoryx2::config::Config,
+    domain: &Domain,
+) -> Result<BTreeMap<String, Found>, ConformanceError> {
+    let prefix = domain.service_name("");
+    let mut found: BTreeMap<String, Found> = BTreeMap::new();
+    ipc::Service::list(config, |svc| {
+        let name = svc.static_details.name().to_string();
+        let Some(short) = name.strip_prefix(&prefix) else {
+            return CallbackProgression::Continue;
+        };
+        let entry = found.entry(short.to_string()).or_default();
+        match svc.static_details.messaging_pattern() {
+            StaticPattern::PublishSubscribe(ps) => {
+                let p = ps.message_type_details().payload;
+                entry.pubsub = Some(PubSubDetails {
+                    type_name: p.type_name().to_string(),
+                    size: p.size(),
+                    align: p.alignment(),
+                    subscriber_max_buffer: ps.subscriber_max_buffer_size(),
+                    history: ps.history_size(),
+                    max_subscribers: ps.max_subscribers(),
+                    max_publishers: ps.max_publishers(),
+                    max_nodes: ps.max_nodes(),
+                    max_borrowed: ps.subscriber_max_borrowed_samples(),
+                    safe_overflow: ps.has_safe_overflow(),
+                });
+            }
+            StaticPattern::Event(ev) => {
+                entry.event = Some(EventDetails {
+                    max_notifiers: ev.max_notifiers(),
+                    max_listeners: ev.max_listeners(),
+                    max_nodes: ev.max_nodes(),
+                });
+            }
+            _ => {}
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(setup_dbg("cannot list services"))?;
+    Ok(found)
+}
+
+/// The contract's view of one service.
+fn contract_of(service: &str) -> Option<shared_types::contract::ServiceInfo> {
+    shared_types::contract::services()
+        .into_iter()
+        .find(|s| s.service == service)
+}
+
+struct TypeAndQos {
+    missing: Vec<String>,
+    types: Vec<String>,
+    qos: Vec<String>,
+}
+
+fn compare_with_contract(
+    expected: &[&'static str],
+    found: &BTreeMap<String, Found>,
+    domain: &Domain,
+) -> TypeAndQos {
+    let mut r = TypeAndQos {
+        missing: Vec::new(),
+        types: Vec::new(),
+        qos: Vec::new(),
+    };
+    for &service in expected {
+        let full = domain.service_name(service);
+        let Some(c) = contract_of(service) else {
+            continue;
+        };
+        let f = found.get(service).cloned().unwrap_or_default();
+        match &f.pubsub {
+            None => r.missing.push(format!("{full} (publish-subscribe)")),
+            Some(p) => {
+                if p.type_name != c.type_name || p.size != c.size || p.align != c.align {
+                    r.types.push(format!(
+                        "{full}: the candidate's type is '{}' ({} B, align {}), the contract's '{}' ({} B, align {})",
+                        p.type_name, p.size, p.align, c.type_name, c.size, c.align
+                    ));
+                }
+                let mut q = Vec::new();
+                let mut cmp = |what: &str, got: usize, want: usize| {
+                    if got != want {
+                        q.push(format!("{what} {got} (contract {want})"));
+                    }
+                };
+                cmp(
+                    "subscriber_max_buffer_size",
+                    p.subscriber_max_buffer,
+                    c.subscriber_max_buffer,
+                );
+                cmp("history_size", p.history, c.history);
+                cmp("max_subscribers", p.max_subscribers, c.max_subscribers);
+                cmp("max_publishers", p.max_publishers, c.max_publishers);
+                cmp("max_nodes", p.max_nodes, c.max_nodes);
+                cmp(
+                    "subscriber_max_borrowed_samples",
+                    p.max_borrowed,
+                    c.max_borrowed,
+                );
+                if !p.safe_overflow {
+                    q.push("safe overflow off (contract: on)".into());
+                }
+                if !q.is_empty() {
+                    r.qos.push(format!("{full}: {}", q.join(", ")));
+                }
+            }
+        }
+        match &f.event {
+            None => r.missing.push(format!("{full} (event)")),
+            Some(e) => {
+                let mut q = Vec::new();
+                for (what, got, want) in [
+                    ("max_notifiers", e.max_notifiers, EVENT_MAX_NOTIFIERS),
+                    ("max_listeners", e.max_listeners, EVENT_MAX_LISTENERS),
+                    ("max_nodes", e.max_nodes, c.max_nodes),
+                ] {
+                    if got != want {
+                        q.push(format!("{what} {got} (contract {want})"));
+                    }
+                }
+                if !q.is_empty() {
+                    r.qos.push(format!("{full} (event): {}", q.join(", ")));
+                }
+            }
+        }
+    }
+    r
+}
+
+/// Counts of publishers and subscribers on `T`'s service.
+fn port_counts<T: Message>(
+    node: &Node<ipc::Service>,
+    domain: &Domain,
+) -> Result<(usize, usize), ServiceError> {
+    let f = open_publish_subscribe::<T>(node, domain)?;
+    let d = f.dynamic_config();
+    Ok((d.number_of_publishers(), d.number_of_subscribers()))
+}
+
+fn counts_by_name(
+    node: &Node<ipc::Service>,
+    domain: &Domain,
+    service: &str,
+) -> Option<(usize, usize)> {
+    let r = match service {
+        s if s == Frame::SERVICE => port_counts::<Frame>(node, domain),
+        s if s == Templates::SERVICE => port_counts::<Templates>(node, domain),
+        s if s == SimilarityMap::SERVICE => port_counts::<SimilarityMap>(node, domain),
+        s if s == FusedState::SERVICE => port_counts::<FusedState>(node, domain),
+        s if s == Decision::SERVICE => port_counts::<Decision>(node, domain),
+        s if s == Action::SERVICE => port_counts::<Action>(node, domain),
+        s if s == Truth::SERVICE => port_counts::<Truth>(node, domain),
+        s if s == WorldMap::SERVICE => port_counts::<WorldMap>(node, domain),
+        s if s == Heartbeat::SERVICE => port_counts::<Heartbeat>(node, domain),
+        s if s == Control::SERVICE => port_counts::<Control>(node, domain),
+        _ => return None,
+    };
+    r.ok()
+}
+
+/// One heartbeat as seen.
+#[derive(Debug, Clone, Copy)]
+struct Beat {
+    at: Instant,
+    stage: u32,
+    pid: u32,
+    state: u32,
+    skipped: u64,
+}
+
+/// An input the harness sent.
+#[derive(Debug, Clone, Copy)]
+struct Sent {
+    header: Header,
+    send_ns: u64,
+    burst: bool,
+    pose: UavPose,
+    camera: CameraIntrinsics,
+}
+
+/// An output the candidate sent, with what was wrong with its payload.
+#[derive(Debug, Clone)]
+struct Answer {
+    header: Header,
+    recv_ns: u64,
+    problem: Option<String>,
+}
+
+/// The harness's running state shared by the drivers.
+struct Watch<'a> {
+    sup: &'a mut Supervisor,
+    heartbeats: &'a Input<Heartbeat>,
+    beats: Vec<Beat>,
+    ended: bool,
+}
+
+impl Watch<'_> {
+    fn take_heartbeats(&mut self) {
+        self.heartbeats.drain_events();
+        let mut got = Vec::new();
+        let _ = self.heartbeats.take_all(|hb| got.push(*hb));
+        for hb in got {
+            self.sup.on_heartbeat(&hb);
+            self.beats.push(Beat {
+                at: Instant::now(),
+                stage: hb.stage,
+                pid: hb.pid,
+                state: hb.state,
+                skipped: hb.skipped,
+            });
+        }
+        if !self.ended {
+            let _ = self.sup.poll();
+            self.ended = self.sup.stages.first().is_some_and(|s| !s.exits.is_empty());
+        }
+    }
+}
+
+/// Waits up to `timeout` on `listeners` (and the heartbeat), then takes the heartbeats.
+fn wait_on(
+    watch: &mut Watch<'_>,
+    listeners: &[&dyn Wakeable],
+    timeout: Duration,
+) -> Result<(), ConformanceError> {
+    let ws = WaitSetBuilder::new()
+        .create::<ipc::Service>()
+        .map_err(setup_dbg("wait set"))?;
+    let mut guards = Vec::new();
+    for l in listeners {
+        guards.push(
+            ws.attach_notification(l.listener())
+                .map_err(setup_dbg("wait set"))?,
+        );
+    }
+    let g_hb = ws
+        .attach_notification(watch.heartbeats.listener())
+        .map_err(setup_dbg("wait set"))?;
+    let _ = ws.wait_and_process_once_with_timeout(|_| CallbackProgression::Stop, timeout);
+    drop(g_hb);
+    drop(guards);
+    watch.take_heartbeats();
+    Ok(())
+}
+
+/// The scenario world that supplies realistic inputs, flown by the truth-steered reference
+/// controller, with the similarity-map history the memory would keep.
+struct Synth {
+    sim: Simulation,
+    width: u32,
+    height: u32,
+    template_side: usize,
+    started: bool,
+    maps: Vec<[f32; GRID_CELLS]>,
+    poses: Vec<UavPose>,
+    peaks: Vec<PeakSet>,
+}
+
+impl Synth {
+    fn new(scenario: &Scenario, seed: u64, template_side: usize) -> Synth {
+        Synth {
+            sim: Simulation::new(scenario, seed),
+            width: scenario.uav.image_width,
+            height: scenario.uav.image_height,
+            template_side,
+            started: false,
+            maps: Vec::new(),
+            poses: Vec::new(),
+            peaks: Vec::new(),
+        }
+    }
+
+    /// The world of the next input: the first call gives the start, each later one steps the
+    /// reference controller once. Keeps the last `HISTORY + 1` maps.
+    fn advance(&mut self) {
+        if self.started && self.sim.status == episode_status::RUNNING {
+            let a = oracle_action(&self.sim);
+            self.sim.apply(a);
+        }
+        self.started = true;
+        let map = self.map();
+        let peaks = peaks_of(&map);
+        self.maps.insert(0, map);
+        self.poses.insert(0, self.sim.uav);
+        self.peaks.insert(0, peaks);
+        self.maps.truncate(HISTORY + 1);
+        self.poses.truncate(HISTORY + 1);
+        self.peaks.truncate(HISTORY + 1);
+    }
+
+    /// The map a good perception would give: a peak at the target's block when it is seen.
+    fn map(&self) -> [f32; GRID_CELLS] {
+        let mut m = [0.0f32; GRID_CELLS];
+        let t = self.sim.truth();
+        if let (Some((bx, by)), true) = (t.block, t.visible_fraction > 0.3) {
+            for row in 0..GRID {
+                for col in 0..GRID {
+                    let d2 = (col as f32 - bx as f32).powi(2) + (row as f32 - by as f32).powi(2);
+                    let v = 0.92 * (-d2 / 1.5).exp();
+                    if v >= 0.7 {
+                        m[row * GRID + col] = v;
+                    }
+                }
+            }
+        }
+        m
+    }
+
+    fn frame(&mut self, f: &mut Frame) {
+        f.width = self.width;
+        f.height = self.height;
+        f.stride = self.width * 3;
+        f.encoding = encoding::RGB8;
+        f.pose = self.sim.uav;
+        f.camera = self.sim.camera;
+        self.sim.render(&mut f.pixels, (self.width * 3) as usize);
+    }
+
+    fn similarity(&self, m: &mut SimilarityMap) {
+        m.pose = self.sim.uav;
+        m.camera = self.sim.camera;
+        m.values = self.maps.first().copied().unwrap_or([0.0; GRID_CELLS]);
+    }
+
+    fn fused(&self, f: &mut FusedState) {
+        f.pose = self.sim.uav;
+        f.camera = self.sim.camera;
+        let now = self.maps.first().copied().unwrap_or([0.0; GRID_CELLS]);
+        f.raw = now;
+        f.fused = now;
+        f.peaks = self.peaks.first().copied().unwrap_or_default();
+        let past = self.maps.len().saturating_sub(1).min(HISTORY);
+        f.history_len = past as u32;
+        for i in 0..past {
+            f.history_maps[i] = self.maps[i + 1];
+            f.history_poses[i] = self.poses[i + 1];
+            f.history_peaks[i] = self.peaks[i + 1];
+        }
+    }
+
+    fn decision(&self, d: &mut Decision) {
+        let mut f = FusedState::boxed_zeroed();
+        self.fused(&mut f);
+        d.pose = self.sim.uav;
+        d.mode = mode::NORMAL;
+        d.anomaly = anomaly::NONE;
+        d.rule = rule::NONE;
+        d.aem = aem::IDLE;
+        d.rule_action = NO_ACTION;
+        d.policy_state_len = POLICY_STATE_DIM as u32;
+        shared_types::state::flatten_policy_state(&f, &mut d.policy_state);
+    }
+}
+
+fn peaks_of(map: &[f32; GRID_CELLS]) -> PeakSet {
+    let mut p = PeakSet::default();
+    if let Some((i, v)) = map
+        .iter()
+        .copied()
+        .enumerate()
+        .filter(|(_, v)| *v > 0.0)
+        .max_by(|a, b| a.1.total_cmp(&b.1))
+    {
+        p.n = 1;
+        p.peaks[0] = Peak {
+            value: v,
+            x: (i % GRID) as f32 + 0.5,
+            y: (i / GRID) as f32 + 0.5,
+        };
+    }
+    p
+}
+
+/// The header of input `frame_id`, with the stamps of the stages before `stage`.
+fn input_header(run_id: u64, frame_id: u64, stage: StageId) -> Header {
+    let capture_ns = monotonic_ns();
+    let mut h = Header {
+        run_id,
+        episode: 0,
+        flags: 0,
+        frame_id,
+        capture_ns,
+        trace: Trace::default(),
+    };
+    for (i, up) in StageId::PIPELINE
+        .iter()
+        .take_while(|s| **s != stage)
+        .enumerate()
+    {
+        let recv_ns = capture_ns + 20_000 * i as u64;
+        h.trace.push(TraceStamp {
+            stage: *up as u32,
+            _reserved: 0,
+            recv_ns,
+            send_ns: recv_ns + 10_000,
+        });
+    }
+    // The stamps are in the future by at most 100 us; the candidate answers later still.
+    h.capture_ns = capture_ns;
+    h
+}
+
+/// What a driver observed.
+#[derive(Default)]
+struct Observed {
+    sent: Vec<Sent>,
+    answers: Vec<Answer>,
+    /// Problems of the stage's own kind, for the checks (e.g. the simulator's duties).
+    extra: BTreeMap<&'static str, Vec<String>>,
+    /// Why the driver stopped early, if it did.
+    stopped: Option<String>,
+}
+
+/// Drives a middle stage: inputs `I` one by one (each waits for an answer or `timeout`), then
+/// a burst; `O` are the answers.
+#[allow(clippy::too_many_arguments)]
+fn drive_relay<I: Message, O: Message>(
+    watch: &mut Watch<'_>,
+    opts: &ConformanceOptions,
+    run_id: u64,
+    synth: &mut Synth,
+    feed: &Output<I>,
+    answers: &Input<O>,
+    mut fill: impl FnMut(&mut Synth, &mut I),
+    validate: impl Fn(&Sent, &O) -> Option<String>,
+) -> Result<Observed, ConformanceError> {
+    let mut obs = Observed::default();
+    let timeout = answer_timeout(opts);
+    let total = opts.frames + BURST;
+    let take = |obs: &mut Observed, answers: &Input<O>| -> usize {
+        answers.drain_events();
+        let mut n = 0;
+        let _ = answers.take_all(|o| {
+            n += 1;
+            let sent = obs
+                .sent
+                .iter()
+                .find(|s| s.header.frame_id == o.header().frame_id);
+            obs.answers.push(Answer {
+                header: *o.header(),
+                recv_ns: o.recv_ns,
+                problem: sent.and_then(|s| validate(s, &o)),
+            });
+        });
+        n
+    };
+    for k in 0..total {
+        let burst = k >= opts.frames;
+        synth.advance();
+        let header = input_header(run_id, k, opts.stage);
+        let send_ns = match feed.publish(header, None, |m| fill(synth, m)) {
+            Ok(t) => t,
+            Err(e) => {
+                obs.stopped = Some(format!("cannot send input {k}: {e}"));
+                break;
+            }
+        };
+        obs.sent.push(Sent {
+            header,
+            send_ns,
+            burst,
+            pose: synth.sim.uav,
+            camera: synth.sim.camera,
+        });
+        if burst {
+            continue;
+        }
+        let until = Instant::now() + timeout;
+        loop {
+            if take(&mut obs, answers) > 0 || watch.ended {
+                break;
+            }
+            let left = until.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                break;
+            }
+            wait_on(watch, &[answers as &dyn Wakeable], left)?;
+        }
+        if watch.ended {
+            obs.stopped = Some("the candidate ended during the run".into());
+            break;
+        }
+    }
+    // The burst's answers (the newest at least), then nothing more for a short while.
+    let last = total - 1;
+    let until = Instant::now() + timeout;
+    while Instant::now() < until && !watch.ended {
+        take(&mut obs, answers);
+        if obs.answers.iter().any(|a| a.header.frame_id >= last) {
+            break;
+        }
+        wait_on(
+            watch,
+            &[answers as &dyn Wakeable],
+            until.saturating_duration_since(Instant::now()),
+        )?;
+    }
+    let settle = Instant::now() + Duration::from_millis(100);
+    while Instant::now() < settle {
+        wait_on(
+            watch,
+            &[answers as &dyn Wakeable],
+            Duration::from_millis(20),
+        )?;
+        take(&mut obs, answers);
+    }
+    Ok(obs)
+}
+
+/// How long the harness waits for one answer before it sends the next input.
+fn answer_timeout(opts: &ConformanceOptions) -> Duration {
+    (opts.budget * 10).clamp(Duration::from_millis(500), Duration::from_secs(5))
+}
+
+/// Drives a simulator candidate: `control` starts a lockstep episode; every frame is answered
+/// with an action (rotate left and right in turn) carrying a full trace.
+fn drive_simulator(
+    watch: &mut Watch<'_>,
+    opts: &ConformanceOptions,
+    run_id: u64,
+    node: &Node<ipc::Service>,
+) -> Result<Observed, ConformanceError> {
+    let d = &opts.domain;
+    let control: Output<Control> =
+        Output::open(node, d, StageId::Supervisor).map_err(setup("control"))?;
+    let actions: Output<Action> =
+        Output::open(node, d, StageId::Policy).map_err(setup("action"))?;
+    let frames: Input<Frame> = Input::open_standalone(node, d).map_err(setup("frame"))?;
+    let truths: Input<Truth> = Input::open_standalone(node, d).map_err(setup("truth"))?;
+    let templates: Input<Templates> =
+        Input::open_standalone(node, d).map_err(setup("templates"))?;
+    let worlds: Input<WorldMap> = Input::open_standalone(node, d).map_err(setup("world"))?;
+    let mut obs = Observed::default();
+    let mut problems: BTreeMap<&'static str, Vec<String>> = BTreeMap::new();
+    let mut note = |check: &'static str, p: String| problems.entry(check).or_default().push(p);
+    let header = Header {
+        run_id,
+        episode: 0,
+        capture_ns: monotonic_ns(),
+        ..Header::default()
+    };
+    let total = opts.frames + 1;
+    control
+        .publish(header, None, |c| {
+            c.command = command::START_EPISODE;
+            c.time_mode = time_mode::LOCKSTEP;
+            c.seed = opts.seed;
+            c.max_steps = (total + 10) as u32;
+            c.lockstep_timeout_ms = 5000;
+        })
+        .map_err(setup("control"))?;
+    let timeout = answer_timeout(opts).max(Duration::from_secs(2));
+    let mut last_action: Option<(Header, u64)> = None;
+    let mut step_before: Option<u32> = None;
+    let mut ended = false;
+    let mut got_templates = false;
+    let mut got_world = false;
+    'frames: for k in 0..total {
+        // Wait for frame k and its truth.
+        let until = Instant::now() + timeout;
+        let mut frame: Option<(Header, u64, Option<String>)> = None;
+        let mut truth_seen: Option<Truth> = None;
+        loop {
+            frames.drain_events();
+            truths.drain_events();
+            let _ = frames.take_all(|f| {
+                let problem = match f.rgb() {
+                    Err(e) => Some(format!("frame {}: {e}", f.header.frame_id)),
+                    Ok(px) if px.iter().step_by(997).all(|&b| b == 0) => {
+                        Some(format!("frame {}: an all-black image", f.header.frame_id))
+                    }
+                    Ok(_) => None,
+                };
+                frame = Some((f.header, f.recv_ns, problem));
+            });
+            let _ = truths.take_all(|t| {
+                if t.episode_status != episode_status::RUNNING {
+                    ended = true;
+                }
+                truth_seen = Some(*t);
+            });
+            templates.drain_events();
+            let _ = templates.take_all(|t| {
+                got_templates = true;
+                if t.header.run_id != run_id || t.count == 0 {
+                    note(
+                        "payload",
+                        format!(
+                            "templates: run id {} count {} (want run {run_id}, at least one image)",
+                            t.header.run_id, t.count
+                        ),
+                    );
+                }
+            });
+            worlds.drain_events();
+            let _ = worlds.take_all(|w| {
+                got_world = true;
+                if w.header.run_id != run_id {
+                    note("payload", format!("world: run id {}", w.header.run_id));
+                }
+            });
+            if frame.is_some() && truth_seen.is_some() || ended || watch.ended {
+                break;
+            }
+            let left = until.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                break;
+            }
+            let ls: [&dyn Wakeable; 2] = [&frames, &truths];
+            wait_on(watch, &ls, left)?;
+        }
+        if ended {
+            obs.stopped = Some(format!("the episode ended at frame {k} (truth says so)"));
+            break 'frames;
+        }
+        let Some((fh, recv_ns, problem)) = frame else {
+            obs.stopped = Some(format!("no frame {k} within {} ms", timeout.as_millis()));
+            break;
+        };
+        obs.answers.push(Answer {
+            header: fh,
+            recv_ns,
+            problem,
+        });
+        // The frame answers the previous action: lockstep.
+        if let Some((ah, send_ns)) = last_action {
+            obs.sent.push(Sent {
+                header: ah,
+                send_ns,
+                burst: false,
+                pose: UavPose::default(),
+                camera: CameraIntrinsics::default(),
+            });
+        }
+        if fh.run_id != run_id || fh.episode != 0 {
+            note(
+                "header",
+                format!(
+                    "frame {}: run id {} episode {} (control said run {run_id} episode 0)",
+                    fh.frame_id, fh.run_id, fh.episode
+                ),
+            );
+        }
+        let st = fh.trace.stamps();
+        if st.len() != 1
+            || st[0].stage != StageId::Simulator as u32
+            || st[0].recv_ns > st[0].send_ns
+        {
+            note(
+                "trace",
+                format!(
+                    "frame {}: the trace must hold exactly the simulator's stamp, it holds {:?}",
+                    fh.frame_id,
+                    st.iter().map(|s| s.stage).collect::<Vec<_>>()
+                ),
+            );
+        }
+        match truth_seen {
+            None => note("answers", format!("frame {}: no truth", fh.frame_id)),
+            Some(t) => {
+                if t.header.frame_id != fh.frame_id || t.header.capture_ns != fh.capture_ns {
+                    note(
+                        "header",
+                        format!(
+                            "truth for frame {} carries frame id {} / another capture time",
+                            fh.frame_id, t.header.frame_id
+                        ),
+                    );
+                }
+                if let Some((ah, _)) = last_action {
+                    let a = &t.last_action;
+                    if a.frame_id != ah.frame_id || a.outcome != action_outcome::APPLIED {
+                        note(
+                            "answers",
+                            format!(
+                                "truth of frame {}: last action frame {} outcome {} (want frame {}, applied)",
+                                fh.frame_id, a.frame_id, a.outcome, ah.frame_id
+                            ),
+                        );
+                    }
+                    if a.trace != ah.trace {
+                        note(
+                            "trace",
+                            format!(
+                                "truth of frame {}: last_action.trace is not the action's trace",
+                                fh.frame_id
+                            ),
+                        );
+                    }
+                }
+                if let Some(prev) = step_before {
+                    if t.step != prev + 1 {
+                        note("payload", format!("truth step {} after {prev}", t.step));
+                    }
+                }
+                step_before = Some(t.step);
+            }
+        }
+        if k + 1 == total {
+            break;
+        }
+        // Answer with an action carrying a full trace (perception to policy).
+        let mut ah = fh;
+        let base = monotonic_ns();
+        for (i, s) in StageId::PIPELINE.iter().skip(1).enumerate() {
+            ah.trace.push(TraceStamp {
+                stage: *s as u32,
+                _reserved: 0,
+                recv_ns: base + 1000 * i as u64,
+                send_ns: base + 1000 * i as u64 + 500,
+            });
+        }
+        let index = if k % 2 == 0 {
+            FlightAction::RotateLeft.index()
+        } else {
+            FlightAction::RotateRight.index()
+        };
+        let send_ns = actions
+            .publish(ah, None, |a| {
+                a.action = index;
+                a.source = action_source::POLICY;
+            })
+            .map_err(setup("action"))?;
+        last_action = Some((ah, send_ns));
+        if watch.ended {
+            obs.stopped = Some("the candidate ended during the run".into());
+            break;
+        }
+    }
+    let stop = Header {
+        run_id,
+        episode: 0,
+        ..Header::default()
+    };
+    let _ = control.publish(stop, None, |c| c.command = command::STOP_EPISODE);
+    if !got_templates {
+        note("answers", "no templates for the episode".into());
+    }
+    if !got_world {
+        note("answers", "no world map for the episode".into());
+    }
+    obs.extra = problems;
+    Ok(obs)
+}
+
+fn first_few(v: &[String]) -> String {
+    let mut s = v.iter().take(3).cloned().collect::<Vec<_>>().join("; ");
+    if v.len() > 3 {
+        s.push_str(&format!("; and {} more", v.len() - 3));
+    }
+    s
+}
+
+fn check(name: &'static str, problems: &[String], ok: impl Into<String>) -> Check {
+    if problems.is_empty() {
+        Check {
+            name,
+            status: Status::Pass,
+            detail: ok.into(),
+        }
+    } else {
+        Check {
+            name,
+            status: Status::Fail,
+            detail: first_few(problems),
+        }
+    }
+}
+
+fn skipped(name: &'static str, why: &str) -> Check {
+    Check {
+        name,
+        status: Status::Skipped,
+        detail: why.to_string(),
+    }
+}
+
+/// The checks on what a middle stage answered.
+fn judge_relay(
+    stage: StageId,
+    obs: &Observed,
+    budget: Duration,
+) -> (Vec<Check>, Vec<u64>, Vec<u64>) {
+    let mut answers_p = Vec::new();
+    let mut header_p = Vec::new();
+    let mut trace_p = Vec::new();
+    let mut order_p = Vec::new();
+    let mut payload_p = Vec::new();
+    let mut latency = Vec::new();
+    let mut own = Vec::new();
+    let mut by_id: BTreeMap<u64, usize> = BTreeMap::new();
+    for a in &obs.answers {
+        *by_id.entry(a.header.frame_id).or_default() += 1;
+    }
+    let foreign: Vec<u64> = obs
+        .answers
+        .iter()
+        .map(|a| a.header.frame_id)
+        .filter(|id| !obs.sent.iter().any(|s| s.header.frame_id == *id))
+        .collect();
+    if !foreign.is_empty() {
+        answers_p.push(format!(
+            "{} answers carry frame ids no input had (e.g. {:?}): an answer must carry its input's frame id",
+            foreign.len(),
+            &foreign[..foreign.len().min(5)]
+        ));
+    }
+    let unanswered: Vec<u64> = obs
+        .sent
+        .iter()
+        .filter(|s| !s.burst && !by_id.contains_key(&s.header.frame_id))
+        .map(|s| s.header.frame_id)
+        .collect();
+    if !unanswered.is_empty() {
+        answers_p.push(format!(
+            "{} of {} inputs got no answer (e.g. frame {:?})",
+            unanswered.len(),
+            obs.sent.iter().filter(|s| !s.burst).count(),
+            &unanswered[..unanswered.len().min(5)]
+        ));
+    }
+    let dup: Vec<u64> = by_id
+        .iter()
+        .filter(|(_, n)| **n > 1)
+        .map(|(id, _)| *id)
+        .collect();
+    if !dup.is_empty() {
+        answers_p.push(format!("frames answered more than once: {dup:?}"));
+    }
+    for a in &obs.answers {
+        let Some(s) = obs
+            .sent
+            .iter()
+            .find(|s| s.header.frame_id == a.header.frame_id)
+        else {
+            continue;
+        };
+        let (h, i) = (&a.header, &s.header);
+        if h.run_id != i.run_id
+            || h.episode != i.episode
+            || h.flags != i.flags
+            || h.capture_ns != i.capture_ns
+        {
+            header_p.push(format!(
+                "frame {}: run id/episode/flags/capture time differ from its input's",
+                h.frame_id
+            ));
+        }
+        let (got, want) = (h.trace.stamps(), i.trace.stamps());
+        if got.len() < want.len() || got[..want.len()] != *want {
+            trace_p.push(format!(
+                "frame {}: the input's {} stamps are not kept in front",
+                h.frame_id,
+                want.len()
+            ));
+        } else if got.len() != want.len() + 1 {
+            trace_p.push(format!(
+                "frame {}: {} stamps added (want exactly one, its own)",
+                h.frame_id,
+                got.len() - want.len()
+            ));
+        } else {
+            let own_stamp = got[want.len()];
+            if own_stamp.stage != stage as u32 {
+                trace_p.push(format!(
+                    "frame {}: its stamp names stage {} (want {} = {})",
+                    h.frame_id,
+                    own_stamp.stage,
+                    stage as u32,
+                    stage.name()
+                ));
+            } else if own_stamp.recv_ns < s.send_ns
+                || own_stamp.send_ns < own_stamp.recv_ns
+                || own_stamp.send_ns > a.recv_ns
+            {
+                trace_p.push(format!(
+                    "frame {}: stamp times out of order (input sent {}, stamp {}..{}, answer taken {}; CLOCK_MONOTONIC ns)",
+                    h.frame_id, s.send_ns, own_stamp.recv_ns, own_stamp.send_ns, a.recv_ns
+                ));
+            } else {
+                own.push(own_stamp.send_ns - own_stamp.recv_ns);
+            }
+        }
+        if let Some(p) = &a.problem {
+            payload_p.push(p.clone());
+        }
+        if !s.burst {
+            latency.push(a.recv_ns.saturating_sub(s.send_ns));
+        }
+    }
+    for w in obs.answers.windows(2) {
+        if w[1].header.frame_id <= w[0].header.frame_id {
+            order_p.push(format!(
+                "frame {} answered after frame {}",
+                w[1].header.frame_id, w[0].header.frame_id
+            ));
+        }
+    }
+    let newest = obs.sent.last().map(|s| s.header.frame_id);
+    if let Some(n) = newest {
+        if obs.stopped.is_none() && !obs.answers.iter().any(|a| a.header.frame_id == n) {
+            order_p.push(format!(
+                "after {BURST} inputs back to back the newest (frame {n}) got no answer: latest wins"
+            ));
+        }
+    }
+    if let Some(why) = &obs.stopped {
+        answers_p.push(why.clone());
+    }
+    let answered = obs.sent.iter().filter(|s| !s.burst).count();
+    let checks = vec![
+        check(
+            "answers",
+            &answers_p,
+            format!("each of {answered} inputs answered once, with its frame id"),
+        ),
+        check(
+            "header",
+            &header_p,
+            "every answer carries its input's run id, episode, flags, frame id and capture time",
+        ),
+        check(
+            "trace",
+            &trace_p,
+            format!(
+                "the input's stamps kept, one {} stamp appended, its times in order",
+                stage.name()
+            ),
+        ),
+        check(
+            "order",
+            &order_p,
+            format!(
+                "answers in frame order; after {BURST} inputs back to back the newest is answered"
+            ),
+        ),
+        latency_check(&latency, budget),
+        check("payload", &payload_p, payload_ok(stage)),
+    ];
+    (checks, latency, own)
+}
+
+fn payload_ok(stage: StageId) -> &'static str {
+    match stage {
+        StageId::Simulator => {
+            "frames RGB8 with a picture; truth steps by one; templates and world for the run"
+        }
+        StageId::Perception => {
+            "maps finite and non-negative; pose and camera copied from the frame"
+        }
+        StageId::Memory => "maps finite; pose copied; history and peak counts within bounds",
+        StageId::Cognition => {
+            "pose copied; rule action 0-11 or 255; policy state within bounds and finite"
+        }
+        StageId::Policy => "action 0-11 or 255 (hold)",
+        StageId::Supervisor => "",
+    }
+}
+
+fn latency_check(latency: &[u64], budget: Duration) -> Check {
+    if latency.is_empty() {
+        return Check {
+            name: "latency",
+            status: Status::Fail,
+            detail: "no answer to time".into(),
+        };
+    }
+    let p = percentiles(latency, 1e6);
+    let within = latency
+        .iter()
+        .filter(|l| **l <= budget.as_nanos() as u64)
+        .count();
+    let share = within as f64 / latency.len() as f64;
+    let detail = format!(
+        "{within} of {} answers within {:.1} ms (p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms)",
+        latency.len(),
+        budget.as_secs_f64() * 1e3,
+        p.p50,
+        p.p99,
+        p.max
+    );
+    Check {
+        name: "latency",
+        status: if share >= LATENCY_QUANTILE {
+            Status::Pass
+        } else {
+            Status::Fail
+        },
+        detail: if share >= LATENCY_QUANTILE {
+            detail
+        } else {
+            format!("{detail}: fewer than {:.0} %", LATENCY_QUANTILE * 100.0)
+        },
+    }
+}
+
+fn judge_heartbeats(stage: StageId, pid: Option<u32>, beats: &[Beat], watched: Duration) -> Check {
+    let mine: Vec<&Beat> = beats
+        .iter()
+        .filter(|b| Some(b.pid) == pid && b.stage == stage as u32)
+        .collect();
+    let mut p = Vec::new();
+    if beats.is_empty() {
+        p.push(format!(
+            "no heartbeat in {:.1} s: publish a Heartbeat (stage {}, your pid, state 1) every ~100 ms",
+            watched.as_secs_f64(),
+            stage as u32
+        ));
+    } else if mine.is_empty() {
+        let b = beats[0];
+        p.push(format!(
+            "heartbeats carry stage {} pid {}, the candidate is stage {} pid {}: the supervisor matches them by both (exec the stage; do not fork it from a shell)",
+            b.stage,
+            b.pid,
+            stage as u32,
+            pid.unwrap_or(0)
+        ));
+    } else {
+        if !mine.iter().any(|b| b.state == stage_state::READY) {
+            p.push("no heartbeat with state 1 (ready)".into());
+        }
+        let gap = mine
+            .windows(2)
+            .map(|w| w[1].at.duration_since(w[0].at))
+            .max()
+            .unwrap_or_default();
+        if gap > MAX_HEARTBEAT_GAP {
+            p.push(format!(
+                "{:.0} ms without a heartbeat (at most {} ms; beat every ~100 ms)",
+                gap.as_secs_f64() * 1e3,
+                MAX_HEARTBEAT_GAP.as_millis()
+            ));
+        }
+        if mine.len() < 3 {
+            p.push(format!(
+                "{} heartbeats in {:.1} s",
+                mine.len(),
+                watched.as_secs_f64()
+            ));
+        }
+    }
+    let gap = mine
+        .windows(2)
+        .map(|w| w[1].at.duration_since(w[0].at))
+        .max()
+        .unwrap_or_default();
+    check(
+        "heartbeat",
+        &p,
+        format!(
+            "{} heartbeats in {:.1} s from pid {}, ready, longest gap {:.0} ms",
+            mine.len(),
+            watched.as_secs_f64(),
+            pid.unwrap_or(0),
+            gap.as_secs_f64() * 1e3
+        ),
+    )
+}
+
+/// Runs the candidate alone against the harness and checks it.
+pub fn run(opts: &ConformanceOptions) -> Result<ConformanceReport, ConformanceError> {
+    let scenario = Scenario::load(&opts.scenario, &[])
+        .map_err(|e| ConformanceError::BadInput(e.to_string()))?;
+    if opts.frames == 0 {
+        return Err(ConformanceError::BadInput(
+            "--frames must be at least 1".into(),
+        ));
+    }
+    let config = opts
+        .domain
+        .iceoryx_config()
+        .map_err(setup("iceoryx2 config"))?;
+    let (alive, _, _) = crate::cleanup::node_counts(&config);
+    if alive > 0 {
+        return Err(ConformanceError::BadInput(format!(
+            "domain '{}' is in use ({alive} live nodes): conformance needs a fresh domain",
+            opts.domain
+        )));
+    }
+    crate::cleanup::clean_domain(&opts.domain, &config);
+    let run_id = monotonic_ns() ^ ((std::process::id() as u64) << 40);
+    let mut run_section = toml::Table::new();
+    run_section.insert("run_id".into(), toml::Value::String(run_id.to_string()));
+    let scenario_path = opts
+        .scenario
+        .canonicalize()
+        .unwrap_or_else(|_| opts.scenario.clone());
+    run_section.insert(
+        "scenario".into(),
+        toml::Value::String(scenario_path.display().to_string()),
+    );
+    run_section.insert("mode".into(), toml::Value::String("lockstep".into()));
+    run_section.insert("seed".into(), toml::Value::Integer(opts.seed as i64));
+    run_section.insert(
+        "pipeline".into(),
+        toml::Value::String(opts.pipeline_name.clone()),
+    );
+    run_section.insert(
+        "pipeline_dir".into(),
+        toml::Value::String(opts.pipeline_dir.display().to_string()),
+    );
+    let subs = vec![
+        ("scenario".to_string(), scenario_path.display().to_string()),
+        ("run_dir".to_string(), opts.work_dir.display().to_string()),
+        ("domain".to_string(), opts.domain.to_string()),
+    ];
+
+    let node = NodeBuilder::new()
+        .name(
+            &"cel-conformance"
+                .try_into()
+                .map_err(setup_dbg("node name"))?,
+        )
+        .config(&config)
+        .create::<ipc::Service>()
+        .map_err(setup_dbg("cannot create the harness node"))?;
+    let mut sup = Supervisor::new(
+        std::slice::from_ref(&opts.spec),
+        opts.domain.as_str(),
+        &opts.work_dir,
+        &opts.log_level,
+        run_section,
+        subs,
+    )
+    .map_err(setup("candidate"))?;
+    sup.startup_timeout = Duration::from_secs(86_400);
+    sup.spawn_all().map_err(setup("candidate"))?;
+    let pid = sup.stages.first().and_then(|s| s.pid);
+    let log = sup
+        .stages
+        .first()
+        .map(|s| s.log_path.display().to_string())
+        .unwrap_or_default();
+    let started = Instant::now();
+
+    let result = check_candidate(opts, &config, &node, &mut sup, run_id, &scenario, started);
+
+    // SIGTERM, then the verdict on how it ended.
+    let already = sup.stages.first().and_then(|s| s.exits.last().cloned());
+    let killed = sup.stop_all(opts.stop_grace);
+    let exit = sup.stages.first().and_then(|s| s.exits.last().cloned());
+    drop(node);
+    crate::cleanup::clean_domain(&opts.domain, &config);
+
+    let (mut checks, mut report) = result?;
+    let sigterm = match (already, exit) {
+        (Some(e), _) => Check {
+            name: "sigterm",
+            status: Status::Skipped,
+            detail: format!(
+                "it had ended before SIGTERM: {}{}",
+                e.reason,
+                if e.last_log_line.is_empty() {
+                    String::new()
+                } else {
+                    format!(" ({})", e.last_log_line)
+                }
+            ),
+        },
+        (None, Some(e)) if e.code == Some(0) && killed.is_empty() => Check {
+            name: "sigterm",
+            status: Status::Pass,
+            detail: "exit 0 on SIGTERM".into(),
+        },
+        (None, Some(e)) => Check {
+            name: "sigterm",
+            status: Status::Fail,
+            detail: format!(
+                "on SIGTERM: {} (want exit 0 within {} ms)",
+                e.reason,
+                opts.stop_grace.as_millis()
+            ),
+        },
+        (None, None) => skipped("sigterm", "no exit recorded"),
+    };
+    checks.push(sigterm);
+    report.pid = pid;
+    report.log = log;
+    report.passed = checks.iter().all(|c| c.status == Status::Pass);
+    report.checks = checks;
+    Ok(report)
+}
+
+type Checked = (Vec<Check>, ConformanceReport);
+
+fn check_candidate(
+    opts: &ConformanceOptions,
+    config: &iceoryx2::config::Config,
+    node: &Node<ipc::Service>,
+    sup: &mut Supervisor,
+    run_id: u64,
+    scenario: &Scenario,
+    started: Instant,
+) -> Result<Checked, ConformanceError> {
+    let stage = opts.stage;
+    let (ins, outs) = stage_services(stage);
+    let mut expected: Vec<&'static str> = ins.iter().chain(outs.iter()).copied().collect();
+    expected.push(Heartbeat::SERVICE);
+    let mut report = ConformanceReport {
+        stage: stage.name().to_string(),
+        command: opts.spec.command_text.clone(),
+        domain: opts.domain.to_string(),
+        log: String::new(),
+        pid: None,
+        inputs_sent: 0,
+        burst: 0,
+        answers: 0,
+        latency_ms: Percentiles::default(),
+        stage_time_ms: Percentiles::default(),
+        budget_ms: opts.budget.as_secs_f64() * 1e3,
+        heartbeats: 0,
+        skipped_reported: 0,
+        checks: Vec::new(),
+        passed: false,
+    };
+    let mut checks = Vec::new();
+
+    // 1. Discovery: wait until the candidate has created all its services (or ended).
+    let mut found;
+    let mut ended = None;
+    loop {
+        found = list_services(config, &opts.domain)?;
+        let complete = expected.iter().all(|s| {
+            found
+                .get(*s)
+                .is_some_and(|f| f.pubsub.is_some() && f.event.is_some())
+        });
+        let _ = sup.poll();
+        if let Some(e) = sup.stages.first().and_then(|s| s.exits.last()) {
+            ended = Some(e.clone());
+        }
+        if complete || ended.is_some() || started.elapsed() > opts.startup_timeout {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(25));
+    }
+    let cmp = compare_with_contract(&expected, &found, &opts.domain);
+    let names: Vec<String> = expected.iter().map(|s| s.to_string()).collect();
+    let mut missing = cmp.missing.clone();
+    if let Some(e) = &ended {
+        missing.insert(
+            0,
+            format!(
+                "the candidate ended {:.1} s after its start: {}{}",
+                started.elapsed().as_secs_f64(),
+                e.reason,
+                if e.last_log_line.is_empty() {
+                    String::new()
+                } else {
+                    format!(": {}", e.last_log_line)
+                }
+            ),
+        );
+    } else if !missing.is_empty() {
+        missing.insert(
+            0,
+            format!("not opened within {} s", opts.startup_timeout.as_secs_f64()),
+        );
+    }
+    checks.push(check(
+        "services",
+        &missing,
+        format!("opens {} (each with its event service)", names.join(", ")),
+    ));
+    checks.push(check(
+        "types",
+        &cmp.types,
+        "every payload type name, size and alignment as in the contract",
+    ));
+    checks.push(check(
+        "qos",
+        &cmp.qos,
+        "buffer, history, port, node and borrow limits and safe overflow as in the contract",
+    ));
+    let functional = [
+        "ports",
+        "heartbeat",
+        "answers",
+        "header",
+        "trace",
+        "order",
+        "latency",
+        "payload",
+    ];
+    if ended.is_some() || !cmp.types.is_empty() || !cmp.qos.is_empty() {
+        let why = if ended.is_some() {
+            "the candidate had ended"
+        } else {
+            "its services differ from the contract: the harness cannot join them"
+        };
+        for name in functional {
+            checks.push(skipped(name, why));
+        }
+        return Ok((checks, report));
+    }
+
+    // 2. The harness joins: heartbeats first, then the stage's neighbours.
+    let heartbeats: Input<Heartbeat> =
+        Input::open_standalone(node, &opts.domain).map_err(setup("heartbeat"))?;
+    let mut watch = Watch {
+        sup,
+        heartbeats: &heartbeats,
+        beats: Vec::new(),
+        ended: false,
+    };
+    let mut synth = Synth::new(scenario, opts.seed, opts.template_side);
+    let budget = opts.budget;
+    let d = &opts.domain;
+    // The driver opens its ports, checks the candidate's, then drives.
+    let ports_then = |watch: &mut Watch<'_>| -> Check {
+        // Give the candidate's ports a moment (they exist once its services do, normally).
+        let until = Instant::now() + Duration::from_secs(2);
+        loop {
+            let mut p = Vec::new();
+            for s in ins {
+                match counts_by_name(node, d, s) {
+                    Some((_, subs)) if subs >= 1 => {}
+                    _ => p.push(format!("no subscriber on {}", d.service_name(s))),
+                }
+            }
+            for s in outs.iter().chain([&Heartbeat::SERVICE]) {
+                match counts_by_name(node, d, s) {
+                    Some((pubs, _)) if pubs >= 1 => {}
+                    _ => p.push(format!("no publisher on {}", d.service_name(s))),
+                }
+            }
+            if p.is_empty() || Instant::now() > until {
+                return check(
+                    "ports",
+                    &p,
+                    format!(
+                        "subscribes {}, publishes {} and heartbeat",
+                        ins.join(", "),
+                        outs.join(", ")
+                    ),
+                );
+            }
+            watch.take_heartbeats();
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    };
+    // Wait for ready (or the startup timeout) before the first input.
+    let wait_ready = |watch: &mut Watch<'_>| -> Result<(), ConformanceError> {
+        let pid = watch.sup.stages.first().and_then(|s| s.pid);
+        while started.elapsed() < opts.startup_timeout && !watch.ended {
+            if watch.beats.iter().any(|b| {
+                Some(b.pid) == pid && b.stage == stage as u32 && b.state == stage_state::READY
+            }) {
+                return Ok(());
+            }
+            wait_on(watch, &[], Duration::from_millis(50))?;
+        }
+        Ok(())
+    };
+    let (ports, obs) = match stage {
+        StageId::Simulator => {
+            let ports = ports_then(&mut watch);
+            wait_ready(&mut watch)?;
+            (ports, drive_simulator(&mut watch, opts, run_id, node)?)
+        }
+        StageId::Perception => {
+            let feed: Output<Frame> =
+                Output::open(node, d, StageId::Simulator).map_err(setup("frame"))?;
+            let tmpl: Output<Templates> =
+                Output::open(node, d, StageId::Simulator).map_err(setup("templates"))?;
+            let out: Input<SimilarityMap> =
+                Input::open_standalone(node, d).map_err(setup("similarity"))?;
+            let ports = ports_then(&mut watch);
+            wait_ready(&mut watch)?;
+            let h = Header {
+                run_id,
+                capture_ns: monotonic_ns(),
+                ..Header::default()
+            };
+            let side = synth.template_side;
+            tmpl.publish(h, None, |t| {
+                t.generation = 1;
+                synth.sim.templates(t, side);
+            })
+            .map_err(setup("templates"))?;
+            // Templates are taken on their own wake-up; give them a moment.
+            wait_on(&mut watch, &[], Duration::from_millis(200))?;
+            let obs = drive_relay(
+                &mut watch,
+                opts,
+                run_id,
+                &mut synth,
+                &feed,
+                &out,
+                |s, f| s.frame(f),
+                |sent, m: &SimilarityMap| {
+                    if m.values.iter().any(|v| !v.is_finite() || *v < 0.0) {
+                        Some(format!(
+                            "frame {}: a map value is negative or not finite",
+                            m.header.frame_id
+                        ))
+                    } else if m.pose != sent.pose || m.camera != sent.camera {
+                        Some(format!(
+                            "frame {}: pose or camera not copied from the frame",
+                            m.header.frame_id
+                        ))
+                    } else {
+                        None
+                    }
+                },
+            )?;
+            (ports, obs)
+        }
+        StageId::Memory => {
+            let feed: Output<SimilarityMap> =
+                Output::open(node, d, StageId::Perception).map_err(setup("similarity"))?;
+            let out: Input<FusedState> = Input::open_standalone(node, d).map_err(setup("fused"))?;
+            let ports = ports_then(&mut watch);
+            wait_ready(&mut watch)?;
+            let obs = drive_relay(
+                &mut watch,
+                opts,
+                run_id,
+                &mut synth,
+                &feed,
+                &out,
+                |s, m| s.similarity(m),
+                |sent, f: &FusedState| {
+                    let finite = f.raw.iter().chain(f.fused.iter()).all(|v| v.is_finite());
+                    if !finite {
+                        Some(format!(
+                            "frame {}: a map value is not finite",
+                            f.header.frame_id
+                        ))
+                    } else if f.pose != sent.pose {
+                        Some(format!("frame {}: pose not copied", f.header.frame_id))
+                    } else if f.history_len as usize > HISTORY
+                        || f.peaks.n as usize > MAX_PEAKS
+                        || f.n_tracked as usize > MAX_PEAKS
+                    {
+                        Some(format!(
+                            "frame {}: history_len {} / peaks {} / tracked {} out of bounds",
+                            f.header.frame_id, f.history_len, f.peaks.n, f.n_tracked
+                        ))
+                    } else {
+                        None
+                    }
+                },
+            )?;
+            (ports, obs)
+        }
+        StageId::Cognition => {
+            let feed: Output<FusedState> =
+                Output::open(node, d, StageId::Memory).map_err(setup("fused"))?;
+            let world: Output<WorldMap> =
+                Output::open(node, d, StageId::Simulator).map_err(setup("world"))?;
+            let out: Input<Decision> =
+                Input::open_standalone(node, d).map_err(setup("decision"))?;
+            let ports = ports_then(&mut watch);
+            wait_ready(&mut watch)?;
+            let h = Header {
+                run_id,
+                capture_ns: monotonic_ns(),
+                ..Header::default()
+            };
+            world
+                .publish(h, None, |w| synth.sim.world_map(w))
+                .map_err(setup("world"))?;
+            wait_on(&mut watch, &[], Duration::from_millis(100))?;
+            let obs = drive_relay(
+                &mut watch,
+                opts,
+                run_id,
+                &mut synth,
+                &feed,
+                &out,
+                |s, f| s.fused(f),
+                |sent, dcs: &Decision| {
+                    let n = dcs.policy_state_len as usize;
+                    if dcs.pose != sent.pose {
+                        Some(format!("frame {}: pose not copied", dcs.header.frame_id))
+                    } else if dcs.rule_action as usize >= NUM_ACTIONS
+                        && dcs.rule_action != NO_ACTION
+                    {
+                        Some(format!(
+                            "frame {}: rule action {}",
+                            dcs.header.frame_id, dcs.rule_action
+                        ))
+                    } else if n > POLICY_STATE_DIM
+                        || dcs.policy_state[..n].iter().any(|v| !v.is_finite())
+                    {
+                        Some(format!(
+                            "frame {}: policy state length {n} or a value not finite",
+                            dcs.header.frame_id
+                        ))
+                    } else {
+                        None
+                    }
+                },
+            )?;
+            (ports, obs)
+        }
+        StageId::Policy => {
+            let feed: Output<Decision> =
+                Output::open(node, d, StageId::Cognition).map_err(setup("decision"))?;
+            let out: Input<Action> = Input::open_standalone(node, d).map_err(setup("action"))?;
+            let ports = ports_then(&mut watch);
+            wait_ready(&mut watch)?;
+            let obs = drive_relay(
+                &mut watch,
+                opts,
+                run_id,
+                &mut synth,
+                &feed,
+                &out,
+                |s, dcs| s.decision(dcs),
+                |_, a: &Action| {
+                    (a.action as usize >= NUM_ACTIONS && a.action != NO_ACTION)
+                        .then(|| format!("frame {}: action index {}", a.header.frame_id, a.action))
+                },
+            )?;
+            (ports, obs)
+        }
+        StageId::Supervisor => {
+            return Err(ConformanceError::BadInput(
+                "the supervisor is not a stage".into(),
+            ))
+        }
+    };
+    // Watch the heartbeats long enough for the gap check.
+    while started.elapsed() < MIN_WATCH && !watch.ended {
+        wait_on(&mut watch, &[], Duration::from_millis(50))?;
+    }
+    let watched = started.elapsed();
+    let pid = watch.sup.stages.first().and_then(|s| s.pid);
+    checks.push(ports);
+    checks.push(judge_heartbeats(stage, pid, &watch.beats, watched));
+    let (mut judged, latency, own) = if stage == StageId::Simulator {
+        judge_simulator(&obs, budget)
+    } else {
+        judge_relay(stage, &obs, budget)
+    };
+    checks.append(&mut judged);
+    report.inputs_sent = obs.sent.iter().filter(|s| !s.burst).count() as u64;
+    report.burst = obs.sent.iter().filter(|s| s.burst).count() as u64;
+    report.answers = obs.answers.len() as u64;
+    report.latency_ms = percentiles(&latency, 1e6);
+    report.stage_time_ms = percentiles(&own, 1e6);
+    let mine: Vec<&Beat> = watch.beats.iter().filter(|b| Some(b.pid) == pid).collect();
+    report.heartbeats = mine.len() as u64;
+    report.skipped_reported = mine.last().map_or(0, |b| b.skipped);
+    Ok((checks, report))
+}
+
+/// The checks on a simulator candidate (lockstep: each action answered by the next frame).
+fn judge_simulator(obs: &Observed, budget: Duration) -> (Vec<Check>, Vec<u64>, Vec<u64>) {
+    let extra = |k: &str| obs.extra.get(k).cloned().unwrap_or_default();
+    let mut answers_p = extra("answers");
+    if let Some(why) = &obs.stopped {
+        answers_p.push(why.clone());
+    }
+    let mut order_p = Vec::new();
+    for w in obs.answers.windows(2) {
+        if w[1].header.frame_id != w[0].header.frame_id + 1 {
+            order_p.push(format!(
+                "frame {} after frame {} (lockstep: one frame per action, in order)",
+                w[1].header.frame_id, w[0].header.frame_id
+            ));
+        }
+    }
+    if obs.answers.first().is_some_and(|a| a.header.frame_id != 0) {
+        order_p.push("the first frame of an episode is not frame 0".into());
+    }
+    let mut payload_p = extra("payload");
+    payload_p.extend(obs.answers.iter().filter_map(|a| a.problem.clone()));
+    // Latency: action sent to the next frame taken.
+    let mut latency = Vec::new();
+    let mut own = Vec::new();
+    for s in &obs.sent {
+        if let Some(a) = obs
+            .answers
+            .iter()
+            .find(|a| a.header.frame_id == s.header.frame_id + 1)
+        {
+            latency.push(a.recv_ns.saturating_sub(s.send_ns));
+            if let Some(st) = a.header.trace.stamps().first() {
+                own.push(st.send_ns.saturating_sub(st.recv_ns));
+            }
+        }
+    }
+    let n = obs.sent.len();
+    let checks = vec![
+        check(
+            "answers",
+            &answers_p,
+            format!("each of {n} actions applied and answered by the next frame and its truth"),
+        ),
+        check(
+            "header",
+            &extra("header"),
+            "frames carry the run and episode of control; truth carries its frame's header",
+        ),
+        check(
+            "trace",
+            &extra("trace"),
+            "each frame starts a trace with the simulator's stamp; truth returns the action's whole trace",
+        ),
+        check("order", &order_p, "frames 0, 1, 2, ... in order"),
+        latency_check(&latency, budget),
+        check("payload", &payload_p, payload_ok(StageId::Simulator)),
+    ];
+    (checks, latency, own)
+}
