@@ -326,7 +326,17 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
         .ok()
         .map(std::io::BufWriter::new);
     if let Some(w) = trajectory.as_mut() {
-        let _ = writeln!(w, "episode,frame,step,uav_x,uav_y,uav_z,uav_yaw,target_x,target_y,visible,last_action,last_source,status");
+        let _ = writeln!(w, "episode,frame,step,uav_x,uav_y,uav_z,uav_yaw,target_x,target_y,visible,last_action,last_source,status,tracking,in_image,anomaly,occluder");
+    }
+    // Every frame's decision: what cognition made of it (mode, anomaly, rule, the lead peak).
+    let mut decision_log = std::fs::File::create(opts.run_dir.join("decisions.csv"))
+        .ok()
+        .map(std::io::BufWriter::new);
+    if let Some(w) = decision_log.as_mut() {
+        let _ = writeln!(
+            w,
+            "episode,frame,mode,anomaly,rule,aem,rule_action,lead_col,lead_row,lead_value,peaks"
+        );
     }
     let mut phase = Phase::WaitingForStages {
         since: Instant::now(),
@@ -392,7 +402,11 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
             let _ = decisions.take_all(|d| {
                 if d.header.run_id == run_id {
                     switch_log.record_decision(d.header.episode, d.header.frame_id, d.mode, d.aem);
-                    switch_log.record_lead(d.header.episode, d.header.frame_id, lead_peak(&d));
+                    let lead = lead_peak(&d);
+                    switch_log.record_lead(d.header.episode, d.header.frame_id, lead);
+                    if let Some(w) = decision_log.as_mut() {
+                        let _ = write_decision_row(w, &d, lead);
+                    }
                 }
             });
         }
@@ -442,7 +456,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
                     let a = &t.last_action;
                     let _ = writeln!(
                         w,
-                        "{},{},{},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.4},{},{},{}",
+                        "{},{},{},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.4},{},{},{},{},{},{},{}",
                         t.header.episode,
                         t.header.frame_id,
                         t.step,
@@ -459,7 +473,11 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
                             a.action as i32
                         },
                         a.source,
-                        t.episode_status
+                        t.episode_status,
+                        t.tracking,
+                        t.in_image,
+                        t.anomaly_truth,
+                        t.occluder_id
                     );
                 }
                 if let Phase::Episode { index, .. } = phase {
@@ -647,7 +665,10 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
         }
     }
 
-    if let Some(mut w) = trajectory.take() {
+    for mut w in [trajectory.take(), decision_log.take()]
+        .into_iter()
+        .flatten()
+    {
         let _ = w.flush();
     }
     // Stop everything, then leave the shared memory as we found it.
@@ -854,6 +875,40 @@ fn stop_episode(control: &Output<Control>, run_id: u64, episode: u32) {
 
 /// The memory's leading peak as a decision carries it: m_t's first peak (block units), or
 /// `None` for an empty map or a decision without a state.
+/// One row of decisions.csv (the lead peak in block units, empty for an empty map).
+fn write_decision_row(
+    w: &mut impl Write,
+    d: &Decision,
+    lead: Option<(f32, f32)>,
+) -> std::io::Result<()> {
+    use shared_types::state::layout::M_T;
+    let s = &d.policy_state;
+    let (col, row, value) = match lead {
+        Some((c, r)) => (
+            format!("{c:.2}"),
+            format!("{r:.2}"),
+            format!("{:.3}", s[M_T + 1]),
+        ),
+        None => (String::new(), String::new(), String::new()),
+    };
+    writeln!(
+        w,
+        "{},{},{},{},{},{},{},{col},{row},{value},{}",
+        d.header.episode,
+        d.header.frame_id,
+        d.mode,
+        d.anomaly,
+        d.rule,
+        d.aem,
+        d.rule_action,
+        if d.policy_state_len as usize > M_T {
+            s[M_T]
+        } else {
+            0.0
+        }
+    )
+}
+
 fn lead_peak(d: &Decision) -> Option<(f32, f32)> {
     use shared_types::state::layout::M_T;
     let s = &d.policy_state;

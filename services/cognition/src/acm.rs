@@ -64,6 +64,21 @@ pub struct Leader {
     pub world: Option<(f32, f32)>,
 }
 
+/// Where cognition expects the target this frame (`AcmConfig::target_gate_m`): only a
+/// tracked peak within `radius` metres of (x, y) can be the target.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TargetGate {
+    pub x: f32,
+    pub y: f32,
+    pub radius: f32,
+}
+
+impl TargetGate {
+    fn holds(&self, (x, y): (f32, f32)) -> bool {
+        (x - self.x).hypot(y - self.y) <= self.radius
+    }
+}
+
 /// What the ACM concluded about one frame.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct AcmFrame {
@@ -83,6 +98,13 @@ pub struct AcmFrame {
     pub instant_dominant: bool,
     /// This frame's strongest peak.
     pub leader: Option<Leader>,
+    /// This frame's strongest peak inside the target gate; without a gate, the leader.
+    pub target: Option<Leader>,
+    /// The leader is the target (always, without a gate, when there is a leader).
+    pub target_leads: bool,
+    /// Length of the current run of frames without the target: an all-zero map, or (with a
+    /// gate) no peak inside the gate. 0 when the target is seen.
+    pub absent_run_frames: u64,
     /// Window means of the leader and the runner-up.
     pub window_leader_mean: f32,
     pub window_runner_up_mean: f32,
@@ -108,6 +130,7 @@ pub struct Acm {
     sums: Vec<(u32, f64, u32)>,
     zero_run_start: Option<u64>,
     nondominant_start: Option<u64>,
+    absent_start: Option<u64>,
     locked: Option<u32>,
 }
 
@@ -128,6 +151,7 @@ impl Acm {
             filled: 0,
             zero_run_start: None,
             nondominant_start: None,
+            absent_start: None,
             locked: None,
             cfg,
         }
@@ -141,6 +165,7 @@ impl Acm {
         self.filled = 0;
         self.zero_run_start = None;
         self.nondominant_start = None;
+        self.absent_start = None;
         self.locked = None;
     }
 
@@ -170,8 +195,21 @@ impl Acm {
         }
     }
 
-    /// Classifies the state of one fused frame and advances the windows.
+    /// Classifies the state of one fused frame and advances the windows (no target gate:
+    /// the paper's criteria alone).
     pub fn observe(&mut self, f: &FusedState, frame_id: u64) -> AcmFrame {
+        self.observe_gated(f, frame_id, None)
+    }
+
+    /// As [`Acm::observe`], with the target expected inside `gate`: a map whose peaks all lie
+    /// outside it counts towards prolonged occlusion like an all-zero map, and only the
+    /// target's window can lock.
+    pub fn observe_gated(
+        &mut self,
+        f: &FusedState,
+        frame_id: u64,
+        gate: Option<TargetGate>,
+    ) -> AcmFrame {
         let cfg = &self.cfg;
         let mut out = AcmFrame::default();
 
@@ -252,6 +290,21 @@ impl Acm {
             cumulative: cands[t].value,
             world: (n_tracked > 0).then_some(worlds[t]),
         });
+        // The target: the strongest candidate inside the gate (tracked peaks only: ranked
+        // peaks have no world position, so without tracking the gate does not apply).
+        let gate = gate.filter(|_| n_tracked > 0);
+        let target = match gate {
+            Some(g) => (0..n)
+                .filter(|&i| g.holds(worlds[i]))
+                .max_by(|&i, &j| cands[i].value.total_cmp(&cands[j].value)),
+            None => top,
+        };
+        out.target = target.map(|t| Leader {
+            id: cands[t].id,
+            cumulative: cands[t].value,
+            world: (n_tracked > 0).then_some(worlds[t]),
+        });
+        out.target_leads = top.is_some() && target.map(|t| cands[t].id) == top.map(|t| cands[t].id);
         // Candidates are already above min_peak_cumulative.
         out.instant_dominant = top.is_some_and(|t| dominates(cfg, cands[t].value, second));
         out.locked_cumulative = self
@@ -305,8 +358,19 @@ impl Acm {
             self.zero_run_start = None;
         }
 
+        // The run of frames without the target (an all-zero map is one of them).
+        let absent = map_zero || (gate.is_some() && target.is_none());
+        if absent {
+            let start = *self.absent_start.get_or_insert(frame_id);
+            out.absent_run_frames = frame_id.saturating_sub(start) + 1;
+        } else {
+            self.absent_start = None;
+        }
+        let target_id = target.map(|t| cands[t].id);
+        let may_lock = gate.is_none() || (lead_id.is_some() && lead_id == target_id);
+
         if !map_zero && out.window_full {
-            if out.window_dominant {
+            if out.window_dominant && may_lock {
                 self.locked = lead_id;
                 self.nondominant_start = None;
             } else if contested {
@@ -314,8 +378,8 @@ impl Acm {
             }
         }
 
-        out.class = if map_zero && out.zero_run_frames >= cfg.occlusion_window_frames as u64 {
-            out.onset_frame = self.zero_run_start;
+        out.class = if out.absent_run_frames >= cfg.occlusion_window_frames as u64 {
+            out.onset_frame = self.absent_start;
             AnomalyClass::ProlongedOcclusion
         } else if !map_zero
             && out.window_full

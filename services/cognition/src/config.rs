@@ -125,6 +125,18 @@ pub struct AcmConfig {
     /// to intense interference"; Fig. 6a: the true peak drops while pseudo-peaks rise). A
     /// locked target that still leads a contested window is tracked, not lost. Default true.
     pub interference_requires_lead_change: bool,
+    /// The target gate (an addition to the paper, docs/cognition.md, "The target gate"): a
+    /// tracked peak is the target only within this radius, metres, of where cognition expects
+    /// the target (its last confident position moved along its velocity). When the gate holds
+    /// no peak for `occlusion_window_frames` the state is prolonged occlusion even though the
+    /// map shows look-alikes elsewhere: the target went under cover and a distractor took the
+    /// lead. Default 0: off, the paper's criterion (an all-zero map) alone.
+    pub target_gate_m: f32,
+    /// The gate widens by this much per second the target has not been seen (it walks on
+    /// under cover). Default 1.5 m/s.
+    pub target_gate_growth_mps: f32,
+    /// The gate never grows beyond this radius, metres. Default 15.
+    pub target_gate_max_m: f32,
 }
 
 impl Default for AcmConfig {
@@ -139,6 +151,9 @@ impl Default for AcmConfig {
             interference_requires_lock: true,
             weight_by_dominance: true,
             interference_requires_lead_change: true,
+            target_gate_m: 0.0,
+            target_gate_growth_mps: 1.5,
+            target_gate_max_m: 15.0,
         }
     }
 }
@@ -435,6 +450,9 @@ impl CognitionConfig {
         )?;
         non_negative("acm.dominance_margin", a.dominance_margin)?;
         non_negative("acm.min_peak_cumulative", a.min_peak_cumulative)?;
+        non_negative("acm.target_gate_m", a.target_gate_m)?;
+        non_negative("acm.target_gate_growth_mps", a.target_gate_growth_mps)?;
+        non_negative("acm.target_gate_max_m", a.target_gate_max_m)?;
         let r = &self.rule_one;
         non_negative(
             "rule_one.occluder_search_radius_m",

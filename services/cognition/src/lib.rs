@@ -300,13 +300,14 @@ impl Cognition {
         let s_new = a.leader.map_or(0.0, |l| l.cumulative);
         let delta = cof::correction(h.s_before, s_new, e.theta);
         // Back to s_n: a peak dominates, M != 0, and delta(s, s_new) > 0.
-        let seen = a.class == AnomalyClass::Normal && !a.map_zero && a.instant_dominant;
+        let seen =
+            a.class == AnomalyClass::Normal && !a.map_zero && a.instant_dominant && a.target_leads;
         // Rule 1's watch hands back only once it has brought the UAV back down to the altitude
         // it took over at, following the target it sees again (docs/cognition.md).
         let watch_done = match h.plan.watch_mut() {
             Some(w) => {
-                if seen {
-                    if let Some(at) = a.leader.and_then(|l| l.world) {
+                if a.class == AnomalyClass::Normal && !a.map_zero {
+                    if let Some(at) = a.target.and_then(|l| l.world) {
                         w.sighted(at);
                     }
                 }
@@ -396,22 +397,29 @@ impl Cognition {
         if fused.landmark.valid != 0 && landmark.is_none() {
             stats.guarded += 1;
         }
+        // The target gate: where the target can be this frame (docs/cognition.md).
+        let gate = self.target_gate(frame);
         if let Some(l) = landmark {
-            self.sightings.observe(Sighting {
-                frame: l.frame_id,
-                x: l.x,
-                y: l.y,
-            });
+            // With a gate, a landmark the memory moved onto a look-alike far from the target
+            // is not a sighting of it.
+            if gate.is_none_or(|g| (l.x - g.x).hypot(l.y - g.y) <= g.radius) {
+                self.sightings.observe(Sighting {
+                    frame: l.frame_id,
+                    x: l.x,
+                    y: l.y,
+                });
+            }
         }
 
         // ACM.
-        let a = self.acm.observe(fused, frame);
+        let a = self.acm.observe_gated(fused, frame, gate);
         stats.class = a.class;
         stats.guarded += a.guarded;
         let confident = a.class == AnomalyClass::Normal
             && !a.map_zero
             && a.window_dominant
-            && a.instant_dominant;
+            && a.instant_dominant
+            && a.target_leads;
         if confident {
             if landmark.is_some() {
                 self.confirmed_landmark = landmark;
@@ -556,6 +564,40 @@ impl Cognition {
         flatten_policy_state(fused, &mut out.policy_state);
         out.policy_state_len = POLICY_STATE_DIM as u32;
         Ok(stats)
+    }
+
+    /// The target gate for `frame` (`AcmConfig::target_gate_m`): around the last confident
+    /// position moved along the target's velocity (at most `rule_one.target_lead_max_m`), its
+    /// radius widening with the time since. `None` with the gate off or before the first
+    /// confident sighting of the episode.
+    fn target_gate(&self, frame: u64) -> Option<acm::TargetGate> {
+        let a = &self.cfg.acm;
+        if a.target_gate_m <= 0.0 {
+            return None;
+        }
+        let c = self.last_confident?;
+        let fps = self.cfg.frame_rate_hz;
+        let dt = frame.saturating_sub(c.frame) as f32 / fps;
+        let (vx, vy) = self
+            .sightings
+            .velocity(
+                self.cfg.rule_one.heading_window_frames as u64,
+                fps,
+                self.cfg.rule_one.heading_min_speed_mps,
+            )
+            .unwrap_or((0.0, 0.0));
+        let (mut dx, mut dy) = (vx * dt, vy * dt);
+        let lead = dx.hypot(dy);
+        let cap = self.cfg.rule_one.target_lead_max_m;
+        if lead > cap && lead > 0.0 {
+            dx *= cap / lead;
+            dy *= cap / lead;
+        }
+        Some(acm::TargetGate {
+            x: c.x + dx,
+            y: c.y + dy,
+            radius: (a.target_gate_m + a.target_gate_growth_mps * dt).min(a.target_gate_max_m),
+        })
     }
 
     /// Where the stage expects the target now: the newest sighting moved along its velocity.

@@ -1182,3 +1182,87 @@ fn rule_one_watch_hands_back_only_after_bringing_the_uav_back_down() {
         scene.pose()
     );
 }
+
+/// The target gate: the target goes under cover while a look-alike far from it stays in view.
+/// Without the gate the look-alike takes the lead and the state stays normal; with it, the
+/// empty gate is prolonged occlusion and Rule 1 takes over.
+#[test]
+fn a_look_alike_far_from_the_target_does_not_hide_its_occlusion_from_the_gated_acm() {
+    let run = |gate_m: f32| {
+        let mut cfg = test_config(RuleSet::Both);
+        cfg.acm.target_gate_m = gate_m;
+        let window = cfg.acm.occlusion_window_frames as usize;
+        let mut scene = Scene::new(
+            cfg,
+            Some(world(&[building(20.0, 0.0, 5.0, 15.0)])),
+            start_pose(),
+        );
+        track(&mut scene, (14.0, 0.0), 20);
+        // The target is hidden; a look-alike 8 m to the side is the only peak.
+        let mut classes = Vec::new();
+        for _ in 0..window + 5 {
+            scene.set_peaks(&[(2, 0.8, (14.0, 8.0))]);
+            scene.fused.landmark.x = 14.0;
+            scene.fused.landmark.y = 8.0;
+            classes.push(scene.step().class);
+        }
+        (scene, classes)
+    };
+    let (_, ungated) = run(0.0);
+    assert!(
+        ungated.iter().all(|&c| c == AnomalyClass::Normal),
+        "{ungated:?}"
+    );
+    let (scene, gated) = run(3.0);
+    assert_eq!(gated.last(), Some(&AnomalyClass::ProlongedOcclusion));
+    assert_eq!(
+        (scene.out.mode, scene.out.rule),
+        (mode::ANOMALY, rule::RULE_ONE)
+    );
+    // The gate also widens while the target stays unseen, but never past its limit.
+    assert!(
+        gated[..scene.cog.config().acm.occlusion_window_frames as usize - 1]
+            .iter()
+            .all(|&c| c == AnomalyClass::Normal)
+    );
+}
+
+/// With the gate, Rule 1 hands back only when a peak inside the gate leads again: a look-alike
+/// far off does not end the handling, the target reappearing near its predicted position does.
+#[test]
+fn with_the_gate_only_the_target_reappearing_near_its_prediction_ends_rule_one() {
+    let mut cfg = test_config(RuleSet::RuleOne);
+    cfg.acm.target_gate_m = 3.0;
+    cfg.acm.target_gate_max_m = 5.0;
+    let window = cfg.acm.occlusion_window_frames as usize;
+    let mut scene = Scene::new(
+        cfg,
+        Some(world(&[building(20.0, 0.0, 5.0, 15.0)])),
+        start_pose(),
+    );
+    track(&mut scene, (14.0, 0.0), 20);
+    for _ in 0..window + 10 {
+        scene.occlude();
+        scene.step();
+    }
+    assert_eq!(scene.out.rule, rule::RULE_ONE);
+    for _ in 0..60 {
+        scene.set_peaks(&[(2, 0.9, (14.0, 12.0))]);
+        let s = scene.step();
+        assert_ne!(s.transition, Transition::Recovered);
+        assert_eq!(
+            scene.out.rule,
+            rule::RULE_ONE,
+            "a far look-alike ended rule 1"
+        );
+    }
+    let mut recovered = false;
+    for _ in 0..60 {
+        scene.set_peaks(&[(3, 0.9, (15.0, 1.0))]);
+        if scene.step().transition == Transition::Recovered {
+            recovered = true;
+            break;
+        }
+    }
+    assert!(recovered, "the target inside the gate ended rule 1");
+}
