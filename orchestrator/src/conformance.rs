@@ -819,7 +819,7 @@ fn drive_relay<I: Message, O: Message>(
     }
     // The burst's answers (the newest at least), then nothing more for a short while.
     let last = total - 1;
-    let until = Instant::now() + timeout;
+    let until = Instant::now() + timeout.max(Duration::from_secs(2));
     while Instant::now() < until && !watch.ended {
         take(&mut obs, answers);
         if obs.answers.iter().any(|a| a.header.frame_id >= last) {

@@ -246,6 +246,8 @@ impl Supervisor {
             .arg(&log_level)
             .envs(&stage.spec.env)
             .env("CEL_DOMAIN", &domain)
+            // A stage in another language finds `cel` here (e.g. for `cel contract --json`).
+            .env("CEL_BIN", std::env::current_exe().unwrap_or_default())
             .stdin(Stdio::null())
             .stdout(Stdio::from(log))
             .stderr(Stdio::from(stderr_log));

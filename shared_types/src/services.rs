@@ -264,13 +264,15 @@ impl core::fmt::Display for Domain {
 pub enum ServiceError {
     #[error("'{0}' is not a valid iceoryx2 name")]
     BadName(String),
-    #[error("service '{service}' carries type '{existing}' ({existing_size} bytes) but this process expects '{expected}' ({expected_size} bytes)")]
+    #[error("service '{service}' carries type '{existing}' ({existing_size} bytes, align {existing_align}) but this process expects '{expected}' ({expected_size} bytes, align {expected_align})")]
     TypeMismatch {
         service: String,
         expected: String,
         expected_size: usize,
+        expected_align: usize,
         existing: String,
         existing_size: usize,
+        existing_align: usize,
     },
     #[error("service '{service}' exists with other QoS than the contract asks for: {detail}")]
     QosMismatch { service: String, detail: String },
@@ -280,8 +282,12 @@ pub enum ServiceError {
     Event { service: String, detail: String },
 }
 
-/// The payload type a service was created with, read from its static configuration.
-pub fn existing_payload_type(config: &Config, service: &ServiceName) -> Option<(String, usize)> {
+/// The payload type a service was created with (name, size, alignment), read from its static
+/// configuration.
+pub fn existing_payload_type(
+    config: &Config,
+    service: &ServiceName,
+) -> Option<(String, usize, usize)> {
     let details =
         ipc::Service::details(service, config, MessagingPattern::PublishSubscribe).ok()??;
     let payload = details
@@ -289,7 +295,11 @@ pub fn existing_payload_type(config: &Config, service: &ServiceName) -> Option<(
         .publish_subscribe()
         .message_type_details()
         .payload;
-    Some((payload.type_name().to_string(), payload.size()))
+    Some((
+        payload.type_name().to_string(),
+        payload.size(),
+        payload.alignment(),
+    ))
 }
 
 /// Opens (or creates) the publish-subscribe service of `T` in `domain` with the contract's QoS.
@@ -317,14 +327,17 @@ pub fn open_publish_subscribe<T: Message>(
             PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(
                 iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError::IncompatibleTypes,
             ) => {
-                let (existing, existing_size) = existing_payload_type(node.config(), &name)
-                    .unwrap_or_else(|| ("<unreadable>".to_string(), 0));
+                let (existing, existing_size, existing_align) =
+                    existing_payload_type(node.config(), &name)
+                        .unwrap_or_else(|| ("<unreadable>".to_string(), 0, 0));
                 ServiceError::TypeMismatch {
                     service: full.clone(),
                     expected: T::contract_type_name().to_string(),
                     expected_size: core::mem::size_of::<T>(),
+                    expected_align: core::mem::align_of::<T>(),
                     existing,
                     existing_size,
+                    existing_align,
                 }
             }
             PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(open) => {

@@ -206,6 +206,45 @@ fn a_stage_built_against_another_contract_is_reported_by_service_and_type() {
 }
 
 #[test]
+fn a_stage_whose_type_differs_in_size_or_alignment_only_is_refused_and_not_restarted() {
+    // Same type name as the contract's: only the size, or only the alignment, differs.
+    for (kind, mine) in [
+        ("size", "'cel::SimilarityMap/v1' (1008 bytes, align 8)"),
+        ("align", "'cel::SimilarityMap/v1' (1408 bytes, align 16)"),
+    ] {
+        let domain = unique_domain(&format!("contract-{kind}"));
+        let scratch = Scratch::new("contract");
+        let p = loop_pipeline(&scratch, "p.toml", |t| {
+            t.replace(
+                "args = [\"--role\", \"perception\"]",
+                &format!("args = [\"--role\", \"perception\", \"--wrong-type\", \"{kind}\"]"),
+            )
+        });
+        let (code, s, out) = run(
+            &domain,
+            &scratch,
+            &p,
+            &["--episodes", "1", "--max-steps", "5"],
+        );
+        assert_eq!(code, Some(1), "{kind}: {out}");
+        assert_eq!(stage(&s, "perception")["starts"], 1, "{kind}: not retried");
+        let failure = s["failure"].as_str().unwrap();
+        for needle in [
+            "contract mismatch",
+            &format!("cel/{domain}/similarity"),
+            "'cel::SimilarityMap/v1' (1408 bytes, align 8)",
+            mine,
+        ] {
+            assert!(
+                failure.contains(needle),
+                "{kind}: '{needle}' missing from: {failure}"
+            );
+        }
+        assert_clean(&domain);
+    }
+}
+
+#[test]
 fn every_relay_hanging_at_once_is_replaced_and_the_run_completes() {
     // All four stages behind the simulator pass frame 40 on and then stop, within microseconds
     // of each other: the supervisor must see four silent heartbeats, replace all four at once,

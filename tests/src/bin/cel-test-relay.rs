@@ -43,33 +43,72 @@ struct Args {
     /// Exit with code 1 before creating anything (a crash at start).
     #[arg(long)]
     crash_at_start: bool,
-    /// Publish the role's output as an older, differently sized type version (a stage built
-    /// against another contract).
-    #[arg(long)]
-    wrong_type: bool,
+    /// Publish the role's output as another type than the contract's, on the same service
+    /// (a stage built against another contract): `version` (same layout, type name
+    /// `cel::SimilarityMap/v0`), `size` (the contract's name, 400 bytes fewer) or `align` (the
+    /// contract's name and size, aligned to 16 instead of 8).
+    #[arg(long, value_enum, num_args = 0..=1, default_missing_value = "version")]
+    wrong_type: Option<WrongType>,
 }
 
-/// A made-up earlier version of the similarity map: same service, other name and size.
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum WrongType {
+    Version,
+    Size,
+    Align,
+}
+
+/// A made-up earlier version of the similarity map: same layout, another type name.
 #[derive(Debug, ZeroCopySend)]
 #[type_name("cel::SimilarityMap/v0")]
 #[repr(C)]
 struct SimilarityMapV0 {
     header: Header,
-    values: [f32; 100],
+    rest: [u8; 1408 - 232],
 }
 
-// SAFETY: only integers and floats.
-unsafe impl Message for SimilarityMapV0 {
-    const SERVICE: &'static str = SimilarityMap::SERVICE;
-    const QOS: Qos = SimilarityMap::QOS;
-    const ZERO_ON_LOAN: bool = true;
-    fn header(&self) -> &Header {
-        &self.header
-    }
-    fn header_mut(&mut self) -> &mut Header {
-        &mut self.header
-    }
+/// The contract's name on a smaller type.
+#[derive(Debug, ZeroCopySend)]
+#[type_name("cel::SimilarityMap/v1")]
+#[repr(C)]
+struct SimilarityMapSmall {
+    header: Header,
+    rest: [u8; 1408 - 232 - 400],
 }
+
+/// The contract's name and size, aligned to 16.
+#[derive(Debug, ZeroCopySend)]
+#[type_name("cel::SimilarityMap/v1")]
+#[repr(C)]
+#[repr(align(16))]
+struct SimilarityMapAlign16 {
+    header: Header,
+    rest: [u8; 1408 - 232],
+}
+
+const _: () = assert!(core::mem::size_of::<SimilarityMapV0>() == 1408);
+const _: () = assert!(core::mem::size_of::<SimilarityMapAlign16>() == 1408);
+const _: () = assert!(core::mem::align_of::<SimilarityMapAlign16>() == 16);
+
+macro_rules! wrong_message {
+    ($t:ty) => {
+        // SAFETY: only integers and arrays of them.
+        unsafe impl Message for $t {
+            const SERVICE: &'static str = SimilarityMap::SERVICE;
+            const QOS: Qos = SimilarityMap::QOS;
+            const ZERO_ON_LOAN: bool = true;
+            fn header(&self) -> &Header {
+                &self.header
+            }
+            fn header_mut(&mut self) -> &mut Header {
+                &mut self.header
+            }
+        }
+    };
+}
+wrong_message!(SimilarityMapV0);
+wrong_message!(SimilarityMapSmall);
+wrong_message!(SimilarityMapAlign16);
 
 fn main() {
     let args = Args::parse();
@@ -98,8 +137,17 @@ fn run(args: &Args) -> Result<cel_stage::StopReason, StageError> {
         Role::Policy => StageId::Policy,
     };
     let stage = Stage::start(id, id.name(), &args.common)?;
-    if args.wrong_type {
-        return relay::<Frame, SimilarityMapV0>(&stage, args, |_, _| {});
+    match args.wrong_type {
+        Some(WrongType::Version) => {
+            return relay::<Frame, SimilarityMapV0>(&stage, args, |_, _| {})
+        }
+        Some(WrongType::Size) => {
+            return relay::<Frame, SimilarityMapSmall>(&stage, args, |_, _| {})
+        }
+        Some(WrongType::Align) => {
+            return relay::<Frame, SimilarityMapAlign16>(&stage, args, |_, _| {})
+        }
+        None => {}
     }
     match args.role {
         Role::Perception => relay::<Frame, SimilarityMap>(&stage, args, |f, m| {
