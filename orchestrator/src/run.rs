@@ -326,7 +326,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
         .ok()
         .map(std::io::BufWriter::new);
     if let Some(w) = trajectory.as_mut() {
-        let _ = writeln!(w, "episode,frame,step,uav_x,uav_y,uav_z,uav_yaw,target_x,target_y,visible,last_action,last_source,status,tracking,in_image,anomaly,occluder");
+        let _ = writeln!(w, "episode,frame,step,uav_x,uav_y,uav_z,uav_yaw,target_x,target_y,visible,last_action,last_source,status,tracking,in_image,anomaly,occluder,block_x,block_y");
     }
     // Every frame's decision: what cognition made of it (mode, anomaly, rule, the lead peak).
     let mut decision_log = std::fs::File::create(opts.run_dir.join("decisions.csv"))
@@ -456,7 +456,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
                     let a = &t.last_action;
                     let _ = writeln!(
                         w,
-                        "{},{},{},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.4},{},{},{},{},{},{},{}",
+                        "{},{},{},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.4},{},{},{},{},{},{},{},{},{}",
                         t.header.episode,
                         t.header.frame_id,
                         t.step,
@@ -477,7 +477,9 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
                         t.tracking,
                         t.in_image,
                         t.anomaly_truth,
-                        t.occluder_id
+                        t.occluder_id,
+                        t.block_x,
+                        t.block_y
                     );
                 }
                 if let Phase::Episode { index, .. } = phase {

@@ -1266,3 +1266,40 @@ fn with_the_gate_only_the_target_reappearing_near_its_prediction_ends_rule_one()
     }
     assert!(recovered, "the target inside the gate ended rule 1");
 }
+
+/// Route "watch" with `watch_cover_lead_max_m`: past the horizon the prediction walks on while
+/// it is under cover and stops where the cover ends; without cover (or with the setting off)
+/// it holds at the horizon's lead.
+#[test]
+fn the_watch_predicts_the_target_walking_on_under_cover_to_where_the_cover_ends() {
+    let watch = |cover_lead: f32, covers: &[(f32, f32, f32)]| {
+        let mut w = rules::Watch {
+            from: (0.0, 0.0),
+            velocity: (1.0, 0.0),
+            hidden_s: 30.0,
+            frame_s: 1.0 / 30.0,
+            horizon_s: 4.0,
+            lead_max_m: 6.0,
+            altitude_m: 30.0,
+            return_altitude_m: 12.0,
+            reacquired: false,
+            camera: intrinsics_for(480, 480, 70f32.to_radians(), 45f32.to_radians()),
+            cover_lead_max_m: cover_lead,
+            cover: [(0.0, 0.0, 0.0); rules::MAX_COVER],
+            n_cover: covers.len(),
+        };
+        w.cover[..covers.len()].copy_from_slice(covers);
+        w.predicted()
+    };
+    // A canopy row along the heading from x = 0 to about x = 14.
+    let row = [(2.0, 0.0, 2.5), (6.0, 0.0, 2.5), (10.0, 0.0, 2.5), (13.0, 0.0, 1.5)];
+    let p = watch(25.0, &row);
+    assert!(p.0 > 14.0 && p.0 < 15.5 && p.1.abs() < 1e-4, "{p:?}");
+    // Off, or nothing covers the horizon's point: the old prediction (4 m along the heading).
+    assert!((watch(0.0, &row).0 - 4.0).abs() < 1e-4);
+    assert!((watch(25.0, &[]).0 - 4.0).abs() < 1e-4);
+    // Never farther than the setting, and never further than the time hidden allows.
+    assert!((watch(8.0, &row).0 - 8.0).abs() < 1e-3);
+    let long_row: Vec<(f32, f32, f32)> = (0..20).map(|i| (i as f32 * 3.0, 0.0, 2.0)).collect();
+    assert!((watch(50.0, &long_row).0 - 30.0).abs() < 1e-3);
+}
