@@ -1942,3 +1942,206 @@ fn judge_simulator(obs: &Observed, budget: Duration) -> (Vec<Check>, Vec<u64>, V
     ];
     (checks, latency, own)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn header(frame_id: u64, stages: &[StageId]) -> Header {
+        let mut h = Header {
+            run_id: 7,
+            frame_id,
+            capture_ns: 1_000 + frame_id,
+            ..Header::default()
+        };
+        for (i, s) in stages.iter().enumerate() {
+            h.trace.push(TraceStamp {
+                stage: *s as u32,
+                _reserved: 0,
+                recv_ns: 10 + i as u64,
+                send_ns: 11 + i as u64,
+            });
+        }
+        h
+    }
+
+    fn sent(frame_id: u64, burst: bool) -> Sent {
+        Sent {
+            header: header(frame_id, &[StageId::Simulator, StageId::Perception]),
+            send_ns: 100 * (frame_id + 1),
+            burst,
+            pose: UavPose::default(),
+            camera: CameraIntrinsics::default(),
+        }
+    }
+
+    /// A memory answer to `s`: its header and one memory stamp inside the sent..taken window.
+    fn answer(s: &Sent, frame_id: u64) -> Answer {
+        let mut h = s.header;
+        h.frame_id = frame_id;
+        h.trace.push(TraceStamp {
+            stage: StageId::Memory as u32,
+            _reserved: 0,
+            recv_ns: s.send_ns + 5,
+            send_ns: s.send_ns + 20,
+        });
+        Answer {
+            header: h,
+            recv_ns: s.send_ns + 30,
+            problem: None,
+        }
+    }
+
+    fn status(checks: &[Check], name: &str) -> Status {
+        checks
+            .iter()
+            .find(|c| c.name == name)
+            .map(|c| c.status)
+            .unwrap_or(Status::Skipped)
+    }
+
+    #[test]
+    fn a_faithful_relay_passes_every_answer_check() {
+        let mut obs = Observed::default();
+        for k in 0..6 {
+            obs.sent.push(sent(k, k >= 4));
+        }
+        for k in [0, 1, 2, 3, 5] {
+            let s = obs.sent[k as usize];
+            obs.answers.push(answer(&s, k));
+        }
+        let (checks, latency, own) = judge_relay(StageId::Memory, &obs, Duration::from_millis(33));
+        for c in &checks {
+            assert_eq!(c.status, Status::Pass, "{c:?}");
+        }
+        assert_eq!(
+            latency,
+            vec![30; 4],
+            "only the inputs sent one by one are timed"
+        );
+        assert_eq!(own, vec![15; 5]);
+    }
+
+    #[test]
+    fn answers_with_the_next_frame_id_fail_answers_and_header() {
+        let mut obs = Observed::default();
+        for k in 0..4 {
+            obs.sent.push(sent(k, false));
+        }
+        for k in 0..4 {
+            let s = obs.sent[k as usize];
+            obs.answers.push(answer(&s, k + 1));
+        }
+        let (checks, _, _) = judge_relay(StageId::Memory, &obs, Duration::from_millis(33));
+        assert_eq!(status(&checks, "answers"), Status::Fail);
+        let detail = &checks[0].detail;
+        assert!(
+            detail.contains("frame ids no input had (e.g. [4])"),
+            "{detail}"
+        );
+        assert!(
+            detail.contains("1 of 4 inputs got no answer (e.g. frame [0])"),
+            "{detail}"
+        );
+        // Frames 1..3 are matched with inputs of another capture time.
+        assert_eq!(status(&checks, "header"), Status::Fail);
+    }
+
+    #[test]
+    fn a_lost_stamp_a_foreign_stage_id_and_a_late_answer_are_named() {
+        let mut obs = Observed::default();
+        for k in 0..3 {
+            obs.sent.push(sent(k, false));
+        }
+        let mut a0 = answer(&obs.sent[0], 0);
+        a0.header.trace = header(0, &[StageId::Simulator]).trace; // dropped the perception stamp
+        let mut a1 = answer(&obs.sent[1], 1);
+        a1.header.trace.stamps[2].stage = StageId::Policy as u32;
+        let mut a2 = answer(&obs.sent[2], 2);
+        a2.recv_ns = obs.sent[2].send_ns + 50_000_000;
+        obs.answers = vec![a0, a1, a2];
+        let (checks, _, _) = judge_relay(StageId::Memory, &obs, Duration::from_millis(33));
+        assert_eq!(status(&checks, "trace"), Status::Fail);
+        let trace = &checks
+            .iter()
+            .find(|c| c.name == "trace")
+            .map(|c| c.detail.clone());
+        let trace = trace.as_deref().unwrap_or_default();
+        assert!(
+            trace.contains("frame 0: the input's 2 stamps are not kept"),
+            "{trace}"
+        );
+        assert!(
+            trace.contains("frame 1: its stamp names stage 5"),
+            "{trace}"
+        );
+        // 2 of 3 within the budget is below 95 %.
+        assert_eq!(status(&checks, "latency"), Status::Fail);
+    }
+
+    #[test]
+    fn answers_out_of_order_fail_order() {
+        let mut obs = Observed::default();
+        for k in 0..3 {
+            obs.sent.push(sent(k, false));
+        }
+        obs.answers = vec![
+            answer(&obs.sent[1], 1),
+            answer(&obs.sent[0], 0),
+            answer(&obs.sent[2], 2),
+        ];
+        let (checks, _, _) = judge_relay(StageId::Memory, &obs, Duration::from_millis(33));
+        assert_eq!(status(&checks, "order"), Status::Fail);
+        assert_eq!(status(&checks, "answers"), Status::Pass);
+    }
+
+    #[test]
+    fn a_service_of_another_type_or_qos_is_named_with_both() {
+        let domain = Domain::new("unit").unwrap_or_else(|e| panic!("{e}"));
+        let mut found = BTreeMap::new();
+        let event = EventDetails {
+            max_notifiers: EVENT_MAX_NOTIFIERS,
+            max_listeners: EVENT_MAX_LISTENERS,
+            max_nodes: 16,
+        };
+        let c = contract_of(SimilarityMap::SERVICE).unwrap_or_else(|| panic!("similarity"));
+        found.insert(
+            SimilarityMap::SERVICE.to_string(),
+            Found {
+                pubsub: Some(PubSubDetails {
+                    type_name: "cel::SimilarityMap/v0".into(),
+                    size: c.size,
+                    align: c.align,
+                    subscriber_max_buffer: 2,
+                    history: c.history,
+                    max_subscribers: c.max_subscribers,
+                    max_publishers: c.max_publishers,
+                    max_nodes: c.max_nodes,
+                    max_borrowed: c.max_borrowed,
+                    safe_overflow: true,
+                }),
+                event: Some(event),
+            },
+        );
+        let r = compare_with_contract(
+            &[SimilarityMap::SERVICE, FusedState::SERVICE],
+            &found,
+            &domain,
+        );
+        assert_eq!(r.types.len(), 1);
+        assert!(r.types[0].contains("cel/unit/similarity"), "{:?}", r.types);
+        assert!(r.types[0].contains("'cel::SimilarityMap/v0' (1408 B, align 8)"));
+        assert!(r.types[0].contains("the contract's 'cel::SimilarityMap/v1'"));
+        assert_eq!(
+            r.qos,
+            vec!["cel/unit/similarity: subscriber_max_buffer_size 2 (contract 64)".to_string()]
+        );
+        assert_eq!(
+            r.missing,
+            vec![
+                "cel/unit/fused (publish-subscribe)".to_string(),
+                "cel/unit/fused (event)".to_string()
+            ]
+        );
+    }
+}

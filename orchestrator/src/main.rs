@@ -177,7 +177,8 @@ struct ConformanceArgs {
     /// Domain; default: a fresh one. It must have no live node.
     #[arg(long)]
     domain: Option<String>,
-    /// Directory for the candidate's config and log; default: runs/<time>-conformance-STAGE.
+    /// Directory for the candidate's config and log and the report (conformance.txt, .json);
+    /// default: runs/<time>-conformance-STAGE.
     #[arg(long)]
     out: Option<PathBuf>,
     /// Log level passed to the candidate.
@@ -867,13 +868,19 @@ fn cmd_conformance(args: ConformanceArgs) -> ExitCode {
             return ExitCode::from(code::RUN_FAILED);
         }
     };
-    print!("{}", report.render_text());
-    if let Some(path) = &args.json {
-        let json = serde_json::to_string_pretty(&report).unwrap_or_default();
-        if let Err(e) = std::fs::write(path, json) {
-            eprintln!("cel: cannot write {}: {e}", path.display());
-            return ExitCode::from(code::RUN_FAILED);
-        }
+    let text = report.render_text();
+    print!("{text}");
+    let json = serde_json::to_string_pretty(&report).unwrap_or_default();
+    let written = write_all(
+        vec![
+            (opts.work_dir.join("conformance.json"), json.clone()),
+            (opts.work_dir.join("conformance.txt"), text),
+        ],
+        args.json.as_deref(),
+        &json,
+    );
+    if !written {
+        return ExitCode::from(code::RUN_FAILED);
     }
     if report.passed {
         ExitCode::from(code::OK)
