@@ -745,6 +745,8 @@ struct Observed {
     extra: BTreeMap<&'static str, Vec<String>>,
     /// Why the driver stopped early, if it did.
     stopped: Option<String>,
+    /// Said with a passing `answers` (a simulator's episode may end before `--frames`).
+    note: Option<String>,
 }
 
 /// Drives a middle stage: inputs `I` one by one (each waits for an answer or `timeout`), then
@@ -888,7 +890,7 @@ fn drive_simulator(
     let timeout = answer_timeout(opts).max(Duration::from_secs(2));
     let mut last_action: Option<(Header, u64)> = None;
     let mut step_before: Option<u32> = None;
-    let mut ended = false;
+    let mut ended: Option<u32> = None;
     let mut got_templates = false;
     let mut got_world = false;
     'frames: for k in 0..total {
@@ -911,7 +913,7 @@ fn drive_simulator(
             });
             let _ = truths.take_all(|t| {
                 if t.episode_status != episode_status::RUNNING {
-                    ended = true;
+                    ended = Some(t.episode_status);
                 }
                 truth_seen = Some(*t);
             });
@@ -935,7 +937,7 @@ fn drive_simulator(
                     note("payload", format!("world: run id {}", w.header.run_id));
                 }
             });
-            if frame.is_some() && truth_seen.is_some() || ended || watch.ended {
+            if frame.is_some() && truth_seen.is_some() || ended.is_some() || watch.ended {
                 break;
             }
             let left = until.saturating_duration_since(Instant::now());
@@ -945,8 +947,12 @@ fn drive_simulator(
             let ls: [&dyn Wakeable; 2] = [&frames, &truths];
             wait_on(watch, &ls, left)?;
         }
-        if ended {
-            obs.stopped = Some(format!("the episode ended at frame {k} (truth says so)"));
+        if let Some(status) = ended {
+            // The last action was answered by the episode's final truth: an end, not a fault.
+            obs.note = Some(format!(
+                "; the episode ended after {k} frames ({})",
+                episode_status::name(status)
+            ));
             break 'frames;
         }
         let Some((fh, recv_ns, problem)) = frame else {
@@ -1924,7 +1930,10 @@ fn judge_simulator(obs: &Observed, budget: Duration) -> (Vec<Check>, Vec<u64>, V
         check(
             "answers",
             &answers_p,
-            format!("each of {n} actions applied and answered by the next frame and its truth"),
+            format!(
+                "each of {n} actions applied and answered by the next frame and its truth{}",
+                obs.note.as_deref().unwrap_or("")
+            ),
         ),
         check(
             "header",
