@@ -1292,7 +1292,12 @@ fn the_watch_predicts_the_target_walking_on_under_cover_to_where_the_cover_ends(
         w.predicted()
     };
     // A canopy row along the heading from x = 0 to about x = 14.
-    let row = [(2.0, 0.0, 2.5), (6.0, 0.0, 2.5), (10.0, 0.0, 2.5), (13.0, 0.0, 1.5)];
+    let row = [
+        (2.0, 0.0, 2.5),
+        (6.0, 0.0, 2.5),
+        (10.0, 0.0, 2.5),
+        (13.0, 0.0, 1.5),
+    ];
     let p = watch(25.0, &row);
     assert!(p.0 > 14.0 && p.0 < 15.5 && p.1.abs() < 1e-4, "{p:?}");
     // Off, or nothing covers the horizon's point: the old prediction (4 m along the heading).
