@@ -270,11 +270,7 @@ impl Cognition {
             camera: fused.camera,
             world: self.world.as_ref(),
             target_last: last.map(|l| l.1),
-            target_velocity: self.sightings.velocity(
-                self.cfg.rule_one.heading_window_frames as u64,
-                fps,
-                self.cfg.rule_one.heading_min_speed_mps,
-            ),
+            target_velocity: self.target_velocity(),
             seconds_since_seen: last.map_or(0.0, |l| frame.saturating_sub(l.0) as f32 / fps),
         };
         match rule {
@@ -578,14 +574,7 @@ impl Cognition {
         let c = self.last_confident?;
         let fps = self.cfg.frame_rate_hz;
         let dt = frame.saturating_sub(c.frame) as f32 / fps;
-        let (vx, vy) = self
-            .sightings
-            .velocity(
-                self.cfg.rule_one.heading_window_frames as u64,
-                fps,
-                self.cfg.rule_one.heading_min_speed_mps,
-            )
-            .unwrap_or((0.0, 0.0));
+        let (vx, vy) = self.target_velocity().unwrap_or((0.0, 0.0));
         let (mut dx, mut dy) = (vx * dt, vy * dt);
         let lead = dx.hypot(dy);
         let cap = self.cfg.rule_one.target_lead_max_m;
@@ -600,19 +589,22 @@ impl Cognition {
         })
     }
 
+    /// The target's velocity from the memory's sightings (`rule_one.heading_window_frames`),
+    /// `None` below `rule_one.heading_min_speed_mps`.
+    fn target_velocity(&self) -> Option<(f32, f32)> {
+        self.sightings.velocity(
+            self.cfg.rule_one.heading_window_frames as u64,
+            self.cfg.frame_rate_hz,
+            self.cfg.rule_one.heading_min_speed_mps,
+        )
+    }
+
     /// Where the stage expects the target now: the newest sighting moved along its velocity.
     fn predicted_target(&self, frame: u64) -> Option<(f32, f32)> {
         let s = self.sightings.newest()?;
         let fps = self.cfg.frame_rate_hz;
         let dt = frame.saturating_sub(s.frame) as f32 / fps;
-        let v = self
-            .sightings
-            .velocity(
-                self.cfg.rule_one.heading_window_frames as u64,
-                fps,
-                self.cfg.rule_one.heading_min_speed_mps,
-            )
-            .unwrap_or((0.0, 0.0));
+        let v = self.target_velocity().unwrap_or((0.0, 0.0));
         Some((s.x + v.0 * dt, s.y + v.1 * dt))
     }
 }
