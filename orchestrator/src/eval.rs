@@ -11,6 +11,14 @@ pub struct EvalCell {
     pub agent: String,
     pub pipeline_file: String,
     pub scenario: String,
+    /// The table's column: the scenario, with the sweep's value and the step limit when they
+    /// vary (`test-2 occlusion_ratio=0.4`, `test-1 max_steps=1000`).
+    pub column: String,
+    /// `--sweep KEY=...`: the key and this cell's value.
+    pub sweep_key: Option<String>,
+    pub sweep_value: Option<String>,
+    /// The step limit of this cell (`--max-steps`; 0: the scenario's own).
+    pub max_steps: u32,
     pub episodes: usize,
     pub successes: usize,
     pub success_rate: f64,
@@ -40,6 +48,10 @@ impl EvalCell {
             agent: s.pipeline.clone(),
             pipeline_file: s.pipeline_file.clone(),
             scenario: scenario_name(&s.scenario),
+            column: scenario_name(&s.scenario),
+            sweep_key: None,
+            sweep_value: None,
+            max_steps: 0,
             episodes: s.episodes,
             successes: s.successes,
             success_rate: s.success_rate,
@@ -70,6 +82,10 @@ impl EvalCell {
             agent: agent.into(),
             pipeline_file: pipeline_file.into(),
             scenario: scenario.into(),
+            column: scenario.into(),
+            sweep_key: None,
+            sweep_value: None,
+            max_steps: 0,
             episodes: 0,
             successes: 0,
             success_rate: 0.0,
@@ -85,6 +101,47 @@ impl EvalCell {
             failure: Some(why),
         }
     }
+}
+
+impl EvalCell {
+    /// Marks the cell as one point of a sweep and a step limit; the column says both when
+    /// they are set.
+    pub fn with_variant(mut self, sweep: Option<(&str, &str)>, max_steps: u32) -> EvalCell {
+        self.column = column_label(&self.scenario, sweep, max_steps);
+        if let Some((k, v)) = sweep {
+            self.sweep_key = Some(k.to_string());
+            self.sweep_value = Some(v.to_string());
+        }
+        self.max_steps = max_steps;
+        self
+    }
+}
+
+/// A table column: the scenario, then the sweep's `KEY=VALUE` and `max_steps=N` when set.
+pub fn column_label(scenario: &str, sweep: Option<(&str, &str)>, max_steps: u32) -> String {
+    let mut column = scenario.to_string();
+    if let Some((k, v)) = sweep {
+        let _ = write!(column, " {k}={v}");
+    }
+    if max_steps > 0 {
+        let _ = write!(column, " max_steps={max_steps}");
+    }
+    column
+}
+
+/// `--sweep KEY=V1,V2,...` -> the key and its values (at least one; none empty).
+pub fn parse_sweep(spec: &str) -> Result<(String, Vec<String>), String> {
+    let (key, values) = spec
+        .split_once('=')
+        .ok_or_else(|| format!("--sweep {spec}: expected KEY=V1,V2,..."))?;
+    let key = key.trim();
+    let values: Vec<String> = values.split(',').map(|v| v.trim().to_string()).collect();
+    if key.is_empty() || values.iter().any(|v| v.is_empty()) {
+        return Err(format!(
+            "--sweep {spec}: expected KEY=V1,V2,... with a key and no empty value"
+        ));
+    }
+    Ok((key.to_string(), values))
 }
 
 /// `scenarios/test-2.toml` -> `test-2`.
@@ -112,11 +169,11 @@ pub fn render_markdown(cells: &[EvalCell]) -> String {
         if !agents.contains(&c.agent.as_str()) {
             agents.push(&c.agent);
         }
-        if !scenarios.contains(&c.scenario.as_str()) {
-            scenarios.push(&c.scenario);
+        if !scenarios.contains(&c.column.as_str()) {
+            scenarios.push(&c.column);
         }
     }
-    let find = |a: &str, s: &str| cells.iter().find(|c| c.agent == a && c.scenario == s);
+    let find = |a: &str, s: &str| cells.iter().find(|c| c.agent == a && c.column == s);
     let mut out = String::new();
     let header = |out: &mut String, first: &str| {
         let _ = write!(out, "| {first} |");
@@ -197,6 +254,10 @@ mod tests {
             agent: agent.into(),
             pipeline_file: String::new(),
             scenario: scenario.into(),
+            column: scenario.into(),
+            sweep_key: None,
+            sweep_value: None,
+            max_steps: 0,
             episodes: 4,
             successes,
             success_rate: successes as f64 / 4.0,
@@ -244,6 +305,44 @@ mod tests {
         assert!(md.contains("| CEL(Rules) | 2/3 | 2/3 |"), "{md}");
         assert!(md.contains("1 target lost, 3 success"), "{md}");
         assert!(md.contains("| EL(EA) | 10 / 20 / 30 / 40 |"), "{md}");
+    }
+
+    #[test]
+    fn a_sweep_gives_a_column_per_value_and_keeps_the_scenario_and_key_apart() {
+        let cells = vec![
+            cell("CEL(Rules)", "test-2", 3, Some(1.5))
+                .with_variant(Some(("occlusion_ratio", "0.4")), 0),
+            cell("CEL(Rules)", "test-2", 1, None).with_variant(Some(("occlusion_ratio", "0.7")), 0),
+            cell("CEL(Rules)", "test-1", 2, None).with_variant(None, 1000),
+        ];
+        assert_eq!(cells[0].scenario, "test-2");
+        assert_eq!(cells[0].sweep_key.as_deref(), Some("occlusion_ratio"));
+        assert_eq!(cells[1].sweep_value.as_deref(), Some("0.7"));
+        assert_eq!(cells[2].max_steps, 1000);
+        let md = render_markdown(&cells);
+        let header = md
+            .lines()
+            .find(|l| l.starts_with("| agent"))
+            .expect("a header row");
+        assert_eq!(
+            header,
+            "| agent | test-2 occlusion_ratio=0.4 | test-2 occlusion_ratio=0.7 | test-1 max_steps=1000 |"
+        );
+        assert!(md.contains("75 % (3/4) | 25 % (1/4) | 50 % (2/4)"), "{md}");
+    }
+
+    #[test]
+    fn a_sweep_spec_needs_a_key_and_values() {
+        assert_eq!(
+            parse_sweep("distractors=1, 2,10"),
+            Ok((
+                "distractors".into(),
+                vec!["1".into(), "2".into(), "10".into()]
+            ))
+        );
+        for bad in ["distractors", "=1,2", "distractors=1,,2", "distractors="] {
+            assert!(parse_sweep(bad).is_err(), "{bad}");
+        }
     }
 
     #[test]

@@ -134,9 +134,14 @@ struct EvalArgs {
     /// Seed of the first episode; episode i uses seed + i.
     #[arg(long, default_value_t = 1)]
     seed: u64,
-    /// Step limit per episode; 0 uses the scenario's.
-    #[arg(long, default_value_t = 0)]
-    max_steps: u32,
+    /// Step limits per episode, comma-separated (a column each, as the paper's Fig. 5a-b:
+    /// `--max-steps 1000,2000,3000`); 0 uses the scenario's.
+    #[arg(long, value_delimiter = ',', default_values_t = [0u32])]
+    max_steps: Vec<u32>,
+    /// Sweep one scenario key, a column per value: KEY=V1,V2,... with the keys of `--set`
+    /// (`--sweep occlusion_ratio=0.4,0.5,0.6,0.7`, `--sweep distractors=1,2,4,6,8,10`).
+    #[arg(long, value_name = "KEY=V1,V2,...")]
+    sweep: Option<String>,
     /// Directory for the runs and the tables (eval.md, eval.json); default: runs/<time>-eval.
     #[arg(long)]
     out: Option<PathBuf>,
@@ -915,6 +920,34 @@ fn cmd_eval(args: EvalArgs) -> ExitCode {
     if let Err(code) = check_scenarios_and_episodes(&args.scenarios, args.episodes) {
         return code;
     }
+    // The sweep's values, each checked against every scenario before anything runs.
+    let sweep = match args
+        .sweep
+        .as_deref()
+        .map(cel_orchestrator::eval::parse_sweep)
+    {
+        None => None,
+        Some(Err(e)) => return bad_input(e),
+        Some(Ok(s)) => Some(s),
+    };
+    if let Some((key, values)) = &sweep {
+        for scenario in &args.scenarios {
+            for v in values {
+                if let Err(e) =
+                    cel_simulator::scenario::Scenario::load(scenario, &[format!("{key}={v}")])
+                {
+                    return bad_input(format!("--sweep {key}={v}: {e}"));
+                }
+            }
+        }
+    }
+    let sweep_points: Vec<Option<(String, String)>> = match &sweep {
+        Some((key, values)) => values
+            .iter()
+            .map(|v| Some((key.clone(), v.clone())))
+            .collect(),
+        None => vec![None],
+    };
     let out = args.out.clone().unwrap_or_else(|| default_run_dir("eval"));
     if let Err(e) = std::fs::create_dir_all(&out) {
         return bad_input(format!("{}: {e}", out.display()));
@@ -923,16 +956,31 @@ fn cmd_eval(args: EvalArgs) -> ExitCode {
         .jobs
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
         .max(1);
-    // Every (agent, scenario) pair, in table order; workers take them in that order.
+    // Every (agent, scenario, sweep value, step limit), in table order; workers take them in
+    // that order.
     let mut plan = Vec::new();
     for pipeline in &pipelines {
         for scenario in &args.scenarios {
-            let k = plan.len() + 1;
-            let domain = match choose_domain(None, &format!("eval{k}x")) {
-                Ok(d) => d,
-                Err(code) => return code,
-            };
-            plan.push((pipeline.clone(), scenario.clone(), domain));
+            for point in &sweep_points {
+                for &max_steps in &args.max_steps {
+                    let k = plan.len() + 1;
+                    let domain = match choose_domain(None, &format!("eval{k}x")) {
+                        Ok(d) => d,
+                        Err(code) => return code,
+                    };
+                    let mut pipeline = pipeline.clone();
+                    if let Some((key, value)) = point {
+                        pipeline.add_scenario_override(&format!("{key}={value}"));
+                    }
+                    plan.push(EvalPlanCell {
+                        pipeline,
+                        scenario: scenario.clone(),
+                        sweep: point.clone(),
+                        max_steps,
+                        domain,
+                    });
+                }
+            }
         }
     }
     let total = plan.len();
@@ -949,19 +997,10 @@ fn cmd_eval(args: EvalArgs) -> ExitCode {
                     break;
                 }
                 let i = next.fetch_add(1, Ordering::SeqCst);
-                let Some((pipeline, scenario, domain)) = plan.get(i) else {
+                let Some(planned) = plan.get(i) else {
                     break;
                 };
-                let cell = eval_cell(
-                    &args,
-                    &out,
-                    pipeline,
-                    scenario,
-                    domain.clone(),
-                    i,
-                    total,
-                    started,
-                );
+                let cell = eval_cell(&args, &out, planned, i, total, started);
                 if cell.interrupted {
                     stop.store(true, Ordering::SeqCst);
                 }
@@ -1014,18 +1053,43 @@ struct CellOutcome {
 /// One (agent, scenario) run of `cel eval`: its run directory, summary files and table cell.
 /// A run that cannot start or fails is reported in its cell; the others go on.
 #[allow(clippy::too_many_arguments)]
+/// One run of `cel eval`: an agent on a scenario, at one sweep value and step limit.
+struct EvalPlanCell {
+    pipeline: Pipeline,
+    scenario: PathBuf,
+    sweep: Option<(String, String)>,
+    max_steps: u32,
+    domain: Domain,
+}
+
 fn eval_cell(
     args: &EvalArgs,
     out: &std::path::Path,
-    pipeline: &Pipeline,
-    scenario: &std::path::Path,
-    domain: Domain,
+    planned: &EvalPlanCell,
     index: usize,
     total: usize,
     started: std::time::Instant,
 ) -> CellOutcome {
-    let sname = cel_orchestrator::eval::scenario_name(&scenario.display().to_string());
-    let run_dir = out.join(format!("{}-{sname}", slug(&pipeline.name)));
+    let (pipeline, scenario) = (&planned.pipeline, planned.scenario.as_path());
+    let variant = |c: cel_orchestrator::eval::EvalCell| {
+        c.with_variant(
+            planned
+                .sweep
+                .as_ref()
+                .map(|(k, v)| (k.as_str(), v.as_str())),
+            planned.max_steps,
+        )
+    };
+    let scenario_only = cel_orchestrator::eval::scenario_name(&scenario.display().to_string());
+    let sname = cel_orchestrator::eval::column_label(
+        &scenario_only,
+        planned
+            .sweep
+            .as_ref()
+            .map(|(k, v)| (k.as_str(), v.as_str())),
+        planned.max_steps,
+    );
+    let run_dir = out.join(format!("{}-{}", slug(&pipeline.name), slug(&sname)));
     eprintln!(
         "[{}/{total}] {} on {sname}: {} episodes ({:.0} s so far)",
         index + 1,
@@ -1036,12 +1100,12 @@ fn eval_cell(
     let opts = RunOptions {
         episodes: args.episodes,
         seed: args.seed,
-        max_steps: args.max_steps,
+        max_steps: planned.max_steps,
         ..RunOptions::new(
             pipeline.clone(),
             scenario.to_path_buf(),
             TimeMode::Lockstep,
-            domain,
+            planned.domain.clone(),
             run_dir.clone(),
         )
     };
@@ -1050,13 +1114,13 @@ fn eval_cell(
         Err(e) => {
             eprintln!("cel: {} on {sname}: {e}", pipeline.name);
             return CellOutcome {
-                cell: cel_orchestrator::eval::EvalCell::failed(
+                cell: variant(cel_orchestrator::eval::EvalCell::failed(
                     &pipeline.name,
                     &pipeline.path.display().to_string(),
-                    &sname,
+                    &scenario_only,
                     &run_dir.display().to_string(),
                     e.to_string(),
-                ),
+                )),
                 interrupted: false,
             };
         }
@@ -1072,7 +1136,7 @@ fn eval_cell(
             eprintln!("cel: {}: {e}", run_dir.join(file).display());
         }
     }
-    let cell = cel_orchestrator::eval::EvalCell::from_summary(&summary);
+    let cell = variant(cel_orchestrator::eval::EvalCell::from_summary(&summary));
     eprintln!(
         "        {} on {sname}: SR {:.0} % ({}/{}), anomalies reacquired {}/{}",
         pipeline.name,

@@ -240,6 +240,26 @@ impl Pipeline {
         })
     }
 
+    /// Adds a scenario override (`KEY=VALUE`, as `--set`) to the simulator's
+    /// `[stages.simulator.config] set` list, after those the pipeline file has.
+    pub fn add_scenario_override(&mut self, kv: &str) {
+        if let Some(sim) = self
+            .stages
+            .iter_mut()
+            .find(|s| s.role == StageId::Simulator)
+        {
+            let set = sim
+                .config
+                .entry("set")
+                .or_insert_with(|| toml::Value::Array(Vec::new()));
+            if let toml::Value::Array(list) = set {
+                list.push(toml::Value::String(kv.to_string()));
+            } else {
+                *set = toml::Value::Array(vec![toml::Value::String(kv.to_string())]);
+            }
+        }
+    }
+
     /// Replaces the command of one stage (`--stage NAME=COMMAND [ARGS...]`).
     pub fn override_stage(&mut self, spec: &str) -> Result<(), String> {
         let (name, command) = spec

@@ -140,6 +140,30 @@ fn eval_checks_every_scenario_before_the_first_run() {
 }
 
 #[test]
+fn eval_checks_every_sweep_value_against_every_scenario_before_the_first_run() {
+    for (sweep, says) in [
+        ("occlusion_ratio=0.4,9", "--sweep occlusion_ratio=9:"),
+        ("bogus=1", "unknown field `bogus`"),
+        ("distractors", "expected KEY=V1,V2,..."),
+    ] {
+        let out = scratch("eval-bad-sweep");
+        let o = cel()
+            .args(["eval", "--pipeline"])
+            .arg(workspace().join("tests/pipelines/loop.toml"))
+            .arg("--scenario")
+            .arg(workspace().join("tests/scenarios/stand-in.toml"))
+            .args(["--sweep", sweep, "--out"])
+            .arg(&out)
+            .output()
+            .unwrap();
+        assert_eq!(o.status.code(), Some(2), "{sweep}");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(err.contains(says), "{sweep}: {err}");
+        assert!(!out.exists() || std::fs::read_dir(&out).unwrap().next().is_none());
+    }
+}
+
+#[test]
 fn a_malformed_training_setting_exits_2_before_anything_runs() {
     for (setting, says) in [
         ("guide_start", "expected KEY=VALUE"),
