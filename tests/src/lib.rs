@@ -242,6 +242,42 @@ pub fn cel_run_args(
     args
 }
 
+/// The arguments of `cel conformance STAGE` on the CEL(Rules) pipeline and test-1 in `domain`,
+/// its run directory and JSON report in `scratch` (the report at the returned path), followed
+/// by `extra`, then `-- command` when a command is given.
+pub fn conformance_args(
+    stage: &str,
+    domain: &str,
+    scratch: &Scratch,
+    extra: &[&str],
+    command: &[&str],
+) -> (Vec<String>, PathBuf) {
+    let ws = workspace();
+    let json = scratch.path("report.json");
+    let mut args: Vec<String> = vec![
+        "conformance".into(),
+        stage.into(),
+        "--pipeline".into(),
+        ws.join("orchestrator/pipelines/cel-rules.toml")
+            .display()
+            .to_string(),
+        "--scenario".into(),
+        ws.join("scenarios/test-1.toml").display().to_string(),
+        "--domain".into(),
+        domain.into(),
+        "--out".into(),
+        scratch.path("out").display().to_string(),
+        "--json".into(),
+        json.display().to_string(),
+    ];
+    args.extend(extra.iter().map(|a| a.to_string()));
+    if !command.is_empty() {
+        args.push("--".into());
+        args.extend(command.iter().map(|a| a.to_string()));
+    }
+    (args, json)
+}
+
 pub fn stand_in_scenario() -> String {
     workspace()
         .join("tests/scenarios/stand-in.toml")

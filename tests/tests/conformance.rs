@@ -13,29 +13,7 @@ fn conformance(
 ) -> (Option<i32>, serde_json::Value, String) {
     let domain = unique_domain(tag);
     let scratch = Scratch::new(tag);
-    let json = scratch.path("report.json");
-    let ws = workspace();
-    let mut args: Vec<String> = vec![
-        "conformance".into(),
-        stage.into(),
-        "--pipeline".into(),
-        ws.join("orchestrator/pipelines/cel-rules.toml")
-            .display()
-            .to_string(),
-        "--scenario".into(),
-        ws.join("scenarios/test-1.toml").display().to_string(),
-        "--domain".into(),
-        domain.clone(),
-        "--out".into(),
-        scratch.path("out").display().to_string(),
-        "--json".into(),
-        json.display().to_string(),
-    ];
-    args.extend(extra.iter().map(|a| a.to_string()));
-    if !command.is_empty() {
-        args.push("--".into());
-        args.extend(command.iter().map(|a| a.to_string()));
-    }
+    let (args, json) = conformance_args(stage, &domain, &scratch, extra, command);
     let (status, stdout, stderr) = run_cel(&args, &scratch, "cel", Duration::from_secs(120));
     let report = if json.is_file() {
         read_json(&json)

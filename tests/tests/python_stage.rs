@@ -45,6 +45,32 @@ fn python_ready(test: &str) -> bool {
     }
 }
 
+/// `cel run` of one lockstep CEL(Rules) episode on test-1 of at most `max_steps`, with
+/// perception replaced by `stage` (`perception=COMMAND`).
+fn one_episode_args(
+    domain: &str,
+    out: &std::path::Path,
+    max_steps: &str,
+    stage: &str,
+) -> Vec<String> {
+    let ws = workspace();
+    cel_run_args(
+        &ws.join("orchestrator/pipelines/cel-rules.toml"),
+        &ws.join("scenarios/test-1.toml").display().to_string(),
+        domain,
+        out,
+        &[
+            "--episodes",
+            "1",
+            "--max-steps",
+            max_steps,
+            "--quiet",
+            "--stage",
+            stage,
+        ],
+    )
+}
+
 #[test]
 fn the_python_perception_passes_conformance() {
     if !python_ready("the_python_perception_passes_conformance") {
@@ -52,29 +78,14 @@ fn the_python_perception_passes_conformance() {
     }
     let domain = unique_domain("pyconf");
     let scratch = Scratch::new("pyconf");
-    let json = scratch.path("report.json");
-    let ws = workspace();
-    let args: Vec<String> = vec![
-        "conformance".into(),
-        "perception".into(),
-        "--frames".into(),
-        "30".into(),
-        "--pipeline".into(),
-        ws.join("orchestrator/pipelines/cel-rules.toml")
-            .display()
-            .to_string(),
-        "--scenario".into(),
-        ws.join("scenarios/test-1.toml").display().to_string(),
-        "--domain".into(),
-        domain.clone(),
-        "--out".into(),
-        scratch.path("out").display().to_string(),
-        "--json".into(),
-        json.display().to_string(),
-        "--".into(),
-        "python3".into(),
-        script().display().to_string(),
-    ];
+    let script = script().display().to_string();
+    let (args, json) = conformance_args(
+        "perception",
+        &domain,
+        &scratch,
+        &["--frames", "30"],
+        &["python3", &script],
+    );
     let (status, stdout, stderr) = run_cel(&args, &scratch, "cel", Duration::from_secs(120));
     let out = format!("{stdout}\n{stderr}");
     assert_eq!(status.code(), Some(0), "{out}");
@@ -94,23 +105,8 @@ fn the_python_perception_flies_a_lockstep_episode_in_place_of_ours() {
     let domain = unique_domain("pyrun");
     let scratch = Scratch::new("pyrun");
     let out = scratch.path("run");
-    let ws = workspace();
     let command = format!("perception=python3 {}", script().display());
-    let args = cel_run_args(
-        &ws.join("orchestrator/pipelines/cel-rules.toml"),
-        &ws.join("scenarios/test-1.toml").display().to_string(),
-        &domain,
-        &out,
-        &[
-            "--episodes",
-            "1",
-            "--max-steps",
-            "90",
-            "--quiet",
-            "--stage",
-            &command,
-        ],
-    );
+    let args = one_episode_args(&domain, &out, "90", &command);
     let (status, stdout, stderr) = run_cel(&args, &scratch, "cel", Duration::from_secs(120));
     let text = format!("{stdout}\n{stderr}");
     assert_eq!(status.code(), Some(0), "{text}");
@@ -165,27 +161,12 @@ fn a_python_stage_whose_types_drift_from_the_contract_is_refused_and_not_restart
     std::fs::write(&doctored, v.to_string()).expect("write");
     let domain = unique_domain("pydrift");
     let out = scratch.path("run");
-    let ws = workspace();
     let command = format!(
         "perception=python3 {} --contract {}",
         script().display(),
         doctored.display()
     );
-    let args = cel_run_args(
-        &ws.join("orchestrator/pipelines/cel-rules.toml"),
-        &ws.join("scenarios/test-1.toml").display().to_string(),
-        &domain,
-        &out,
-        &[
-            "--episodes",
-            "1",
-            "--max-steps",
-            "10",
-            "--quiet",
-            "--stage",
-            &command,
-        ],
-    );
+    let args = one_episode_args(&domain, &out, "10", &command);
     let (status, stdout, stderr) = run_cel(&args, &scratch, "cel", Duration::from_secs(90));
     let text = format!("{stdout}\n{stderr}");
     assert_eq!(status.code(), Some(1), "{text}");

@@ -144,15 +144,7 @@ pub struct Watch {
     /// The target was seen again (and is being approached).
     pub reacquired: bool,
     pub camera: CameraIntrinsics,
-    /// How far the prediction may walk on under cover (`watch_cover_lead_max_m`; 0: off).
-    pub cover_lead_max_m: f32,
-    /// The covers near the last sighting (centre and radius), `n_cover` of them.
-    pub cover: [(f32, f32, f32); MAX_COVER],
-    pub n_cover: usize,
 }
-
-/// Most covers one watch considers (the nearest to the last sighting).
-pub const MAX_COVER: usize = 24;
 
 impl Watch {
     /// The target seen again at world (x, y): follow it there and head back down.
@@ -171,38 +163,10 @@ impl Watch {
         z <= self.return_altitude_m + tolerance_m
     }
 
-    fn under_cover(&self, p: P2) -> bool {
-        self.cover[..self.n_cover]
-            .iter()
-            .any(|&(x, y, r)| (p.0 - x).hypot(p.1 - y) <= r)
-    }
-
     /// Where the target should be now: the last sighting moved along its velocity for the
-    /// time hidden (at most `horizon_s`, at most `lead_max_m`); past the horizon it walks on
-    /// while the point it reaches is under cover (at most `cover_lead_max_m` from the
-    /// sighting), so the watch looks where the cover ends.
+    /// time hidden (at most `horizon_s`, at most `lead_max_m`).
     pub fn predicted(&self) -> P2 {
-        let hidden = self.hidden_s.max(0.0);
-        let speed = self.velocity.0.hypot(self.velocity.1);
-        if self.cover_lead_max_m > 0.0 && hidden > self.horizon_s && speed > 0.0 {
-            // Walk the heading in steps of half a metre from the horizon on, while covered.
-            let at = |t: f32| {
-                (
-                    self.from.0 + self.velocity.0 * t,
-                    self.from.1 + self.velocity.1 * t,
-                )
-            };
-            let t_max = hidden.min(self.cover_lead_max_m / speed);
-            let dt = 0.5 / speed;
-            let mut t = self.horizon_s.min(t_max);
-            if self.under_cover(at(t)) {
-                while t < t_max && self.under_cover(at(t)) {
-                    t = (t + dt).min(t_max);
-                }
-                return at(t);
-            }
-        }
-        let t = hidden.min(self.horizon_s);
+        let t = self.hidden_s.min(self.horizon_s).max(0.0);
         let (dx, dy) = (self.velocity.0 * t, self.velocity.1 * t);
         let d = dx.hypot(dy);
         let k = if d > self.lead_max_m && d > 0.0 {
@@ -518,39 +482,7 @@ fn plan_watch(ctx: &PlanContext) -> (Plan, Option<Notice>) {
         return_altitude_m: ctx.pose.z,
         reacquired: false,
         camera: ctx.camera,
-        cover_lead_max_m: r1.watch_cover_lead_max_m,
-        cover: [(0.0, 0.0, 0.0); MAX_COVER],
-        n_cover: 0,
     };
-    let mut watch = watch;
-    if let Some(world) = ctx.world.filter(|_| watch.cover_lead_max_m > 0.0) {
-        // The covers within reach of the prediction, nearest first (no allocation: a
-        // selection into the fixed array).
-        let reach = watch.cover_lead_max_m + 10.0;
-        for o in world.obstacles() {
-            if o.kind == shared_types::obstacle_kind::VEHICLE {
-                continue;
-            }
-            let d = dist(from, (o.cx, o.cy)) - o.radius;
-            if d > reach {
-                continue;
-            }
-            let entry = (o.cx, o.cy, o.radius);
-            if watch.n_cover < MAX_COVER {
-                watch.cover[watch.n_cover] = entry;
-                watch.n_cover += 1;
-            } else if let Some(far) = (0..MAX_COVER).max_by(|&i, &j| {
-                let di = dist(from, (watch.cover[i].0, watch.cover[i].1)) - watch.cover[i].2;
-                let dj = dist(from, (watch.cover[j].0, watch.cover[j].1)) - watch.cover[j].2;
-                di.total_cmp(&dj)
-            }) {
-                let df = dist(from, (watch.cover[far].0, watch.cover[far].1)) - watch.cover[far].2;
-                if d < df {
-                    watch.cover[far] = entry;
-                }
-            }
-        }
-    }
     plan.target_estimate = Some(watch.predicted());
     plan.face_point = plan.target_estimate;
     plan.watch = Some(watch);
