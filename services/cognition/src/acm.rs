@@ -74,7 +74,8 @@ pub struct TargetGate {
 }
 
 impl TargetGate {
-    fn holds(&self, (x, y): (f32, f32)) -> bool {
+    /// (x, y) lies inside the gate.
+    pub fn holds(&self, (x, y): (f32, f32)) -> bool {
         (x - self.x).hypot(y - self.y) <= self.radius
     }
 }

@@ -208,12 +208,6 @@ pub struct RuleOneConfig {
     /// Route "watch": once the target is seen again, the watch follows it back down and hands
     /// back within this height above the altitude Rule 1 took over at, metres. Default 1.
     pub watch_return_tolerance_m: f32,
-    /// Route "watch": while the predicted point lies under cover (an obstacle of the world
-    /// map near the last sighting), the prediction keeps walking along the heading past
-    /// `watch_horizon_s`, up to this far from the last sighting, metres: a target walks on
-    /// under a canopy row or through a passage and comes out at its end, and that is where
-    /// the watch looks. Default 0: off (the prediction holds after the horizon).
-    pub watch_cover_lead_max_m: f32,
 }
 
 impl Default for RuleOneConfig {
@@ -236,7 +230,6 @@ impl Default for RuleOneConfig {
             watch_altitude_m: 30.0,
             watch_horizon_s: 4.0,
             watch_return_tolerance_m: 1.0,
-            watch_cover_lead_max_m: 0.0,
         }
     }
 }
@@ -488,7 +481,6 @@ impl CognitionConfig {
             "must be >= 1",
         )?;
         non_negative("rule_one.target_lead_max_m", r.target_lead_max_m)?;
-        non_negative("rule_one.watch_cover_lead_max_m", r.watch_cover_lead_max_m)?;
         non_negative("rule_one.heading_min_speed_mps", r.heading_min_speed_mps)?;
         check(
             (2..=MAX_HEADING_WINDOW).contains(&r.heading_window_frames),

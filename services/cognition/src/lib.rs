@@ -398,7 +398,7 @@ impl Cognition {
         if let Some(l) = landmark {
             // With a gate, a landmark the memory moved onto a look-alike far from the target
             // is not a sighting of it.
-            if gate.is_none_or(|g| (l.x - g.x).hypot(l.y - g.y) <= g.radius) {
+            if gate.is_none_or(|g| g.holds((l.x, l.y))) {
                 self.sightings.observe(Sighting {
                     frame: l.frame_id,
                     x: l.x,
