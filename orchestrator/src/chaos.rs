@@ -8,7 +8,7 @@
 //! the time to detect is the exit's time minus the fault's, the time to recover is the time
 //! from the exit to the replacement's ready heartbeat.
 
-use crate::run::RunSummary;
+use crate::run::{FrameControl, RunSummary};
 use shared_types::StageId;
 use std::fmt::Write as _;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -226,9 +226,64 @@ pub struct FaultOutcome {
     pub detect_ms: Option<f64>,
     /// The exit to the replacement's ready heartbeat, ms.
     pub ready_ms: Option<f64>,
+    /// The exit to the replacement's first output, ms.
+    pub first_output_ms: Option<f64>,
+    /// The fault to the first applied action of a frame captured after it, ms: how long the
+    /// UAV flew without control (it holds).
+    pub control_back_ms: Option<f64>,
+    /// Frame periods from the fault to the first frame captured after it whose action was
+    /// applied: the frames the fault cost (a killed simulator's included, when none were
+    /// captured).
+    pub frames_lost: Option<u64>,
+    /// The episode in flight when the fault came, and how it ended.
+    pub episode: Option<u32>,
+    pub episode_outcome: Option<String>,
     /// The supervisor's reason for the exit.
     pub reason: Option<String>,
     pub recovered: bool,
+}
+
+/// The frame period of a run: the median gap between consecutive frames of an episode.
+fn frame_period_ns(frames: &[FrameControl]) -> Option<u64> {
+    let mut gaps: Vec<u64> = frames
+        .windows(2)
+        .filter(|w| w[0].episode == w[1].episode && w[1].frame == w[0].frame + 1)
+        .map(|w| w[1].capture_ns.saturating_sub(w[0].capture_ns))
+        .collect();
+    if gaps.is_empty() {
+        return None;
+    }
+    gaps.sort_unstable();
+    Some(gaps[gaps.len() / 2].max(1))
+}
+
+/// When control came back after a fault sent at `sent_ns`: the first truth that reports an
+/// applied action for a frame captured at or after `sent_ns`. Returns (that truth's capture
+/// time, that frame's capture time).
+fn control_back(frames: &[FrameControl], sent_ns: u64) -> Option<(u64, u64)> {
+    let captured: std::collections::HashMap<(u32, u64), u64> = frames
+        .iter()
+        .filter(|f| f.capture_ns >= sent_ns)
+        .map(|f| ((f.episode, f.frame), f.capture_ns))
+        .collect();
+    frames
+        .iter()
+        .filter(|f| f.capture_ns >= sent_ns)
+        .find_map(|f| {
+            let acted = captured.get(&(f.episode, f.applied_for?))?;
+            Some((f.capture_ns, *acted))
+        })
+}
+
+/// The episode in flight at `at_ns`: that of the last frame captured before it, or the
+/// first after.
+fn episode_at(frames: &[FrameControl], at_ns: u64) -> Option<u32> {
+    frames
+        .iter()
+        .rev()
+        .find(|f| f.capture_ns <= at_ns)
+        .or_else(|| frames.first())
+        .map(|f| f.episode)
 }
 
 /// The `cel chaos` report.
@@ -243,6 +298,14 @@ pub struct ChaosReport {
     pub detect_ms_p99: Option<f64>,
     pub ready_ms_p50: Option<f64>,
     pub ready_ms_p99: Option<f64>,
+    /// Detection by signal: a kill is seen as an exit, a stop by the input deadline or the
+    /// heartbeat.
+    pub kill_detect_ms_p99: Option<f64>,
+    pub stop_detect_ms_p99: Option<f64>,
+    pub first_output_ms_p50: Option<f64>,
+    pub first_output_ms_p99: Option<f64>,
+    pub frames_lost_p50: Option<f64>,
+    pub frames_lost_p99: Option<f64>,
     /// The run ended on its own terms (no stage gave up, not interrupted).
     pub run_completed: bool,
     pub run_failure: Option<String>,
@@ -258,6 +321,9 @@ pub struct ChaosReport {
     pub stale_actions_refused: u64,
     pub leaked_files: usize,
     pub orphan_processes: usize,
+    /// Stage exits that no fault caused while the run went on (a false hang verdict, a crash
+    /// of its own), by "stage: reason".
+    pub unplanned_exits: Vec<String>,
     pub run_dir: String,
 }
 
@@ -277,6 +343,7 @@ impl ChaosReport {
         run_started_ns: u64,
         orphans: usize,
     ) -> ChaosReport {
+        let period = frame_period_ns(&summary.frame_control);
         let outcomes: Vec<FaultOutcome> = faults
             .iter()
             .map(|f| {
@@ -286,6 +353,8 @@ impl ChaosReport {
                     .filter(|s| s.stage == f.stage)
                     .flat_map(|s| s.exits.iter())
                     .find(|e| e.pid == f.pid);
+                let back = control_back(&summary.frame_control, f.sent_ns);
+                let episode = episode_at(&summary.frame_control, f.sent_ns);
                 FaultOutcome {
                     stage: f.stage.clone(),
                     signal: f.signal,
@@ -293,6 +362,20 @@ impl ChaosReport {
                     at_s: f.sent_ns.saturating_sub(run_started_ns) as f64 / 1e9,
                     detect_ms: exit.map(|e| e.at_ns.saturating_sub(f.sent_ns) as f64 / 1e6),
                     ready_ms: exit.and_then(|e| e.ready_again_ms),
+                    first_output_ms: exit.and_then(|e| e.first_output_ms),
+                    control_back_ms: back
+                        .map(|(applied, _)| applied.saturating_sub(f.sent_ns) as f64 / 1e6),
+                    frames_lost: back
+                        .zip(period)
+                        .map(|((_, acted), p)| acted.saturating_sub(f.sent_ns) / p),
+                    episode,
+                    episode_outcome: episode.and_then(|e| {
+                        summary
+                            .episode_results
+                            .iter()
+                            .find(|r| r.episode == e)
+                            .map(|r| r.status.clone())
+                    }),
                     reason: exit.map(|e| e.reason.clone()),
                     recovered: exit.is_some_and(|e| e.ready_again_ms.is_some()),
                 }
@@ -300,6 +383,18 @@ impl ChaosReport {
             .collect();
         let detect: Vec<f64> = outcomes.iter().filter_map(|o| o.detect_ms).collect();
         let ready: Vec<f64> = outcomes.iter().filter_map(|o| o.ready_ms).collect();
+        let first_output: Vec<f64> = outcomes.iter().filter_map(|o| o.first_output_ms).collect();
+        let lost: Vec<f64> = outcomes
+            .iter()
+            .filter_map(|o| o.frames_lost.map(|n| n as f64))
+            .collect();
+        let by_signal = |signal: FaultSignal| -> Vec<f64> {
+            outcomes
+                .iter()
+                .filter(|o| o.signal == signal)
+                .filter_map(|o| o.detect_ms)
+                .collect()
+        };
         ChaosReport {
             pipeline: summary.pipeline.clone(),
             scenario: summary.scenario.clone(),
@@ -309,6 +404,12 @@ impl ChaosReport {
             detect_ms_p99: quantile(detect, 0.99),
             ready_ms_p50: quantile(ready.clone(), 0.5),
             ready_ms_p99: quantile(ready, 0.99),
+            kill_detect_ms_p99: quantile(by_signal(FaultSignal::Kill), 0.99),
+            stop_detect_ms_p99: quantile(by_signal(FaultSignal::Stop), 0.99),
+            first_output_ms_p50: quantile(first_output.clone(), 0.5),
+            first_output_ms_p99: quantile(first_output, 0.99),
+            frames_lost_p50: quantile(lost.clone(), 0.5),
+            frames_lost_p99: quantile(lost, 0.99),
             faults: outcomes,
             run_completed: summary.failure.is_none() && !summary.interrupted,
             run_failure: summary.failure.clone(),
@@ -322,6 +423,13 @@ impl ChaosReport {
             deadline_misses: summary.deadline_misses,
             stale_actions_refused: summary.rejected_actions,
             leaked_files: summary.cleanup.files_left,
+            unplanned_exits: summary
+                .stages
+                .iter()
+                .flat_map(|s| s.exits.iter().map(move |e| (s.stage.as_str(), e)))
+                .filter(|(_, e)| e.reason != "exited" && !faults.iter().any(|f| f.pid == e.pid))
+                .map(|(stage, e)| format!("{stage}: {}", e.reason))
+                .collect(),
             orphan_processes: orphans,
             run_dir: summary.run_dir.clone(),
         }
@@ -330,6 +438,7 @@ impl ChaosReport {
     /// Every fault recovered, the run completed, nothing leaked, no orphan.
     pub fn all_recovered(&self) -> bool {
         self.recovered == self.faults_sent
+            && self.unplanned_exits.is_empty()
             && self.run_completed
             && self.leaked_files == 0
             && self.orphan_processes == 0
@@ -340,31 +449,45 @@ impl ChaosReport {
         let f = |v: Option<f64>| v.map_or("-".to_string(), |x| format!("{x:.0}"));
         let _ = writeln!(
             out,
-            "# cel chaos: {} on {}\n\n| # | at (s) | stage | signal | detected after (ms) | ready again after (ms) | supervisor's reason |\n|---:|---:|---|---|---:|---:|---|",
+            "# cel chaos: {} on {}\n\n| # | at (s) | stage | signal | detected after (ms) | ready again after (ms) | first output after (ms) | control back after (ms) | frames lost | episode | supervisor's reason |\n|---:|---:|---|---|---:|---:|---:|---:|---:|---|---|",
             self.pipeline, self.scenario
         );
         for (i, o) in self.faults.iter().enumerate() {
             let _ = writeln!(
                 out,
-                "| {} | {:.1} | {} | {:?} | {} | {} | {} |",
+                "| {} | {:.1} | {} | {:?} | {} | {} | {} | {} | {} | {} | {} |",
                 i + 1,
                 o.at_s,
                 o.stage,
                 o.signal,
                 f(o.detect_ms),
                 f(o.ready_ms),
+                f(o.first_output_ms),
+                f(o.control_back_ms),
+                o.frames_lost.map_or("-".to_string(), |n| n.to_string()),
+                match (o.episode, &o.episode_outcome) {
+                    (Some(e), Some(r)) => format!("{e}: {r}"),
+                    (Some(e), None) => e.to_string(),
+                    _ => "-".to_string(),
+                },
                 o.reason.as_deref().unwrap_or("not seen")
             );
         }
         let _ = writeln!(
             out,
-            "\nFaults {}, recovered {}; detection p50 {} ms, p99 {} ms; ready again p50 {} ms, p99 {} ms.\nRun completed: {}{}; episodes {} ({} ended by a simulator fault); frames {}, deadline misses {} ({:.1} per fault); stale actions refused {}, applied 0 (the simulator applies only the latest frame's action); leaked files {}; orphan processes {}.",
+            "\nFaults {}, recovered {}; detection p50 {} ms, p99 {} ms (kill p99 {} ms, stop p99 {} ms); ready again p50 {} ms, p99 {} ms; first output p50 {} ms, p99 {} ms; frames lost per fault p50 {}, p99 {}.\nRun completed: {}{}; episodes {} ({} ended by a simulator fault); frames {}, deadline misses {} ({:.1} per fault); stale actions refused {}, applied 0 (the simulator applies only the latest frame's action); leaked files {}; orphan processes {}; exits no fault caused: {}.",
             self.faults_sent,
             self.recovered,
             f(self.detect_ms_p50),
             f(self.detect_ms_p99),
+            f(self.kill_detect_ms_p99),
+            f(self.stop_detect_ms_p99),
             f(self.ready_ms_p50),
             f(self.ready_ms_p99),
+            f(self.first_output_ms_p50),
+            f(self.first_output_ms_p99),
+            f(self.frames_lost_p50),
+            f(self.frames_lost_p99),
             if self.run_completed { "yes" } else { "no" },
             self.run_failure
                 .as_ref()
@@ -377,7 +500,12 @@ impl ChaosReport {
             self.deadline_misses as f64 / self.faults_sent.max(1) as f64,
             self.stale_actions_refused,
             self.leaked_files,
-            self.orphan_processes
+            self.orphan_processes,
+            if self.unplanned_exits.is_empty() {
+                "none".to_string()
+            } else {
+                self.unplanned_exits.join("; ")
+            }
         );
         out
     }

@@ -125,6 +125,7 @@ impl ConformanceOptions {
         spec.restart = RestartPolicy::Never;
         spec.max_restarts = 0;
         spec.heartbeat_timeout_ms = u64::MAX / 4;
+        spec.input_deadline_ms = u64::MAX / 4;
         if !scenario.is_file() {
             return Err(ConformanceError::BadInput(format!(
                 "{}: scenario file not found",

@@ -270,6 +270,11 @@ struct ChaosArgs {
     /// its last heartbeat (stages beat every 100 ms).
     #[arg(long, default_value_t = 500)]
     hang_timeout_ms: u64,
+    /// Input deadline for this run, ms: a stage that holds an input this long without
+    /// publishing its output is declared hung (the supervisor observes every service), however
+    /// its heartbeat goes.
+    #[arg(long, default_value_t = 250)]
+    input_deadline_ms: u64,
     /// Write the report as JSON here (also chaos.json in the run directory).
     #[arg(long)]
     json: Option<PathBuf>,
@@ -746,6 +751,7 @@ fn cmd_chaos(args: ChaosArgs) -> ExitCode {
         st.max_restarts = args.max_restarts;
         st.restart_window = Duration::from_secs_f64(args.restart_window_s);
         st.heartbeat_timeout_ms = args.hang_timeout_ms.max(150);
+        st.input_deadline_ms = args.input_deadline_ms.max(50);
     }
     let domain = match choose_domain(args.domain.as_deref(), "chaos") {
         Ok(d) => d,

@@ -11,6 +11,7 @@
 //! max_restarts = 3                # at most this many restarts within
 //! restart_window_s = 60           # any window of this many seconds (then the run fails)
 //! heartbeat_timeout_ms = 3000
+//! input_deadline_ms = 1000        # hung: an input held this long without an output
 //! [stages.perception.config]      # written to the stage's --config file
 //! threshold = 0.6
 //! ```
@@ -56,6 +57,8 @@ struct StageFile {
     restart_window_s: f64,
     #[serde(default = "default_heartbeat_timeout_ms")]
     heartbeat_timeout_ms: u64,
+    #[serde(default = "default_input_deadline_ms")]
+    input_deadline_ms: u64,
     #[serde(default)]
     config: toml::Table,
 }
@@ -71,6 +74,11 @@ fn default_max_restarts() -> u32 {
 }
 fn default_heartbeat_timeout_ms() -> u64 {
     3000
+}
+/// Far above any stage's compute time on a loaded machine (perception, the slowest, takes a
+/// few ms a frame), far below the heartbeat timeout.
+fn default_input_deadline_ms() -> u64 {
+    1000
 }
 
 /// One stage of a loaded pipeline, its command resolved.
@@ -88,6 +96,9 @@ pub struct StageSpec {
     /// `max_restarts` counts the restarts within any window of this length.
     pub restart_window: std::time::Duration,
     pub heartbeat_timeout_ms: u64,
+    /// A stage that holds an input this long without publishing its output is hung (the
+    /// supervisor observes every service; docs/faults.md).
+    pub input_deadline_ms: u64,
     pub config: toml::Table,
 }
 
@@ -211,6 +222,7 @@ impl Pipeline {
                     },
                 ),
                 heartbeat_timeout_ms: spec.heartbeat_timeout_ms.max(100),
+                input_deadline_ms: spec.input_deadline_ms.max(50),
                 config: spec.config.clone(),
             });
         }

@@ -136,6 +136,28 @@ pub struct HopSummary {
 }
 
 /// Width of one bin of `RunSummary::e2e_histogram`, ms.
+/// How often the supervisor checks its children for exits and hangs: a killed stage is seen
+/// within this (docs/faults.md).
+const SUPERVISOR_TICK: Duration = Duration::from_millis(20);
+
+/// An output service the supervisor observes for the input deadline: it reports the
+/// (episode, frame) of each sample of this run.
+trait OutputSeen {
+    fn seen(&self, run_id: u64, f: &mut dyn FnMut(u32, u64));
+}
+
+impl<T: Message> OutputSeen for Input<T> {
+    fn seen(&self, run_id: u64, f: &mut dyn FnMut(u32, u64)) {
+        self.drain_events();
+        let _ = self.take_all(|m| {
+            let h = m.header();
+            if h.run_id == run_id {
+                f(h.episode, h.frame_id);
+            }
+        });
+    }
+}
+
 pub const E2E_BIN_MS: f64 = 0.25;
 /// Bins of `RunSummary::e2e_histogram` (the last holds everything from 39.75 ms up).
 pub const E2E_BINS: usize = 160;
@@ -180,7 +202,25 @@ pub struct RunSummary {
     /// The same, over the frames from the onset of an anomaly after which the target was never
     /// tracked again to the end of its episode.
     pub lost_causes_unrecovered: crate::lost::LostCauses,
+    /// Every frame's capture time and whether its action was applied, in the order the frames
+    /// came (`cel chaos` counts the frames each fault cost). Not in the JSON summary.
+    #[serde(skip)]
+    pub frame_control: Vec<FrameControl>,
 }
+
+/// One frame of a run, for the frames-lost count of `cel chaos`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct FrameControl {
+    /// CLOCK_MONOTONIC ns of the frame's capture.
+    pub capture_ns: u64,
+    pub episode: u32,
+    pub frame: u64,
+    /// The frame whose action this frame's truth reports applied, if one was.
+    pub applied_for: Option<u64>,
+}
+
+/// Frames kept for `RunSummary::frame_control`: 18 hours at 30 fps, 40 bytes each.
+const FRAME_CONTROL_CAP: usize = 2_000_000;
 
 #[derive(Debug, Clone, Copy, serde::Serialize)]
 pub struct CleanupSummary {
@@ -244,6 +284,17 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
     // Decisions, for the mode-switch timing (observer: every sample, not the latest).
     let decisions: Input<Decision> =
         Input::open_standalone(&node, &opts.domain).map_err(setup("decision"))?;
+    // The other stages' outputs, for the input deadline (Supervisor::on_output): read on
+    // every wake-up, never waited on.
+    let similarity: Input<SimilarityMap> =
+        Input::open_standalone(&node, &opts.domain).map_err(setup("similarity"))?;
+    let fused: Input<FusedState> =
+        Input::open_standalone(&node, &opts.domain).map_err(setup("fused"))?;
+    let actions: Input<Action> =
+        Input::open_standalone(&node, &opts.domain).map_err(setup("action"))?;
+    // Frames: only their headers are read, and each sample is released at once.
+    let frames: Input<Frame> =
+        Input::open_standalone(&node, &opts.domain).map_err(setup("frame"))?;
     let mut switch_log = crate::switches::SwitchLog::default();
 
     let scenario = opts
@@ -303,6 +354,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
         subs,
     )?;
     sup.startup_timeout = opts.startup_timeout;
+    sup.realtime = opts.mode == TimeMode::Realtime;
     sup.spawn_all()?;
 
     let waitset = WaitSetBuilder::new()
@@ -318,7 +370,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
         .attach_notification(decisions.listener())
         .map_err(|e| RunError::Setup(format!("wait set: {e:?}")))?;
     let tick = waitset
-        .attach_interval(Duration::from_millis(50))
+        .attach_interval(SUPERVISOR_TICK)
         .map_err(|e| RunError::Setup(format!("wait set: {e:?}")))?;
 
     // Every frame's truth, for plots and the determinism test.
@@ -347,6 +399,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
     let mut interrupted = false;
     let mut last_cpu_sample = Instant::now();
     let mut max_rejected_this_episode = 0u32;
+    let mut frame_control: Vec<FrameControl> = Vec::new();
     let seed_of = |episode: u32| opts.seed.wrapping_add(episode as u64);
 
     let start_episode = |index: u32| -> Result<(), String> {
@@ -397,10 +450,27 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
                 break;
             }
         }
+        // Who answered what (the input deadline).
+        frames.seen(run_id, &mut |episode, frame| sup.on_frame(episode, frame));
+        for (role, input) in [
+            (StageId::Perception, &similarity as &dyn OutputSeen),
+            (StageId::Memory, &fused),
+            (StageId::Policy, &actions),
+        ] {
+            input.seen(run_id, &mut |episode, frame| {
+                sup.on_output(role, episode, frame, true)
+            });
+        }
         if got_decision {
             decisions.drain_events();
             let _ = decisions.take_all(|d| {
                 if d.header.run_id == run_id {
+                    sup.on_output(
+                        StageId::Cognition,
+                        d.header.episode,
+                        d.header.frame_id,
+                        true,
+                    );
                     switch_log.record_decision(d.header.episode, d.header.frame_id, d.mode, d.aem);
                     let lead = lead_peak(&d);
                     switch_log.record_lead(d.header.episode, d.header.frame_id, lead);
@@ -432,7 +502,22 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
                 if t.header.run_id != run_id {
                     return;
                 }
+                sup.on_output(
+                    StageId::Simulator,
+                    t.header.episode,
+                    t.header.frame_id,
+                    t.episode_status == episode_status::RUNNING,
+                );
                 stats.record(&t);
+                if frame_control.len() < FRAME_CONTROL_CAP {
+                    frame_control.push(FrameControl {
+                        capture_ns: t.header.capture_ns,
+                        episode: t.header.episode,
+                        frame: t.header.frame_id,
+                        applied_for: (t.last_action.outcome == action_outcome::APPLIED)
+                            .then_some(t.last_action.frame_id),
+                    });
+                }
                 switch_log.record_truth(
                     t.header.episode,
                     t.header.frame_id,
@@ -541,6 +626,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
                     next_episode(*index + 1, opts.episodes)
                 };
                 if let Phase::Episode { index, .. } = phase {
+                    sup.on_episode_started(index);
                     if let Err(e) = start_episode(index) {
                         failure = Some(format!("cannot send control: {e}"));
                         break;
@@ -599,6 +685,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
                         // starts once a new simulator is ready.
                         if *role == StageId::Simulator {
                             if let Phase::Episode { index, started } = phase {
+                                sup.on_episode_abandoned(index);
                                 results.push(EpisodeResult::aborted(
                                     index,
                                     seed_of(index),
@@ -630,6 +717,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
                         let index = results.len() as u32;
                         phase = next_episode(index, opts.episodes);
                         if let Phase::Episode { index, .. } = phase {
+                            sup.on_episode_started(index);
                             if let Err(e) = start_episode(index) {
                                 failure = Some(format!("cannot send control: {e}"));
                                 break;
@@ -656,6 +744,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
                     stop_episode(&control, run_id, index);
                     phase = next_episode(index + 1, opts.episodes);
                     if let Phase::Episode { index, .. } = phase {
+                        sup.on_episode_started(index);
                         if let Err(e) = start_episode(index) {
                             failure = Some(format!("cannot send control: {e}"));
                             break;
@@ -683,6 +772,10 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
     drop(g_heartbeat);
     drop(g_decision);
     drop(decisions);
+    drop(similarity);
+    drop(fused);
+    drop(actions);
+    drop(frames);
     drop(tick);
     drop(waitset);
     drop(control);
@@ -721,6 +814,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
         summary.lost_causes.merge(&r.lost_causes);
     }
     summary.lost_causes_unrecovered = unrecovered;
+    summary.frame_control = frame_control;
     Ok(summary)
 }
 
@@ -862,6 +956,7 @@ fn summarize(
         mode_switches: Default::default(),
         lost_causes: Default::default(),
         lost_causes_unrecovered: Default::default(),
+        frame_control: Vec::new(),
     }
 }
 

@@ -32,6 +32,8 @@ pub struct ExitRecord {
     /// Its replacement reported ready this long after the exit, ms (`None`: never, or no
     /// restart).
     pub ready_again_ms: Option<f64>,
+    /// Its replacement published its first output this long after the exit, ms.
+    pub first_output_ms: Option<f64>,
 }
 
 /// One supervised stage.
@@ -62,6 +64,54 @@ pub struct ManagedStage {
     restart_times: std::collections::VecDeque<Instant>,
     /// Incarnations in a row that died within `CRASH_LOOP_LIFETIME` (the restart backoff).
     quick_failures: u32,
+    /// The input deadline's bookkeeping (see [`Supervisor::on_output`]).
+    deadline: InputDeadline,
+    /// When the last incarnation ended, until the replacement's first output.
+    awaiting_first_output: Option<Instant>,
+}
+
+/// What the input deadline knows of one stage: the newest (episode, frame) it answered, the
+/// newest it was offered (its upstream's output), and since when an offered input has been
+/// waiting for an answer.
+#[derive(Debug, Default, Clone, Copy)]
+struct InputDeadline {
+    answered: Option<(u32, u64)>,
+    offered: Option<(u32, u64)>,
+    waiting_since: Option<Instant>,
+    /// When the current incarnation reported ready: its clock starts no earlier.
+    ready_at: Option<Instant>,
+}
+
+impl InputDeadline {
+    fn offer(&mut self, key: (u32, u64), now: Instant) {
+        if self.answered.is_some_and(|a| a >= key) {
+            return;
+        }
+        self.offered = Some(self.offered.map_or(key, |o| o.max(key)));
+        self.waiting_since.get_or_insert(now);
+    }
+
+    fn answer(&mut self, key: (u32, u64), now: Instant) {
+        self.answered = Some(self.answered.map_or(key, |a| a.max(key)));
+        // Progress restarts the clock: a stage that skips inputs (latest wins) but keeps
+        // answering is not hung.
+        self.waiting_since = match (self.offered, self.answered) {
+            (Some(o), Some(a)) if o > a => Some(now),
+            _ => None,
+        };
+    }
+
+    fn clear(&mut self) {
+        self.offered = None;
+        self.waiting_since = None;
+    }
+
+    /// How long an input has waited for the current incarnation.
+    fn waited(&self, now: Instant) -> Option<Duration> {
+        let since = self.waiting_since?;
+        let since = self.ready_at.map_or(since, |r| r.max(since));
+        Some(now.saturating_duration_since(since))
+    }
 }
 
 /// A stage that dies sooner than this after its start is in a crash loop: its restarts back
@@ -126,6 +176,11 @@ pub struct Supervisor {
     /// Startup allowance before a stage that never reported ready counts as hung.
     pub startup_timeout: Duration,
     substitutions: Vec<(String, String)>,
+    /// The latest episode whose final frame was seen (the input deadline).
+    episode_over: Option<u32>,
+    /// Realtime runs: the simulator's clock is an input too, so a simulator that stops
+    /// publishing frames is hung whether or not an action came.
+    pub realtime: bool,
 }
 
 impl Supervisor {
@@ -180,6 +235,8 @@ impl Supervisor {
                 skipped_by_pid: Default::default(),
                 restart_times: Default::default(),
                 quick_failures: 0,
+                deadline: InputDeadline::default(),
+                awaiting_first_output: None,
             });
         }
         Ok(Supervisor {
@@ -191,6 +248,8 @@ impl Supervisor {
             stopping: false,
             startup_timeout: Duration::from_secs(20),
             substitutions,
+            episode_over: None,
+            realtime: false,
         })
     }
 
@@ -281,6 +340,7 @@ impl Supervisor {
         stage.next_start = None;
         stage.killed_for = None;
         stage.cpu_ticks_current = 0;
+        stage.deadline.ready_at = None;
         Ok(())
     }
 
@@ -299,6 +359,10 @@ impl Supervisor {
         stage.skipped_by_pid.insert(hb.pid, hb.skipped);
         if hb.state == stage_state::READY && !stage.ready {
             stage.ready = true;
+            stage.deadline.ready_at = Some(Instant::now());
+            // What was offered before it was ready (before its inputs were connected) may
+            // never reach it: only later inputs count against its deadline.
+            stage.deadline.clear();
             if let Some(down) = stage.down_since.take() {
                 if let Some(last) = stage.exits.last_mut() {
                     last.ready_again_ms
@@ -308,6 +372,90 @@ impl Supervisor {
             return Some(stage.spec.role);
         }
         None
+    }
+
+    /// Records that stage `role` published its output for (`episode`, `frame`) (the supervisor
+    /// observes every stage's output service), and offers it to the stage downstream as its
+    /// input. The input deadline (`input_deadline_ms`) declares a stage hung that holds an
+    /// input that long without an output, whatever its heartbeat says. The simulator's output
+    /// is its truth, and its input the action for its latest frame, answered by the next
+    /// frame; `episode_running` is false on the episode's final frame, after which no frame
+    /// answers an action. Perception's input is the frame itself ([`Self::on_frame`]): the
+    /// simulator publishes truth before it renders the image, and a simulator stopped in
+    /// between sent no frame to wait for.
+    pub fn on_output(&mut self, role: StageId, episode: u32, frame: u64, episode_running: bool) {
+        let now = Instant::now();
+        let downstream = match role {
+            StageId::Perception => Some((StageId::Memory, (episode, frame))),
+            StageId::Memory => Some((StageId::Cognition, (episode, frame))),
+            StageId::Cognition => Some((StageId::Policy, (episode, frame))),
+            StageId::Policy => Some((StageId::Simulator, (episode, frame + 1))),
+            _ => None,
+        };
+        if let Some(stage) = self.stages.iter_mut().find(|s| s.spec.role == role) {
+            stage.deadline.answer((episode, frame), now);
+            // Only the replacement's: a sample the old process left in the queue is older.
+            let replacement = stage.ready;
+            if let Some(down) = stage.awaiting_first_output.filter(|_| replacement) {
+                stage.awaiting_first_output = None;
+                if let Some(last) = stage.exits.last_mut() {
+                    last.first_output_ms = Some(now.duration_since(down).as_secs_f64() * 1e3);
+                }
+            }
+            if role == StageId::Simulator && !episode_running {
+                // The episode is over: the actions still coming for it wait for nothing.
+                stage.deadline.clear();
+                self.episode_over = Some(self.episode_over.map_or(episode, |e| e.max(episode)));
+            } else if role == StageId::Simulator && self.realtime {
+                // The next frame is due one period from now, action or not.
+                stage.deadline.offer((episode, frame + 1), now);
+            }
+        }
+        if let Some((next, key)) = downstream {
+            if next == StageId::Simulator && self.episode_over.is_some_and(|e| e >= key.0) {
+                return;
+            }
+            if let Some(stage) = self.stages.iter_mut().find(|s| s.spec.role == next) {
+                stage.deadline.offer(key, now);
+            }
+        }
+    }
+
+    /// The simulator published the image of (`episode`, `frame`): perception owes its map.
+    pub fn on_frame(&mut self, episode: u32, frame: u64) {
+        let now = Instant::now();
+        if let Some(stage) = self
+            .stages
+            .iter_mut()
+            .find(|s| s.spec.role == StageId::Perception)
+        {
+            stage.deadline.offer((episode, frame), now);
+        }
+    }
+
+    /// The supervisor asked for episode `episode`: the simulator owes its first frame.
+    pub fn on_episode_started(&mut self, episode: u32) {
+        let now = Instant::now();
+        if let Some(stage) = self
+            .stages
+            .iter_mut()
+            .find(|s| s.spec.role == StageId::Simulator)
+        {
+            stage.deadline.offer((episode, 0), now);
+        }
+    }
+
+    /// The episode in flight ended without its final frame (the simulator died, or the run
+    /// stopped it): nothing waits on its actions any more.
+    pub fn on_episode_abandoned(&mut self, episode: u32) {
+        self.episode_over = Some(self.episode_over.map_or(episode, |e| e.max(episode)));
+        if let Some(stage) = self
+            .stages
+            .iter_mut()
+            .find(|s| s.spec.role == StageId::Simulator)
+        {
+            stage.deadline.clear();
+        }
     }
 
     pub fn all_ready(&self) -> bool {
@@ -340,6 +488,7 @@ impl Supervisor {
                 stage.cpu_ticks_done += stage.cpu_ticks_current;
                 stage.cpu_ticks_current = 0;
                 stage.down_since = Some(now);
+                stage.awaiting_first_output = Some(now);
                 let code = status.code();
                 let signal = status.signal();
                 let reason = match (&stage.killed_for, code, signal) {
@@ -361,6 +510,7 @@ impl Supervisor {
                     last_log_line: last_log_line(&stage.log_path),
                     at_ns: shared_types::monotonic_ns(),
                     ready_again_ms: None,
+                    first_output_ms: None,
                 });
                 let allowed = match stage.spec.restart {
                     RestartPolicy::Never => false,
@@ -428,8 +578,16 @@ impl Supervisor {
                     Some(t) => stage.ready && now.duration_since(t) > limit,
                     None => now.duration_since(stage.spawned_at) > startup_timeout,
                 };
-                if silent && stage.killed_for.is_none() {
-                    stage.killed_for = Some(if stage.last_heartbeat.is_some() {
+                let deadline = Duration::from_millis(stage.spec.input_deadline_ms);
+                let held = if stage.ready {
+                    stage.deadline.waited(now).filter(|w| *w > deadline)
+                } else {
+                    None
+                };
+                if (silent || held.is_some()) && stage.killed_for.is_none() {
+                    stage.killed_for = Some(if let (false, Some(w)) = (silent, held) {
+                        format!("held an input for {} ms without an output", w.as_millis())
+                    } else if stage.last_heartbeat.is_some() {
                         format!("no heartbeat for {} ms", stage.spec.heartbeat_timeout_ms)
                     } else {
                         format!("not ready after {} s", startup_timeout.as_secs())
@@ -559,4 +717,44 @@ pub fn last_log_line(path: &Path) -> String {
                 .map(str::to_string)
         })
         .unwrap_or_default()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_offered_input_waits_until_the_stage_answers_it_or_a_newer_one() {
+        let t0 = Instant::now();
+        let later = |ms: u64| t0 + Duration::from_millis(ms);
+        let mut d = InputDeadline::default();
+        assert_eq!(d.waited(t0), None, "nothing offered, nothing waits");
+        d.offer((0, 1), t0);
+        d.offer((0, 2), later(30));
+        assert_eq!(d.waited(later(100)), Some(Duration::from_millis(100)));
+        // Answering an older input than the newest offered is progress: the clock restarts.
+        d.answer((0, 1), later(120));
+        assert_eq!(d.waited(later(150)), Some(Duration::from_millis(30)));
+        // Answering the newest (latest wins may skip some) clears it.
+        d.answer((0, 2), later(160));
+        assert_eq!(d.waited(later(500)), None);
+        // An input it answered already is no new input.
+        d.offer((0, 2), later(510));
+        assert_eq!(d.waited(later(900)), None);
+        // A new episode's frame 0 is newer than any frame of the last one.
+        d.offer((1, 0), later(1000));
+        assert!(d.waited(later(1001)).is_some());
+    }
+
+    #[test]
+    fn a_replacement_gets_the_whole_deadline_from_when_it_is_ready() {
+        let t0 = Instant::now();
+        let mut d = InputDeadline::default();
+        d.offer((0, 5), t0);
+        d.ready_at = Some(t0 + Duration::from_millis(400));
+        assert_eq!(
+            d.waited(t0 + Duration::from_millis(450)),
+            Some(Duration::from_millis(50))
+        );
+    }
 }

@@ -173,7 +173,7 @@ pub fn types() -> Vec<TypeInfo> {
             history_poses: [UavPose; HISTORY],
             history_peaks: [PeakSet; HISTORY],
             n_tracked: u32,
-            _pad: u32,
+            history_restarted: u32,
             tracked: [TrackedPeak; MAX_PEAKS],
             landmark: Landmark
         }),

@@ -234,7 +234,11 @@ pub struct FusedState {
     pub history_peaks: [PeakSet; HISTORY],
     /// Valid entries in `tracked`.
     pub n_tracked: u32,
-    pub _pad: u32,
+    /// 1 when the history does not reach back to the episode's start: the memory began
+    /// mid-episode (it was restarted) or cleared its history after a gap, and the episode's
+    /// earlier steps are gone (docs/faults.md). 0 from writers that predate the field, which
+    /// is the same as "not restarted".
+    pub history_restarted: u32,
     pub tracked: [TrackedPeak; MAX_PEAKS],
     pub landmark: Landmark,
 }
@@ -257,6 +261,11 @@ pub mod rule {
     pub const NONE: u8 = 0;
     pub const RULE_ONE: u8 = 1;
     pub const RULE_TWO: u8 = 2;
+    /// No rule, and no decision the policy may take either: the UAV holds (`mode` = ANOMALY,
+    /// `rule_action` = [`super::NO_ACTION`]). Cognition sends it for a state it cannot use (a
+    /// non-finite pose) and while the memory rebuilds a history it lost mid-episode (a restart;
+    /// docs/faults.md).
+    pub const HOLD: u8 = 3;
 }
 
 /// Anomaly elimination (AEM) status.

@@ -57,6 +57,12 @@ fn every_stage_killed_mid_run_is_detected_and_replaced_and_the_run_completes() {
     for f in faults {
         assert_eq!(f["recovered"], true, "{f:#}");
         assert!(f["detect_ms"].as_f64().unwrap() < 1000.0, "{f:#}");
+        // The replacement works, not only starts: it published, and an action computed
+        // after the fault was applied (a perception restarted mid-episode gets the
+        // episode's templates; a memory's or cognition's gets the world map).
+        assert!(f["first_output_ms"].is_number(), "{f:#}");
+        assert!(f["control_back_ms"].is_number(), "{f:#}");
+        assert!(f["frames_lost"].is_number(), "{f:#}");
     }
     assert_eq!(r["run_completed"], true, "{r:#}");
     assert_eq!(r["leaked_files"], 0);
@@ -64,7 +70,38 @@ fn every_stage_killed_mid_run_is_detected_and_replaced_and_the_run_completes() {
 }
 
 #[test]
+fn a_stopped_stage_holding_an_input_is_declared_hung_by_the_input_deadline_and_replaced() {
+    let (status, r, out) = chaos(
+        "chaos-deadline",
+        &[
+            "--kill",
+            "perception,cognition",
+            "--signals",
+            "stop",
+            "--every",
+            "2",
+        ],
+    );
+    assert!(status.success(), "{out}");
+    let faults = r["faults"].as_array().unwrap();
+    assert_eq!(faults.len(), 2, "{r:#}");
+    for f in faults {
+        assert_eq!(f["recovered"], true, "{f:#}");
+        assert!(
+            f["reason"].as_str().unwrap().contains("held an input"),
+            "{f:#}"
+        );
+        // The 250 ms deadline, well before the 500 ms heartbeat timeout would fire.
+        let detect = f["detect_ms"].as_f64().unwrap();
+        assert!((200.0..3000.0).contains(&detect), "{f:#}");
+        assert!(f["control_back_ms"].is_number(), "{f:#}");
+    }
+    assert_eq!(r["run_completed"], true, "{r:#}");
+}
+
+#[test]
 fn a_stopped_stage_is_declared_hung_by_its_heartbeat_and_replaced() {
+    // The input deadline far off: the heartbeat must find the hang on its own.
     let (status, r, out) = chaos(
         "chaos-stop",
         &[
@@ -76,6 +113,8 @@ fn a_stopped_stage_is_declared_hung_by_its_heartbeat_and_replaced() {
             "2",
             "--every",
             "2",
+            "--input-deadline-ms",
+            "60000",
         ],
     );
     assert!(status.success(), "{out}");

@@ -35,7 +35,7 @@ use rules::{PlanContext, StepParams};
 use shared_types::geometry::ActionSteps;
 use shared_types::state::flatten_policy_state;
 use shared_types::{
-    aem, mode, rule, Decision, FusedState, Landmark, WorldMap, NO_ACTION, POLICY_STATE_DIM,
+    aem, mode, rule, Decision, FusedState, Landmark, WorldMap, HISTORY, NO_ACTION, POLICY_STATE_DIM,
 };
 use track::{Breadcrumbs, Sighting, TargetTrack};
 
@@ -83,6 +83,9 @@ pub struct DecisionStats {
     pub reset: bool,
     /// Non-finite input values that were ignored.
     pub guarded: u32,
+    /// The UAV holds while the memory rebuilds a history it lost mid-episode (a restarted
+    /// memory; docs/faults.md): `rule::HOLD`.
+    pub held_for_history: bool,
 }
 
 /// The rule handling one anomaly.
@@ -232,14 +235,14 @@ impl Cognition {
         }
     }
 
-    /// Writes the decision for a fused state that cannot be used: C_t = ANOMALY with no rule
-    /// action, so the policy holds.
+    /// Writes the decision for a fused state that cannot be used: C_t = ANOMALY, `rule::HOLD`
+    /// and no rule action, so the policy holds.
     fn write_hold(&self, fused: &FusedState, out: &mut Decision) {
         out.header = fused.header;
         out.pose = fused.pose;
         out.mode = mode::ANOMALY;
         out.anomaly = shared_types::anomaly::NONE;
-        out.rule = rule::NONE;
+        out.rule = rule::HOLD;
         out.aem = self.aem_status;
         out.rule_action = NO_ACTION;
         out.cof = shared_types::CofTerms::default();
@@ -383,6 +386,18 @@ impl Cognition {
             self.episode = Some(key);
         }
         self.last_frame = Some(frame);
+        // A memory restarted mid-episode has lost the history the ACM, the policy state and
+        // the rules read: hold until its history is full again (docs/faults.md). A memory that
+        // ran from the episode's start has a short history only in the first steps, which
+        // are not held.
+        if fused.passthrough == 0
+            && fused.history_restarted != 0
+            && (fused.history_len as usize) < HISTORY
+        {
+            self.write_hold(fused, out);
+            stats.held_for_history = true;
+            return Ok(stats);
+        }
 
         // What the memory recorded: the UAV's path and the target's sightings.
         self.crumbs

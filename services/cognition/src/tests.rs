@@ -943,10 +943,11 @@ fn a_non_finite_pose_gives_a_hold_and_bad_values_are_guarded() {
     assert_eq!(
         (
             scene.out.mode,
+            scene.out.rule,
             scene.out.rule_action,
             scene.out.policy_state_len
         ),
-        (mode::ANOMALY, NO_ACTION, 0)
+        (mode::ANOMALY, rule::HOLD, NO_ACTION, 0)
     );
     scene.fused.pose = start_pose();
     scene.fused.raw[3] = f32::NAN;
@@ -957,6 +958,34 @@ fn a_non_finite_pose_gives_a_hold_and_bad_values_are_guarded() {
     // One NaN cell, the bad tracked peak, the impossible count and the bad landmark.
     assert_eq!(s.guarded, 4);
     assert_eq!(scene.out.mode, mode::NORMAL);
+}
+
+#[test]
+fn a_memory_restarted_mid_episode_makes_cognition_hold_until_its_history_is_full() {
+    let cfg = test_config(RuleSet::Both);
+    let mut scene = Scene::new(cfg, None, start_pose());
+    scene.fused.history_len = shared_types::HISTORY as u32;
+    track(&mut scene, (5.0, 0.0), 20);
+    // The memory comes back empty-handed: the UAV holds while its history refills.
+    scene.fused.history_restarted = 1;
+    for len in 1..shared_types::HISTORY as u32 {
+        scene.fused.history_len = len;
+        scene.see_target((5.0, 0.0), 0.8);
+        let s = scene.step();
+        assert!(s.held_for_history, "history of {len}");
+        assert_eq!(
+            (scene.out.mode, scene.out.rule, scene.out.rule_action),
+            (mode::ANOMALY, rule::HOLD, NO_ACTION)
+        );
+    }
+    scene.fused.history_len = shared_types::HISTORY as u32;
+    let s = scene.step();
+    assert!(!s.held_for_history);
+    assert_eq!((scene.out.mode, scene.out.rule), (mode::NORMAL, rule::NONE));
+    // A memory without history (EL(EA)'s passthrough) is never held for it.
+    scene.fused.passthrough = 1;
+    scene.fused.history_len = 0;
+    assert!(!scene.step().held_for_history);
 }
 
 #[test]

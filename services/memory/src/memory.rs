@@ -211,6 +211,8 @@ pub struct SequentialMemory {
     next_track_id: u32,
     landmark: Landmark,
     last: Option<(u64, u32, u64)>,
+    /// The history does not reach back to the episode's start (`FusedState::history_restarted`).
+    history_restarted: bool,
     stats: MemoryStats,
     // Scratch of one update.
     current: HistoryEntry,
@@ -231,6 +233,7 @@ impl SequentialMemory {
             next_track_id: 1,
             landmark: Landmark::default(),
             last: None,
+            history_restarted: false,
             stats: MemoryStats::default(),
             current: HistoryEntry::EMPTY,
             key_grid: [[None; MAX_PEAKS]; HISTORY],
@@ -330,7 +333,6 @@ impl SequentialMemory {
         out.pose = map.pose;
         out.camera = map.camera;
         out.passthrough = 0;
-        out._pad = 0;
         // Guard the raw map: NaN/inf -> 0, outside [0, 1] -> clamped.
         for (dst, &v) in out.raw.iter_mut().zip(map.values.iter()) {
             let g = if v.is_finite() {
@@ -345,14 +347,31 @@ impl SequentialMemory {
         }
         self.stats.guarded_values += st.guarded_values as u64;
 
-        if let Some(reason) = self.sequence_check(&map.header, &mut st) {
+        let first_of_run = self.last.is_none();
+        let reset = self.sequence_check(&map.header, &mut st);
+        if let Some(reason) = reset {
             self.reset(reason);
             st.reset = Some(reason);
         }
+        // Whether the history reaches back to the episode's start: a memory that begins (a
+        // fresh process, a new episode) more than a tolerated gap into the episode was
+        // restarted, and a reset inside the episode lost what came before.
+        match reset {
+            None if !first_of_run => {}
+            None | Some(ResetReason::NewRun) | Some(ResetReason::NewEpisode) => {
+                self.history_restarted = map.header.frame_id > self.cfg.max_gap_frames;
+            }
+            Some(ResetReason::FrameIdNotIncreasing) | Some(ResetReason::GapTooLong) => {
+                self.history_restarted = true;
+            }
+        }
+        out.history_restarted = self.history_restarted as u32;
         self.last = Some((map.header.run_id, map.header.episode, map.header.frame_id));
 
         if self.cfg.passthrough {
             self.fill_without_history(out);
+            // No history is kept, so none can be lost.
+            out.history_restarted = 0;
             out.passthrough = 1;
             return Ok(st);
         }

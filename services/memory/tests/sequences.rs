@@ -384,6 +384,42 @@ fn a_gap_longer_than_the_limit_resets_the_history_but_keeps_the_landmark() {
 }
 
 #[test]
+fn a_memory_started_mid_episode_marks_its_history_as_restarted_until_the_next_episode() {
+    let frames = generate(&SceneConfig {
+        frames: 80,
+        ..SceneConfig::clean(5)
+    });
+    // From the start of the episode: not restarted.
+    let mut mem = new_memory();
+    let mut out = fused();
+    run(&mut mem, &mut out, &frames[..10]);
+    assert_eq!(out.history_restarted, 0);
+    // A fresh memory (a restarted process) whose first map is 40 frames into the episode.
+    let mut mem = new_memory();
+    run(&mut mem, &mut out, &frames[40..50]);
+    assert_eq!(
+        out.history_restarted, 1,
+        "the episode's first 40 steps are gone"
+    );
+    assert_eq!(
+        out.history_len as usize, HISTORY,
+        "the history itself refills"
+    );
+    // A gap longer than the limit loses the history in a memory that ran from the start.
+    let mut mem = new_memory();
+    run(&mut mem, &mut out, &frames[..10]);
+    let jump = 10 + MemoryConfig::default().max_gap_frames as usize + 1;
+    mem.update(&frames[jump].map, &mut out)
+        .expect("valid frame");
+    assert_eq!(out.history_restarted, 1);
+    // The next episode starts whole.
+    let mut next = frames[0].map;
+    next.header.episode += 1;
+    mem.update(&next, &mut out).expect("valid frame");
+    assert_eq!(out.history_restarted, 0);
+}
+
+#[test]
 fn passthrough_publishes_the_raw_map_without_history() {
     let frames = generate(&SceneConfig {
         frames: 10,

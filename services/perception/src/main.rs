@@ -52,19 +52,20 @@ fn run(args: &Args) -> Result<cel_stage::StopReason, StageError> {
         e.set(e.get() + 1);
     };
     stage.run(&[&frames, &templates], None, |wake| {
-        if wake == Wake::Input(1) {
-            if let Some(t) = templates.take_latest()? {
-                if tracker.take(&t) {
-                    match engine.set_templates(&t) {
-                        Ok(s) => {
-                            said_no_templates = false;
-                            info!(
-                                "templates generation {}: {} in use, {} left out",
-                                t.generation, s.used, s.guarded
-                            );
-                        }
-                        Err(e) => warn!("templates generation {}: {e}", t.generation),
+        // On every wake-up, not only on the templates' own event: a perception restarted
+        // mid-episode is handed the episode's templates as history without an event
+        // (docs/faults.md), and a receive that finds nothing costs next to nothing.
+        if let Some(t) = templates.take_latest()? {
+            if tracker.take(&t) {
+                match engine.set_templates(&t) {
+                    Ok(s) => {
+                        said_no_templates = false;
+                        info!(
+                            "templates generation {}: {} in use, {} left out",
+                            t.generation, s.used, s.guarded
+                        );
                     }
+                    Err(e) => warn!("templates generation {}: {e}", t.generation),
                 }
             }
         }

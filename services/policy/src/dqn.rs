@@ -250,7 +250,15 @@ impl Learner {
         self.stats.env_steps += 1;
         // A reference action outside the action set is no reference (guidance and labels).
         let reference = reference.filter(|&r| (r as usize) < NUM_ACTIONS);
-        let choice = if d.mode == mode::NORMAL || d.rule_action == NO_ACTION {
+        let choice = if let Some((action, source)) = crate::imposed_action(d) {
+            Choice {
+                action,
+                source,
+                q_value: 0.0,
+                explored: false,
+                guided: false,
+            }
+        } else {
             let q = self.online.forward(&next[..], &mut self.scratch);
             let (best, qv) = argmax(q);
             let draw = (self.rand() >> 40) as f32 / (1u64 << 24) as f32;
@@ -271,18 +279,6 @@ impl Learner {
                 q_value: qv,
                 explored: explore,
                 guided,
-            }
-        } else {
-            Choice {
-                action: d.rule_action,
-                source: if d.rule == shared_types::rule::RULE_TWO {
-                    action_source::RULE_TWO
-                } else {
-                    action_source::RULE_ONE
-                },
-                q_value: 0.0,
-                explored: false,
-                guided: false,
             }
         };
         let label = match reference {

@@ -8,7 +8,26 @@ pub mod tracker;
 pub mod weights;
 
 use serde::{Deserialize, Serialize};
+use shared_types::{action_source, mode, rule, Decision, NO_ACTION};
 use std::path::PathBuf;
+
+/// The action a decision imposes, with who chose it, when the policy's own controller must
+/// not act: cognition's hold (`rule::HOLD`: the UAV holds) or the action of the rule in force
+/// (anomaly mode). `None`: the policy decides (normal mode, or an anomaly no rule handles).
+pub fn imposed_action(d: &Decision) -> Option<(u8, u8)> {
+    if d.rule == rule::HOLD {
+        Some((NO_ACTION, action_source::HOLD))
+    } else if d.mode != mode::NORMAL && d.rule_action != NO_ACTION {
+        let source = if d.rule == rule::RULE_TWO {
+            action_source::RULE_TWO
+        } else {
+            action_source::RULE_ONE
+        };
+        Some((d.rule_action, source))
+    } else {
+        None
+    }
+}
 
 /// Evaluation or training.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
@@ -64,5 +83,29 @@ impl Default for PolicyConfig {
             checkpoint_every: 20,
             train: dqn::TrainConfig::default(),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use shared_types::Message;
+
+    #[test]
+    fn a_hold_from_cognition_holds_and_a_rule_action_is_passed_on_with_its_rule() {
+        let mut d = Decision::zeroed();
+        d.mode = mode::NORMAL;
+        d.rule_action = NO_ACTION;
+        assert_eq!(imposed_action(&d), None, "normal mode: the policy decides");
+        d.mode = mode::ANOMALY;
+        assert_eq!(imposed_action(&d), None, "an anomaly no rule handles");
+        d.rule = rule::RULE_TWO;
+        d.rule_action = 4;
+        assert_eq!(imposed_action(&d), Some((4, action_source::RULE_TWO)));
+        d.rule = rule::RULE_ONE;
+        assert_eq!(imposed_action(&d), Some((4, action_source::RULE_ONE)));
+        d.rule = rule::HOLD;
+        d.rule_action = NO_ACTION;
+        assert_eq!(imposed_action(&d), Some((NO_ACTION, action_source::HOLD)));
     }
 }

@@ -7,7 +7,7 @@ use cel_policy::dqn::{argmax, Learner};
 use cel_policy::features::normalise_state;
 use cel_policy::qnet::QNetwork;
 use cel_policy::tracker::MapTracker;
-use cel_policy::{weights, Controller, Mode, PolicyConfig};
+use cel_policy::{imposed_action, weights, Controller, Mode, PolicyConfig};
 use cel_stage::{exit_code, exit_with, CommonArgs, Flow, Stage, StageError, Wake};
 use clap::Parser;
 use shared_types::*;
@@ -27,6 +27,9 @@ struct Args {
 struct RunSection {
     pipeline_dir: Option<std::path::PathBuf>,
 }
+
+/// The checkpoint a training policy writes every `checkpoint_every` episodes.
+const LATEST_CHECKPOINT: &str = "policy-latest.celq";
 
 fn main() {
     let args = Args::parse();
@@ -54,6 +57,20 @@ fn run(args: &Args) -> Result<cel_stage::StopReason, StageError> {
         }
         cel_stage::info!("controller: map-steered tracker (no network)");
         return run_tracker(&stage, &cfg);
+    }
+    // A training policy restarted by the supervisor (a crash, a fault) resumes from its last
+    // checkpoint instead of its starting weights, so the run keeps what it learned up to
+    // there (docs/faults.md). The replay buffer starts empty again.
+    if cfg.mode == Mode::Train {
+        if let Some(latest) = cfg
+            .out_dir
+            .as_ref()
+            .map(|d| d.join(LATEST_CHECKPOINT))
+            .filter(|p| p.exists())
+        {
+            cel_stage::info!("resuming from the checkpoint {}", latest.display());
+            cfg.weights = Some(latest);
+        }
     }
     let net = match &cfg.weights {
         Some(path) => weights::load(path, POLICY_STATE_DIM).unwrap_or_else(|e| fail(e.to_string())),
@@ -91,14 +108,14 @@ fn run(args: &Args) -> Result<cel_stage::StopReason, StageError> {
                 }
                 if let Some(d) = decisions.take_latest()? {
                     stage.note_run(d.header.run_id);
-                    let (action, source, q_value) =
-                        if d.mode != mode::NORMAL && d.rule_action != NO_ACTION {
-                            (d.rule_action, rule_source(d.rule), 0.0)
-                        } else {
+                    let (action, source, q_value) = match imposed_action(&d) {
+                        Some((action, source)) => (action, source, 0.0),
+                        None => {
                             normalise_state(&d.policy_state, &mut input);
                             let (best, q) = argmax(net.forward(&input[..], &mut scratch));
                             (best as u8, action_source::POLICY, q)
-                        };
+                        }
+                    };
                     actions.publish_derived(&d, |a| {
                         a.action = action;
                         a.source = source;
@@ -129,11 +146,8 @@ fn run_tracker(stage: &Stage, cfg: &PolicyConfig) -> Result<cel_stage::StopReaso
                 tracker.reset();
                 episode = Some(key);
             }
-            let (action, source) = if d.mode != mode::NORMAL && d.rule_action != NO_ACTION {
-                (d.rule_action, rule_source(d.rule))
-            } else {
-                (tracker.act(&d.policy_state), action_source::POLICY)
-            };
+            let (action, source) = imposed_action(&d)
+                .unwrap_or_else(|| (tracker.act(&d.policy_state), action_source::POLICY));
             actions.publish_derived(&d, |a| {
                 a.action = action;
                 a.source = source;
@@ -142,14 +156,6 @@ fn run_tracker(stage: &Stage, cfg: &PolicyConfig) -> Result<cel_stage::StopReaso
         }
         Ok(Flow::Continue)
     })
-}
-
-fn rule_source(rule_in_force: u8) -> u8 {
-    if rule_in_force == rule::RULE_TWO {
-        action_source::RULE_TWO
-    } else {
-        action_source::RULE_ONE
-    }
 }
 
 fn train(
@@ -186,7 +192,7 @@ fn train(
     let mut steps = 0u32;
     let mut history: VecDeque<f32> = VecDeque::with_capacity(1000);
     let mut episodes = 0u32;
-    let latest = out_dir.join("policy-latest.celq");
+    let latest = out_dir.join(LATEST_CHECKPOINT);
     let inputs: [&dyn cel_stage::Wakeable; 2] = [decisions, &truths];
     let result = stage.run(&inputs, None, |wake| {
         // Truths first, whatever woke us: a decision's reward and reference action must be

@@ -293,6 +293,10 @@ fn run(args: &Args) -> Result<cel_stage::StopReason, StageError> {
                     }
                 }
                 Wake::Tick => {
+                    // A stage restarted mid-episode gets this episode's templates and world
+                    // map within one tick, not at the next episode (docs/faults.md).
+                    templates.update_connections()?;
+                    world.update_connections()?;
                     if let Some(r) = running.as_mut() {
                         if r.mode == time_mode::LOCKSTEP
                             && monotonic_ns().saturating_sub(r.header.capture_ns) > r.timeout_ns

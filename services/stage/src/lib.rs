@@ -590,6 +590,20 @@ impl<T: Message> Output<T> {
         })
     }
 
+    /// Connects subscribers that came since the last send and hands them the service's
+    /// history. iceoryx2 does this only on a send otherwise, so a stage restarted between two
+    /// sends of a rarely sent message (the templates and the world map, once per episode)
+    /// would wait for the next episode; a publisher of such a message calls this on its tick.
+    pub fn update_connections(&self) -> Result<(), StageError> {
+        use iceoryx2::port::update_connections::UpdateConnections;
+        self.publisher
+            .update_connections()
+            .map_err(|e| StageError::Send {
+                service: self.service.clone(),
+                detail: format!("update connections: {e:?}"),
+            })
+    }
+
     /// Loans a sample, lets `write` fill it in place, sets `header`, appends this stage's trace
     /// stamp (when `recv_ns` is given: the time the input was taken), sends and notifies.
     /// Returns the send time stamped.
