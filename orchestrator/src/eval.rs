@@ -5,12 +5,46 @@
 use crate::run::RunSummary;
 use std::fmt::Write as _;
 
-/// One agent on one scenario.
-#[derive(Debug, Clone, serde::Serialize)]
+/// One run of a cell: `--episodes` episodes from its own first seed (run r of a cell starts at
+/// `--seed + r * --episodes`).
+#[derive(Debug, Clone, Default, serde::Serialize, serde::Deserialize)]
+pub struct RunResult {
+    /// The run's first seed.
+    pub seed: u64,
+    pub episodes: usize,
+    pub successes: usize,
+    pub success_rate: f64,
+    pub rpl_mean: Option<f64>,
+    pub rpl_sd: Option<f64>,
+    pub run_dir: String,
+    pub failure: Option<String>,
+    #[serde(default)]
+    pub interrupted: bool,
+    /// The RPL of each successful episode (for the pooled mean and SD; not in the JSON).
+    #[serde(skip)]
+    pub rpls: Vec<f64>,
+}
+
+impl RunResult {
+    /// A run that finished every episode and did not fail.
+    pub fn complete(&self) -> bool {
+        self.failure.is_none() && !self.interrupted
+    }
+}
+
+fn one_run() -> usize {
+    1
+}
+
+/// One agent on one scenario (at one sweep value and step limit), over `runs` runs.
+#[derive(Debug, Clone, serde::Serialize, serde::Deserialize)]
 pub struct EvalCell {
     pub agent: String,
     pub pipeline_file: String,
     pub scenario: String,
+    /// The scenario file as given (`scenarios/test-2.toml`).
+    #[serde(default)]
+    pub scenario_file: String,
     /// The table's column: the scenario, with the sweep's value and the step limit when they
     /// vary (`test-2 occlusion_ratio=0.4`, `test-1 max_steps=1000`).
     pub column: String,
@@ -19,11 +53,35 @@ pub struct EvalCell {
     pub sweep_value: Option<String>,
     /// The step limit of this cell (`--max-steps`; 0: the scenario's own).
     pub max_steps: u32,
+    /// Runs asked for (`--runs`).
+    #[serde(default = "one_run")]
+    pub runs: usize,
+    /// The first seed of the first run; run r's episodes use `seed + r * episodes ..`.
+    #[serde(default)]
+    pub seed: Option<u64>,
+    /// Episodes per run (`--episodes`; with one run, the episodes it ran).
     pub episodes: usize,
+    /// Episodes run, over all runs.
+    #[serde(default)]
+    pub episodes_run: usize,
+    /// Successes over all runs.
     pub successes: usize,
+    /// successes / episodes_run.
     pub success_rate: f64,
+    /// SR's mean and sample SD over the runs that completed (SD 0 for one run).
+    #[serde(default)]
+    pub sr_mean: f64,
+    #[serde(default)]
+    pub sr_sd: Option<f64>,
+    /// RPL, mean and SD: over the runs' RPL means when runs > 1 (the paper's error bars), over
+    /// the successful episodes with one run (as before `--runs`).
     pub rpl_mean: Option<f64>,
     pub rpl_sd: Option<f64>,
+    /// RPL over every successful episode of every run.
+    #[serde(default)]
+    pub rpl_episodes_mean: Option<f64>,
+    #[serde(default)]
+    pub rpl_episodes_sd: Option<f64>,
     pub anomalies: usize,
     pub reacquired: usize,
     /// Frames in which the target was not tracked, by cause, and the same after the anomalies
@@ -34,8 +92,14 @@ pub struct EvalCell {
     pub outcomes: Vec<(String, usize)>,
     pub e2e_ms_p50: f64,
     pub run_dir: String,
-    /// Why the run did not finish, if it did not.
+    /// Why a run did not finish, if one did not.
     pub failure: Option<String>,
+    /// Ctrl-C ended a run of this cell.
+    #[serde(default)]
+    pub interrupted: bool,
+    /// Each run on its own.
+    #[serde(default)]
+    pub per_run: Vec<RunResult>,
 }
 
 impl EvalCell {
@@ -44,19 +108,40 @@ impl EvalCell {
         for e in &s.episode_results {
             *outcomes.entry(e.status.clone()).or_default() += 1;
         }
-        EvalCell {
-            agent: s.pipeline.clone(),
-            pipeline_file: s.pipeline_file.clone(),
-            scenario: scenario_name(&s.scenario),
-            column: scenario_name(&s.scenario),
-            sweep_key: None,
-            sweep_value: None,
-            max_steps: 0,
+        let rpls: Vec<f64> = s.episode_results.iter().filter_map(|e| e.rpl).collect();
+        let run = RunResult {
+            seed: s.episode_results.first().map_or(0, |e| e.seed),
             episodes: s.episodes,
             successes: s.successes,
             success_rate: s.success_rate,
             rpl_mean: s.rpl_mean,
             rpl_sd: s.rpl_sd,
+            run_dir: s.run_dir.clone(),
+            failure: s.failure.clone(),
+            interrupted: s.interrupted,
+            rpls,
+        };
+        EvalCell {
+            agent: s.pipeline.clone(),
+            pipeline_file: s.pipeline_file.clone(),
+            scenario: scenario_name(&s.scenario),
+            scenario_file: s.scenario.clone(),
+            column: scenario_name(&s.scenario),
+            sweep_key: None,
+            sweep_value: None,
+            max_steps: 0,
+            runs: 1,
+            seed: s.episode_results.first().map(|e| e.seed),
+            episodes: s.episodes,
+            episodes_run: s.episodes,
+            successes: s.successes,
+            success_rate: s.success_rate,
+            sr_mean: s.success_rate,
+            sr_sd: Some(0.0),
+            rpl_mean: s.rpl_mean,
+            rpl_sd: s.rpl_sd,
+            rpl_episodes_mean: s.rpl_mean,
+            rpl_episodes_sd: s.rpl_sd,
             anomalies: s.mode_switches.anomalies,
             reacquired: s.mode_switches.reacquired,
             lost_causes: s.lost_causes,
@@ -65,7 +150,94 @@ impl EvalCell {
             e2e_ms_p50: s.e2e_ms_p50,
             run_dir: s.run_dir.clone(),
             failure: s.failure.clone(),
+            interrupted: s.interrupted,
+            per_run: vec![run],
         }
+    }
+
+    /// The cell of `parts`, one single-run cell per run of the same agent and scenario, in run
+    /// order: counts summed, SR and RPL as mean and SD over the runs that completed (over all
+    /// of them when none did). With one run asked for, the run's own cell (so `--runs 1`
+    /// reports what `cel eval` did before it had runs).
+    pub fn combine(
+        parts: Vec<EvalCell>,
+        runs: usize,
+        episodes: usize,
+        seed: u64,
+        run_dir: &str,
+    ) -> Option<EvalCell> {
+        let mut parts = parts.into_iter();
+        let mut cell = parts.next()?;
+        cell.runs = runs;
+        cell.seed = Some(seed);
+        let first_episodes = cell.episodes;
+        let mut outcomes: std::collections::BTreeMap<String, usize> =
+            cell.outcomes.drain(..).collect();
+        let mut p50s = vec![cell.e2e_ms_p50];
+        let mut failures: Vec<String> = cell
+            .failure
+            .take()
+            .map(|f| format!("run 1: {f}"))
+            .into_iter()
+            .collect();
+        for (r, p) in parts.enumerate() {
+            cell.episodes_run += p.episodes_run;
+            cell.successes += p.successes;
+            cell.anomalies += p.anomalies;
+            cell.reacquired += p.reacquired;
+            cell.lost_causes.merge(&p.lost_causes);
+            cell.lost_causes_unrecovered
+                .merge(&p.lost_causes_unrecovered);
+            for (k, n) in p.outcomes {
+                *outcomes.entry(k).or_default() += n;
+            }
+            p50s.push(p.e2e_ms_p50);
+            if let Some(f) = p.failure {
+                failures.push(format!("run {}: {f}", r + 2));
+            }
+            cell.interrupted |= p.interrupted;
+            cell.per_run.extend(p.per_run);
+        }
+        cell.outcomes = outcomes.into_iter().collect();
+        if runs <= 1 && cell.per_run.len() <= 1 {
+            // One run: its own cell, as before `--runs`.
+            cell.episodes = first_episodes;
+            cell.failure = cell.per_run.first().and_then(|r| r.failure.clone());
+            return Some(cell);
+        }
+        cell.episodes = episodes;
+        cell.run_dir = run_dir.to_string();
+        cell.failure = (!failures.is_empty()).then(|| failures.join("; "));
+        cell.success_rate = if cell.episodes_run > 0 {
+            cell.successes as f64 / cell.episodes_run as f64
+        } else {
+            0.0
+        };
+        let complete: Vec<&RunResult> = cell.per_run.iter().filter(|r| r.complete()).collect();
+        let counted: Vec<&RunResult> = if complete.is_empty() {
+            cell.per_run.iter().collect()
+        } else {
+            complete
+        };
+        let srs: Vec<f64> = counted.iter().map(|r| r.success_rate).collect();
+        let (sr_mean, sr_sd) = crate::metrics::mean_sd(&srs);
+        cell.sr_mean = sr_mean.unwrap_or(0.0);
+        cell.sr_sd = sr_sd;
+        let rpl_means: Vec<f64> = counted.iter().filter_map(|r| r.rpl_mean).collect();
+        (cell.rpl_mean, cell.rpl_sd) = crate::metrics::mean_sd(&rpl_means);
+        let rpls: Vec<f64> = counted
+            .iter()
+            .flat_map(|r| r.rpls.iter().copied())
+            .collect();
+        (cell.rpl_episodes_mean, cell.rpl_episodes_sd) = crate::metrics::mean_sd(&rpls);
+        p50s.sort_by(f64::total_cmp);
+        cell.e2e_ms_p50 = p50s[p50s.len() / 2];
+        Some(cell)
+    }
+
+    /// Runs that completed.
+    pub fn complete_runs(&self) -> usize {
+        self.per_run.iter().filter(|r| r.complete()).count()
     }
 }
 
@@ -82,15 +254,23 @@ impl EvalCell {
             agent: agent.into(),
             pipeline_file: pipeline_file.into(),
             scenario: scenario.into(),
+            scenario_file: String::new(),
             column: scenario.into(),
             sweep_key: None,
             sweep_value: None,
             max_steps: 0,
+            runs: 1,
+            seed: None,
             episodes: 0,
+            episodes_run: 0,
             successes: 0,
             success_rate: 0.0,
+            sr_mean: 0.0,
+            sr_sd: None,
             rpl_mean: None,
             rpl_sd: None,
+            rpl_episodes_mean: None,
+            rpl_episodes_sd: None,
             anomalies: 0,
             reacquired: 0,
             lost_causes: Default::default(),
@@ -98,7 +278,13 @@ impl EvalCell {
             outcomes: Vec::new(),
             e2e_ms_p50: 0.0,
             run_dir: run_dir.into(),
-            failure: Some(why),
+            failure: Some(why.clone()),
+            interrupted: false,
+            per_run: vec![RunResult {
+                run_dir: run_dir.into(),
+                failure: Some(why),
+                ..Default::default()
+            }],
         }
     }
 }
@@ -160,6 +346,40 @@ fn rpl(c: &EvalCell) -> String {
     }
 }
 
+/// A cell's success rate: `75 % (3/4)` for one run, `72 ± 8 % (29/40)` (mean ± SD over the
+/// runs, then the successes of all runs) for several; a cell some of whose runs failed says how
+/// many.
+fn success_rate(c: &EvalCell) -> String {
+    if c.runs <= 1 {
+        return if c.failure.is_some() {
+            "run failed".into()
+        } else {
+            format!(
+                "{:.0} % ({}/{})",
+                100.0 * c.success_rate,
+                c.successes,
+                c.episodes_run
+            )
+        };
+    }
+    let complete = c.complete_runs();
+    if c.failure.is_some() && complete == 0 {
+        return "runs failed".into();
+    }
+    let mut v = format!(
+        "{:.0} ± {:.0} % ({}/{})",
+        100.0 * c.sr_mean,
+        100.0 * c.sr_sd.unwrap_or(0.0),
+        c.successes,
+        c.episodes_run
+    );
+    let failed = c.per_run.iter().filter(|r| r.failure.is_some()).count();
+    if failed > 0 {
+        let _ = write!(v, ", {failed} of {} runs failed", c.per_run.len());
+    }
+    v
+}
+
 /// The markdown tables: SR and RPL per agent (rows) and scenario (columns), then the anomalies
 /// and how the episodes ended.
 pub fn render_markdown(cells: &[EvalCell]) -> String {
@@ -199,23 +419,29 @@ pub fn render_markdown(cells: &[EvalCell]) -> String {
         }
         out.push('\n');
     };
-    table(&mut out, "Success rate (successes / episodes):", &|c| {
-        if c.failure.is_some() {
-            "run failed".into()
-        } else {
-            format!(
-                "{:.0} % ({}/{})",
-                100.0 * c.success_rate,
-                c.successes,
-                c.episodes
-            )
-        }
-    });
-    table(
-        &mut out,
-        "Relative path length of the successful episodes (mean ± SD):",
-        &rpl,
-    );
+    if cells.iter().any(|c| c.runs > 1) {
+        table(
+            &mut out,
+            "Success rate (mean ± SD over the runs; successes / episodes of all runs):",
+            &success_rate,
+        );
+        table(
+            &mut out,
+            "Relative path length of the successful episodes (mean ± SD of the runs' means; with one run, over its episodes):",
+            &rpl,
+        );
+    } else {
+        table(
+            &mut out,
+            "Success rate (successes / episodes):",
+            &success_rate,
+        );
+        table(
+            &mut out,
+            "Relative path length of the successful episodes (mean ± SD):",
+            &rpl,
+        );
+    }
     table(
         &mut out,
         "Anomalies after which truth saw the target tracked again (reacquired / anomalies):",
@@ -254,15 +480,23 @@ mod tests {
             agent: agent.into(),
             pipeline_file: String::new(),
             scenario: scenario.into(),
+            scenario_file: format!("scenarios/{scenario}.toml"),
             column: scenario.into(),
             sweep_key: None,
             sweep_value: None,
             max_steps: 0,
+            runs: 1,
+            seed: Some(1),
             episodes: 4,
+            episodes_run: 4,
             successes,
             success_rate: successes as f64 / 4.0,
+            sr_mean: successes as f64 / 4.0,
+            sr_sd: Some(0.0),
             rpl_mean: rpl,
             rpl_sd: rpl.map(|_| 0.25),
+            rpl_episodes_mean: rpl,
+            rpl_episodes_sd: rpl.map(|_| 0.25),
             anomalies: 3,
             reacquired: 2,
             lost_causes: crate::lost::LostCauses {
@@ -279,7 +513,90 @@ mod tests {
             e2e_ms_p50: 2.0,
             run_dir: String::new(),
             failure: None,
+            interrupted: false,
+            per_run: vec![RunResult {
+                seed: 1,
+                episodes: 4,
+                successes,
+                success_rate: successes as f64 / 4.0,
+                rpl_mean: rpl,
+                rpl_sd: rpl.map(|_| 0.25),
+                rpls: rpl.map(|r| vec![r - 0.25, r + 0.25]).unwrap_or_default(),
+                ..Default::default()
+            }],
         }
+    }
+
+    /// Run `r` of a cell: `successes` of 4 episodes from seed 1 + 4r, RPLs as given.
+    fn run_cell(r: u64, successes: usize, rpls: &[f64]) -> EvalCell {
+        let mut c = cell("CEL(Rules)", "test-1", successes, None);
+        let (m, sd) = crate::metrics::mean_sd(rpls);
+        c.seed = Some(1 + 4 * r);
+        c.rpl_mean = m;
+        c.rpl_sd = sd;
+        c.per_run[0].seed = 1 + 4 * r;
+        c.per_run[0].rpl_mean = m;
+        c.per_run[0].rpl_sd = sd;
+        c.per_run[0].rpls = rpls.to_vec();
+        c.e2e_ms_p50 = r as f64;
+        c
+    }
+
+    #[test]
+    fn runs_give_the_mean_and_sample_sd_of_sr_and_rpl_over_the_runs() {
+        let parts = vec![
+            run_cell(0, 1, &[2.0]),
+            run_cell(1, 2, &[1.0, 3.0]),
+            run_cell(2, 3, &[3.0, 3.0, 6.0]),
+        ];
+        let c = EvalCell::combine(parts, 3, 4, 1, "out/x").expect("a cell");
+        assert_eq!((c.runs, c.episodes, c.episodes_run), (3, 4, 12));
+        assert_eq!(c.successes, 6);
+        assert_eq!(c.seed, Some(1));
+        assert!((c.success_rate - 0.5).abs() < 1e-12);
+        // SR per run 0.25, 0.5, 0.75: mean 0.5, sample SD 0.25.
+        assert!((c.sr_mean - 0.5).abs() < 1e-12);
+        assert!((c.sr_sd.unwrap_or(0.0) - 0.25).abs() < 1e-12);
+        // RPL per run 2, 2, 4: mean 8/3, sample SD sqrt(4/3).
+        assert!((c.rpl_mean.unwrap_or(0.0) - 8.0 / 3.0).abs() < 1e-12);
+        assert!((c.rpl_sd.unwrap_or(0.0) - (4.0f64 / 3.0).sqrt()).abs() < 1e-12);
+        // Pooled over the six successful episodes: mean 3.
+        assert!((c.rpl_episodes_mean.unwrap_or(0.0) - 3.0).abs() < 1e-12);
+        assert_eq!((c.anomalies, c.reacquired), (9, 6));
+        assert_eq!(c.lost_causes.hidden, 30);
+        assert_eq!(
+            c.outcomes,
+            vec![("failed: target lost".into(), 6), ("success".into(), 6)]
+        );
+        assert_eq!(c.per_run.len(), 3);
+        assert_eq!(c.per_run[2].seed, 9);
+        assert_eq!(c.e2e_ms_p50, 1.0);
+        assert_eq!(c.run_dir, "out/x");
+        let md = render_markdown(&[c]);
+        assert!(md.contains("| CEL(Rules) | 50 ± 25 % (6/12) |"), "{md}");
+        assert!(md.contains("| CEL(Rules) | 2.67 ± 1.15 |"), "{md}");
+        assert!(md.contains("mean ± SD over the runs"), "{md}");
+    }
+
+    #[test]
+    fn one_run_is_the_runs_own_cell() {
+        let one = run_cell(0, 3, &[1.0, 2.0, 3.0]);
+        let c = EvalCell::combine(vec![one.clone()], 1, 4, 1, "ignored").expect("a cell");
+        assert_eq!(c.run_dir, one.run_dir);
+        assert_eq!((c.rpl_mean, c.rpl_sd), (one.rpl_mean, one.rpl_sd));
+        assert_eq!(render_markdown(&[c]), render_markdown(&[one]));
+    }
+
+    #[test]
+    fn failed_runs_are_left_out_of_the_mean_and_counted() {
+        let mut bad = run_cell(1, 0, &[]);
+        bad.failure = Some("perception gave up".into());
+        bad.per_run[0].failure = bad.failure.clone();
+        let c = EvalCell::combine(vec![run_cell(0, 2, &[1.5]), bad], 2, 4, 1, "d").expect("cell");
+        assert!((c.sr_mean - 0.5).abs() < 1e-12);
+        assert_eq!(c.failure.as_deref(), Some("run 2: perception gave up"));
+        let md = render_markdown(&[c]);
+        assert!(md.contains("50 ± 0 % (2/8), 1 of 2 runs failed"), "{md}");
     }
 
     #[test]

@@ -128,9 +128,15 @@ struct EvalArgs {
     /// Scenario files (columns of the table).
     #[arg(long = "scenario", default_values = ["scenarios/test-1.toml", "scenarios/test-2.toml", "scenarios/test-3.toml", "scenarios/test-4.toml", "scenarios/test-5.toml"])]
     scenarios: Vec<PathBuf>,
-    /// Episodes per agent and scenario; every agent sees the same seeds.
+    /// Episodes per run of each agent and scenario; every agent sees the same seeds.
     #[arg(long, default_value_t = 10)]
     episodes: u32,
+    /// Runs per agent and scenario, each with its own seeds (run r: seed + r * episodes, ...);
+    /// SR and RPL are then reported as mean ± SD over the runs, as the paper's error bars. Each
+    /// run costs --episodes episodes: --runs 10 --episodes 10 is 100 episodes per cell. Default
+    /// 1 (what cel eval did before it had runs; the commands in docs/ reproduce with it).
+    #[arg(long, default_value_t = 1)]
+    runs: u32,
     /// Seed of the first episode; episode i uses seed + i.
     #[arg(long, default_value_t = 1)]
     seed: u64,
@@ -926,6 +932,9 @@ fn cmd_eval(args: EvalArgs) -> ExitCode {
     if let Err(code) = check_scenarios_and_episodes(&args.scenarios, args.episodes) {
         return code;
     }
+    if args.runs == 0 {
+        return bad_input("--runs must be at least 1");
+    }
     // The sweep's values, each checked against every scenario before anything runs.
     let sweep = match args
         .sweep
@@ -1023,13 +1032,27 @@ fn cmd_eval(args: EvalArgs) -> ExitCode {
         .into_iter()
         .flatten()
         .collect();
-    let md = format!(
-        "# cel eval: {} episodes per agent and scenario, seeds {}..{}, lockstep\n\n{}",
-        args.episodes,
-        args.seed,
-        args.seed + args.episodes as u64 - 1,
-        cel_orchestrator::eval::render_markdown(&cells)
-    );
+    let last_seed = args.seed + args.runs as u64 * args.episodes as u64 - 1;
+    let md = if args.runs > 1 {
+        format!(
+            "# cel eval: {} runs of {} episodes per agent and scenario (run r from seed {} + {} r), seeds {}..{}, lockstep\n\n{}",
+            args.runs,
+            args.episodes,
+            args.seed,
+            args.episodes,
+            args.seed,
+            last_seed,
+            cel_orchestrator::eval::render_markdown(&cells)
+        )
+    } else {
+        format!(
+            "# cel eval: {} episodes per agent and scenario, seeds {}..{}, lockstep\n\n{}",
+            args.episodes,
+            args.seed,
+            last_seed,
+            cel_orchestrator::eval::render_markdown(&cells)
+        )
+    };
     let _ = std::fs::write(out.join("eval.md"), &md);
     let _ = std::fs::write(
         out.join("eval.json"),
@@ -1056,10 +1079,7 @@ struct CellOutcome {
     interrupted: bool,
 }
 
-/// One (agent, scenario) run of `cel eval`: its run directory, summary files and table cell.
-/// A run that cannot start or fails is reported in its cell; the others go on.
-#[allow(clippy::too_many_arguments)]
-/// One run of `cel eval`: an agent on a scenario, at one sweep value and step limit.
+/// One cell of `cel eval`: an agent on a scenario, at one sweep value and step limit.
 struct EvalPlanCell {
     pipeline: Pipeline,
     scenario: PathBuf,
@@ -1068,6 +1088,9 @@ struct EvalPlanCell {
     domain: Domain,
 }
 
+/// One cell of `cel eval`: its `--runs` runs one after the other (run r from seed
+/// `--seed + r * --episodes`), each with its run directory and summary files, and the cell
+/// over them. A run that cannot start or fails is reported in the cell; the others go on.
 fn eval_cell(
     args: &EvalArgs,
     out: &std::path::Path,
@@ -1076,86 +1099,124 @@ fn eval_cell(
     total: usize,
     started: std::time::Instant,
 ) -> CellOutcome {
+    use cel_orchestrator::eval::EvalCell;
     let (pipeline, scenario) = (&planned.pipeline, planned.scenario.as_path());
-    let variant = |c: cel_orchestrator::eval::EvalCell| {
-        c.with_variant(
-            planned
-                .sweep
-                .as_ref()
-                .map(|(k, v)| (k.as_str(), v.as_str())),
-            planned.max_steps,
-        )
-    };
+    let sweep = planned
+        .sweep
+        .as_ref()
+        .map(|(k, v)| (k.as_str(), v.as_str()));
     let scenario_only = cel_orchestrator::eval::scenario_name(&scenario.display().to_string());
-    let sname = cel_orchestrator::eval::column_label(
-        &scenario_only,
-        planned
-            .sweep
-            .as_ref()
-            .map(|(k, v)| (k.as_str(), v.as_str())),
-        planned.max_steps,
-    );
-    let run_dir = out.join(format!("{}-{}", slug(&pipeline.name), slug(&sname)));
+    let sname = cel_orchestrator::eval::column_label(&scenario_only, sweep, planned.max_steps);
+    let cell_dir = out.join(format!("{}-{}", slug(&pipeline.name), slug(&sname)));
+    let runs = args.runs.max(1);
     eprintln!(
-        "[{}/{total}] {} on {sname}: {} episodes ({:.0} s so far)",
+        "[{}/{total}] {} on {sname}: {} ({:.0} s so far)",
         index + 1,
         pipeline.name,
-        args.episodes,
+        if runs > 1 {
+            format!("{runs} runs of {} episodes", args.episodes)
+        } else {
+            format!("{} episodes", args.episodes)
+        },
         started.elapsed().as_secs_f64()
     );
-    let opts = RunOptions {
-        episodes: args.episodes,
-        seed: args.seed,
-        max_steps: planned.max_steps,
-        ..RunOptions::new(
-            pipeline.clone(),
-            scenario.to_path_buf(),
-            TimeMode::Lockstep,
-            planned.domain.clone(),
-            run_dir.clone(),
-        )
-    };
-    let summary = match run(&opts) {
-        Ok(s) => s,
-        Err(e) => {
-            eprintln!("cel: {} on {sname}: {e}", pipeline.name);
-            return CellOutcome {
-                cell: variant(cel_orchestrator::eval::EvalCell::failed(
+    let mut parts = Vec::new();
+    let mut interrupted = false;
+    for r in 0..runs {
+        let run_dir = if runs > 1 {
+            cell_dir.join(format!("run-{:02}", r + 1))
+        } else {
+            cell_dir.clone()
+        };
+        let seed = args.seed + r as u64 * args.episodes as u64;
+        let opts = RunOptions {
+            episodes: args.episodes,
+            seed,
+            max_steps: planned.max_steps,
+            ..RunOptions::new(
+                pipeline.clone(),
+                scenario.to_path_buf(),
+                TimeMode::Lockstep,
+                planned.domain.clone(),
+                run_dir.clone(),
+            )
+        };
+        let summary = match run(&opts) {
+            Ok(s) => s,
+            Err(e) => {
+                eprintln!("cel: {} on {sname}: {e}", pipeline.name);
+                let mut failed = EvalCell::failed(
                     &pipeline.name,
                     &pipeline.path.display().to_string(),
                     &scenario_only,
                     &run_dir.display().to_string(),
                     e.to_string(),
-                )),
-                interrupted: false,
-            };
+                );
+                if let Some(p) = failed.per_run.first_mut() {
+                    p.seed = seed;
+                }
+                parts.push(failed);
+                continue;
+            }
+        };
+        for (file, text) in [
+            (
+                "summary.json",
+                serde_json::to_string_pretty(&summary).unwrap_or_default(),
+            ),
+            ("summary.txt", render_summary(&summary)),
+        ] {
+            if let Err(e) = std::fs::write(run_dir.join(file), text) {
+                eprintln!("cel: {}: {e}", run_dir.join(file).display());
+            }
         }
-    };
-    for (file, text) in [
-        (
-            "summary.json",
-            serde_json::to_string_pretty(&summary).unwrap_or_default(),
-        ),
-        ("summary.txt", render_summary(&summary)),
-    ] {
-        if let Err(e) = std::fs::write(run_dir.join(file), text) {
-            eprintln!("cel: {}: {e}", run_dir.join(file).display());
+        parts.push(EvalCell::from_summary(&summary));
+        if summary.interrupted {
+            interrupted = true;
+            break;
         }
     }
-    let cell = variant(cel_orchestrator::eval::EvalCell::from_summary(&summary));
+    let cell = EvalCell::combine(
+        parts,
+        runs as usize,
+        args.episodes as usize,
+        args.seed,
+        &cell_dir.display().to_string(),
+    )
+    .unwrap_or_else(|| {
+        EvalCell::failed(
+            &pipeline.name,
+            &pipeline.path.display().to_string(),
+            &scenario_only,
+            &cell_dir.display().to_string(),
+            "no run was made".into(),
+        )
+    });
+    let mut cell = cell.with_variant(sweep, planned.max_steps);
+    // The plan's names, so that --resume finds the cell again.
+    cell.agent = pipeline.name.clone();
+    cell.pipeline_file = pipeline.path.display().to_string();
+    cell.scenario_file = scenario.display().to_string();
     eprintln!(
-        "        {} on {sname}: SR {:.0} % ({}/{}), anomalies reacquired {}/{}",
+        "        {} on {sname}: SR {:.0} % ({}/{}){}, anomalies reacquired {}/{}",
         pipeline.name,
         100.0 * cell.success_rate,
         cell.successes,
-        cell.episodes,
+        cell.episodes_run,
+        if runs > 1 {
+            format!(
+                " over {} runs, {:.0} ± {:.0} %",
+                cell.per_run.len(),
+                100.0 * cell.sr_mean,
+                100.0 * cell.sr_sd.unwrap_or(0.0)
+            )
+        } else {
+            String::new()
+        },
         cell.reacquired,
         cell.anomalies
     );
-    CellOutcome {
-        cell,
-        interrupted: summary.interrupted,
-    }
+    CellOutcome { cell, interrupted }
 }
 
 /// `KEY=VALUE` with a TOML value; a bare word that is no TOML value is taken as a string.
