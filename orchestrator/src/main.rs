@@ -380,6 +380,22 @@ struct RunArgs {
     /// No per-episode progress lines.
     #[arg(long)]
     quiet: bool,
+    /// Record the run into this MCAP file (Foxglove opens it; docs/recording.md): every
+    /// `--record-every`-th camera frame, the maps, decisions, actions, poses, latency and the
+    /// stages' events. Without it the run directory gets run.mcap with every 30th frame and
+    /// at most 32 MB of images.
+    #[arg(long, value_name = "PATH.mcap", conflicts_with = "no_record")]
+    record: Option<PathBuf>,
+    /// Every n-th camera frame is recorded (default 3 with --record, 30 otherwise).
+    #[arg(long, value_name = "N")]
+    record_every: Option<u64>,
+    /// Images stop past this many MB of recording; the small channels go on (default 2048
+    /// with --record, 32 otherwise).
+    #[arg(long, value_name = "MB")]
+    record_cap_mb: Option<u64>,
+    /// No recording at all.
+    #[arg(long)]
+    no_record: bool,
 }
 
 fn main() -> ExitCode {
@@ -523,7 +539,33 @@ fn cmd_run(args: RunArgs) -> ExitCode {
         .out
         .clone()
         .unwrap_or_else(|| default_run_dir(&pipeline.name));
+    if args.record_every == Some(0) {
+        return bad_input("--record-every must be at least 1");
+    }
+    let record = if args.no_record {
+        None
+    } else {
+        let explicit = args.record.is_some();
+        Some(cel_orchestrator::run::RecordSpec {
+            path: args
+                .record
+                .clone()
+                .unwrap_or_else(|| run_dir.join("run.mcap")),
+            every: args.record_every.unwrap_or(if explicit { 3 } else { 30 }),
+            cap_mb: args.record_cap_mb.unwrap_or(if explicit { 2048 } else { 32 }),
+        })
+    };
+    if let Some(dir) = record
+        .as_ref()
+        .and_then(|r| r.path.parent())
+        .filter(|d| !d.as_os_str().is_empty() && *d != run_dir.as_path())
+    {
+        if !dir.is_dir() {
+            return bad_input(format!("--record: no directory {}", dir.display()));
+        }
+    }
     let opts = RunOptions {
+        record,
         episodes: args.episodes,
         seed: args.seed,
         max_steps: args.max_steps,
@@ -1000,6 +1042,7 @@ fn cmd_eval(args: EvalArgs) -> ExitCode {
     }
     let total = plan.len();
     let started = std::time::Instant::now();
+    let bar = eval_progress_bar(total as u64 * args.runs.max(1) as u64 * args.episodes as u64);
     let next = std::sync::atomic::AtomicUsize::new(0);
     let stop = std::sync::atomic::AtomicBool::new(false);
     let results: std::sync::Mutex<Vec<Option<cel_orchestrator::eval::EvalCell>>> =
@@ -1015,7 +1058,7 @@ fn cmd_eval(args: EvalArgs) -> ExitCode {
                 let Some(planned) = plan.get(i) else {
                     break;
                 };
-                let cell = eval_cell(&args, &out, planned, i, total, started);
+                let cell = eval_cell(&args, &out, planned, (i, total), started, &bar);
                 if cell.interrupted {
                     stop.store(true, Ordering::SeqCst);
                 }
@@ -1025,6 +1068,7 @@ fn cmd_eval(args: EvalArgs) -> ExitCode {
             });
         }
     });
+    bar.finish_and_clear();
     let interrupted = stop.load(std::sync::atomic::Ordering::SeqCst);
     let cells: Vec<_> = results
         .into_inner()
@@ -1088,6 +1132,27 @@ struct EvalPlanCell {
     domain: Domain,
 }
 
+/// The bar over every episode of every cell, with ETA, on stderr; hidden (and `say` prints
+/// plain lines) when stderr is not a terminal.
+fn eval_progress_bar(episodes: u64) -> indicatif::ProgressBar {
+    let bar = indicatif::ProgressBar::new(episodes);
+    if let Ok(style) = indicatif::ProgressStyle::with_template(
+        "{elapsed_precise} [{wide_bar}] {pos}/{len} episodes, ETA {eta}",
+    ) {
+        bar.set_style(style.progress_chars("=> "));
+    }
+    bar
+}
+
+/// A line on stderr above the bar (or alone when there is none).
+fn say(bar: &indicatif::ProgressBar, line: String) {
+    if bar.is_hidden() {
+        eprintln!("{line}");
+    } else {
+        bar.println(line);
+    }
+}
+
 /// One cell of `cel eval`: its `--runs` runs one after the other (run r from seed
 /// `--seed + r * --episodes`), each with its run directory and summary files, and the cell
 /// over them. A run that cannot start or fails is reported in the cell; the others go on.
@@ -1095,9 +1160,9 @@ fn eval_cell(
     args: &EvalArgs,
     out: &std::path::Path,
     planned: &EvalPlanCell,
-    index: usize,
-    total: usize,
+    (index, total): (usize, usize),
     started: std::time::Instant,
+    bar: &indicatif::ProgressBar,
 ) -> CellOutcome {
     use cel_orchestrator::eval::EvalCell;
     let (pipeline, scenario) = (&planned.pipeline, planned.scenario.as_path());
@@ -1109,16 +1174,19 @@ fn eval_cell(
     let sname = cel_orchestrator::eval::column_label(&scenario_only, sweep, planned.max_steps);
     let cell_dir = out.join(format!("{}-{}", slug(&pipeline.name), slug(&sname)));
     let runs = args.runs.max(1);
-    eprintln!(
-        "[{}/{total}] {} on {sname}: {} ({:.0} s so far)",
-        index + 1,
-        pipeline.name,
-        if runs > 1 {
-            format!("{runs} runs of {} episodes", args.episodes)
-        } else {
-            format!("{} episodes", args.episodes)
-        },
-        started.elapsed().as_secs_f64()
+    say(
+        bar,
+        format!(
+            "[{}/{total}] {} on {sname}: {} ({:.0} s so far)",
+            index + 1,
+            pipeline.name,
+            if runs > 1 {
+                format!("{runs} runs of {} episodes", args.episodes)
+            } else {
+                format!("{} episodes", args.episodes)
+            },
+            started.elapsed().as_secs_f64()
+        ),
     );
     let mut parts = Vec::new();
     let mut interrupted = false;
@@ -1129,10 +1197,19 @@ fn eval_cell(
             cell_dir.clone()
         };
         let seed = args.seed + r as u64 * args.episodes as u64;
+        let finished = std::sync::Arc::new(std::sync::atomic::AtomicU64::new(0));
+        let on_episode = {
+            let (bar, finished) = (bar.clone(), finished.clone());
+            cel_orchestrator::run::EpisodeHook(std::sync::Arc::new(move || {
+                finished.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                bar.inc(1);
+            }))
+        };
         let opts = RunOptions {
             episodes: args.episodes,
             seed,
             max_steps: planned.max_steps,
+            on_episode: Some(on_episode),
             ..RunOptions::new(
                 pipeline.clone(),
                 scenario.to_path_buf(),
@@ -1141,10 +1218,14 @@ fn eval_cell(
                 run_dir.clone(),
             )
         };
-        let summary = match run(&opts) {
+        let result = run(&opts);
+        // Episodes that ended without a final truth (aborted, or the run did not start).
+        let ended = finished.load(std::sync::atomic::Ordering::Relaxed);
+        bar.inc((args.episodes as u64).saturating_sub(ended));
+        let summary = match result {
             Ok(s) => s,
             Err(e) => {
-                eprintln!("cel: {} on {sname}: {e}", pipeline.name);
+                say(bar, format!("cel: {} on {sname}: {e}", pipeline.name));
                 let mut failed = EvalCell::failed(
                     &pipeline.name,
                     &pipeline.path.display().to_string(),
@@ -1197,24 +1278,27 @@ fn eval_cell(
     cell.agent = pipeline.name.clone();
     cell.pipeline_file = pipeline.path.display().to_string();
     cell.scenario_file = scenario.display().to_string();
-    eprintln!(
-        "        {} on {sname}: SR {:.0} % ({}/{}){}, anomalies reacquired {}/{}",
-        pipeline.name,
-        100.0 * cell.success_rate,
-        cell.successes,
-        cell.episodes_run,
-        if runs > 1 {
-            format!(
-                " over {} runs, {:.0} ± {:.0} %",
-                cell.per_run.len(),
-                100.0 * cell.sr_mean,
-                100.0 * cell.sr_sd.unwrap_or(0.0)
-            )
-        } else {
-            String::new()
-        },
-        cell.reacquired,
-        cell.anomalies
+    say(
+        bar,
+        format!(
+            "        {} on {sname}: SR {:.0} % ({}/{}){}, anomalies reacquired {}/{}",
+            pipeline.name,
+            100.0 * cell.success_rate,
+            cell.successes,
+            cell.episodes_run,
+            if runs > 1 {
+                format!(
+                    " over {} runs, {:.0} ± {:.0} %",
+                    cell.per_run.len(),
+                    100.0 * cell.sr_mean,
+                    100.0 * cell.sr_sd.unwrap_or(0.0)
+                )
+            } else {
+                String::new()
+            },
+            cell.reacquired,
+            cell.anomalies
+        ),
     );
     CellOutcome { cell, interrupted }
 }

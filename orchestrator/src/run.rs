@@ -56,6 +56,105 @@ pub struct RunOptions {
     pub stop_after_frames: Option<u64>,
     /// Lets another thread end the run and see it ending (`cel chaos`).
     pub control: Option<std::sync::Arc<RunControl>>,
+    /// Called once for every episode that ends with its final truth (`cel eval`'s progress).
+    pub on_episode: Option<EpisodeHook>,
+    /// Record the run's services into an MCAP file (`cel-recorder`, docs/recording.md).
+    pub record: Option<RecordSpec>,
+}
+
+/// What `cel-recorder` writes, and where.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RecordSpec {
+    pub path: PathBuf,
+    /// Every n-th camera frame.
+    pub every: u64,
+    /// Images stop past this size (MB); the small channels go on.
+    pub cap_mb: u64,
+}
+
+/// The recorder process of a run: an observer beside the stages, outside the supervisor's
+/// restart and heartbeat rules (a recorder that dies loses the recording, not the run).
+struct RecorderProcess {
+    child: std::process::Child,
+    stats: PathBuf,
+}
+
+impl RecorderProcess {
+    fn start(
+        spec: &RecordSpec,
+        domain: &Domain,
+        run_dir: &std::path::Path,
+    ) -> Result<Self, RunError> {
+        use std::os::unix::process::CommandExt;
+        let program = std::env::current_exe()
+            .ok()
+            .and_then(|p| p.parent().map(|d| d.join("cel-recorder")))
+            .filter(|p| p.exists())
+            .unwrap_or_else(|| PathBuf::from("cel-recorder"));
+        let stats = run_dir.join("recording.json");
+        let log = std::fs::File::create(run_dir.join("logs").join("recorder.log"))
+            .map_err(|e| RunError::Setup(format!("recorder log: {e}")))?;
+        let mut cmd = std::process::Command::new(&program);
+        cmd.arg("--domain")
+            .arg(domain.as_str())
+            .arg("--out")
+            .arg(&spec.path)
+            .arg("--every")
+            .arg(spec.every.to_string())
+            .arg("--cap-mb")
+            .arg(spec.cap_mb.to_string())
+            .arg("--stats")
+            .arg(&stats)
+            .stdin(std::process::Stdio::null())
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::from(log));
+        // SAFETY: only async-signal-safe calls between fork and exec (setpgid, prctl).
+        unsafe {
+            cmd.pre_exec(|| {
+                libc::setpgid(0, 0);
+                libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL as libc::c_ulong);
+                Ok(())
+            });
+        }
+        let child = cmd
+            .spawn()
+            .map_err(|e| RunError::Setup(format!("cannot start {}: {e}", program.display())))?;
+        Ok(RecorderProcess { child, stats })
+    }
+
+    /// SIGTERM, then up to `grace` for the file's summary and footer, then SIGKILL.
+    fn stop(mut self, grace: Duration) -> Option<serde_json::Value> {
+        // SAFETY: kill(2) on our own child's pid.
+        unsafe {
+            libc::kill(self.child.id() as libc::pid_t, libc::SIGTERM);
+        }
+        let until = Instant::now() + grace;
+        loop {
+            match self.child.try_wait() {
+                Ok(Some(_)) => break,
+                Ok(None) if Instant::now() < until => std::thread::sleep(Duration::from_millis(10)),
+                _ => {
+                    let _ = self.child.kill();
+                    let _ = self.child.wait();
+                    eprintln!("cel: the recorder did not finish in time; the recording reads back up to its last flush");
+                    break;
+                }
+            }
+        }
+        std::fs::read_to_string(&self.stats)
+            .ok()
+            .and_then(|t| serde_json::from_str(&t).ok())
+    }
+}
+
+/// A callback for each finished episode, shareable between runs on several threads.
+#[derive(Clone)]
+pub struct EpisodeHook(pub std::sync::Arc<dyn Fn() + Send + Sync>);
+
+impl std::fmt::Debug for EpisodeHook {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("EpisodeHook")
+    }
 }
 
 impl RunOptions {
@@ -86,7 +185,9 @@ impl RunOptions {
             stop_grace: Duration::from_millis(3000),
             progress: false,
             stop_after_frames: None,
+            record: None,
             control: None,
+            on_episode: None,
         }
     }
 }
@@ -206,6 +307,16 @@ pub struct RunSummary {
     /// came (`cel chaos` counts the frames each fault cost). Not in the JSON summary.
     #[serde(skip)]
     pub frame_control: Vec<FrameControl>,
+    /// The MCAP recording, if the run made one: its path and the recorder's counts.
+    pub recording: Option<RecordingSummary>,
+}
+
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct RecordingSummary {
+    pub path: String,
+    /// The recorder's counts (messages, bytes, images, images_skipped, images_capped,
+    /// dropped), or null if it wrote none.
+    pub stats: Option<serde_json::Value>,
 }
 
 /// One frame of a run, for the frames-lost count of `cel chaos`.
@@ -353,6 +464,10 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
         run_section,
         subs,
     )?;
+    let recorder = match &opts.record {
+        Some(spec) => Some(RecorderProcess::start(spec, &opts.domain, &opts.run_dir)?),
+        None => None,
+    };
     sup.startup_timeout = opts.startup_timeout;
     sup.realtime = opts.mode == TimeMode::Realtime;
     sup.spawn_all()?;
@@ -616,6 +731,9 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
                     );
                 }
                 results.push(result);
+                if let Some(hook) = &opts.on_episode {
+                    (hook.0)();
+                }
                 max_rejected_this_episode = 0;
                 phase = if opts
                     .stop_after_frames
@@ -768,6 +886,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
         c.stopping.store(true, std::sync::atomic::Ordering::SeqCst);
     }
     let killed = sup.stop_all(opts.stop_grace);
+    let recording = recorder.map(|r| r.stop(Duration::from_secs(10)));
     drop(g_truth);
     drop(g_heartbeat);
     drop(g_decision);
@@ -815,6 +934,14 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
     }
     summary.lost_causes_unrecovered = unrecovered;
     summary.frame_control = frame_control;
+    summary.recording = recording.map(|stats| RecordingSummary {
+        path: opts
+            .record
+            .as_ref()
+            .map(|r| r.path.display().to_string())
+            .unwrap_or_default(),
+        stats,
+    });
     Ok(summary)
 }
 
@@ -957,6 +1084,7 @@ fn summarize(
         lost_causes: Default::default(),
         lost_causes_unrecovered: Default::default(),
         frame_control: Vec::new(),
+        recording: None,
     }
 }
 
