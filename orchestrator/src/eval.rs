@@ -303,6 +303,71 @@ impl EvalCell {
     }
 }
 
+/// What makes two cells the same experiment, for `--resume`: agent, pipeline file, scenario
+/// file, sweep key and value, step limit, and the seeds (first seed, episodes per run, runs).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct CellKey {
+    pub agent: String,
+    pub pipeline_file: String,
+    pub scenario_file: String,
+    pub sweep: Option<(String, String)>,
+    pub max_steps: u32,
+    pub seed: Option<u64>,
+    pub episodes: usize,
+    pub runs: usize,
+}
+
+impl EvalCell {
+    pub fn key(&self) -> CellKey {
+        CellKey {
+            agent: self.agent.clone(),
+            pipeline_file: self.pipeline_file.clone(),
+            scenario_file: self.scenario_file.clone(),
+            sweep: self.sweep_key.clone().zip(self.sweep_value.clone()),
+            max_steps: self.max_steps,
+            seed: self.seed,
+            episodes: self.episodes,
+            runs: self.runs,
+        }
+    }
+
+    /// Every run asked for finished without a failure or an interruption: `--resume` keeps it.
+    pub fn done(&self) -> bool {
+        self.failure.is_none()
+            && !self.interrupted
+            && self.per_run.len() == self.runs
+            && self.per_run.iter().all(RunResult::complete)
+    }
+}
+
+/// The rows of an eval.json (`--resume DIR`).
+pub fn read_rows(path: &std::path::Path) -> Result<Vec<EvalCell>, String> {
+    let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
+    let mut rows: Vec<EvalCell> = serde_json::from_str(&text)
+        .map_err(|e| format!("{}: not a cel eval table: {e}", path.display()))?;
+    for r in &mut rows {
+        // Rows written before `--runs` count their episodes in `episodes` only.
+        if r.episodes_run == 0 && r.per_run.is_empty() {
+            r.episodes_run = r.episodes;
+        }
+    }
+    Ok(rows)
+}
+
+/// `--resume`: the finished row of `old` for the planned cell `key`, if there is one.
+pub fn resumed<'a>(old: &'a [EvalCell], key: &CellKey) -> Option<&'a EvalCell> {
+    old.iter().find(|c| c.done() && c.key() == *key)
+}
+
+/// `--resume`: the rows of `old` that no planned cell stands for, kept in the tables after the
+/// plan's.
+pub fn rows_outside(old: &[EvalCell], planned: &[CellKey]) -> Vec<EvalCell> {
+    old.iter()
+        .filter(|c| !planned.contains(&c.key()))
+        .cloned()
+        .collect()
+}
+
 /// A table column: the scenario, then the sweep's `KEY=VALUE` and `max_steps=N` when set.
 pub fn column_label(scenario: &str, sweep: Option<(&str, &str)>, max_steps: u32) -> String {
     let mut column = scenario.to_string();
@@ -646,6 +711,81 @@ mod tests {
             "| agent | test-2 occlusion_ratio=0.4 | test-2 occlusion_ratio=0.7 | test-1 max_steps=1000 |"
         );
         assert!(md.contains("75 % (3/4) | 25 % (1/4) | 50 % (2/4)"), "{md}");
+    }
+
+    #[test]
+    fn resume_keeps_a_finished_cell_with_the_same_agent_scenario_variant_and_seeds() {
+        let done = run_cell(0, 2, &[1.0]).with_variant(Some(("distractors", "4")), 0);
+        let key = done.key();
+        let old = vec![done.clone()];
+        assert!(resumed(&old, &key).is_some());
+        // Anything else that makes the experiment differ: not the same cell.
+        type Change = Box<dyn Fn(&mut CellKey)>;
+        let variants: Vec<Change> = vec![
+            Box::new(|k| k.agent = "EL(EA)".into()),
+            Box::new(|k| k.pipeline_file = "other.toml".into()),
+            Box::new(|k| k.scenario_file = "scenarios/test-2.toml".into()),
+            Box::new(|k| k.sweep = Some(("distractors".into(), "6".into()))),
+            Box::new(|k| k.sweep = None),
+            Box::new(|k| k.max_steps = 1000),
+            Box::new(|k| k.seed = Some(101)),
+            Box::new(|k| k.episodes = 5),
+            Box::new(|k| k.runs = 2),
+        ];
+        for (i, change) in variants.iter().enumerate() {
+            let mut k = key.clone();
+            change(&mut k);
+            assert!(resumed(&old, &k).is_none(), "variant {i}");
+        }
+        // A failed, an interrupted or a short cell is run again.
+        let mut failed = done.clone();
+        failed.failure = Some("run 1: policy gave up".into());
+        let mut interrupted = done.clone();
+        interrupted.interrupted = true;
+        let mut short = done.clone();
+        short.runs = 2;
+        for c in [failed, interrupted, short] {
+            let k = c.key();
+            assert!(resumed(&[c], &k).is_none());
+        }
+        // Rows of other experiments are kept after the plan's.
+        let other = cell("EL(EA)", "test-5", 1, None);
+        let kept = rows_outside(&[done, other.clone()], &[key]);
+        assert_eq!(kept.len(), 1);
+        assert_eq!(kept[0].agent, "EL(EA)");
+    }
+
+    #[test]
+    fn eval_json_rows_read_back_and_old_rows_count_their_episodes() {
+        let dir = std::env::temp_dir().join(format!("cel-eval-rows-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("dir");
+        let path = dir.join("eval.json");
+        let c = EvalCell::combine(
+            vec![run_cell(0, 1, &[2.0]), run_cell(1, 3, &[1.0, 2.0, 3.0])],
+            2,
+            4,
+            1,
+            "d",
+        )
+        .expect("cell");
+        std::fs::write(&path, serde_json::to_string(&[&c]).expect("json")).expect("write");
+        let rows = read_rows(&path).expect("rows");
+        assert_eq!(rows[0].key(), c.key());
+        assert!(rows[0].done());
+        // A row from before --runs: no seed, so never resumed; its episodes still show.
+        let old = r#"[{"agent":"A","pipeline_file":"p","scenario":"test-1","column":"test-1","sweep_key":null,"sweep_value":null,"max_steps":0,"episodes":8,"successes":2,"success_rate":0.25,"rpl_mean":null,"rpl_sd":null,"anomalies":0,"reacquired":0,"lost_causes":{"hidden":0,"lookalike":0,"off_centre":0,"out_of_view":0},"lost_causes_unrecovered":{"hidden":0,"lookalike":0,"off_centre":0,"out_of_view":0},"outcomes":[],"e2e_ms_p50":1.0,"run_dir":"x","failure":null}]"#;
+        std::fs::write(&path, old).expect("write");
+        let rows = read_rows(&path).expect("old rows");
+        assert_eq!(
+            (rows[0].runs, rows[0].seed, rows[0].episodes_run),
+            (1, None, 8)
+        );
+        assert!(render_markdown(&rows).contains("25 % (2/8)"));
+        std::fs::write(&path, "{}").expect("write");
+        assert!(read_rows(&path)
+            .err()
+            .is_some_and(|e| e.contains("not a cel eval table")));
+        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]

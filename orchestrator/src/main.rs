@@ -148,9 +148,15 @@ struct EvalArgs {
     /// (`--sweep occlusion_ratio=0.4,0.5,0.6,0.7`, `--sweep distractors=1,2,4,6,8,10`).
     #[arg(long, value_name = "KEY=V1,V2,...")]
     sweep: Option<String>,
-    /// Directory for the runs and the tables (eval.md, eval.json); default: runs/<time>-eval.
+    /// Directory for the runs and the tables (eval.md, eval.json); default: runs/<time>-eval
+    /// (with --resume: the resumed directory).
     #[arg(long)]
     out: Option<PathBuf>,
+    /// Go on with the eval in DIR: cells whose result is in DIR/eval.json (same agent, pipeline
+    /// file, scenario file, sweep value, max steps and seeds, every run finished) are not run
+    /// again and their rows are kept; the tables are rewritten with the old and the new rows.
+    #[arg(long, value_name = "DIR")]
+    resume: Option<PathBuf>,
     /// Runs side by side, each pipeline in its own domain (lockstep results do not depend on
     /// it); default: the number of cores.
     #[arg(long)]
@@ -552,7 +558,9 @@ fn cmd_run(args: RunArgs) -> ExitCode {
                 .clone()
                 .unwrap_or_else(|| run_dir.join("run.mcap")),
             every: args.record_every.unwrap_or(if explicit { 3 } else { 30 }),
-            cap_mb: args.record_cap_mb.unwrap_or(if explicit { 2048 } else { 32 }),
+            cap_mb: args
+                .record_cap_mb
+                .unwrap_or(if explicit { 2048 } else { 32 }),
         })
     };
     if let Some(dir) = record
@@ -1005,7 +1013,26 @@ fn cmd_eval(args: EvalArgs) -> ExitCode {
             .collect(),
         None => vec![None],
     };
-    let out = args.out.clone().unwrap_or_else(|| default_run_dir("eval"));
+    let old_rows = match &args.resume {
+        None => Vec::new(),
+        Some(dir) => {
+            if args.out.as_ref().is_some_and(|o| o != dir) {
+                return bad_input(format!(
+                    "--resume {}: the tables are rewritten there; leave out --out or give the same directory",
+                    dir.display()
+                ));
+            }
+            match cel_orchestrator::eval::read_rows(&dir.join("eval.json")) {
+                Ok(rows) => rows,
+                Err(e) => return bad_input(format!("--resume {}: {e}", dir.display())),
+            }
+        }
+    };
+    let out = args
+        .out
+        .clone()
+        .or_else(|| args.resume.clone())
+        .unwrap_or_else(|| default_run_dir("eval"));
     if let Err(e) = std::fs::create_dir_all(&out) {
         return bad_input(format!("{}: {e}", out.display()));
     }
@@ -1041,23 +1068,39 @@ fn cmd_eval(args: EvalArgs) -> ExitCode {
         }
     }
     let total = plan.len();
+    // --resume: the cells already done keep their rows; the others are run.
+    let keys: Vec<cel_orchestrator::eval::CellKey> =
+        plan.iter().map(|p| plan_key(&args, p)).collect();
+    let mut kept: Vec<Option<cel_orchestrator::eval::EvalCell>> = keys
+        .iter()
+        .map(|k| cel_orchestrator::eval::resumed(&old_rows, k).cloned())
+        .collect();
+    let todo: Vec<usize> = (0..total).filter(|&i| kept[i].is_none()).collect();
+    if let Some(dir) = &args.resume {
+        eprintln!(
+            "cel: --resume {}: {} of {total} cells already done; running {}",
+            dir.display(),
+            total - todo.len(),
+            todo.len()
+        );
+    }
     let started = std::time::Instant::now();
-    let bar = eval_progress_bar(total as u64 * args.runs.max(1) as u64 * args.episodes as u64);
+    let bar = eval_progress_bar(todo.len() as u64 * args.runs.max(1) as u64 * args.episodes as u64);
     let next = std::sync::atomic::AtomicUsize::new(0);
     let stop = std::sync::atomic::AtomicBool::new(false);
     let results: std::sync::Mutex<Vec<Option<cel_orchestrator::eval::EvalCell>>> =
         std::sync::Mutex::new(vec![None; total]);
     std::thread::scope(|scope| {
-        for _ in 0..jobs.min(total) {
+        for _ in 0..jobs.min(todo.len()) {
             scope.spawn(|| loop {
                 use std::sync::atomic::Ordering;
                 if stop.load(Ordering::SeqCst) {
                     break;
                 }
-                let i = next.fetch_add(1, Ordering::SeqCst);
-                let Some(planned) = plan.get(i) else {
+                let Some(&i) = todo.get(next.fetch_add(1, Ordering::SeqCst)) else {
                     break;
                 };
+                let planned = &plan[i];
                 let cell = eval_cell(&args, &out, planned, (i, total), started, &bar);
                 if cell.interrupted {
                     stop.store(true, Ordering::SeqCst);
@@ -1070,12 +1113,14 @@ fn cmd_eval(args: EvalArgs) -> ExitCode {
     });
     bar.finish_and_clear();
     let interrupted = stop.load(std::sync::atomic::Ordering::SeqCst);
-    let cells: Vec<_> = results
-        .into_inner()
-        .unwrap_or_default()
+    let ran = results.into_inner().unwrap_or_default();
+    let finished = ran.iter().flatten().count();
+    let mut cells: Vec<_> = ran
         .into_iter()
-        .flatten()
+        .zip(kept.iter_mut())
+        .filter_map(|(new, old)| new.or_else(|| old.take()))
         .collect();
+    cells.extend(cel_orchestrator::eval::rows_outside(&old_rows, &keys));
     let last_seed = args.seed + args.runs as u64 * args.episodes as u64 - 1;
     let md = if args.runs > 1 {
         format!(
@@ -1106,8 +1151,8 @@ fn cmd_eval(args: EvalArgs) -> ExitCode {
     println!("tables: {}  (and eval.json)", out.join("eval.md").display());
     if interrupted {
         eprintln!(
-            "cel: interrupted; the tables hold the {} runs that finished",
-            cells.len()
+            "cel: interrupted; the tables hold the {finished} cells that were run and {} kept",
+            cells.len() - finished
         );
         return ExitCode::from(code::INTERRUPTED);
     }
@@ -1130,6 +1175,20 @@ struct EvalPlanCell {
     sweep: Option<(String, String)>,
     max_steps: u32,
     domain: Domain,
+}
+
+/// What a planned cell will be, for `--resume` to find it in the old rows.
+fn plan_key(args: &EvalArgs, p: &EvalPlanCell) -> cel_orchestrator::eval::CellKey {
+    cel_orchestrator::eval::CellKey {
+        agent: p.pipeline.name.clone(),
+        pipeline_file: p.pipeline.path.display().to_string(),
+        scenario_file: p.scenario.display().to_string(),
+        sweep: p.sweep.clone(),
+        max_steps: p.max_steps,
+        seed: Some(args.seed),
+        episodes: args.episodes as usize,
+        runs: args.runs.max(1) as usize,
+    }
 }
 
 /// The bar over every episode of every cell, with ETA, on stderr; hidden (and `say` prints

@@ -271,3 +271,98 @@ fn docs_stages_md_matches_the_contract() {
         .iter()
         .any(|t| t["name"] == "Frame"));
 }
+
+/// Files the eval's domains (`eval<k>x<pid>`, one per planned cell) left in /dev/shm.
+fn eval_leftovers(pid: u32, cells: usize) -> Vec<PathBuf> {
+    (1..=cells)
+        .flat_map(|k| {
+            let d = shared_types::Domain::new(&format!("eval{k}x{pid}")).unwrap();
+            let config = d.iceoryx_config().unwrap();
+            cel_orchestrator::cleanup::domain_files(&d, &config)
+        })
+        .collect()
+}
+
+/// `cel eval` on one agent and training-4 at the step limits given, 1 episode per run, 2 runs.
+fn tiny_eval(out: &Path, max_steps: &str, resume: bool) -> (std::process::Output, u32) {
+    let mut cmd = cel();
+    cmd.current_dir(workspace())
+        .args([
+            "eval",
+            "--pipeline",
+            "orchestrator/pipelines/cel-rules.toml",
+        ])
+        .args(["--scenario", "scenarios/training-4.toml", "--episodes", "1"])
+        .args(["--runs", "2", "--jobs", "1", "--max-steps", max_steps]);
+    cmd.arg(if resume { "--resume" } else { "--out" }).arg(out);
+    let child = cmd
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let pid = child.id();
+    (child.wait_with_output().unwrap(), pid)
+}
+
+#[test]
+fn eval_resume_skips_the_cells_already_done_and_keeps_their_rows() {
+    let dir = scratch("eval-resume");
+    let out = dir.join("eval");
+    let (first, pid) = tiny_eval(&out, "30,40", false);
+    let err = String::from_utf8_lossy(&first.stderr);
+    assert_eq!(first.status.code(), Some(0), "{err}");
+    assert!(eval_leftovers(pid, 2).is_empty());
+    let rows = |out: &Path| -> Vec<serde_json::Value> {
+        serde_json::from_str(&std::fs::read_to_string(out.join("eval.json")).unwrap()).unwrap()
+    };
+    let before = rows(&out);
+    assert_eq!(before.len(), 2);
+    assert_eq!(before[0]["runs"], 2);
+    assert_eq!(before[0]["per_run"][1]["seed"], 2);
+    // A done cell is not run again: its run directories stay gone.
+    let done_dir = PathBuf::from(before[0]["run_dir"].as_str().unwrap());
+    std::fs::remove_dir_all(&done_dir).unwrap();
+
+    let (second, pid) = tiny_eval(&out, "30,40,50", true);
+    let err = String::from_utf8_lossy(&second.stderr);
+    assert_eq!(second.status.code(), Some(0), "{err}");
+    assert!(
+        err.contains("2 of 3 cells already done; running 1"),
+        "{err}"
+    );
+    assert!(!done_dir.exists(), "a done cell was run again");
+    assert!(eval_leftovers(pid, 3).is_empty());
+    let after = rows(&out);
+    assert_eq!(after.len(), 3);
+    assert_eq!(after[0], before[0]);
+    assert_eq!(after[1], before[1]);
+    assert_eq!(after[2]["max_steps"], 50);
+    let md = std::fs::read_to_string(out.join("eval.md")).unwrap();
+    assert!(
+        md.contains("| agent | training-4 max_steps=30 | training-4 max_steps=40 | training-4 max_steps=50 |"),
+        "{md}"
+    );
+
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn eval_resume_needs_an_eval_json() {
+    let dir = scratch("eval-resume-missing");
+    let o = cel()
+        .args(["eval", "--pipeline"])
+        .arg(workspace().join("tests/pipelines/loop.toml"))
+        .arg("--scenario")
+        .arg(workspace().join("tests/scenarios/stand-in.toml"))
+        .arg("--resume")
+        .arg(&dir)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("--resume ") && err.contains("eval.json"),
+        "{err}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
