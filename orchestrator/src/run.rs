@@ -77,6 +77,14 @@ pub struct RecordSpec {
 struct RecorderProcess {
     child: std::process::Child,
     stats: PathBuf,
+    started: Instant,
+}
+
+/// What the recorder made, and what it cost.
+struct RecorderOutcome {
+    stats: Option<serde_json::Value>,
+    cpu_seconds: Option<f64>,
+    wall_seconds: f64,
 }
 
 impl RecorderProcess {
@@ -119,11 +127,29 @@ impl RecorderProcess {
         let child = cmd
             .spawn()
             .map_err(|e| RunError::Setup(format!("cannot start {}: {e}", program.display())))?;
-        Ok(RecorderProcess { child, stats })
+        Ok(RecorderProcess {
+            child,
+            stats,
+            started: Instant::now(),
+        })
     }
 
     /// SIGTERM, then up to `grace` for the file's summary and footer, then SIGKILL.
-    fn stop(mut self, grace: Duration) -> Option<serde_json::Value> {
+    fn stop(mut self, grace: Duration) -> RecorderOutcome {
+        let wall_seconds = self.started.elapsed().as_secs_f64();
+        if let Ok(Some(status)) = self.child.try_wait() {
+            eprintln!(
+                "cel: the recorder ended before the run ({status}); the recording reads back up to its last flush"
+            );
+            return RecorderOutcome {
+                stats: None,
+                cpu_seconds: None,
+                wall_seconds,
+            };
+        }
+        // Its CPU time so far (it is idle from here on: the stages are stopped).
+        let cpu_seconds = crate::supervisor::proc_cpu_ticks(self.child.id())
+            .map(|t| t as f64 / crate::supervisor::clock_ticks_per_second());
         // SAFETY: kill(2) on our own child's pid.
         unsafe {
             libc::kill(self.child.id() as libc::pid_t, libc::SIGTERM);
@@ -141,9 +167,13 @@ impl RecorderProcess {
                 }
             }
         }
-        std::fs::read_to_string(&self.stats)
-            .ok()
-            .and_then(|t| serde_json::from_str(&t).ok())
+        RecorderOutcome {
+            stats: std::fs::read_to_string(&self.stats)
+                .ok()
+                .and_then(|t| serde_json::from_str(&t).ok()),
+            cpu_seconds,
+            wall_seconds,
+        }
     }
 }
 
@@ -317,6 +347,9 @@ pub struct RecordingSummary {
     /// The recorder's counts (messages, bytes, images, images_skipped, images_capped,
     /// dropped), or null if it wrote none.
     pub stats: Option<serde_json::Value>,
+    /// The recorder's CPU time over the run, and as a share of one core.
+    pub cpu_seconds: Option<f64>,
+    pub cpu_percent: Option<f64>,
 }
 
 /// One frame of a run, for the frames-lost count of `cel chaos`.
@@ -934,13 +967,15 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
     }
     summary.lost_causes_unrecovered = unrecovered;
     summary.frame_control = frame_control;
-    summary.recording = recording.map(|stats| RecordingSummary {
+    summary.recording = recording.map(|r| RecordingSummary {
         path: opts
             .record
             .as_ref()
             .map(|r| r.path.display().to_string())
             .unwrap_or_default(),
-        stats,
+        stats: r.stats,
+        cpu_seconds: r.cpu_seconds,
+        cpu_percent: r.cpu_seconds.map(|c| 100.0 * c / r.wall_seconds.max(1e-9)),
     });
     Ok(summary)
 }
@@ -1222,6 +1257,26 @@ pub fn render_summary(s: &RunSummary) -> String {
     }
     if s.interrupted {
         let _ = writeln!(out, "  interrupted");
+    }
+    if let Some(r) = &s.recording {
+        let n = |k: &str| {
+            r.stats
+                .as_ref()
+                .and_then(|v| v.get(k))
+                .and_then(|v| v.as_u64())
+                .map_or("?".to_string(), |v| v.to_string())
+        };
+        let _ = writeln!(
+            out,
+            "  recording: {} ({} messages, {} images, {} images past the cap, {} samples missed; recorder CPU {})",
+            r.path,
+            n("messages"),
+            n("images"),
+            n("images_capped"),
+            n("dropped"),
+            r.cpu_percent
+                .map_or("?".to_string(), |p| format!("{p:.1} % of a core"))
+        );
     }
     let _ = writeln!(out, "  run directory: {}", s.run_dir);
     out

@@ -1,0 +1,193 @@
+//! `cel-recorder`: records a domain's services into an MCAP file (docs/recording.md). An
+//! observer: it only subscribes, so a slow disk never stalls the pipeline; what it misses is
+//! counted. The supervisor starts it for `cel run --record`; it can also be started by hand
+//! beside a running pipeline. SIGTERM or SIGINT finish the file (summary and footer); after a
+//! SIGKILL the file reads back up to its last flush (every second).
+
+use cel_recorder::{RecordOptions, Recorder};
+use cel_stage::{Input, Wakeable};
+use clap::Parser;
+use iceoryx2::prelude::*;
+use iceoryx2::waitset::WaitSetRunResult;
+use shared_types::*;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::{Duration, Instant};
+
+#[derive(Parser)]
+#[command(about = "Record a pipeline's services into an MCAP file that Foxglove opens")]
+struct Args {
+    /// The domain of the pipeline to record (as `cel status` lists it).
+    #[arg(long)]
+    domain: String,
+    /// The MCAP file to write.
+    #[arg(long)]
+    out: PathBuf,
+    /// Write every n-th camera frame (1 = every frame).
+    #[arg(long, default_value_t = 3)]
+    every: u64,
+    /// Stop writing images past this many MB of recording (the small channels go on).
+    #[arg(long, default_value_t = 512)]
+    cap_mb: u64,
+    /// Write a JSON summary of what was recorded here when done.
+    #[arg(long)]
+    stats: Option<PathBuf>,
+}
+
+fn main() -> ExitCode {
+    let args = Args::parse();
+    match run(&args) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("cel-recorder: {e}");
+            ExitCode::from(1)
+        }
+    }
+}
+
+fn run(args: &Args) -> Result<(), String> {
+    if args.every == 0 {
+        return Err("--every must be at least 1".into());
+    }
+    let domain = Domain::new(&args.domain).map_err(|e| format!("--domain: {e}"))?;
+    let config = domain
+        .iceoryx_config()
+        .map_err(|e| format!("iceoryx2 config: {e}"))?;
+    let file =
+        std::fs::File::create(&args.out).map_err(|e| format!("{}: {e}", args.out.display()))?;
+    let mut rec = Recorder::new(
+        std::io::BufWriter::with_capacity(1 << 20, file),
+        RecordOptions {
+            every_nth_frame: args.every,
+            image_cap_bytes: args.cap_mb.saturating_mul(1024 * 1024),
+            ..RecordOptions::default()
+        },
+    )
+    .map_err(|e| e.to_string())?;
+    let node = NodeBuilder::new()
+        .name(&"cel-recorder".try_into().map_err(|e| format!("{e:?}"))?)
+        .config(&config)
+        .create::<ipc::Service>()
+        .map_err(|e| format!("cannot create the recorder's node: {e:?}"))?;
+    fn open(what: &'static str) -> impl Fn(cel_stage::StageError) -> String {
+        move |e| format!("{what}: {e}")
+    }
+    let frames: Input<Frame> = Input::open_standalone(&node, &domain).map_err(open("frame"))?;
+    let similarity: Input<SimilarityMap> =
+        Input::open_standalone(&node, &domain).map_err(open("similarity"))?;
+    let fused: Input<FusedState> = Input::open_standalone(&node, &domain).map_err(open("fused"))?;
+    let decisions: Input<Decision> =
+        Input::open_standalone(&node, &domain).map_err(open("decision"))?;
+    let actions: Input<Action> = Input::open_standalone(&node, &domain).map_err(open("action"))?;
+    let truth: Input<Truth> = Input::open_standalone(&node, &domain).map_err(open("truth"))?;
+    let world: Input<WorldMap> = Input::open_standalone(&node, &domain).map_err(open("world"))?;
+    let heartbeats: Input<Heartbeat> =
+        Input::open_standalone(&node, &domain).map_err(open("heartbeat"))?;
+
+    let waitset = WaitSetBuilder::new()
+        .create::<ipc::Service>()
+        .map_err(|e| format!("wait set: {e:?}"))?;
+    let wake_on: [&dyn Wakeable; 2] = [&frames, &truth];
+    let mut guards = Vec::new();
+    for w in wake_on {
+        guards.push(
+            waitset
+                .attach_notification(w.listener())
+                .map_err(|e| format!("wait set: {e:?}"))?,
+        );
+    }
+    // The small channels and the heartbeats are read on every wake-up and at least this often.
+    let tick = waitset
+        .attach_interval(Duration::from_millis(20))
+        .map_err(|e| format!("wait set: {e:?}"))?;
+    let mut last_flush = Instant::now();
+    // The stages' lifecycle as their heartbeats show it: (stage) -> (pid, state).
+    let mut seen: std::collections::BTreeMap<u32, (u32, u32, u64)> = Default::default();
+    let mut error: Option<String> = None;
+    loop {
+        let result = waitset.wait_and_process_once(|_| CallbackProgression::Continue);
+        match result {
+            Ok(WaitSetRunResult::TerminationRequest) | Ok(WaitSetRunResult::Interrupt) => break,
+            Ok(_) => {}
+            Err(e) => {
+                error = Some(format!("wait set: {e:?}"));
+                break;
+            }
+        }
+        let mut fail = |r: Result<(), cel_recorder::RecordError>| {
+            if let Err(e) = r {
+                error.get_or_insert(e.to_string());
+            }
+        };
+        for w in [
+            &frames as &dyn Wakeable,
+            &truth,
+            &similarity,
+            &fused,
+            &decisions,
+            &actions,
+            &world,
+            &heartbeats,
+        ] {
+            w.drain_events();
+        }
+        let _ = world.take_all(|m| fail(rec.world(&m)));
+        let _ = truth.take_all(|m| fail(rec.truth(&m)));
+        let _ = frames.take_all(|m| fail(rec.frame(&m)));
+        let _ = similarity.take_all(|m| fail(rec.similarity(&m)));
+        let _ = fused.take_all(|m| fail(rec.fused(&m)));
+        let _ = decisions.take_all(|m| fail(rec.decision(&m)));
+        let _ = actions.take_all(|m| fail(rec.action(&m)));
+        let mut beats = Vec::new();
+        let _ = heartbeats.take_all(|hb| beats.push(*hb));
+        for hb in beats {
+            let name = StageId::from_u32(hb.stage).map_or("stage", |s| s.name());
+            let before = seen.insert(hb.stage, (hb.pid, hb.state, hb.time_ns));
+            let message = match before {
+                None if hb.state == stage_state::READY => Some(format!("ready (pid {})", hb.pid)),
+                Some((pid, _, _)) if pid != hb.pid => {
+                    Some(format!("new process (pid {}, was {pid})", hb.pid))
+                }
+                Some((_, state, _)) if state != hb.state && hb.state == stage_state::READY => {
+                    Some(format!("ready (pid {})", hb.pid))
+                }
+                Some((_, state, _)) if state != hb.state && hb.state == stage_state::STOPPING => {
+                    Some(format!("stopping (pid {})", hb.pid))
+                }
+                _ => None,
+            };
+            if let Some(m) = message {
+                fail(rec.event(hb.time_ns, 2, name, &m));
+            }
+        }
+        if error.is_some() {
+            break;
+        }
+        if last_flush.elapsed() >= Duration::from_secs(1) {
+            if let Err(e) = rec.flush() {
+                error = Some(e.to_string());
+                break;
+            }
+            last_flush = Instant::now();
+        }
+    }
+    drop(tick);
+    drop(guards);
+    let stats = rec.finish().map_err(|e| e.to_string())?;
+    if let Some(path) = &args.stats {
+        let json = format!(
+            "{{\"messages\": {}, \"bytes\": {}, \"images\": {}, \"images_skipped\": {}, \"images_capped\": {}, \"dropped\": {}}}\n",
+            stats.messages,
+            stats.bytes,
+            stats.images,
+            stats.images_skipped,
+            stats.images_capped,
+            stats.dropped
+        );
+        std::fs::write(path, json).map_err(|e| format!("{}: {e}", path.display()))?;
+    }
+    match error {
+        Some(e) => Err(e),
+        None => Ok(()),
+    }
+}

@@ -1,0 +1,176 @@
+//! MCAP recording (docs/recording.md): what `cel run --record` writes, read back with the
+//! Python `mcap` package (PyPI; `.ci/run` installs it with `mcap-protobuf-support`), and a
+//! recorder killed with SIGKILL leaving a file that reads up to its last chunk. Where python3
+//! lacks the packages the tests say so and pass without running.
+
+use cel_integration_tests::*;
+use std::path::Path;
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+fn python_mcap_ready(test: &str) -> bool {
+    let ok = Command::new("python3")
+        .args(["-c", "import mcap, mcap_protobuf"])
+        .output()
+        .is_ok_and(|o| o.status.success());
+    if !ok {
+        eprintln!("SKIPPED {test}: python3 lacks mcap or mcap_protobuf (pip install mcap mcap-protobuf-support)");
+    }
+    ok
+}
+
+/// What tests/scripts/read_mcap.py found in `path`.
+fn read_back(path: &Path) -> serde_json::Value {
+    let o = Command::new("python3")
+        .arg(workspace().join("tests/scripts/read_mcap.py"))
+        .arg(path)
+        .output()
+        .expect("python3");
+    assert!(
+        o.status.success(),
+        "read_mcap.py failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    serde_json::from_slice(&o.stdout).expect("read_mcap.py prints JSON")
+}
+
+fn run_args(domain: &str, out: &Path, record: &Path, extra: &[&str]) -> Vec<String> {
+    let ws = workspace();
+    let mut a: Vec<&str> = vec!["--episodes", "1", "--quiet", "--record"];
+    let rec = record.display().to_string();
+    a.push(&rec);
+    a.extend_from_slice(extra);
+    cel_run_args(
+        &ws.join("orchestrator/pipelines/cel-rules.toml"),
+        &ws.join("scenarios/test-1.toml").display().to_string(),
+        domain,
+        out,
+        &a,
+    )
+}
+
+#[test]
+fn a_recorded_run_has_every_channel_with_its_foxglove_schema_and_a_decoded_image() {
+    let test = "a_recorded_run_has_every_channel_with_its_foxglove_schema_and_a_decoded_image";
+    if !python_mcap_ready(test) {
+        return;
+    }
+    let scratch = Scratch::new("rec-full");
+    let domain = unique_domain("rec-full");
+    let out = scratch.path("run");
+    let mcap = scratch.path("run.mcap");
+    let args = run_args(
+        &domain,
+        &out,
+        &mcap,
+        &["--max-steps", "150", "--record-every", "10"],
+    );
+    let (status, stdout, stderr) = run_cel(&args, &scratch, "rec-full", Duration::from_secs(120));
+    assert!(status.code().is_some(), "{stdout}\n{stderr}");
+    assert_clean(&domain);
+    let r = read_back(&mcap);
+    assert_eq!(r["complete"], true, "{r:#}");
+    let topics = &r["topics"];
+    for (topic, schema) in [
+        ("/camera/image", "foxglove.RawImage"),
+        ("/perception/similarity", "foxglove.Grid"),
+        ("/memory/fused", "foxglove.Grid"),
+        ("/tf", "foxglove.FrameTransform"),
+        ("/world", "foxglove.SceneUpdate"),
+        ("/events", "foxglove.Log"),
+        ("/cognition/decision", "cel.Decision"),
+        ("/policy/action", "cel.Action"),
+        ("/truth/episode", "cel.EpisodeState"),
+        ("/latency", "cel.Latency"),
+    ] {
+        assert_eq!(topics[topic]["schema"], schema, "{topic}: {r:#}");
+        assert!(
+            topics[topic]["messages"].as_u64().unwrap() > 0,
+            "{topic}: {r:#}"
+        );
+    }
+    // Lockstep: every frame's truth and map arrive; every 10th image is written.
+    let steps = topics["/truth/episode"]["messages"].as_u64().unwrap();
+    assert!((140..=152).contains(&steps), "{r:#}");
+    let images = topics["/camera/image"]["messages"].as_u64().unwrap();
+    assert!(
+        (steps / 10).abs_diff(images) <= 1,
+        "{images} images of {steps} frames"
+    );
+    assert_eq!(topics["/tf"]["messages"].as_u64().unwrap(), 2 * steps);
+    let img = &r["first_image"];
+    assert_eq!(
+        (&img["width"], &img["height"], &img["encoding"]),
+        (&480.into(), &480.into(), &"rgb8".into())
+    );
+    assert_eq!(img["bytes"], 480 * 480 * 3);
+    assert!(img["nonzero"].as_u64().unwrap() > 0, "a picture, not zeros");
+    // The run's summary counts the same messages.
+    let summary = read_json(&out.join("summary.json"));
+    let total: u64 = topics
+        .as_object()
+        .unwrap()
+        .values()
+        .map(|t| t["messages"].as_u64().unwrap())
+        .sum();
+    assert_eq!(
+        summary["recording"]["stats"]["messages"], total,
+        "{summary:#}"
+    );
+}
+
+#[test]
+fn a_recorder_killed_with_sigkill_leaves_a_file_that_reads_up_to_its_last_chunk() {
+    let test = "a_recorder_killed_with_sigkill_leaves_a_file_that_reads_up_to_its_last_chunk";
+    if !python_mcap_ready(test) {
+        return;
+    }
+    let scratch = Scratch::new("rec-kill");
+    let domain = unique_domain("rec-kill");
+    let out = scratch.path("run");
+    let mcap = scratch.path("run.mcap");
+    let args = run_args(
+        &domain,
+        &out,
+        &mcap,
+        &["--mode", "realtime", "--max-steps", "240"],
+    );
+    let mut cel = Proc::spawn(&bin("cel"), &args, &scratch, "rec-kill");
+    // Once the recording has flushed a few chunks, kill the recorder.
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let recorder = loop {
+        let found = children_of(cel.pid()).into_iter().find(|&pid| {
+            std::fs::read_to_string(format!("/proc/{pid}/comm"))
+                .is_ok_and(|c| c.trim() == "cel-recorder")
+        });
+        let big = std::fs::metadata(&mcap).is_ok_and(|m| m.len() > 3_000_000);
+        if let (Some(pid), true) = (found, big) {
+            break pid;
+        }
+        assert!(Instant::now() < deadline, "no recording under way");
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    // SAFETY: kill(2) on a child of the cel process this test started.
+    unsafe {
+        libc::kill(recorder as libc::pid_t, libc::SIGKILL);
+    }
+    let status = cel
+        .wait_timeout(Duration::from_secs(60))
+        .expect("the run goes on without its recorder and ends");
+    assert!(status.code().is_some(), "{}", cel.stderr_text());
+    assert!(
+        cel.stderr_text().contains("recorder"),
+        "the run says the recording was cut: {}",
+        cel.stderr_text()
+    );
+    assert_clean(&domain);
+    let r = read_back(&mcap);
+    assert_eq!(r["complete"], false, "{r:#}");
+    let topics = &r["topics"];
+    for topic in ["/camera/image", "/truth/episode", "/memory/fused"] {
+        assert!(
+            topics[topic]["messages"].as_u64().unwrap_or(0) > 0,
+            "{topic} reads back: {r:#}"
+        );
+    }
+}
