@@ -445,6 +445,151 @@ fn success_rate(c: &EvalCell) -> String {
     v
 }
 
+/// A cell's value on a plot and its SD, if it has one.
+type YOf = dyn Fn(&EvalCell) -> Option<(f64, Option<f64>)>;
+
+/// The plots of a sweep or of several step limits (the paper's Fig. 5): for every scenario and
+/// sweep key whose cells vary in a numeric sweep value or in the step limit, SR (%) and RPL
+/// against that value, a line per agent, with the SD over the runs as error bars when there
+/// are several runs. Returns (file stem, chart): `sr-test-2-occlusion_ratio`,
+/// `rpl-test-1-max_steps`, with `-max_steps=N` or `-KEY=V` after when the other one varies
+/// too. Cells all of whose runs failed are left out; a non-numeric sweep value has no plot.
+pub fn plots(cells: &[EvalCell]) -> Vec<(String, crate::plot::Chart)> {
+    let cells: Vec<&EvalCell> = cells
+        .iter()
+        .filter(|c| c.failure.is_none() || c.complete_runs() > 0)
+        .collect();
+    let mut groups: Vec<(&str, Option<&str>)> = Vec::new();
+    for c in &cells {
+        let g = (c.scenario.as_str(), c.sweep_key.as_deref());
+        if !groups.contains(&g) {
+            groups.push(g);
+        }
+    }
+    let mut out = Vec::new();
+    for (scenario, key) in groups {
+        let group: Vec<&EvalCell> = cells
+            .iter()
+            .copied()
+            .filter(|c| c.scenario == scenario && c.sweep_key.as_deref() == key)
+            .collect();
+        let distinct = |f: &dyn Fn(&EvalCell) -> String| {
+            let mut v: Vec<String> = Vec::new();
+            for c in &group {
+                let x = f(c);
+                if !v.contains(&x) {
+                    v.push(x);
+                }
+            }
+            v
+        };
+        let values = distinct(&|c| c.sweep_value.clone().unwrap_or_default());
+        let limits = distinct(&|c| c.max_steps.to_string());
+        let numeric = values.iter().all(|v| v.parse::<f64>().is_ok());
+        // (x axis name, x of a cell, the other variable's value of a cell, its name)
+        type Axis<'a> = (
+            String,
+            Box<dyn Fn(&EvalCell) -> Option<f64> + 'a>,
+            Box<dyn Fn(&EvalCell) -> String + 'a>,
+        );
+        let mut axes: Vec<(Axis, Vec<String>, &str)> = Vec::new();
+        if let (Some(k), true, true) = (key, values.len() >= 2, numeric) {
+            axes.push((
+                (
+                    k.to_string(),
+                    Box::new(|c: &EvalCell| c.sweep_value.as_deref().and_then(|v| v.parse().ok())),
+                    Box::new(|c: &EvalCell| c.max_steps.to_string()),
+                ),
+                limits.clone(),
+                "max_steps",
+            ));
+        }
+        if limits.len() >= 2 {
+            axes.push((
+                (
+                    "max_steps".to_string(),
+                    Box::new(|c: &EvalCell| Some(c.max_steps as f64)),
+                    Box::new(|c: &EvalCell| c.sweep_value.clone().unwrap_or_default()),
+                ),
+                values.clone(),
+                key.unwrap_or(""),
+            ));
+        }
+        for ((x_name, x_of, other_of), others, other_name) in axes {
+            for other in &others {
+                let at: Vec<&EvalCell> = group
+                    .iter()
+                    .copied()
+                    .filter(|c| other_of(c) == *other)
+                    .collect();
+                let mut stem_tail = format!("{scenario}-{x_name}");
+                let mut title_tail = format!("{scenario}, against {x_name}");
+                if others.len() > 1 {
+                    let _ = write!(stem_tail, "-{other_name}={other}");
+                    let _ = write!(title_tail, ", {other_name}={other}");
+                }
+                let runs = at.iter().map(|c| c.runs).max().unwrap_or(1);
+                if runs > 1 {
+                    let _ = write!(title_tail, " (mean ± SD over {runs} runs)");
+                }
+                let series = |y: &YOf| {
+                    let mut agents: Vec<&str> = Vec::new();
+                    for c in &at {
+                        if !agents.contains(&c.agent.as_str()) {
+                            agents.push(&c.agent);
+                        }
+                    }
+                    agents
+                        .iter()
+                        .enumerate()
+                        .map(|(i, a)| {
+                            let mut points: Vec<(f64, f64, Option<f64>)> = at
+                                .iter()
+                                .filter(|c| c.agent == *a)
+                                .filter_map(|c| {
+                                    let (v, sd) = y(c)?;
+                                    Some((x_of(c)?, v, sd.filter(|_| c.runs > 1)))
+                                })
+                                .collect();
+                            points.sort_by(|p, q| p.0.total_cmp(&q.0));
+                            crate::plot::Series {
+                                label: a.to_string(),
+                                points,
+                                colour: crate::plot::PALETTE[i % crate::plot::PALETTE.len()],
+                                stroke: 2,
+                                marks: true,
+                            }
+                        })
+                        .collect::<Vec<_>>()
+                };
+                out.push((
+                    format!("sr-{stem_tail}"),
+                    crate::plot::Chart {
+                        title: format!("Success rate, {title_tail}"),
+                        x_label: x_name.clone(),
+                        y_label: "SR (%)".into(),
+                        series: series(&|c| {
+                            Some((100.0 * c.sr_mean, c.sr_sd.map(|sd| 100.0 * sd)))
+                        }),
+                        y_range: Some((0.0, 100.0)),
+                    },
+                ));
+                out.push((
+                    format!("rpl-{stem_tail}"),
+                    crate::plot::Chart {
+                        title: format!("Relative path length, {title_tail}"),
+                        x_label: x_name.clone(),
+                        y_label: "RPL".into(),
+                        series: series(&|c| c.rpl_mean.map(|m| (m, c.rpl_sd))),
+                        y_range: None,
+                    },
+                ));
+            }
+        }
+    }
+    out
+}
+
 /// The markdown tables: SR and RPL per agent (rows) and scenario (columns), then the anomalies
 /// and how the episodes ended.
 pub fn render_markdown(cells: &[EvalCell]) -> String {
@@ -786,6 +931,68 @@ mod tests {
             .err()
             .is_some_and(|e| e.contains("not a cel eval table")));
         let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_sweep_and_several_step_limits_are_plotted_a_line_per_agent_with_sd_bars() {
+        let mut cells = Vec::new();
+        for (agent, base) in [("CEL(Rules)", 3), ("EL(EA)", 1)] {
+            for (i, v) in ["0.6", "0.4"].iter().enumerate() {
+                let mut c = EvalCell::combine(
+                    vec![run_cell(0, base - i, &[2.0]), run_cell(1, base, &[3.0])],
+                    2,
+                    4,
+                    1,
+                    "d",
+                )
+                .expect("cell");
+                c.agent = agent.into();
+                c.scenario = "test-2".into();
+                cells.push(c.with_variant(Some(("occlusion_ratio", v)), 0));
+            }
+        }
+        for m in [1000, 3000] {
+            cells.push(cell("CEL(Rules)", "test-1", 2, Some(1.5)).with_variant(None, m));
+        }
+        // One value only, or a word: no plot.
+        cells.push(
+            cell("CEL(Rules)", "test-3", 2, None).with_variant(Some(("distractors", "4")), 0),
+        );
+        cells.push(
+            cell("CEL(Rules)", "test-5", 2, None)
+                .with_variant(Some(("distractor_level", "mild")), 0),
+        );
+        cells.push(
+            cell("CEL(Rules)", "test-5", 2, None)
+                .with_variant(Some(("distractor_level", "intense")), 0),
+        );
+        let plots = plots(&cells);
+        let stems: Vec<&str> = plots.iter().map(|(s, _)| s.as_str()).collect();
+        assert_eq!(
+            stems,
+            [
+                "sr-test-2-occlusion_ratio",
+                "rpl-test-2-occlusion_ratio",
+                "sr-test-1-max_steps",
+                "rpl-test-1-max_steps"
+            ]
+        );
+        let sr = &plots[0].1;
+        assert_eq!(sr.x_label, "occlusion_ratio");
+        assert!(sr.title.contains("mean ± SD over 2 runs"), "{}", sr.title);
+        assert_eq!(sr.series.len(), 2);
+        assert_eq!(sr.series[1].label, "EL(EA)");
+        // Sorted by x; SR in %, the SD over the runs as the bar.
+        let p = &sr.series[0].points;
+        assert_eq!((p[0].0, p[0].1), (0.4, 62.5));
+        assert!((p[0].2.unwrap_or(0.0) - 17.677).abs() < 1e-3);
+        assert_eq!((p[1].0, p[1].1), (0.6, 75.0));
+        assert_eq!(sr.series[1].points[0].1, 12.5);
+        // RPL: the mean of the runs' means.
+        assert_eq!(plots[1].1.series[0].points[0].1, 2.5);
+        // One run: no bars.
+        let steps = &plots[2].1.series[0].points;
+        assert_eq!(steps, &vec![(1000.0, 50.0, None), (3000.0, 50.0, None)]);
     }
 
     #[test]

@@ -9,6 +9,7 @@ pub mod eval;
 pub mod lost;
 pub mod metrics;
 pub mod pipeline;
+pub mod plot;
 pub mod run;
 pub mod sim_render;
 pub mod status;

@@ -157,6 +157,11 @@ struct EvalArgs {
     /// again and their rows are kept; the tables are rewritten with the old and the new rows.
     #[arg(long, value_name = "DIR")]
     resume: Option<PathBuf>,
+    /// Run nothing; plot training curves as the paper's Fig. 4: the average episode reward over
+    /// the last 1000 episodes against episodes, a line per CSV (`cel train`'s training.csv, e.g.
+    /// weights/*-training.csv), into --out as training-curves.svg and .png.
+    #[arg(long, num_args = 1.., value_name = "CSV")]
+    training_curves: Vec<PathBuf>,
     /// Runs side by side, each pipeline in its own domain (lockstep results do not depend on
     /// it); default: the number of cores.
     #[arg(long)]
@@ -971,6 +976,9 @@ fn check_scenarios_and_episodes(scenarios: &[PathBuf], episodes: u32) -> Result<
 }
 
 fn cmd_eval(args: EvalArgs) -> ExitCode {
+    if !args.training_curves.is_empty() {
+        return cmd_training_curves(&args.training_curves, args.out.as_deref());
+    }
     // Every input is checked before the first run starts.
     let mut pipelines = Vec::new();
     for p in &args.pipelines {
@@ -1149,6 +1157,7 @@ fn cmd_eval(args: EvalArgs) -> ExitCode {
     );
     print!("{md}");
     println!("tables: {}  (and eval.json)", out.join("eval.md").display());
+    write_plots(&cel_orchestrator::eval::plots(&cells), &out);
     if interrupted {
         eprintln!(
             "cel: interrupted; the tables hold the {finished} cells that were run and {} kept",
@@ -1175,6 +1184,58 @@ struct EvalPlanCell {
     sweep: Option<(String, String)>,
     max_steps: u32,
     domain: Domain,
+}
+
+/// Writes each chart as SVG and PNG into `dir`, and says where; a chart that cannot be drawn
+/// is reported and the others go on.
+fn write_plots(plots: &[(String, cel_orchestrator::plot::Chart)], dir: &Path) {
+    let mut written = Vec::new();
+    for (stem, chart) in plots {
+        match cel_orchestrator::plot::write(chart, dir, stem) {
+            Ok(files) => written.extend(files),
+            Err(e) => eprintln!("cel: plot {stem}: {e}"),
+        }
+    }
+    if !written.is_empty() {
+        let names: Vec<String> = written
+            .iter()
+            .filter_map(|f| f.file_name().map(|n| n.to_string_lossy().into_owned()))
+            .collect();
+        println!("plots: {} in {}", names.join(", "), dir.display());
+    }
+}
+
+/// `cel eval --training-curves CSV...`: the curves of several trainings in one chart (Fig. 4).
+fn cmd_training_curves(files: &[PathBuf], out: Option<&Path>) -> ExitCode {
+    let mut curves = Vec::new();
+    for f in files {
+        let text = match std::fs::read_to_string(f) {
+            Ok(t) => t,
+            Err(e) => return bad_input(format!("--training-curves {}: {e}", f.display())),
+        };
+        let curve = cel_orchestrator::train::read_curve(&text);
+        if curve.is_empty() {
+            return bad_input(format!(
+                "--training-curves {}: no rows with episode, episode_reward and avg_reward_1000",
+                f.display()
+            ));
+        }
+        let stem = f
+            .file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        let label = stem.strip_suffix("-training").unwrap_or(&stem).to_string();
+        curves.push((label, curve));
+    }
+    let out = out
+        .map(Path::to_path_buf)
+        .unwrap_or_else(|| default_run_dir("training-curves"));
+    if let Err(e) = std::fs::create_dir_all(&out) {
+        return bad_input(format!("--out {}: {e}", out.display()));
+    }
+    let chart = cel_orchestrator::train::curves_chart(&curves);
+    write_plots(&[("training-curves".to_string(), chart)], &out);
+    ExitCode::SUCCESS
 }
 
 /// What a planned cell will be, for `--resume` to find it in the old rows.
@@ -1496,8 +1557,12 @@ fn cmd_train(args: TrainArgs) -> ExitCode {
     let _ = std::fs::write(run_dir.join("summary.json"), &json);
     let csv = std::fs::read_to_string(training_dir.join("training.csv")).unwrap_or_default();
     let curve = cel_orchestrator::train::read_curve(&csv);
-    let svg = cel_orchestrator::train::curve_svg(&curve, &format!("Training {name}"));
-    let _ = std::fs::write(training_dir.join("training.svg"), svg);
+    match cel_orchestrator::train::curve_svg(&curve, &format!("Training {name}")) {
+        Ok(svg) => {
+            let _ = std::fs::write(training_dir.join("training.svg"), svg);
+        }
+        Err(e) => eprintln!("cel: training.svg: {e}"),
+    }
     let steps_per_s = if summary.wall_s > 0.0 {
         summary.frames as f64 / summary.wall_s
     } else {

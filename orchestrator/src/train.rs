@@ -1,8 +1,6 @@
 //! `cel train`: the whole multi-process pipeline in lockstep with the policy stage in train
 //! mode, and the training curve as a picture.
 
-use std::fmt::Write;
-
 /// One row of the policy's training.csv.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CurvePoint {
@@ -38,136 +36,61 @@ pub fn read_curve(csv: &str) -> Vec<CurvePoint> {
         .collect()
 }
 
-/// The training curve as an SVG line chart: episode reward (thin) and the average over the
-/// last 1000 episodes (thick), as the paper plots it (Fig. 4).
-pub fn curve_svg(points: &[CurvePoint], title: &str) -> String {
-    let (w, h, ml, mr, mt, mb) = (800.0, 420.0, 70.0, 20.0, 40.0, 50.0);
-    let mut svg = String::new();
-    let _ = write!(
-        svg,
-        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" font-family="sans-serif" font-size="12">"#
-    );
-    let _ = write!(svg, r#"<rect width="{w}" height="{h}" fill="white"/>"#);
-    let _ = write!(
-        svg,
-        r#"<text x="{}" y="24" font-size="15" text-anchor="middle">{}</text>"#,
-        w / 2.0,
-        xml(title)
-    );
-    if points.is_empty() {
-        let _ = write!(
-            svg,
-            r#"<text x="{}" y="{}" text-anchor="middle">no finished episode yet</text></svg>"#,
-            w / 2.0,
-            h / 2.0
-        );
-        return svg;
-    }
-    let x0 = points.first().map(|p| p.episode).unwrap_or(0.0);
-    let x1 = points
-        .last()
-        .map(|p| p.episode)
-        .unwrap_or(1.0)
-        .max(x0 + 1.0);
-    let ymin = points
-        .iter()
-        .map(|p| p.reward.min(p.average))
-        .fold(f64::MAX, f64::min);
-    let ymax = points
-        .iter()
-        .map(|p| p.reward.max(p.average))
-        .fold(f64::MIN, f64::max);
-    let (ymin, ymax) = if ymax - ymin < 1e-9 {
-        (ymin - 1.0, ymax + 1.0)
-    } else {
-        (ymin, ymax)
+/// The training curve as a chart: episode reward (thin) and the average over the last 1000
+/// episodes (thick), as the paper plots it (Fig. 4).
+pub fn curve_chart(points: &[CurvePoint], title: &str) -> crate::plot::Chart {
+    let line = |label: &str, colour, stroke, f: &dyn Fn(&CurvePoint) -> f64| crate::plot::Series {
+        label: label.into(),
+        points: points.iter().map(|p| (p.episode, f(p), None)).collect(),
+        colour,
+        stroke,
+        marks: false,
     };
-    let sx = |x: f64| ml + (x - x0) / (x1 - x0) * (w - ml - mr);
-    let sy = |y: f64| mt + (ymax - y) / (ymax - ymin) * (h - mt - mb);
-    let _ = write!(
-        svg,
-        r#"<line x1="{ml}" y1="{}" x2="{}" y2="{}" stroke="black"/>"#,
-        h - mb,
-        w - mr,
-        h - mb
-    );
-    let _ = write!(
-        svg,
-        r#"<line x1="{ml}" y1="{mt}" x2="{ml}" y2="{}" stroke="black"/>"#,
-        h - mb
-    );
-    for k in 0..=5 {
-        let yv = ymin + (ymax - ymin) * k as f64 / 5.0;
-        let xv = x0 + (x1 - x0) * k as f64 / 5.0;
-        let _ = write!(
-            svg,
-            r#"<text x="{}" y="{}" text-anchor="end">{yv:.1}</text>"#,
-            ml - 6.0,
-            sy(yv) + 4.0
-        );
-        let _ = write!(
-            svg,
-            r##"<line x1="{ml}" y1="{}" x2="{}" y2="{}" stroke="#ddd"/>"##,
-            sy(yv),
-            w - mr,
-            sy(yv)
-        );
-        let _ = write!(
-            svg,
-            r#"<text x="{}" y="{}" text-anchor="middle">{xv:.0}</text>"#,
-            sx(xv),
-            h - mb + 18.0
-        );
+    crate::plot::Chart {
+        title: title.into(),
+        x_label: "episode".into(),
+        y_label: "episode reward".into(),
+        series: vec![
+            line("episode reward", (155, 184, 216), 1, &|p| p.reward),
+            line(
+                "average of the last 1000 episodes",
+                (31, 78, 140),
+                3,
+                &|p| p.average,
+            ),
+        ],
+        y_range: None,
     }
-    let _ = write!(
-        svg,
-        r#"<text x="{}" y="{}" text-anchor="middle">episode</text>"#,
-        (ml + w - mr) / 2.0,
-        h - 10.0
-    );
-    let _ = write!(
-        svg,
-        r#"<text x="16" y="{}" transform="rotate(-90 16 {})" text-anchor="middle">episode reward</text>"#,
-        (mt + h - mb) / 2.0,
-        (mt + h - mb) / 2.0
-    );
-    let poly = |f: &dyn Fn(&CurvePoint) -> f64| {
-        points
-            .iter()
-            .map(|p| format!("{:.1},{:.1}", sx(p.episode), sy(f(p))))
-            .collect::<Vec<_>>()
-            .join(" ")
-    };
-    let _ = write!(
-        svg,
-        r##"<polyline fill="none" stroke="#9bb8d8" stroke-width="1" points="{}"/>"##,
-        poly(&|p| p.reward)
-    );
-    let _ = write!(
-        svg,
-        r##"<polyline fill="none" stroke="#1f4e8c" stroke-width="2.5" points="{}"/>"##,
-        poly(&|p| p.average)
-    );
-    let _ = write!(
-        svg,
-        r##"<text x="{}" y="{}" fill="#9bb8d8">episode reward</text>"##,
-        w - mr - 230.0,
-        mt + 14.0
-    );
-    let _ = write!(
-        svg,
-        r##"<text x="{}" y="{}" fill="#1f4e8c">average of the last 1000 episodes</text>"##,
-        w - mr - 230.0,
-        mt + 30.0
-    );
-    svg.push_str("</svg>");
-    svg
 }
 
-fn xml(s: &str) -> String {
-    s.replace('&', "&amp;")
-        .replace('<', "&lt;")
-        .replace('>', "&gt;")
+/// The training curve as SVG (`cel train`'s training.svg).
+pub fn curve_svg(points: &[CurvePoint], title: &str) -> Result<String, String> {
+    crate::plot::svg(&curve_chart(points, title))
+}
+
+/// Several agents' training curves in one chart, as the paper's Fig. 4: the average episode
+/// reward over the last 1000 episodes against episodes, a line per agent.
+pub fn curves_chart(curves: &[(String, Vec<CurvePoint>)]) -> crate::plot::Chart {
+    crate::plot::Chart {
+        title: "Training: average episode reward over the last 1000 episodes".into(),
+        x_label: "episode".into(),
+        y_label: "average episode reward".into(),
+        series: curves
+            .iter()
+            .enumerate()
+            .map(|(i, (label, points))| crate::plot::Series {
+                label: label.clone(),
+                points: points
+                    .iter()
+                    .map(|p| (p.episode, p.average, None))
+                    .collect(),
+                colour: crate::plot::PALETTE[i % crate::plot::PALETTE.len()],
+                stroke: 2,
+                marks: false,
+            })
+            .collect(),
+        y_range: None,
+    }
 }
 
 #[cfg(test)]
@@ -187,8 +110,17 @@ mod tests {
                 average: 2.0
             }
         );
-        let svg = curve_svg(&c, "CEL(Rules) <test>");
-        assert!(svg.starts_with("<svg") && svg.ends_with("</svg>") && svg.contains("&lt;test&gt;"));
-        assert_eq!(svg.matches("<polyline").count(), 2);
+        let svg = curve_svg(&c, "CEL(Rules) <test>").expect("svg");
+        assert!(svg.starts_with("<svg") && svg.contains("&lt;test&gt;"));
+        assert!(svg.contains("average of the last 1000 episodes"));
+        let chart = curve_chart(&c, "t");
+        assert_eq!(chart.series.len(), 2);
+        assert_eq!(
+            chart.series[1].points,
+            vec![(0.0, 1.5, None), (1.0, 2.0, None)]
+        );
+        let both = curves_chart(&[("CEL(Rules)".into(), c.clone()), ("EL(EA)".into(), c)]);
+        assert_eq!(both.series.len(), 2);
+        assert_eq!(both.series[1].label, "EL(EA)");
     }
 }
