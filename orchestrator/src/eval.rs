@@ -368,6 +368,107 @@ pub fn rows_outside(old: &[EvalCell], planned: &[CellKey]) -> Vec<EvalCell> {
         .collect()
 }
 
+/// One column of an eval's plan: a scenario at one sweep value and step limit (0: the
+/// scenario's own); every agent runs every point.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct PlanPoint {
+    pub scenario: std::path::PathBuf,
+    pub sweep: Option<(String, String)>,
+    pub max_steps: u32,
+    /// Scenario overrides (`KEY=VALUE`) that go with the sweep value (`--paper`'s
+    /// `distractors.near_route`, which may not exceed the distractors).
+    pub also: Vec<String>,
+}
+
+/// The points of `--scenario S... [--sweep KEY=V...] --max-steps A,B,...`: every scenario at
+/// every sweep value and every step limit, in that order.
+pub fn grid(
+    scenarios: &[std::path::PathBuf],
+    sweep: Option<&(String, Vec<String>)>,
+    max_steps: &[u32],
+) -> Vec<PlanPoint> {
+    let values: Vec<Option<(String, String)>> = match sweep {
+        Some((k, vs)) => vs.iter().map(|v| Some((k.clone(), v.clone()))).collect(),
+        None => vec![None],
+    };
+    let mut out = Vec::new();
+    for scenario in scenarios {
+        for v in &values {
+            for &m in max_steps {
+                out.push(PlanPoint {
+                    scenario: scenario.clone(),
+                    sweep: v.clone(),
+                    max_steps: m,
+                    also: Vec::new(),
+                });
+            }
+        }
+    }
+    out
+}
+
+/// The agents of `--paper` when no `--pipeline` is given: the paper's six (tracker-rules, our
+/// reference tracker, is not one of them).
+pub const PAPER_PIPELINES: [&str; 6] = [
+    "orchestrator/pipelines/cel-rules.toml",
+    "orchestrator/pipelines/cel-rule1.toml",
+    "orchestrator/pipelines/cel-rule2.toml",
+    "orchestrator/pipelines/cel-no-rules.toml",
+    "orchestrator/pipelines/el-ea-si.toml",
+    "orchestrator/pipelines/el-ea.toml",
+];
+
+/// Runs per cell of `--paper` when no `--runs` is given (the paper's error bars).
+pub const PAPER_RUNS: u32 = 10;
+
+/// `--paper`: the experiments of the paper's Results section, scenario files under
+/// `scenarios`: Fig. 5a-b (test-1 at 1000, 2000 and 3000 steps), Fig. 5c-d (test-2, occlusion
+/// 0.4-0.7), Fig. 5e-f (test-3, 1-10 distractors), Table 1 (test-4 with 2, 6 and 10
+/// distractors) and Table 2 (test-5 at occlusion 0.5, 0.6 and 0.7). The distractors near the
+/// route follow the count: all N on test-3 (as its file says: intense interference near the
+/// route), min(4, N) on test-4 (its file has 4 of 6 near the route).
+pub fn paper_plan(scenarios: &std::path::Path) -> Vec<PlanPoint> {
+    let file = |n: u32| vec![scenarios.join(format!("test-{n}.toml"))];
+    let sweep = |k: &str, vs: &[&str]| (k.to_string(), vs.iter().map(|v| v.to_string()).collect());
+    let mut plan = grid(&file(1), None, &[1000, 2000, 3000]);
+    plan.extend(grid(
+        &file(2),
+        Some(&sweep("occlusion_ratio", &["0.4", "0.5", "0.6", "0.7"])),
+        &[0],
+    ));
+    let near_route = |mut points: Vec<PlanPoint>, at_most: u32| {
+        for p in &mut points {
+            if let Some(n) = p.sweep.as_ref().and_then(|(_, v)| v.parse::<u32>().ok()) {
+                p.also
+                    .push(format!("distractors.near_route={}", n.min(at_most)));
+            }
+        }
+        points
+    };
+    plan.extend(near_route(
+        grid(
+            &file(3),
+            Some(&sweep("distractors", &["1", "2", "4", "6", "8", "10"])),
+            &[0],
+        ),
+        u32::MAX,
+    ));
+    plan.extend(near_route(
+        grid(
+            &file(4),
+            Some(&sweep("distractors", &["2", "6", "10"])),
+            &[0],
+        ),
+        4,
+    ));
+    plan.extend(grid(
+        &file(5),
+        Some(&sweep("occlusion_ratio", &["0.5", "0.6", "0.7"])),
+        &[0],
+    ));
+    plan
+}
+
 /// A table column: the scenario, then the sweep's `KEY=VALUE` and `max_steps=N` when set.
 pub fn column_label(scenario: &str, sweep: Option<(&str, &str)>, max_steps: u32) -> String {
     let mut column = scenario.to_string();
@@ -993,6 +1094,85 @@ mod tests {
         // One run: no bars.
         let steps = &plots[2].1.series[0].points;
         assert_eq!(steps, &vec![(1000.0, 50.0, None), (3000.0, 50.0, None)]);
+    }
+
+    #[test]
+    fn the_paper_plan_is_figure_5_and_tables_1_and_2() {
+        let plan = paper_plan(std::path::Path::new("scenarios"));
+        let cols: Vec<String> = plan
+            .iter()
+            .map(|p| {
+                column_label(
+                    &scenario_name(&p.scenario.display().to_string()),
+                    p.sweep.as_ref().map(|(k, v)| (k.as_str(), v.as_str())),
+                    p.max_steps,
+                )
+            })
+            .collect();
+        assert_eq!(
+            cols,
+            [
+                "test-1 max_steps=1000",
+                "test-1 max_steps=2000",
+                "test-1 max_steps=3000",
+                "test-2 occlusion_ratio=0.4",
+                "test-2 occlusion_ratio=0.5",
+                "test-2 occlusion_ratio=0.6",
+                "test-2 occlusion_ratio=0.7",
+                "test-3 distractors=1",
+                "test-3 distractors=2",
+                "test-3 distractors=4",
+                "test-3 distractors=6",
+                "test-3 distractors=8",
+                "test-3 distractors=10",
+                "test-4 distractors=2",
+                "test-4 distractors=6",
+                "test-4 distractors=10",
+                "test-5 occlusion_ratio=0.5",
+                "test-5 occlusion_ratio=0.6",
+                "test-5 occlusion_ratio=0.7",
+            ]
+        );
+        assert_eq!(
+            plan[0].scenario,
+            std::path::Path::new("scenarios/test-1.toml")
+        );
+        let also = |i: usize| plan[i].also.clone();
+        assert_eq!(also(7), ["distractors.near_route=1"]);
+        assert_eq!(also(12), ["distractors.near_route=10"]);
+        assert_eq!(also(13), ["distractors.near_route=2"]);
+        assert_eq!(also(15), ["distractors.near_route=4"]);
+        assert!(also(0).is_empty() && also(3).is_empty() && also(18).is_empty());
+        assert!(!PAPER_PIPELINES.iter().any(|p| p.contains("tracker")));
+        assert_eq!(PAPER_PIPELINES.len(), 6);
+        // Every point is a valid scenario with its sweep value.
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+        for p in paper_plan(&root.join("scenarios")) {
+            let mut set: Vec<String> = p.sweep.iter().map(|(k, v)| format!("{k}={v}")).collect();
+            set.extend(p.also.iter().cloned());
+            assert!(
+                cel_simulator::scenario::Scenario::load(&p.scenario, &set).is_ok(),
+                "{p:?}"
+            );
+        }
+        for p in PAPER_PIPELINES {
+            assert!(root.join(p).is_file(), "{p}");
+        }
+    }
+
+    #[test]
+    fn a_grid_is_every_scenario_at_every_value_and_limit() {
+        let s = [
+            std::path::PathBuf::from("a.toml"),
+            std::path::PathBuf::from("b.toml"),
+        ];
+        let sweep = ("distractors".to_string(), vec!["1".into(), "2".into()]);
+        let g = grid(&s, Some(&sweep), &[0, 500]);
+        assert_eq!(g.len(), 8);
+        assert_eq!(g[1].max_steps, 500);
+        assert_eq!(g[2].sweep, Some(("distractors".into(), "2".into())));
+        assert_eq!(g[4].scenario, s[1]);
+        assert_eq!(grid(&s, None, &[0]).len(), 2);
     }
 
     #[test]

@@ -122,32 +122,46 @@ enum SimCommand {
 
 #[derive(clap::Args)]
 struct EvalArgs {
-    /// Pipeline files of the agents (rows of the table).
-    #[arg(long = "pipeline", default_values = ["orchestrator/pipelines/cel-rules.toml", "orchestrator/pipelines/el-ea-si.toml", "orchestrator/pipelines/el-ea.toml"])]
+    /// Pipeline files of the agents (rows of the table); default: cel-rules, el-ea-si and
+    /// el-ea in orchestrator/pipelines (with --paper: the paper's six, all but tracker-rules).
+    #[arg(long = "pipeline")]
     pipelines: Vec<PathBuf>,
-    /// Scenario files (columns of the table).
-    #[arg(long = "scenario", default_values = ["scenarios/test-1.toml", "scenarios/test-2.toml", "scenarios/test-3.toml", "scenarios/test-4.toml", "scenarios/test-5.toml"])]
+    /// Scenario files (columns of the table); default: scenarios/test-1.toml .. test-5.toml.
+    #[arg(long = "scenario", conflicts_with = "paper")]
     scenarios: Vec<PathBuf>,
     /// Episodes per run of each agent and scenario; every agent sees the same seeds.
     #[arg(long, default_value_t = 10)]
     episodes: u32,
     /// Runs per agent and scenario, each with its own seeds (run r: seed + r * episodes, ...);
     /// SR and RPL are then reported as mean ± SD over the runs, as the paper's error bars. Each
-    /// run costs --episodes episodes: --runs 10 --episodes 10 is 100 episodes per cell. Default
-    /// 1 (what cel eval did before it had runs; the commands in docs/ reproduce with it).
-    #[arg(long, default_value_t = 1)]
-    runs: u32,
+    /// run costs --episodes episodes: --runs 10 --episodes 10 is 100 episodes per cell.
+    /// Default 1 (what cel eval did before it had runs; the commands in docs/ reproduce with
+    /// it); with --paper 10.
+    #[arg(long)]
+    runs: Option<u32>,
     /// Seed of the first episode; episode i uses seed + i.
     #[arg(long, default_value_t = 1)]
     seed: u64,
     /// Step limits per episode, comma-separated (a column each, as the paper's Fig. 5a-b:
     /// `--max-steps 1000,2000,3000`); 0 uses the scenario's.
-    #[arg(long, value_delimiter = ',', default_values_t = [0u32])]
+    #[arg(long, value_delimiter = ',', default_values_t = [0u32], conflicts_with = "paper")]
     max_steps: Vec<u32>,
     /// Sweep one scenario key, a column per value: KEY=V1,V2,... with the keys of `--set`
     /// (`--sweep occlusion_ratio=0.4,0.5,0.6,0.7`, `--sweep distractors=1,2,4,6,8,10`).
-    #[arg(long, value_name = "KEY=V1,V2,...")]
+    #[arg(long, value_name = "KEY=V1,V2,...", conflicts_with = "paper")]
     sweep: Option<String>,
+    /// The paper's experiments as one plan, for every agent: test-1 at --max-steps
+    /// 1000,2000,3000 (Fig. 5a-b), test-2 at occlusion_ratio 0.4-0.7 (Fig. 5c-d), test-3 at
+    /// 1, 2, 4, 6, 8, 10 distractors (Fig. 5e-f), test-4 at 2, 6, 10 distractors (Table 1),
+    /// test-5 at occlusion_ratio 0.5, 0.6, 0.7 (Table 2): 19 columns (the distractors near
+    /// the route follow the count: N on test-3, min(4, N) on test-4); with the six agents,
+    /// --runs 10 and --episodes 10, 11,400 episodes (hours; see --dry-run).
+    #[arg(long)]
+    paper: bool,
+    /// Print the plan (every cell, its seeds, what --resume keeps) and the episodes it costs;
+    /// run nothing.
+    #[arg(long)]
+    dry_run: bool,
     /// Directory for the runs and the tables (eval.md, eval.json); default: runs/<time>-eval
     /// (with --resume: the resumed directory).
     #[arg(long)]
@@ -980,47 +994,81 @@ fn cmd_eval(args: EvalArgs) -> ExitCode {
         return cmd_training_curves(&args.training_curves, args.out.as_deref());
     }
     // Every input is checked before the first run starts.
+    let default_pipelines: &[&str] = if args.paper {
+        &cel_orchestrator::eval::PAPER_PIPELINES
+    } else {
+        &[
+            "orchestrator/pipelines/cel-rules.toml",
+            "orchestrator/pipelines/el-ea-si.toml",
+            "orchestrator/pipelines/el-ea.toml",
+        ]
+    };
+    let pipeline_files: Vec<PathBuf> = if args.pipelines.is_empty() {
+        default_pipelines.iter().map(PathBuf::from).collect()
+    } else {
+        args.pipelines.clone()
+    };
     let mut pipelines = Vec::new();
-    for p in &args.pipelines {
+    for p in &pipeline_files {
         match Pipeline::load(p) {
             Ok(pl) => pipelines.push(pl),
             Err(e) => return bad_input(e),
         }
     }
-    if let Err(code) = check_scenarios_and_episodes(&args.scenarios, args.episodes) {
-        return code;
-    }
-    if args.runs == 0 {
+    if args.runs == Some(0) {
         return bad_input("--runs must be at least 1");
     }
-    // The sweep's values, each checked against every scenario before anything runs.
-    let sweep = match args
-        .sweep
-        .as_deref()
-        .map(cel_orchestrator::eval::parse_sweep)
-    {
-        None => None,
-        Some(Err(e)) => return bad_input(e),
-        Some(Ok(s)) => Some(s),
+    let runs = args.runs.unwrap_or(if args.paper {
+        cel_orchestrator::eval::PAPER_RUNS
+    } else {
+        1
+    });
+    let args = EvalArgs {
+        runs: Some(runs),
+        ..args
     };
-    if let Some((key, values)) = &sweep {
-        for scenario in &args.scenarios {
-            for v in values {
-                if let Err(e) =
-                    cel_simulator::scenario::Scenario::load(scenario, &[format!("{key}={v}")])
-                {
-                    return bad_input(format!("--sweep {key}={v}: {e}"));
-                }
+    // The plan's columns: --paper's, or every scenario at every sweep value and step limit.
+    let points = if args.paper {
+        cel_orchestrator::eval::paper_plan(Path::new("scenarios"))
+    } else {
+        let sweep = match args
+            .sweep
+            .as_deref()
+            .map(cel_orchestrator::eval::parse_sweep)
+        {
+            None => None,
+            Some(Err(e)) => return bad_input(e),
+            Some(Ok(s)) => Some(s),
+        };
+        let scenarios: Vec<PathBuf> = if args.scenarios.is_empty() {
+            (1..=5)
+                .map(|n| PathBuf::from(format!("scenarios/test-{n}.toml")))
+                .collect()
+        } else {
+            args.scenarios.clone()
+        };
+        cel_orchestrator::eval::grid(&scenarios, sweep.as_ref(), &args.max_steps)
+    };
+    let mut scenario_files: Vec<PathBuf> = Vec::new();
+    for p in &points {
+        if !scenario_files.contains(&p.scenario) {
+            scenario_files.push(p.scenario.clone());
+        }
+    }
+    if let Err(code) = check_scenarios_and_episodes(&scenario_files, args.episodes) {
+        return code;
+    }
+    // Each sweep value checked against its scenario before anything runs.
+    for p in &points {
+        if let Some((key, v)) = &p.sweep {
+            let mut set = vec![format!("{key}={v}")];
+            set.extend(p.also.iter().cloned());
+            if let Err(e) = cel_simulator::scenario::Scenario::load(&p.scenario, &set) {
+                let flag = if args.paper { "--paper" } else { "--sweep" };
+                return bad_input(format!("{flag} {key}={v}: {e}"));
             }
         }
     }
-    let sweep_points: Vec<Option<(String, String)>> = match &sweep {
-        Some((key, values)) => values
-            .iter()
-            .map(|v| Some((key.clone(), v.clone())))
-            .collect(),
-        None => vec![None],
-    };
     let old_rows = match &args.resume {
         None => Vec::new(),
         Some(dir) => {
@@ -1041,8 +1089,10 @@ fn cmd_eval(args: EvalArgs) -> ExitCode {
         .clone()
         .or_else(|| args.resume.clone())
         .unwrap_or_else(|| default_run_dir("eval"));
-    if let Err(e) = std::fs::create_dir_all(&out) {
-        return bad_input(format!("{}: {e}", out.display()));
+    if !args.dry_run {
+        if let Err(e) = std::fs::create_dir_all(&out) {
+            return bad_input(format!("{}: {e}", out.display()));
+        }
     }
     let jobs = args
         .jobs
@@ -1052,27 +1102,26 @@ fn cmd_eval(args: EvalArgs) -> ExitCode {
     // that order.
     let mut plan = Vec::new();
     for pipeline in &pipelines {
-        for scenario in &args.scenarios {
-            for point in &sweep_points {
-                for &max_steps in &args.max_steps {
-                    let k = plan.len() + 1;
-                    let domain = match choose_domain(None, &format!("eval{k}x")) {
-                        Ok(d) => d,
-                        Err(code) => return code,
-                    };
-                    let mut pipeline = pipeline.clone();
-                    if let Some((key, value)) = point {
-                        pipeline.add_scenario_override(&format!("{key}={value}"));
-                    }
-                    plan.push(EvalPlanCell {
-                        pipeline,
-                        scenario: scenario.clone(),
-                        sweep: point.clone(),
-                        max_steps,
-                        domain,
-                    });
-                }
+        for point in &points {
+            let k = plan.len() + 1;
+            let domain = match choose_domain(None, &format!("eval{k}x")) {
+                Ok(d) => d,
+                Err(code) => return code,
+            };
+            let mut pipeline = pipeline.clone();
+            if let Some((key, value)) = &point.sweep {
+                pipeline.add_scenario_override(&format!("{key}={value}"));
             }
+            for kv in &point.also {
+                pipeline.add_scenario_override(kv);
+            }
+            plan.push(EvalPlanCell {
+                pipeline,
+                scenario: point.scenario.clone(),
+                sweep: point.sweep.clone(),
+                max_steps: point.max_steps,
+                domain,
+            });
         }
     }
     let total = plan.len();
@@ -1092,8 +1141,13 @@ fn cmd_eval(args: EvalArgs) -> ExitCode {
             todo.len()
         );
     }
+    let episodes_per_cell = runs as u64 * args.episodes as u64;
+    if args.dry_run {
+        print_plan(&args, &plan, &kept, episodes_per_cell, jobs);
+        return ExitCode::SUCCESS;
+    }
     let started = std::time::Instant::now();
-    let bar = eval_progress_bar(todo.len() as u64 * args.runs.max(1) as u64 * args.episodes as u64);
+    let bar = eval_progress_bar(todo.len() as u64 * episodes_per_cell);
     let next = std::sync::atomic::AtomicUsize::new(0);
     let stop = std::sync::atomic::AtomicBool::new(false);
     let results: std::sync::Mutex<Vec<Option<cel_orchestrator::eval::EvalCell>>> =
@@ -1129,11 +1183,11 @@ fn cmd_eval(args: EvalArgs) -> ExitCode {
         .filter_map(|(new, old)| new.or_else(|| old.take()))
         .collect();
     cells.extend(cel_orchestrator::eval::rows_outside(&old_rows, &keys));
-    let last_seed = args.seed + args.runs as u64 * args.episodes as u64 - 1;
-    let md = if args.runs > 1 {
+    let last_seed = args.seed + episodes_per_cell - 1;
+    let md = if runs > 1 {
         format!(
             "# cel eval: {} runs of {} episodes per agent and scenario (run r from seed {} + {} r), seeds {}..{}, lockstep\n\n{}",
-            args.runs,
+            runs,
             args.episodes,
             args.seed,
             args.episodes,
@@ -1238,6 +1292,41 @@ fn cmd_training_curves(files: &[PathBuf], out: Option<&Path>) -> ExitCode {
     ExitCode::SUCCESS
 }
 
+/// `--dry-run`: every planned cell with its seeds, and what the plan costs.
+fn print_plan(
+    args: &EvalArgs,
+    plan: &[EvalPlanCell],
+    kept: &[Option<cel_orchestrator::eval::EvalCell>],
+    episodes_per_cell: u64,
+    jobs: usize,
+) {
+    let runs = args.runs.unwrap_or(1);
+    for (i, (p, k)) in plan.iter().zip(kept).enumerate() {
+        let column = cel_orchestrator::eval::column_label(
+            &cel_orchestrator::eval::scenario_name(&p.scenario.display().to_string()),
+            p.sweep.as_ref().map(|(k, v)| (k.as_str(), v.as_str())),
+            p.max_steps,
+        );
+        println!(
+            "[{}/{}] {} on {column}: {runs} x {} episodes, seeds {}..{}{}",
+            i + 1,
+            plan.len(),
+            p.pipeline.name,
+            args.episodes,
+            args.seed,
+            args.seed + episodes_per_cell - 1,
+            if k.is_some() { " (done: kept)" } else { "" }
+        );
+    }
+    let to_run = kept.iter().filter(|k| k.is_none()).count();
+    println!(
+        "{} cells, {to_run} to run: {} episodes ({runs} runs of {} per cell), {jobs} side by side",
+        plan.len(),
+        to_run as u64 * episodes_per_cell,
+        args.episodes
+    );
+}
+
 /// What a planned cell will be, for `--resume` to find it in the old rows.
 fn plan_key(args: &EvalArgs, p: &EvalPlanCell) -> cel_orchestrator::eval::CellKey {
     cel_orchestrator::eval::CellKey {
@@ -1248,7 +1337,7 @@ fn plan_key(args: &EvalArgs, p: &EvalPlanCell) -> cel_orchestrator::eval::CellKe
         max_steps: p.max_steps,
         seed: Some(args.seed),
         episodes: args.episodes as usize,
-        runs: args.runs.max(1) as usize,
+        runs: args.runs.unwrap_or(1).max(1) as usize,
     }
 }
 
@@ -1293,7 +1382,7 @@ fn eval_cell(
     let scenario_only = cel_orchestrator::eval::scenario_name(&scenario.display().to_string());
     let sname = cel_orchestrator::eval::column_label(&scenario_only, sweep, planned.max_steps);
     let cell_dir = out.join(format!("{}-{}", slug(&pipeline.name), slug(&sname)));
-    let runs = args.runs.max(1);
+    let runs = args.runs.unwrap_or(1).max(1);
     say(
         bar,
         format!(

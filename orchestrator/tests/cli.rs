@@ -343,6 +343,78 @@ fn eval_resume_skips_the_cells_already_done_and_keeps_their_rows() {
         "{md}"
     );
 
+    // Another seed is another experiment: the cell would run again.
+    let o = cel()
+        .current_dir(workspace())
+        .args([
+            "eval",
+            "--pipeline",
+            "orchestrator/pipelines/cel-rules.toml",
+        ])
+        .args(["--scenario", "scenarios/training-4.toml", "--episodes", "1"])
+        .args([
+            "--runs",
+            "2",
+            "--max-steps",
+            "30",
+            "--seed",
+            "7",
+            "--dry-run",
+        ])
+        .arg("--resume")
+        .arg(&out)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(0), "{err}");
+    assert!(
+        err.contains("0 of 1 cells already done; running 1"),
+        "{err}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn eval_paper_dry_run_prints_the_whole_plan_and_runs_nothing() {
+    let dir = scratch("eval-paper");
+    let out = dir.join("eval");
+    let o = cel()
+        .current_dir(workspace())
+        .args(["eval", "--paper", "--dry-run", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert_eq!(
+        o.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    // Six agents x 19 columns, 10 runs of 10 episodes each.
+    assert!(
+        text.contains("114 cells, 114 to run: 11400 episodes (10 runs of 10 per cell)"),
+        "{text}"
+    );
+    assert!(
+        text.contains(
+            "[1/114] CEL(Rules) on test-1 max_steps=1000: 10 x 10 episodes, seeds 1..100"
+        ),
+        "{text}"
+    );
+    assert!(
+        text.contains("EL(EA) on test-5 occlusion_ratio=0.7"),
+        "{text}"
+    );
+    assert!(!text.contains("tracker"), "{text}");
+    assert!(!out.exists(), "a dry run made {}", out.display());
+    // The paper's plan has its own scenarios, sweeps and step limits.
+    let o = cel()
+        .current_dir(workspace())
+        .args(["eval", "--paper", "--dry-run", "--sweep", "distractors=1"])
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(2));
     let _ = std::fs::remove_dir_all(&dir);
 }
 
