@@ -166,6 +166,22 @@ fn realtime_mode_paces_frames_at_thirty_per_second() {
     assert_clean(&domain);
 }
 
+/// A `cel run`'s children: its five stages and the MCAP recorder (docs/recording.md).
+fn assert_five_stages_and_the_recorder(children: &[u32]) {
+    let recorders = children
+        .iter()
+        .filter(|&&pid| {
+            std::fs::read_to_string(format!("/proc/{pid}/comm"))
+                .is_ok_and(|c| c.trim() == "cel-recorder")
+        })
+        .count();
+    assert_eq!(
+        (children.len() - recorders, recorders),
+        (5, 1),
+        "cel should have five stages and a recorder: {children:?}"
+    );
+}
+
 #[test]
 fn ctrl_c_stops_every_stage_and_leaves_nothing_behind() {
     let domain = unique_domain("sigint");
@@ -178,11 +194,7 @@ fn ctrl_c_stops_every_stage_and_leaves_nothing_behind() {
         cel.stderr_text()
     );
     let children = children_of(cel.pid());
-    assert_eq!(
-        children.len(),
-        5,
-        "cel should have five stages: {children:?}"
-    );
+    assert_five_stages_and_the_recorder(&children);
     cel.signal(libc::SIGINT);
     let status = cel
         .wait_timeout(Duration::from_secs(20))
@@ -209,7 +221,7 @@ fn a_supervisor_killed_with_sigkill_takes_every_child_with_it() {
         cel.stderr_text()
     );
     let children = children_of(cel.pid());
-    assert_eq!(children.len(), 5, "{children:?}");
+    assert_five_stages_and_the_recorder(&children);
     cel.signal(libc::SIGKILL);
     cel.wait_timeout(Duration::from_secs(10))
         .expect("SIGKILL did not end cel");
@@ -384,6 +396,7 @@ fn status_lists_the_live_stages_and_services_of_a_domain() {
     assert_eq!(
         names,
         [
+            "cel-recorder",
             "cel-supervisor",
             "cognition",
             "memory",
