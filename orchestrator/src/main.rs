@@ -259,6 +259,10 @@ struct BenchArgs {
     /// Compare two reports (`--json` files of earlier benches) side by side; runs nothing.
     #[arg(long, num_args = 2, value_names = ["A.json", "B.json"])]
     compare: Option<Vec<PathBuf>>,
+    /// Record the bench into this MCAP file (every 3rd frame; docs/recording.md), to measure
+    /// what recording costs against a bench without it.
+    #[arg(long, value_name = "PATH.mcap")]
+    record: Option<PathBuf>,
 }
 
 #[derive(clap::Args)]
@@ -714,6 +718,14 @@ fn cmd_bench(args: BenchArgs) -> ExitCode {
         episodes: 1000,
         seed: args.seed,
         stop_after_frames: Some(args.frames),
+        record: args
+            .record
+            .clone()
+            .map(|path| cel_orchestrator::run::RecordSpec {
+                path,
+                every: 3,
+                cap_mb: 4096,
+            }),
         ..RunOptions::new(
             pipeline,
             args.scenario.clone(),
