@@ -623,15 +623,20 @@ fn cmd_run(args: RunArgs) -> ExitCode {
     };
     let json = serde_json::to_string_pretty(&summary).unwrap_or_default();
     let text = render_summary(&summary);
-    let _ = std::fs::write(run_dir.join("summary.json"), &json);
-    let _ = std::fs::write(run_dir.join("summary.txt"), &text);
-    if let Some(path) = &args.json {
-        if let Err(e) = std::fs::write(path, &json) {
-            eprintln!("cel: cannot write {}: {e}", path.display());
-            return ExitCode::from(code::RUN_FAILED);
-        }
-    }
+    // The summary is printed whatever happens; a file that cannot be written is said and
+    // fails the command (a full disk must not pass for a finished run).
+    let written = write_all(
+        vec![
+            (run_dir.join("summary.json"), json.clone()),
+            (run_dir.join("summary.txt"), text.clone()),
+        ],
+        args.json.as_deref(),
+        &json,
+    );
     print!("{text}");
+    if !written {
+        return ExitCode::from(code::RUN_FAILED);
+    }
     summary_exit_code(&summary)
 }
 
@@ -1216,12 +1221,21 @@ fn cmd_eval(args: EvalArgs) -> ExitCode {
             cel_orchestrator::eval::render_markdown(&cells)
         )
     };
-    let _ = std::fs::write(out.join("eval.md"), &md);
-    let _ = std::fs::write(
-        out.join("eval.json"),
-        serde_json::to_string_pretty(&cells).unwrap_or_default(),
+    let written = write_all(
+        vec![
+            (out.join("eval.md"), md.clone()),
+            (
+                out.join("eval.json"),
+                serde_json::to_string_pretty(&cells).unwrap_or_default(),
+            ),
+        ],
+        None,
+        "",
     );
     print!("{md}");
+    if !written {
+        return ExitCode::from(code::RUN_FAILED);
+    }
     println!("tables: {}  (and eval.json)", out.join("eval.md").display());
     write_plots(&cel_orchestrator::eval::plots(&cells), &out);
     if interrupted {
@@ -1655,12 +1669,14 @@ fn cmd_train(args: TrainArgs) -> ExitCode {
         }
     };
     let json = serde_json::to_string_pretty(&summary).unwrap_or_default();
-    let _ = std::fs::write(run_dir.join("summary.json"), &json);
+    let summary_written = write_all(vec![(run_dir.join("summary.json"), json)], None, "");
     let csv = std::fs::read_to_string(training_dir.join("training.csv")).unwrap_or_default();
     let curve = cel_orchestrator::train::read_curve(&csv);
     match cel_orchestrator::train::curve_svg(&curve, &format!("Training {name}")) {
         Ok(svg) => {
-            let _ = std::fs::write(training_dir.join("training.svg"), svg);
+            if let Err(e) = std::fs::write(training_dir.join("training.svg"), svg) {
+                eprintln!("cel: cannot write training.svg: {e}");
+            }
         }
         Err(e) => eprintln!("cel: training.svg: {e}"),
     }
@@ -1683,6 +1699,9 @@ fn cmd_train(args: TrainArgs) -> ExitCode {
         training_dir.join("policy.celq").display(),
         training_dir.join("training.csv").display()
     );
+    if !summary_written {
+        return ExitCode::from(code::RUN_FAILED);
+    }
     summary_exit_code(&summary)
 }
 

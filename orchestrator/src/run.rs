@@ -939,10 +939,12 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
     let files_left = cleanup::domain_files(&opts.domain, &config).len();
 
     let switches = switch_log.switches();
-    let _ = std::fs::write(
+    if let Err(e) = std::fs::write(
         opts.run_dir.join("switches.json"),
         serde_json::to_string_pretty(&switches).unwrap_or_default(),
-    );
+    ) {
+        eprintln!("cel: cannot write switches.json: {e}");
+    }
     let mut summary = summarize(
         opts,
         run_id,
