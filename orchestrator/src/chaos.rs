@@ -257,21 +257,30 @@ fn frame_period_ns(frames: &[FrameControl]) -> Option<u64> {
     Some(gaps[gaps.len() / 2].max(1))
 }
 
+/// Capture time of every frame of a run, by (episode, frame).
+type CaptureTimes = std::collections::HashMap<(u32, u64), u64>;
+
+fn capture_times(frames: &[FrameControl]) -> CaptureTimes {
+    frames
+        .iter()
+        .map(|f| ((f.episode, f.frame), f.capture_ns))
+        .collect()
+}
+
 /// When control came back after a fault sent at `sent_ns`: the first truth that reports an
 /// applied action for a frame captured at or after `sent_ns`. Returns (that truth's capture
 /// time, that frame's capture time).
-fn control_back(frames: &[FrameControl], sent_ns: u64) -> Option<(u64, u64)> {
-    let captured: std::collections::HashMap<(u32, u64), u64> = frames
-        .iter()
-        .filter(|f| f.capture_ns >= sent_ns)
-        .map(|f| ((f.episode, f.frame), f.capture_ns))
-        .collect();
+fn control_back(
+    frames: &[FrameControl],
+    captured: &CaptureTimes,
+    sent_ns: u64,
+) -> Option<(u64, u64)> {
     frames
         .iter()
         .filter(|f| f.capture_ns >= sent_ns)
         .find_map(|f| {
-            let acted = captured.get(&(f.episode, f.applied_for?))?;
-            Some((f.capture_ns, *acted))
+            let acted = *captured.get(&(f.episode, f.applied_for?))?;
+            (acted >= sent_ns).then_some((f.capture_ns, acted))
         })
 }
 
@@ -344,6 +353,7 @@ impl ChaosReport {
         orphans: usize,
     ) -> ChaosReport {
         let period = frame_period_ns(&summary.frame_control);
+        let captured = capture_times(&summary.frame_control);
         let outcomes: Vec<FaultOutcome> = faults
             .iter()
             .map(|f| {
@@ -353,7 +363,7 @@ impl ChaosReport {
                     .filter(|s| s.stage == f.stage)
                     .flat_map(|s| s.exits.iter())
                     .find(|e| e.pid == f.pid);
-                let back = control_back(&summary.frame_control, f.sent_ns);
+                let back = control_back(&summary.frame_control, &captured, f.sent_ns);
                 let episode = episode_at(&summary.frame_control, f.sent_ns);
                 FaultOutcome {
                     stage: f.stage.clone(),

@@ -93,11 +93,7 @@ impl RecorderProcess {
         domain: &Domain,
         run_dir: &std::path::Path,
     ) -> Result<Self, RunError> {
-        use std::os::unix::process::CommandExt;
-        let program = std::env::current_exe()
-            .ok()
-            .and_then(|p| p.parent().map(|d| d.join("cel-recorder")))
-            .filter(|p| p.exists())
+        let program = crate::pipeline::resolve_command("cel-recorder", std::path::Path::new("."))
             .unwrap_or_else(|| PathBuf::from("cel-recorder"));
         let stats = run_dir.join("recording.json");
         let log = std::fs::File::create(run_dir.join("logs").join("recorder.log"))
@@ -116,14 +112,7 @@ impl RecorderProcess {
             .stdin(std::process::Stdio::null())
             .stdout(std::process::Stdio::null())
             .stderr(std::process::Stdio::from(log));
-        // SAFETY: only async-signal-safe calls between fork and exec (setpgid, prctl).
-        unsafe {
-            cmd.pre_exec(|| {
-                libc::setpgid(0, 0);
-                libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL as libc::c_ulong);
-                Ok(())
-            });
-        }
+        crate::supervisor::die_with_supervisor(&mut cmd);
         let child = cmd
             .spawn()
             .map_err(|e| RunError::Setup(format!("cannot start {}: {e}", program.display())))?;
@@ -606,19 +595,14 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
             (StageId::Policy, &actions),
         ] {
             input.seen(run_id, &mut |episode, frame| {
-                sup.on_output(role, episode, frame, true)
+                sup.on_output(role, episode, frame)
             });
         }
         if got_decision {
             decisions.drain_events();
             let _ = decisions.take_all(|d| {
                 if d.header.run_id == run_id {
-                    sup.on_output(
-                        StageId::Cognition,
-                        d.header.episode,
-                        d.header.frame_id,
-                        true,
-                    );
+                    sup.on_output(StageId::Cognition, d.header.episode, d.header.frame_id);
                     switch_log.record_decision(d.header.episode, d.header.frame_id, d.mode, d.aem);
                     let lead = lead_peak(&d);
                     switch_log.record_lead(d.header.episode, d.header.frame_id, lead);
@@ -650,8 +634,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
                 if t.header.run_id != run_id {
                     return;
                 }
-                sup.on_output(
-                    StageId::Simulator,
+                sup.on_truth(
                     t.header.episode,
                     t.header.frame_id,
                     t.episode_status == episode_status::RUNNING,
@@ -836,7 +819,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
                         // starts once a new simulator is ready.
                         if *role == StageId::Simulator {
                             if let Phase::Episode { index, started } = phase {
-                                sup.on_episode_abandoned(index);
+                                sup.on_episode_ended(index);
                                 results.push(EpisodeResult::aborted(
                                     index,
                                     seed_of(index),

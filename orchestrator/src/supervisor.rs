@@ -310,22 +310,7 @@ impl Supervisor {
             .stdin(Stdio::null())
             .stdout(Stdio::from(log))
             .stderr(Stdio::from(stderr_log));
-        let parent = std::process::id() as libc::pid_t;
-        // SAFETY: the closure runs in the child between fork and exec and only makes
-        // async-signal-safe calls (setpgid, prctl, getppid, _exit).
-        unsafe {
-            cmd.pre_exec(move || {
-                // Own process group: a terminal's Ctrl-C reaches only the supervisor, which
-                // then stops the stages in order; and signals can reach a stage's children.
-                libc::setpgid(0, 0);
-                // Die with the supervisor, even when it is SIGKILLed.
-                libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL as libc::c_ulong);
-                if libc::getppid() != parent {
-                    libc::_exit(1);
-                }
-                Ok(())
-            });
-        }
+        die_with_supervisor(&mut cmd);
         let child = cmd.spawn().map_err(|source| SpawnError::Spawn {
             role,
             program: stage.spec.program.display().to_string(),
@@ -374,86 +359,85 @@ impl Supervisor {
         None
     }
 
-    /// Records that stage `role` published its output for (`episode`, `frame`) (the supervisor
-    /// observes every stage's output service), and offers it to the stage downstream as its
-    /// input. The input deadline (`input_deadline_ms`) declares a stage hung that holds an
-    /// input that long without an output, whatever its heartbeat says. The simulator's output
-    /// is its truth, and its input the action for its latest frame, answered by the next
-    /// frame; `episode_running` is false on the episode's final frame, after which no frame
-    /// answers an action. Perception's input is the frame itself ([`Self::on_frame`]): the
-    /// simulator publishes truth before it renders the image, and a simulator stopped in
-    /// between sent no frame to wait for.
-    pub fn on_output(&mut self, role: StageId, episode: u32, frame: u64, episode_running: bool) {
-        let now = Instant::now();
-        let downstream = match role {
-            StageId::Perception => Some((StageId::Memory, (episode, frame))),
-            StageId::Memory => Some((StageId::Cognition, (episode, frame))),
-            StageId::Cognition => Some((StageId::Policy, (episode, frame))),
-            StageId::Policy => Some((StageId::Simulator, (episode, frame + 1))),
-            _ => None,
+    fn stage_mut(&mut self, role: StageId) -> Option<&mut ManagedStage> {
+        self.stages.iter_mut().find(|s| s.spec.role == role)
+    }
+
+    /// Records that stage `role` answered (`episode`, `frame`), for its input deadline and
+    /// its replacement's first output.
+    fn answered(&mut self, role: StageId, key: (u32, u64), now: Instant) {
+        let Some(stage) = self.stage_mut(role) else {
+            return;
         };
-        if let Some(stage) = self.stages.iter_mut().find(|s| s.spec.role == role) {
-            stage.deadline.answer((episode, frame), now);
-            // Only the replacement's: a sample the old process left in the queue is older.
-            let replacement = stage.ready;
-            if let Some(down) = stage.awaiting_first_output.filter(|_| replacement) {
-                stage.awaiting_first_output = None;
-                if let Some(last) = stage.exits.last_mut() {
-                    last.first_output_ms = Some(now.duration_since(down).as_secs_f64() * 1e3);
-                }
-            }
-            if role == StageId::Simulator && !episode_running {
-                // The episode is over: the actions still coming for it wait for nothing.
-                stage.deadline.clear();
-                self.episode_over = Some(self.episode_over.map_or(episode, |e| e.max(episode)));
-            } else if role == StageId::Simulator && self.realtime {
-                // The next frame is due one period from now, action or not.
-                stage.deadline.offer((episode, frame + 1), now);
+        stage.deadline.answer(key, now);
+        // Only the replacement's: a sample the old process left in the queue is older.
+        let replacement = stage.ready;
+        if let Some(down) = stage.awaiting_first_output.filter(|_| replacement) {
+            stage.awaiting_first_output = None;
+            if let Some(last) = stage.exits.last_mut() {
+                last.first_output_ms = Some(now.duration_since(down).as_secs_f64() * 1e3);
             }
         }
-        if let Some((next, key)) = downstream {
-            if next == StageId::Simulator && self.episode_over.is_some_and(|e| e >= key.0) {
-                return;
+    }
+
+    fn offer(&mut self, role: StageId, key: (u32, u64), now: Instant) {
+        if let Some(stage) = self.stage_mut(role) {
+            stage.deadline.offer(key, now);
+        }
+    }
+
+    /// Records that stage `role` (perception, memory, cognition or policy) published its
+    /// output for (`episode`, `frame`) (the supervisor observes every stage's output service),
+    /// and offers it to the stage downstream as its input. The input deadline
+    /// (`input_deadline_ms`) declares a stage hung that holds an input that long without an
+    /// output, whatever its heartbeat says. The policy's action is the simulator's input,
+    /// answered by the next frame. Perception's input is the frame itself
+    /// ([`Self::on_frame`]); the simulator's output is its truth ([`Self::on_truth`]).
+    pub fn on_output(&mut self, role: StageId, episode: u32, frame: u64) {
+        let now = Instant::now();
+        self.answered(role, (episode, frame), now);
+        let downstream = match role {
+            StageId::Perception => (StageId::Memory, (episode, frame)),
+            StageId::Memory => (StageId::Cognition, (episode, frame)),
+            StageId::Cognition => (StageId::Policy, (episode, frame)),
+            StageId::Policy if self.episode_over.is_none_or(|e| e < episode) => {
+                (StageId::Simulator, (episode, frame + 1))
             }
-            if let Some(stage) = self.stages.iter_mut().find(|s| s.spec.role == next) {
-                stage.deadline.offer(key, now);
-            }
+            // An action for an episode that is over waits for nothing.
+            _ => return,
+        };
+        self.offer(downstream.0, downstream.1, now);
+    }
+
+    /// The simulator published its truth for (`episode`, `frame`); `episode_running` is false
+    /// on the episode's final frame. Truth comes before the image (a simulator stopped in
+    /// between sent no frame to wait for), so perception is offered the frame itself.
+    pub fn on_truth(&mut self, episode: u32, frame: u64, episode_running: bool) {
+        let now = Instant::now();
+        self.answered(StageId::Simulator, (episode, frame), now);
+        if !episode_running {
+            self.on_episode_ended(episode);
+        } else if self.realtime {
+            // The next frame is due one period from now, action or not.
+            self.offer(StageId::Simulator, (episode, frame + 1), now);
         }
     }
 
     /// The simulator published the image of (`episode`, `frame`): perception owes its map.
     pub fn on_frame(&mut self, episode: u32, frame: u64) {
-        let now = Instant::now();
-        if let Some(stage) = self
-            .stages
-            .iter_mut()
-            .find(|s| s.spec.role == StageId::Perception)
-        {
-            stage.deadline.offer((episode, frame), now);
-        }
+        self.offer(StageId::Perception, (episode, frame), Instant::now());
     }
 
     /// The supervisor asked for episode `episode`: the simulator owes its first frame.
     pub fn on_episode_started(&mut self, episode: u32) {
-        let now = Instant::now();
-        if let Some(stage) = self
-            .stages
-            .iter_mut()
-            .find(|s| s.spec.role == StageId::Simulator)
-        {
-            stage.deadline.offer((episode, 0), now);
-        }
+        self.offer(StageId::Simulator, (episode, 0), Instant::now());
     }
 
-    /// The episode in flight ended without its final frame (the simulator died, or the run
-    /// stopped it): nothing waits on its actions any more.
-    pub fn on_episode_abandoned(&mut self, episode: u32) {
+    /// Episode `episode` is over (its final frame came, the simulator died, or the run stopped
+    /// it): the actions still coming for it wait for nothing.
+    pub fn on_episode_ended(&mut self, episode: u32) {
         self.episode_over = Some(self.episode_over.map_or(episode, |e| e.max(episode)));
-        if let Some(stage) = self
-            .stages
-            .iter_mut()
-            .find(|s| s.spec.role == StageId::Simulator)
-        {
+        if let Some(stage) = self.stage_mut(StageId::Simulator) {
             stage.deadline.clear();
         }
     }
@@ -676,6 +660,26 @@ impl Supervisor {
 }
 
 /// Sends `signal` to a stage's process group (its pid: stages lead their own group).
+/// Makes the child `cmd` will spawn a process group of its own (a terminal's Ctrl-C reaches
+/// only the supervisor, which then stops its children in order, and signals can reach a
+/// child's children) that dies with the supervisor, even when it is SIGKILLed.
+pub(crate) fn die_with_supervisor(cmd: &mut Command) {
+    let parent = std::process::id() as libc::pid_t;
+    // SAFETY: the closure runs in the child between fork and exec and only makes
+    // async-signal-safe calls (setpgid, prctl, getppid, _exit).
+    unsafe {
+        cmd.pre_exec(move || {
+            libc::setpgid(0, 0);
+            libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL as libc::c_ulong);
+            // The supervisor died before the prctl took effect.
+            if libc::getppid() != parent {
+                libc::_exit(1);
+            }
+            Ok(())
+        });
+    }
+}
+
 fn signal_group(pid: u32, signal: i32) {
     // SAFETY: kill has no memory-safety preconditions.
     unsafe {

@@ -106,7 +106,7 @@ fn protobuf_schema<T: Encode>(w: &mut mcap::Writer<impl Write + Seek>) -> Result
 }
 
 /// JSON schemas of the cel channels (our own types).
-const DECISION_SCHEMA: &str = r#"{"type":"object","title":"cel.Decision","properties":{"episode":{"type":"integer"},"frame":{"type":"integer"},"mode":{"type":"string"},"anomaly":{"type":"string"},"rule":{"type":"string"},"aem":{"type":"string"},"rule_action":{"type":"integer"},"lead_value":{"type":"number"}}}"#;
+const DECISION_SCHEMA: &str = r#"{"type":"object","title":"cel.Decision","properties":{"episode":{"type":"integer"},"frame":{"type":"integer"},"mode":{"type":"string"},"anomaly":{"type":"string"},"rule":{"type":"string"},"aem":{"type":"string"},"rule_action":{"type":"integer"}}}"#;
 const ACTION_SCHEMA: &str = r#"{"type":"object","title":"cel.Action","properties":{"episode":{"type":"integer"},"frame":{"type":"integer"},"action":{"type":"integer"},"source":{"type":"string"},"q_value":{"type":"number"}}}"#;
 const EPISODE_SCHEMA: &str = r#"{"type":"object","title":"cel.EpisodeState","properties":{"episode":{"type":"integer"},"frame":{"type":"integer"},"step":{"type":"integer"},"status":{"type":"string"},"tracking":{"type":"boolean"},"visible_fraction":{"type":"number"},"anomaly_truth":{"type":"integer"},"reward":{"type":"number"}}}"#;
 const LATENCY_SCHEMA: &str = r#"{"type":"object","title":"cel.Latency","properties":{"episode":{"type":"integer"},"frame":{"type":"integer"},"e2e_ms":{"type":"number"},"stages_ms":{"type":"object","additionalProperties":{"type":"number"}}}}"#;
@@ -296,31 +296,32 @@ impl<W: Write + Seek> Recorder<W> {
         }
     }
 
+    /// A 15 x 15 map on `channel`, stamped when it was sent.
+    fn write_map(
+        &mut self,
+        channel: u16,
+        topic: &'static str,
+        header: &Header,
+        values: &[f32; GRID_CELLS],
+    ) -> Result<(), RecordError> {
+        self.note_sequence(channel, header);
+        let g = self.grid(header, values);
+        self.write_protobuf(channel, topic, send_time(header), &g)
+    }
+
     /// Perception's S_t^raw.
     pub fn similarity(&mut self, m: &SimilarityMap) -> Result<(), RecordError> {
-        self.note_sequence(self.channels.similarity, &m.header);
-        let g = self.grid(&m.header, &m.values);
-        self.write_protobuf(
-            self.channels.similarity,
-            "/perception/similarity",
-            send_time(&m.header),
-            &g,
-        )
+        let channel = self.channels.similarity;
+        self.write_map(channel, "/perception/similarity", &m.header, &m.values)
     }
 
     /// The memory's fused map S_t.
     pub fn fused(&mut self, f: &FusedState) -> Result<(), RecordError> {
-        self.note_sequence(self.channels.fused, &f.header);
-        let g = self.grid(&f.header, &f.fused);
-        self.write_protobuf(
-            self.channels.fused,
-            "/memory/fused",
-            send_time(&f.header),
-            &g,
-        )
+        let channel = self.channels.fused;
+        self.write_map(channel, "/memory/fused", &f.header, &f.fused)
     }
 
-    /// Cognition's decision: mode, anomaly, rule, AEM, rule action, the lead peak's value.
+    /// Cognition's decision: mode, anomaly, rule, AEM, rule action.
     pub fn decision(&mut self, d: &Decision) -> Result<(), RecordError> {
         self.note_sequence(self.channels.decision, &d.header);
         let v = serde_json::json!({

@@ -4,7 +4,7 @@
 //! lacks the packages the tests say so and pass without running.
 
 use cel_integration_tests::*;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::{Duration, Instant};
 
@@ -34,19 +34,41 @@ fn read_back(path: &Path) -> serde_json::Value {
     serde_json::from_slice(&o.stdout).expect("read_mcap.py prints JSON")
 }
 
-fn run_args(domain: &str, out: &Path, record: &Path, extra: &[&str]) -> Vec<String> {
-    let ws = workspace();
-    let mut a: Vec<&str> = vec!["--episodes", "1", "--quiet", "--record"];
-    let rec = record.display().to_string();
-    a.push(&rec);
-    a.extend_from_slice(extra);
-    cel_run_args(
-        &ws.join("orchestrator/pipelines/cel-rules.toml"),
-        &ws.join("scenarios/test-1.toml").display().to_string(),
-        domain,
-        out,
-        &a,
-    )
+/// One recorded `cel run` episode of CEL(Rules) on test-1 in a scratch directory of its own:
+/// the scratch, the domain, the run directory, the recording and `cel run`'s arguments.
+struct RecordedRun {
+    scratch: Scratch,
+    domain: String,
+    out: PathBuf,
+    mcap: PathBuf,
+    args: Vec<String>,
+}
+
+impl RecordedRun {
+    fn new(tag: &str, extra: &[&str]) -> RecordedRun {
+        let scratch = Scratch::new(tag);
+        let domain = unique_domain(tag);
+        let out = scratch.path("run");
+        let mcap = scratch.path("run.mcap");
+        let ws = workspace();
+        let rec = mcap.display().to_string();
+        let mut a: Vec<&str> = vec!["--episodes", "1", "--quiet", "--record", &rec];
+        a.extend_from_slice(extra);
+        let args = cel_run_args(
+            &ws.join("orchestrator/pipelines/cel-rules.toml"),
+            &ws.join("scenarios/test-1.toml").display().to_string(),
+            &domain,
+            &out,
+            &a,
+        );
+        RecordedRun {
+            scratch,
+            domain,
+            out,
+            mcap,
+            args,
+        }
+    }
 }
 
 #[test]
@@ -55,16 +77,13 @@ fn a_recorded_run_has_every_channel_with_its_foxglove_schema_and_a_decoded_image
     if !python_mcap_ready(test) {
         return;
     }
-    let scratch = Scratch::new("rec-full");
-    let domain = unique_domain("rec-full");
-    let out = scratch.path("run");
-    let mcap = scratch.path("run.mcap");
-    let args = run_args(
-        &domain,
-        &out,
-        &mcap,
-        &["--max-steps", "150", "--record-every", "10"],
-    );
+    let RecordedRun {
+        scratch,
+        domain,
+        out,
+        mcap,
+        args,
+    } = RecordedRun::new("rec-full", &["--max-steps", "150", "--record-every", "10"]);
     let (status, stdout, stderr) = run_cel(&args, &scratch, "rec-full", Duration::from_secs(120));
     assert!(status.code().is_some(), "{stdout}\n{stderr}");
     assert_clean(&domain);
@@ -125,16 +144,13 @@ fn a_recorder_killed_with_sigkill_leaves_a_file_that_reads_up_to_its_last_chunk(
     if !python_mcap_ready(test) {
         return;
     }
-    let scratch = Scratch::new("rec-kill");
-    let domain = unique_domain("rec-kill");
-    let out = scratch.path("run");
-    let mcap = scratch.path("run.mcap");
-    let args = run_args(
-        &domain,
-        &out,
-        &mcap,
-        &["--mode", "realtime", "--max-steps", "240"],
-    );
+    let RecordedRun {
+        scratch,
+        domain,
+        mcap,
+        args,
+        ..
+    } = RecordedRun::new("rec-kill", &["--mode", "realtime", "--max-steps", "240"]);
     let mut cel = Proc::spawn(&bin("cel"), &args, &scratch, "rec-kill");
     // Once the recording has flushed a few chunks, kill the recorder.
     let deadline = Instant::now() + Duration::from_secs(60);
