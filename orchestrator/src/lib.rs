@@ -10,6 +10,7 @@ pub mod lost;
 pub mod metrics;
 pub mod pipeline;
 pub mod plot;
+pub mod replay;
 pub mod run;
 pub mod sim_render;
 pub mod status;

@@ -4,7 +4,7 @@ use cel_orchestrator::pipeline::Pipeline;
 use cel_orchestrator::run::{render_summary, run, RunOptions, TimeMode};
 use cel_orchestrator::{cleanup, status};
 use clap::{Parser, Subcommand};
-use shared_types::Domain;
+use shared_types::{Domain, StageId};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Duration;
@@ -58,6 +58,15 @@ enum Command {
         after_help = "Examples:\n  cel conformance perception -- python3 examples/python-perception/perception.py\n  cel conformance memory                  (the pipeline's own memory stage)\n  cel conformance policy --frames 30 --json policy.json -- ./my-policy --fast"
     )]
     Conformance(ConformanceArgs),
+    /// Feed one stage's recorded inputs (a recording of `cel run --record PATH`) to a live
+    /// candidate in lockstep and compare its answers with the recorded ones, field by field:
+    /// exactly, or within --tolerance. Prints the first difference. Memory, cognition and
+    /// policy can be replayed. Exit 0 if every answer is as recorded, 1 if not, 2 for bad
+    /// input (docs/recording.md, "Replay").
+    #[command(
+        after_help = "Examples:\n  cel run --episodes 1 --record run.mcap\n  cel replay run.mcap --stage memory                 (the built-in cel-memory)\n  cel replay run.mcap --stage memory -- ./my-memory --fast\n  cel replay run.mcap --stage policy --tolerance 1e-4 --episode 0"
+    )]
+    Replay(ReplayArgs),
     /// The message contract: every service with its type and QoS, every message field by
     /// field (name, type, offset, size), as markdown (docs/stages.md) or JSON.
     Contract {
@@ -221,6 +230,52 @@ struct ConformanceArgs {
     #[arg(long, default_value = "info")]
     log_level: String,
     /// The candidate: program and arguments, after `--` (default: the pipeline's command).
+    #[arg(last = true, value_name = "CMD")]
+    command: Vec<String>,
+}
+
+#[derive(clap::Args)]
+struct ReplayArgs {
+    /// The recording (made with `cel run --record PATH`, or with --record-contract).
+    recording: PathBuf,
+    /// The stage whose inputs are fed: memory, cognition or policy.
+    #[arg(long)]
+    stage: String,
+    /// Largest absolute difference of a float that still counts as equal (0: exactly).
+    #[arg(long, default_value_t = 0.0)]
+    tolerance: f64,
+    /// Only this episode of the recording (default: all).
+    #[arg(long)]
+    episode: Option<u32>,
+    /// Stop after this many answers.
+    #[arg(long)]
+    max_frames: Option<u64>,
+    /// Change the candidate's recorded `[stage]` configuration, KEY=VALUE (a TOML value;
+    /// dotted keys reach nested tables, e.g. `rule_one.route=direct`); repeatable. Shows
+    /// what a parameter changes, answer by answer.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<String>,
+    /// Seconds the candidate may take for one answer.
+    #[arg(long, default_value_t = 5.0)]
+    answer_timeout_s: f64,
+    /// Seconds the candidate may take to come up and report ready.
+    #[arg(long, default_value_t = 20)]
+    startup_timeout_s: u64,
+    /// Write the report as JSON here.
+    #[arg(long)]
+    json: Option<PathBuf>,
+    /// Domain; default: a fresh one. It must have no live node.
+    #[arg(long)]
+    domain: Option<String>,
+    /// Directory for the candidate's config and log and the report (replay.txt, .json);
+    /// default: runs/<time>-replay-STAGE.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Log level passed to the candidate.
+    #[arg(long, default_value = "info")]
+    log_level: String,
+    /// The candidate: program and arguments, after `--` (default: the stage's own binary,
+    /// cel-memory, cel-cognition or cel-policy).
     #[arg(last = true, value_name = "CMD")]
     command: Vec<String>,
 }
@@ -411,8 +466,10 @@ struct RunArgs {
     quiet: bool,
     /// Record the run into this MCAP file (Foxglove opens it; docs/recording.md): every
     /// `--record-every`-th camera frame, the maps, decisions, actions, poses, latency and the
-    /// stages' events. Without it the run directory gets run.mcap with every 30th frame and
-    /// at most 32 MB of images.
+    /// stages' events, and every sample of the small services byte for byte with the stages'
+    /// configurations, so that `cel replay` can feed a stage from it. Without it the run
+    /// directory gets run.mcap with every 30th frame, at most 32 MB of images and no raw
+    /// samples (`--record-contract` adds them).
     #[arg(long, value_name = "PATH.mcap", conflicts_with = "no_record")]
     record: Option<PathBuf>,
     /// Every n-th camera frame is recorded (default 3 with --record, 30 otherwise).
@@ -422,6 +479,10 @@ struct RunArgs {
     /// with --record, 32 otherwise).
     #[arg(long, value_name = "MB")]
     record_cap_mb: Option<u64>,
+    /// Record every sample of the small services byte for byte (for `cel replay`) also in the
+    /// run directory's run.mcap (about 15 kB a frame; on by default with --record).
+    #[arg(long, conflicts_with = "no_record")]
+    record_contract: bool,
     /// No recording at all.
     #[arg(long)]
     no_record: bool,
@@ -443,6 +504,7 @@ fn main() -> ExitCode {
         Command::Bench(args) => cmd_bench(args),
         Command::Chaos(args) => cmd_chaos(args),
         Command::Conformance(args) => cmd_conformance(args),
+        Command::Replay(args) => cmd_replay(args),
         Command::Contract { json } => {
             if json {
                 let v = serde_json::json!({
@@ -584,6 +646,7 @@ fn cmd_run(args: RunArgs) -> ExitCode {
             cap_mb: args
                 .record_cap_mb
                 .unwrap_or(if explicit { 2048 } else { 32 }),
+            contract: explicit || args.record_contract,
         })
     };
     if let Some(dir) = record
@@ -730,6 +793,7 @@ fn cmd_bench(args: BenchArgs) -> ExitCode {
                 path,
                 every: 3,
                 cap_mb: 4096,
+                contract: true,
             }),
         ..RunOptions::new(
             pipeline,
@@ -990,6 +1054,76 @@ fn cmd_conformance(args: ConformanceArgs) -> ExitCode {
     } else {
         ExitCode::from(code::RUN_FAILED)
     }
+}
+
+fn cmd_replay(args: ReplayArgs) -> ExitCode {
+    use cel_orchestrator::replay::{self, ReplayError, ReplayOptions};
+    let Some(stage) = StageId::from_name(args.stage.trim()).filter(|s| *s != StageId::Supervisor)
+    else {
+        return bad_input(format!(
+            "--stage {}: not a stage (memory, cognition or policy can be replayed)",
+            args.stage
+        ));
+    };
+    if !args.recording.is_file() {
+        return bad_input(format!("{}: recording not found", args.recording.display()));
+    }
+    if !(args.answer_timeout_s.is_finite() && args.answer_timeout_s > 0.0) {
+        return bad_input("--answer-timeout-s must be above 0");
+    }
+    let mut settings = Vec::with_capacity(args.set.len());
+    for kv in &args.set {
+        match parse_setting(kv, true) {
+            Ok(setting) => settings.push(setting),
+            Err(e) => return bad_input(format!("--set {kv}: {e}")),
+        }
+    }
+    let domain = match choose_domain(args.domain.as_deref(), "replay") {
+        Ok(d) => d,
+        Err(code) => return code,
+    };
+    let out = args
+        .out
+        .clone()
+        .unwrap_or_else(|| default_run_dir(&format!("replay-{}", stage.name())));
+    let opts = ReplayOptions {
+        recording: args.recording.clone(),
+        stage,
+        command: args.command.clone(),
+        tolerance: args.tolerance,
+        episode: args.episode,
+        max_frames: args.max_frames,
+        settings,
+        domain,
+        work_dir: out.clone(),
+        startup_timeout: Duration::from_secs(args.startup_timeout_s.max(1)),
+        answer_timeout: Duration::from_secs_f64(args.answer_timeout_s),
+        stop_grace: Duration::from_secs(3),
+        log_level: args.log_level.clone(),
+    };
+    let report = match replay::run(&opts) {
+        Ok(r) => r,
+        Err(ReplayError::BadInput(e)) => return bad_input(e),
+        Err(e) => {
+            eprintln!("cel: {e}");
+            return ExitCode::from(code::RUN_FAILED);
+        }
+    };
+    let text = report.render_text();
+    print!("{text}");
+    let json = serde_json::to_string_pretty(&report).unwrap_or_default();
+    let written = write_all(
+        vec![
+            (out.join("replay.json"), json.clone()),
+            (out.join("replay.txt"), text),
+        ],
+        args.json.as_deref(),
+        &json,
+    );
+    if !written || !report.passed {
+        return ExitCode::from(code::RUN_FAILED);
+    }
+    ExitCode::from(code::OK)
 }
 
 /// Every scenario file exists and at least one episode is asked for (exit 2 otherwise).
@@ -1540,11 +1674,23 @@ fn eval_cell(
 
 /// `KEY=VALUE` with a TOML value; a bare word that is no TOML value is taken as a string.
 fn parse_train_setting(kv: &str) -> Result<(String, toml::Value), String> {
+    parse_setting(kv, false)
+}
+
+/// As [`parse_train_setting`]; with `dotted`, KEY may name a nested table's key
+/// (`rule_one.route`).
+fn parse_setting(kv: &str, dotted: bool) -> Result<(String, toml::Value), String> {
     let (key, value) = kv
         .split_once('=')
         .ok_or_else(|| "expected KEY=VALUE".to_string())?;
     let key = key.trim();
-    if key.is_empty() || !key.chars().all(|c| c.is_ascii_alphanumeric() || c == '_') {
+    let name_char = |c: char| c.is_ascii_alphanumeric() || c == '_' || (dotted && c == '.');
+    if key.is_empty()
+        || !key.chars().all(name_char)
+        || key.starts_with('.')
+        || key.ends_with('.')
+        || key.contains("..")
+    {
         return Err(format!("`{key}` is not a setting name"));
     }
     let parsed: Result<toml::Table, _> = toml::from_str(&format!("v = {}", value.trim()));

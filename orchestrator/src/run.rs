@@ -70,6 +70,9 @@ pub struct RecordSpec {
     pub every: u64,
     /// Images stop past this size (MB); the small channels go on.
     pub cap_mb: u64,
+    /// Every sample of the small services byte for byte, and the stages' configurations
+    /// attached: what `cel replay` needs.
+    pub contract: bool,
 }
 
 /// The recorder process of a run: an observer beside the stages, outside the supervisor's
@@ -77,6 +80,8 @@ pub struct RecordSpec {
 struct RecorderProcess {
     child: std::process::Child,
     stats: PathBuf,
+    /// Made by the recorder once its subscriptions are open.
+    ready_file: PathBuf,
     started: Instant,
 }
 
@@ -92,13 +97,28 @@ impl RecorderProcess {
         spec: &RecordSpec,
         domain: &Domain,
         run_dir: &std::path::Path,
+        stages: &[crate::supervisor::ManagedStage],
     ) -> Result<Self, RunError> {
         let program = crate::pipeline::resolve_command("cel-recorder", std::path::Path::new("."))
             .unwrap_or_else(|| PathBuf::from("cel-recorder"));
         let stats = run_dir.join("recording.json");
+        let ready_file = run_dir.join("recorder.ready");
+        let _ = std::fs::remove_file(&ready_file);
         let log = std::fs::File::create(run_dir.join("logs").join("recorder.log"))
             .map_err(|e| RunError::Setup(format!("recorder log: {e}")))?;
         let mut cmd = std::process::Command::new(&program);
+        if spec.contract {
+            cmd.arg("--contract");
+            for stage in stages {
+                let name = stage.spec.role.name();
+                cmd.arg("--attach").arg(format!(
+                    "{}={}",
+                    cel_recorder::config_attachment(name),
+                    stage.config_path.display()
+                ));
+            }
+        }
+        cmd.arg("--ready-file").arg(&ready_file);
         cmd.arg("--domain")
             .arg(domain.as_str())
             .arg("--out")
@@ -119,8 +139,14 @@ impl RecorderProcess {
         Ok(RecorderProcess {
             child,
             stats,
+            ready_file,
             started: Instant::now(),
         })
+    }
+
+    /// Whether its subscriptions are open (or it has ended: nothing to wait for).
+    fn ready(&mut self) -> bool {
+        self.ready_file.exists() || !matches!(self.child.try_wait(), Ok(None))
     }
 
     /// SIGTERM, then up to `grace` for the file's summary and footer, then SIGKILL.
@@ -486,8 +512,13 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
         run_section,
         subs,
     )?;
-    let recorder = match &opts.record {
-        Some(spec) => Some(RecorderProcess::start(spec, &opts.domain, &opts.run_dir)?),
+    let mut recorder = match &opts.record {
+        Some(spec) => Some(RecorderProcess::start(
+            spec,
+            &opts.domain,
+            &opts.run_dir,
+            &sup.stages,
+        )?),
         None => None,
     };
     sup.startup_timeout = opts.startup_timeout;
@@ -846,7 +877,14 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
             }
             match phase {
                 Phase::WaitingForStages { since } => {
-                    if sup.all_ready() || (!results.is_empty() && sup.is_ready(StageId::Simulator))
+                    // The recorder's subscriptions open before the first episode (it would miss
+                    // the start otherwise); it is given 10 s, then the run goes on without.
+                    let recorder_ready = recorder.as_mut().is_none_or(|r| {
+                        r.ready() || since.elapsed() > Duration::from_secs(10)
+                    });
+                    if recorder_ready
+                        && (sup.all_ready()
+                            || (!results.is_empty() && sup.is_ready(StageId::Simulator)))
                     {
                         let index = results.len() as u32;
                         phase = next_episode(index, opts.episodes);

@@ -11,7 +11,11 @@
 //! - `/cognition/decision`, `/policy/action`, `/truth/episode`, `/latency`: JSON with a
 //!   JSON schema of our own (`cel.Decision`, ...);
 //! - `/events`: `foxglove.Log`, the stages' lifecycle as their heartbeats show it (ready, a new
-//!   process, gone quiet) and the recorder's own notes.
+//!   process, gone quiet) and the recorder's own notes;
+//! - `/cel/contract/<service>` (when asked for): every sample's bytes exactly as the contract
+//!   lays them out (docs/stages.md), message encoding `cel-repr-c`, the schema the type's field
+//!   table as JSON; what `cel replay` feeds a stage and compares its answers with. With them
+//!   the stages' configuration files are attached (`config/<stage>.toml`).
 //!
 //! Timestamps: the messages' CLOCK_MONOTONIC stamps shifted by the wall clock's offset taken at
 //! start, so Foxglove shows the time of day and the channels line up with each other.
@@ -81,6 +85,21 @@ struct Channels {
     episode: u16,
     latency: u16,
     events: u16,
+    /// `/cel/contract/<service>`, made on a service's first sample.
+    contract: BTreeMap<&'static str, u16>,
+}
+
+/// Message encoding of the raw contract channels: the `#[repr(C)]` bytes, little endian.
+pub const CONTRACT_ENCODING: &str = "cel-repr-c";
+
+/// The topic of `service`'s raw contract channel.
+pub fn contract_topic(service: &str) -> String {
+    format!("/cel/contract/{service}")
+}
+
+/// The attachment name of a stage's configuration file.
+pub fn config_attachment(stage: &str) -> String {
+    format!("config/{stage}.toml")
 }
 
 /// Writes contract messages into an MCAP file.
@@ -146,6 +165,7 @@ impl<W: Write + Seek> Recorder<W> {
             episode: writer.add_channel(episode, "/truth/episode", "json", &none)?,
             latency: writer.add_channel(latency, "/latency", "json", &none)?,
             events: writer.add_channel(log, "/events", "protobuf", &none)?,
+            contract: BTreeMap::new(),
         };
         Ok(Recorder {
             writer,
@@ -506,6 +526,74 @@ impl<W: Write + Seek> Recorder<W> {
             line: 0,
         };
         self.write_protobuf(self.channels.events, "/events", monotonic_ns, &log)
+    }
+
+    /// One sample's bytes on `service`'s raw contract channel (`cel replay` reads them back).
+    /// `bytes` is the whole `#[repr(C)]` message of type `type_name` (its versioned name).
+    pub fn contract(
+        &mut self,
+        service: &'static str,
+        type_name: &'static str,
+        header: &Header,
+        bytes: &[u8],
+    ) -> Result<(), RecordError> {
+        let channel = match self.channels.contract.get(service) {
+            Some(&c) => c,
+            None => {
+                let c = self.add_contract_channel(service, type_name)?;
+                self.channels.contract.insert(service, c);
+                c
+            }
+        };
+        self.note_sequence(channel, header);
+        self.scratch.clear();
+        self.scratch.extend_from_slice(bytes);
+        self.write_raw(channel, send_time(header))
+    }
+
+    fn add_contract_channel(
+        &mut self,
+        service: &'static str,
+        type_name: &'static str,
+    ) -> Result<u16, RecordError> {
+        // The schema: the message's field table and those of the types it is made of.
+        let types = shared_types::contract::types();
+        let rust_type = shared_types::contract::services()
+            .into_iter()
+            .find(|s| s.service == service)
+            .map(|s| s.rust_type);
+        let schema = serde_json::json!({
+            "type": rust_type,
+            "type_name": type_name,
+            "byte_order": "little",
+            "types": types,
+        });
+        let data = serde_json::to_vec(&schema).map_err(|e| RecordError::Encode {
+            topic: "schema",
+            detail: e.to_string(),
+        })?;
+        let schema = self
+            .writer
+            .add_schema(type_name, CONTRACT_ENCODING, &data)?;
+        Ok(self.writer.add_channel(
+            schema,
+            &contract_topic(service),
+            CONTRACT_ENCODING,
+            &BTreeMap::new(),
+        )?)
+    }
+
+    /// A file carried in the recording (a stage's configuration, the pipeline file).
+    pub fn attach(&mut self, name: &str, media_type: &str, data: &[u8]) -> Result<(), RecordError> {
+        let t = self.time_of(shared_types::monotonic_ns());
+        self.writer.attach(&mcap::Attachment {
+            log_time: t,
+            create_time: t,
+            name: name.to_string(),
+            media_type: media_type.to_string(),
+            data: std::borrow::Cow::Borrowed(data),
+        })?;
+        Ok(())
     }
 
     /// Ends the current chunk and writes it out: everything so far survives a crash.

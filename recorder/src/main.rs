@@ -32,6 +32,26 @@ struct Args {
     /// Write a JSON summary of what was recorded here when done.
     #[arg(long)]
     stats: Option<PathBuf>,
+    /// Also record every sample of the small services (world, similarity, fused, decision,
+    /// action) byte for byte on `/cel/contract/<service>`, for `cel replay`.
+    #[arg(long)]
+    contract: bool,
+    /// Carry a file in the recording as an attachment, `NAME=PATH` (repeatable; `cel run`
+    /// attaches the stages' configuration files as `config/<stage>.toml`).
+    #[arg(long, value_name = "NAME=PATH")]
+    attach: Vec<String>,
+    /// Create this file once every subscription is open (`cel run` waits for it before the
+    /// first episode, so nothing of the run is missed).
+    #[arg(long)]
+    ready_file: Option<PathBuf>,
+}
+
+/// `m`'s bytes on its raw contract channel.
+fn contract<T: Message, W: std::io::Write + std::io::Seek>(
+    rec: &mut Recorder<W>,
+    m: &cel_stage::Received<T>,
+) -> Result<(), cel_recorder::RecordError> {
+    rec.contract(T::SERVICE, T::contract_type_name(), m.header(), m.bytes())
 }
 
 fn main() -> ExitCode {
@@ -83,6 +103,22 @@ fn run(args: &Args) -> Result<(), String> {
     let world: Input<WorldMap> = Input::open_standalone(&node, &domain).map_err(open("world"))?;
     let heartbeats: Input<Heartbeat> =
         Input::open_standalone(&node, &domain).map_err(open("heartbeat"))?;
+    for a in &args.attach {
+        let (name, path) = a
+            .split_once('=')
+            .ok_or_else(|| format!("--attach {a}: want NAME=PATH"))?;
+        let data = std::fs::read(path).map_err(|e| format!("--attach {a}: {path}: {e}"))?;
+        let media = if path.ends_with(".toml") {
+            "application/toml"
+        } else {
+            "application/octet-stream"
+        };
+        rec.attach(name, media, &data).map_err(|e| e.to_string())?;
+    }
+    if let Some(path) = &args.ready_file {
+        std::fs::write(path, b"ready\n").map_err(|e| format!("{}: {e}", path.display()))?;
+    }
+    let raw = args.contract;
 
     let waitset = WaitSetBuilder::new()
         .create::<ipc::Service>()
@@ -131,13 +167,38 @@ fn run(args: &Args) -> Result<(), String> {
         ] {
             w.drain_events();
         }
-        let _ = world.take_all(|m| fail(rec.world(&m)));
+        let _ = world.take_all(|m| {
+            fail(rec.world(&m));
+            if raw {
+                fail(contract(&mut rec, &m));
+            }
+        });
         let _ = truth.take_all(|m| fail(rec.truth(&m)));
         let _ = frames.take_all(|m| fail(rec.frame(&m)));
-        let _ = similarity.take_all(|m| fail(rec.similarity(&m)));
-        let _ = fused.take_all(|m| fail(rec.fused(&m)));
-        let _ = decisions.take_all(|m| fail(rec.decision(&m)));
-        let _ = actions.take_all(|m| fail(rec.action(&m)));
+        let _ = similarity.take_all(|m| {
+            fail(rec.similarity(&m));
+            if raw {
+                fail(contract(&mut rec, &m));
+            }
+        });
+        let _ = fused.take_all(|m| {
+            fail(rec.fused(&m));
+            if raw {
+                fail(contract(&mut rec, &m));
+            }
+        });
+        let _ = decisions.take_all(|m| {
+            fail(rec.decision(&m));
+            if raw {
+                fail(contract(&mut rec, &m));
+            }
+        });
+        let _ = actions.take_all(|m| {
+            fail(rec.action(&m));
+            if raw {
+                fail(contract(&mut rec, &m));
+            }
+        });
         let mut beats = Vec::new();
         let _ = heartbeats.take_all(|hb| beats.push(*hb));
         for hb in beats {

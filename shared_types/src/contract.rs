@@ -416,6 +416,18 @@ mod tests {
     }
 
     #[test]
+    fn every_message_begins_with_its_header() {
+        for s in services() {
+            let t = types()
+                .into_iter()
+                .find(|t| t.name == s.rust_type)
+                .expect("the service's type");
+            let first = t.fields.first().expect("a field");
+            assert_eq!((first.name, first.ty, first.offset), ("header", "Header", 0), "{}", t.name);
+        }
+    }
+
+    #[test]
     fn every_service_of_the_pipeline_is_described_once() {
         let names: Vec<&str> = services().iter().map(|s| s.service).collect();
         assert_eq!(names, crate::services::ALL_SERVICES.to_vec());

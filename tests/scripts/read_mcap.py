@@ -2,7 +2,7 @@
 """Reads a cel recording with the `mcap` package (PyPI), independently of our writer, and
 prints what it found as JSON: per topic its schema, encoding and message count, whether the
 file was complete (summary and footer), and the first camera image decoded through its
-protobuf schema (`mcap-protobuf-support`).
+protobuf schema (`mcap-protobuf-support`), and the names of the attached files.
 
     python3 tests/scripts/read_mcap.py RUN.mcap
 
@@ -12,7 +12,7 @@ import json
 import sys
 
 from mcap.exceptions import McapError
-from mcap.records import Channel, Message, Schema
+from mcap.records import Attachment, Channel, Message, Schema
 from mcap.stream_reader import StreamReader
 from mcap_protobuf.decoder import DecoderFactory
 
@@ -21,6 +21,7 @@ def main(path):
     schemas, channels, counts = {}, {}, {}
     complete, error = False, None
     first_image = None
+    attachments = []
     decoders = DecoderFactory()
     with open(path, "rb") as f:
         try:
@@ -44,6 +45,8 @@ def main(path):
                             "bytes": len(img.data),
                             "nonzero": sum(1 for b in img.data[:: 97] if b),
                         }
+                elif isinstance(rec, Attachment):
+                    attachments.append(rec.name)
                 elif type(rec).__name__ == "Footer":
                     complete = True
         except (McapError, EOFError, ValueError) as e:
@@ -57,7 +60,7 @@ def main(path):
         for ch in channels.values()
     }
     print(json.dumps({"complete": complete, "error": error, "topics": topics,
-                      "first_image": first_image}))
+                      "first_image": first_image, "attachments": attachments}))
 
 
 if __name__ == "__main__":

@@ -108,6 +108,29 @@ fn a_recorded_run_has_every_channel_with_its_foxglove_schema_and_a_decoded_image
             "{topic}: {r:#}"
         );
     }
+    // With --record, every sample of the small services byte for byte, for `cel replay`,
+    // and the stages' configuration files.
+    for (service, type_name) in [
+        ("similarity", "cel::SimilarityMap/v1"),
+        ("fused", "cel::FusedState/v2"),
+        ("decision", "cel::Decision/v1"),
+        ("action", "cel::Action/v1"),
+        ("world", "cel::WorldMap/v2"),
+    ] {
+        let t = &topics[format!("/cel/contract/{service}")];
+        assert_eq!(
+            (&t["schema"], &t["encoding"]),
+            (&type_name.into(), &"cel-repr-c".into()),
+            "{service}: {r:#}"
+        );
+    }
+    for stage in ["simulator", "perception", "memory", "cognition", "policy"] {
+        let name = serde_json::Value::from(format!("config/{stage}.toml"));
+        assert!(
+            r["attachments"].as_array().unwrap().contains(&name),
+            "{name}: {r:#}"
+        );
+    }
     // Lockstep: every frame's truth and map arrive; every 10th image is written.
     let steps = topics["/truth/episode"]["messages"].as_u64().unwrap();
     assert!((140..=152).contains(&steps), "{r:#}");
@@ -117,6 +140,10 @@ fn a_recorded_run_has_every_channel_with_its_foxglove_schema_and_a_decoded_image
         "{images} images of {steps} frames"
     );
     assert_eq!(topics["/tf"]["messages"].as_u64().unwrap(), 2 * steps);
+    assert_eq!(
+        topics["/cel/contract/fused"]["messages"].as_u64().unwrap(),
+        topics["/memory/fused"]["messages"].as_u64().unwrap()
+    );
     let img = &r["first_image"];
     assert_eq!(
         (&img["width"], &img["height"], &img["encoding"]),
@@ -189,4 +216,83 @@ fn a_recorder_killed_with_sigkill_leaves_a_file_that_reads_up_to_its_last_chunk(
             "{topic} reads back: {r:#}"
         );
     }
+}
+
+/// `cel replay REC --stage STAGE [extra]` in a fresh domain of its own: exit code, report.
+fn replay(
+    scratch: &Scratch,
+    rec: &Path,
+    stage: &str,
+    tag: &str,
+    extra: &[&str],
+) -> (Option<i32>, serde_json::Value, String) {
+    let domain = unique_domain(tag);
+    let json = scratch.path(&format!("{tag}.json"));
+    let mut args: Vec<String> = vec![
+        "replay".into(),
+        rec.display().to_string(),
+        "--stage".into(),
+        stage.into(),
+        "--domain".into(),
+        domain.clone(),
+        "--out".into(),
+        scratch.path(tag).display().to_string(),
+        "--json".into(),
+        json.display().to_string(),
+    ];
+    args.extend(extra.iter().map(|a| a.to_string()));
+    let (status, stdout, stderr) = run_cel(&args, scratch, tag, Duration::from_secs(120));
+    assert_clean(&domain);
+    let report = std::fs::read_to_string(&json)
+        .ok()
+        .and_then(|t| serde_json::from_str(&t).ok())
+        .unwrap_or(serde_json::Value::Null);
+    (status.code(), report, format!("{stdout}\n{stderr}"))
+}
+
+#[test]
+fn a_recorded_episode_replays_into_memory_cognition_and_policy_exactly_and_a_changed_memory_is_caught(
+) {
+    let RecordedRun {
+        scratch,
+        domain,
+        mcap,
+        args,
+        ..
+    } = RecordedRun::new("rec-replay", &["--max-steps", "200", "--record-every", "50"]);
+    let (status, stdout, stderr) = run_cel(&args, &scratch, "rec-replay", Duration::from_secs(120));
+    assert!(status.code().is_some(), "{stdout}\n{stderr}");
+    assert_clean(&domain);
+    for stage in ["memory", "cognition", "policy"] {
+        let (code, report, out) = replay(&scratch, &mcap, stage, &format!("rp-{stage}"), &[]);
+        assert_eq!(code, Some(0), "{stage}: {out}");
+        assert_eq!(report["passed"], true, "{report:#}");
+        let answers = report["answers"].as_u64().unwrap();
+        assert!((190..=202).contains(&answers), "{stage}: {report:#}");
+        assert_eq!(report["answers_equal"].as_u64().unwrap(), answers);
+    }
+    // The same recording against a memory configured otherwise: every difference counted,
+    // the first one named.
+    let (code, report, out) = replay(
+        &scratch,
+        &mcap,
+        "memory",
+        "rp-changed",
+        &["--set", "passthrough=true"],
+    );
+    assert_eq!(code, Some(1), "{out}");
+    assert_eq!(report["passed"], false);
+    assert!(report["answers_differing"].as_u64().unwrap() > 0, "{report:#}");
+    assert_eq!(report["first_difference"]["frame_id"], 0, "{report:#}");
+    assert!(out.contains("first difference"), "{out}");
+    // Perception's frames are not recorded whole: refused, with the reason, before anything runs.
+    let (code, _, out) = replay(&scratch, &mcap, "perception", "rp-perception", &[]);
+    assert_eq!(code, Some(2), "{out}");
+    assert!(out.contains("memory, cognition or policy"), "{out}");
+    // A file that is no recording.
+    let bogus = scratch.path("bogus.mcap");
+    std::fs::write(&bogus, b"not an mcap file").unwrap();
+    let (code, _, out) = replay(&scratch, &bogus, "memory", "rp-bogus", &[]);
+    assert_eq!(code, Some(2), "{out}");
+    assert!(out.contains("not an MCAP file"), "{out}");
 }

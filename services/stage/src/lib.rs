@@ -409,6 +409,23 @@ pub struct Received<T: Message> {
     pub recv_ns: u64,
 }
 
+impl<T: Message> Received<T> {
+    /// The sample's bytes as the contract lays them out, padding included (for recording).
+    pub fn bytes(&self) -> &[u8] {
+        let payload: &T = self.sample.payload();
+        // SAFETY: the payload lives in iceoryx2's data segment, whose bytes are always
+        // initialised (zero-filled by the kernel, then only overwritten by whole samples), so
+        // all `size_of::<T>()` bytes behind it, padding included, may be read as `u8`; the
+        // slice borrows `self`, so the sample outlives it.
+        unsafe {
+            core::slice::from_raw_parts(
+                (payload as *const T).cast::<u8>(),
+                core::mem::size_of::<T>(),
+            )
+        }
+    }
+}
+
 impl<T: Message> core::ops::Deref for Received<T> {
     type Target = T;
     fn deref(&self) -> &T {
@@ -656,6 +673,37 @@ impl<T: Message> Output<T> {
             detail: format!("notify: {e:?}"),
         })?;
         Ok(send_ns)
+    }
+
+    /// Publishes a recorded message as it was recorded (`cel replay`): `bytes` must be a whole
+    /// `T` (its `size_of` bytes); header and trace are the recorded ones.
+    pub fn publish_bytes(&self, bytes: &[u8]) -> Result<u64, StageError> {
+        if bytes.len() != core::mem::size_of::<T>() {
+            return Err(StageError::Send {
+                service: self.service.clone(),
+                detail: format!(
+                    "a recorded sample of {} bytes, the contract's {} has {}",
+                    bytes.len(),
+                    T::contract_type_name(),
+                    core::mem::size_of::<T>()
+                ),
+            });
+        }
+        // SAFETY: every message of the contract begins with its `Header` (a contract test
+        // checks it), `bytes` holds a whole message, and `Header` is made of integers only, so
+        // any bytes are a valid value; read unaligned, as `bytes` may sit anywhere.
+        let header: Header = unsafe { core::ptr::read_unaligned(bytes.as_ptr().cast::<Header>()) };
+        self.publish(header, None, |m| {
+            // SAFETY: `m` is a whole, aligned `T` in a loaned slot and `bytes` has exactly its
+            // size; every bit pattern is a valid `T` (the `Message` contract).
+            unsafe {
+                core::ptr::copy_nonoverlapping(
+                    bytes.as_ptr(),
+                    (m as *mut T).cast::<u8>(),
+                    bytes.len(),
+                );
+            }
+        })
     }
 
     /// Publishes a message derived from `input`: same header and trace, plus this stage's
