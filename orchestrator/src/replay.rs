@@ -222,9 +222,8 @@ fn read_recording(path: &Path) -> Result<Recording, ReplayError> {
             path.display()
         )));
     }
-    let reader = mcap::read::ChunkFlattener::new(&bytes).map_err(|e| {
-        ReplayError::BadInput(format!("{}: not an MCAP file: {e}", path.display()))
-    })?;
+    let reader = mcap::read::ChunkFlattener::new(&bytes)
+        .map_err(|e| ReplayError::BadInput(format!("{}: not an MCAP file: {e}", path.display())))?;
     let mut topics: HashMap<u16, Option<String>> = HashMap::new();
     let mut rec = Recording {
         samples: Vec::new(),
@@ -494,7 +493,9 @@ struct Ports<A: Message> {
 impl<A: Message> Feed for Ports<A> {
     fn send(&self, service: &str, bytes: &[u8]) -> Result<(), String> {
         let r = match service {
-            s if s == SimilarityMap::SERVICE => self.similarity.as_ref().map(|o| o.publish_bytes(bytes)),
+            s if s == SimilarityMap::SERVICE => {
+                self.similarity.as_ref().map(|o| o.publish_bytes(bytes))
+            }
             s if s == FusedState::SERVICE => self.fused.as_ref().map(|o| o.publish_bytes(bytes)),
             s if s == WorldMap::SERVICE => self.world.as_ref().map(|o| o.publish_bytes(bytes)),
             s if s == Decision::SERVICE => self.decision.as_ref().map(|o| o.publish_bytes(bytes)),
@@ -508,9 +509,9 @@ impl<A: Message> Feed for Ports<A> {
     }
     fn answers(&self, out: &mut Vec<(u32, u64, Vec<u8>)>) {
         self.answer.drain_events();
-        let _ = self.answer.take_all(|m| {
-            out.push((m.header().episode, m.header().frame_id, m.bytes().to_vec()))
-        });
+        let _ = self
+            .answer
+            .take_all(|m| out.push((m.header().episode, m.header().frame_id, m.bytes().to_vec())));
     }
     fn answer_listener(&self) -> &dyn Wakeable {
         &self.answer
@@ -532,7 +533,8 @@ fn open_ports(
             .map_err(|e| ReplayError::Setup(format!("{}: {e}", T::SERVICE)))
     }
     fn answer<T: Message>(node: &Node<ipc::Service>, d: &Domain) -> Result<Input<T>, ReplayError> {
-        Input::open_standalone(node, d).map_err(|e| ReplayError::Setup(format!("{}: {e}", T::SERVICE)))
+        Input::open_standalone(node, d)
+            .map_err(|e| ReplayError::Setup(format!("{}: {e}", T::SERVICE)))
     }
     Ok(match stage {
         StageId::Memory => Box::new(Ports::<FusedState> {
@@ -634,7 +636,11 @@ pub fn run(opts: &ReplayOptions) -> Result<ReplayReport, ReplayError> {
         ("domain".to_string(), opts.domain.to_string()),
     ];
     let node = NodeBuilder::new()
-        .name(&"cel-replay".try_into().map_err(|e| ReplayError::Setup(format!("node name: {e:?}")))?)
+        .name(
+            &"cel-replay"
+                .try_into()
+                .map_err(|e| ReplayError::Setup(format!("node name: {e:?}")))?,
+        )
         .config(&config)
         .create::<ipc::Service>()
         .map_err(|e| ReplayError::Setup(format!("cannot create the harness node: {e:?}")))?;
@@ -759,7 +765,14 @@ pub fn run(opts: &ReplayOptions) -> Result<ReplayReport, ReplayError> {
                 continue;
             };
             report.answers += 1;
-            compare(&mut report, &leaves, key, &expected.bytes, &answer, opts.tolerance);
+            compare(
+                &mut report,
+                &leaves,
+                key,
+                &expected.bytes,
+                &answer,
+                opts.tolerance,
+            );
         }
         report.seconds = started.elapsed().as_secs_f64();
         Ok(())

@@ -152,6 +152,7 @@ impl RecorderProcess {
     /// SIGTERM, then up to `grace` for the file's summary and footer, then SIGKILL.
     fn stop(mut self, grace: Duration) -> RecorderOutcome {
         let wall_seconds = self.started.elapsed().as_secs_f64();
+        let _ = std::fs::remove_file(&self.ready_file);
         if let Ok(Some(status)) = self.child.try_wait() {
             eprintln!(
                 "cel: the recorder ended before the run ({status}); the recording reads back up to its last flush"
@@ -879,9 +880,9 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
                 Phase::WaitingForStages { since } => {
                     // The recorder's subscriptions open before the first episode (it would miss
                     // the start otherwise); it is given 10 s, then the run goes on without.
-                    let recorder_ready = recorder.as_mut().is_none_or(|r| {
-                        r.ready() || since.elapsed() > Duration::from_secs(10)
-                    });
+                    let recorder_ready = recorder
+                        .as_mut()
+                        .is_none_or(|r| r.ready() || since.elapsed() > Duration::from_secs(10));
                     if recorder_ready
                         && (sup.all_ready()
                             || (!results.is_empty() && sup.is_ready(StageId::Simulator)))

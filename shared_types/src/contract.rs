@@ -423,7 +423,12 @@ mod tests {
                 .find(|t| t.name == s.rust_type)
                 .expect("the service's type");
             let first = t.fields.first().expect("a field");
-            assert_eq!((first.name, first.ty, first.offset), ("header", "Header", 0), "{}", t.name);
+            assert_eq!(
+                (first.name, first.ty, first.offset),
+                ("header", "Header", 0),
+                "{}",
+                t.name
+            );
         }
     }
 

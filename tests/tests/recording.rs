@@ -259,7 +259,10 @@ fn a_recorded_episode_replays_into_memory_cognition_and_policy_exactly_and_a_cha
         mcap,
         args,
         ..
-    } = RecordedRun::new("rec-replay", &["--max-steps", "200", "--record-every", "50"]);
+    } = RecordedRun::new(
+        "rec-replay",
+        &["--max-steps", "200", "--record-every", "50"],
+    );
     let (status, stdout, stderr) = run_cel(&args, &scratch, "rec-replay", Duration::from_secs(120));
     assert!(status.code().is_some(), "{stdout}\n{stderr}");
     assert_clean(&domain);
@@ -282,7 +285,10 @@ fn a_recorded_episode_replays_into_memory_cognition_and_policy_exactly_and_a_cha
     );
     assert_eq!(code, Some(1), "{out}");
     assert_eq!(report["passed"], false);
-    assert!(report["answers_differing"].as_u64().unwrap() > 0, "{report:#}");
+    assert!(
+        report["answers_differing"].as_u64().unwrap() > 0,
+        "{report:#}"
+    );
     assert_eq!(report["first_difference"]["frame_id"], 0, "{report:#}");
     assert!(out.contains("first difference"), "{out}");
     // Perception's frames are not recorded whole: refused, with the reason, before anything runs.
