@@ -344,7 +344,7 @@ fn leaves_of(
     if let Some(kind) = primitive(ty) {
         push(out, path, kind);
     } else if let Some((elem, n)) = array_of(ty) {
-        let step = if n == 0 { 0 } else { size / n };
+        let step = size.checked_div(n).unwrap_or(0);
         for i in 0..n {
             leaves_of(
                 all,
