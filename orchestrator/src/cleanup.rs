@@ -188,3 +188,17 @@ pub fn remove_dead_domains(keep: Option<&Domain>) -> Vec<DeadDomain> {
     }
     out
 }
+
+/// Refuses a domain with a live node (a harness needs the candidate's services to be the ones it
+/// creates), then removes whatever a dead run left of it. `Err` names the domain and its live
+/// nodes.
+pub fn require_fresh(domain: &Domain, config: &Config, tool: &str) -> Result<(), String> {
+    let (alive, _, _) = node_counts(config);
+    if alive > 0 {
+        return Err(format!(
+            "domain '{domain}' is in use ({alive} live nodes): {tool} needs a fresh domain"
+        ));
+    }
+    clean_domain(domain, config);
+    Ok(())
+}

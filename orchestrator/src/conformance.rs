@@ -1413,14 +1413,8 @@ pub fn run(opts: &ConformanceOptions) -> Result<ConformanceReport, ConformanceEr
         .domain
         .iceoryx_config()
         .map_err(setup("iceoryx2 config"))?;
-    let (alive, _, _) = crate::cleanup::node_counts(&config);
-    if alive > 0 {
-        return Err(ConformanceError::BadInput(format!(
-            "domain '{}' is in use ({alive} live nodes): conformance needs a fresh domain",
-            opts.domain
-        )));
-    }
-    crate::cleanup::clean_domain(&opts.domain, &config);
+    crate::cleanup::require_fresh(&opts.domain, &config, "conformance")
+        .map_err(ConformanceError::BadInput)?;
     let run_id = monotonic_ns() ^ ((std::process::id() as u64) << 40);
     let mut run_section = toml::Table::new();
     run_section.insert("run_id".into(), toml::Value::String(run_id.to_string()));
@@ -1490,15 +1484,7 @@ pub fn run(opts: &ConformanceOptions) -> Result<ConformanceReport, ConformanceEr
         (Some(e), _) => Check {
             name: "sigterm",
             status: Status::Skipped,
-            detail: format!(
-                "it had ended before SIGTERM: {}{}",
-                e.reason,
-                if e.last_log_line.is_empty() {
-                    String::new()
-                } else {
-                    format!(" ({})", e.last_log_line)
-                }
-            ),
+            detail: format!("it had ended before SIGTERM: {}", e.described()),
         },
         (None, Some(e)) if e.code == Some(0) && killed.is_empty() => Check {
             name: "sigterm",

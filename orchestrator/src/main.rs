@@ -213,23 +213,32 @@ struct ConformanceArgs {
     /// Latency budget per input, ms: 95 % of the answers must come within it.
     #[arg(long, default_value_t = 33.3)]
     budget_ms: f64,
-    /// Seconds the candidate may take to open its services and report ready.
-    #[arg(long, default_value_t = 20)]
-    startup_timeout_s: u64,
     /// Milliseconds the candidate may take to exit after SIGTERM.
     #[arg(long, default_value_t = 3000)]
     stop_grace_ms: u64,
+    #[command(flatten)]
+    candidate: CandidateArgs,
+}
+
+/// How `cel conformance` and `cel replay` start their candidate.
+#[derive(clap::Args)]
+struct CandidateArgs {
+    /// Seconds the candidate may take to open its services and report ready.
+    #[arg(long, default_value_t = 20)]
+    startup_timeout_s: u64,
     /// Domain; default: a fresh one. It must have no live node.
     #[arg(long)]
     domain: Option<String>,
-    /// Directory for the candidate's config and log and the report (conformance.txt, .json);
-    /// default: runs/<time>-conformance-STAGE.
+    /// Directory for the candidate's config and log and the report (conformance or replay,
+    /// .txt and .json); default: runs/<time>-conformance-STAGE or runs/<time>-replay-STAGE.
     #[arg(long)]
     out: Option<PathBuf>,
     /// Log level passed to the candidate.
     #[arg(long, default_value = "info")]
     log_level: String,
-    /// The candidate: program and arguments, after `--` (default: the pipeline's command).
+    /// The candidate: program and arguments, after `--` (default: the pipeline's command for
+    /// conformance, the stage's own binary, cel-memory, cel-cognition or cel-policy, for
+    /// replay).
     #[arg(last = true, value_name = "CMD")]
     command: Vec<String>,
 }
@@ -251,33 +260,18 @@ struct ReplayArgs {
     #[arg(long)]
     max_frames: Option<u64>,
     /// Change the candidate's recorded `[stage]` configuration, KEY=VALUE (a TOML value;
-    /// dotted keys reach nested tables, e.g. `rule_one.route=direct`); repeatable. Shows
+    /// dotted keys reach nested tables, e.g. `rule_one.route=over`); repeatable. Shows
     /// what a parameter changes, answer by answer.
     #[arg(long = "set", value_name = "KEY=VALUE")]
     set: Vec<String>,
     /// Seconds the candidate may take for one answer.
     #[arg(long, default_value_t = 5.0)]
     answer_timeout_s: f64,
-    /// Seconds the candidate may take to come up and report ready.
-    #[arg(long, default_value_t = 20)]
-    startup_timeout_s: u64,
     /// Write the report as JSON here.
     #[arg(long)]
     json: Option<PathBuf>,
-    /// Domain; default: a fresh one. It must have no live node.
-    #[arg(long)]
-    domain: Option<String>,
-    /// Directory for the candidate's config and log and the report (replay.txt, .json);
-    /// default: runs/<time>-replay-STAGE.
-    #[arg(long)]
-    out: Option<PathBuf>,
-    /// Log level passed to the candidate.
-    #[arg(long, default_value = "info")]
-    log_level: String,
-    /// The candidate: program and arguments, after `--` (default: the stage's own binary,
-    /// cel-memory, cel-cognition or cel-policy).
-    #[arg(last = true, value_name = "CMD")]
-    command: Vec<String>,
+    #[command(flatten)]
+    candidate: CandidateArgs,
 }
 
 #[derive(clap::Args)]
@@ -1002,18 +996,19 @@ fn cmd_conformance(args: ConformanceArgs) -> ExitCode {
     if args.frames == 0 {
         return bad_input("--frames must be at least 1");
     }
-    let domain = match choose_domain(args.domain.as_deref(), "conf") {
+    let domain = match choose_domain(args.candidate.domain.as_deref(), "conf") {
         Ok(d) => d,
         Err(code) => return code,
     };
     let out = args
+        .candidate
         .out
         .clone()
         .unwrap_or_else(|| default_run_dir(&format!("conformance-{}", args.stage)));
     let mut opts = match ConformanceOptions::new(
         &args.stage,
         &pipeline,
-        &args.command,
+        &args.candidate.command,
         args.scenario.clone(),
         domain,
         out,
@@ -1024,9 +1019,9 @@ fn cmd_conformance(args: ConformanceArgs) -> ExitCode {
     opts.frames = args.frames;
     opts.seed = args.seed;
     opts.budget = Duration::from_secs_f64(args.budget_ms / 1e3);
-    opts.startup_timeout = Duration::from_secs(args.startup_timeout_s.max(1));
+    opts.startup_timeout = Duration::from_secs(args.candidate.startup_timeout_s.max(1));
     opts.stop_grace = Duration::from_millis(args.stop_grace_ms);
-    opts.log_level = args.log_level.clone();
+    opts.log_level = args.candidate.log_level.clone();
     let report = match conformance::run(&opts) {
         Ok(r) => r,
         Err(ConformanceError::BadInput(e)) => return bad_input(e),
@@ -1035,21 +1030,37 @@ fn cmd_conformance(args: ConformanceArgs) -> ExitCode {
             return ExitCode::from(code::RUN_FAILED);
         }
     };
-    let text = report.render_text();
-    print!("{text}");
     let json = serde_json::to_string_pretty(&report).unwrap_or_default();
+    report_and_exit(
+        &report.render_text(),
+        &json,
+        &opts.work_dir,
+        "conformance",
+        args.json.as_deref(),
+        report.passed,
+    )
+}
+
+/// Prints a harness's report, writes it as DIR/NAME.txt and .json (and the JSON to `json_path`
+/// too): exit 0 if it passed, 1 if not or if a file could not be written.
+fn report_and_exit(
+    text: &str,
+    json: &str,
+    dir: &Path,
+    name: &str,
+    json_path: Option<&Path>,
+    passed: bool,
+) -> ExitCode {
+    print!("{text}");
     let written = write_all(
         vec![
-            (opts.work_dir.join("conformance.json"), json.clone()),
-            (opts.work_dir.join("conformance.txt"), text),
+            (dir.join(format!("{name}.json")), json.to_string()),
+            (dir.join(format!("{name}.txt")), text.to_string()),
         ],
-        args.json.as_deref(),
-        &json,
+        json_path,
+        json,
     );
-    if !written {
-        return ExitCode::from(code::RUN_FAILED);
-    }
-    if report.passed {
+    if written && passed {
         ExitCode::from(code::OK)
     } else {
         ExitCode::from(code::RUN_FAILED)
@@ -1078,28 +1089,29 @@ fn cmd_replay(args: ReplayArgs) -> ExitCode {
             Err(e) => return bad_input(format!("--set {kv}: {e}")),
         }
     }
-    let domain = match choose_domain(args.domain.as_deref(), "replay") {
+    let domain = match choose_domain(args.candidate.domain.as_deref(), "replay") {
         Ok(d) => d,
         Err(code) => return code,
     };
     let out = args
+        .candidate
         .out
         .clone()
         .unwrap_or_else(|| default_run_dir(&format!("replay-{}", stage.name())));
     let opts = ReplayOptions {
         recording: args.recording.clone(),
         stage,
-        command: args.command.clone(),
+        command: args.candidate.command.clone(),
         tolerance: args.tolerance,
         episode: args.episode,
         max_frames: args.max_frames,
         settings,
         domain,
         work_dir: out.clone(),
-        startup_timeout: Duration::from_secs(args.startup_timeout_s.max(1)),
+        startup_timeout: Duration::from_secs(args.candidate.startup_timeout_s.max(1)),
         answer_timeout: Duration::from_secs_f64(args.answer_timeout_s),
         stop_grace: Duration::from_secs(3),
-        log_level: args.log_level.clone(),
+        log_level: args.candidate.log_level.clone(),
     };
     let report = match replay::run(&opts) {
         Ok(r) => r,
@@ -1109,21 +1121,15 @@ fn cmd_replay(args: ReplayArgs) -> ExitCode {
             return ExitCode::from(code::RUN_FAILED);
         }
     };
-    let text = report.render_text();
-    print!("{text}");
     let json = serde_json::to_string_pretty(&report).unwrap_or_default();
-    let written = write_all(
-        vec![
-            (out.join("replay.json"), json.clone()),
-            (out.join("replay.txt"), text),
-        ],
-        args.json.as_deref(),
+    report_and_exit(
+        &report.render_text(),
         &json,
-    );
-    if !written || !report.passed {
-        return ExitCode::from(code::RUN_FAILED);
-    }
-    ExitCode::from(code::OK)
+        &out,
+        "replay",
+        args.json.as_deref(),
+        report.passed,
+    )
 }
 
 /// Every scenario file exists and at least one episode is asked for (exit 2 otherwise).

@@ -78,7 +78,7 @@ pub struct Difference {
 }
 
 /// What a replay found.
-#[derive(Debug, Clone, serde::Serialize)]
+#[derive(Debug, Clone, Default, serde::Serialize)]
 pub struct ReplayReport {
     pub recording: String,
     pub stage: String,
@@ -617,14 +617,8 @@ pub fn run(opts: &ReplayOptions) -> Result<ReplayReport, ReplayError> {
         .domain
         .iceoryx_config()
         .map_err(setup("iceoryx2 config"))?;
-    let (alive, _, _) = crate::cleanup::node_counts(&config);
-    if alive > 0 {
-        return Err(ReplayError::BadInput(format!(
-            "domain '{}' is in use ({alive} live nodes): replay needs a fresh domain",
-            opts.domain
-        )));
-    }
-    crate::cleanup::clean_domain(&opts.domain, &config);
+    crate::cleanup::require_fresh(&opts.domain, &config, "replay")
+        .map_err(ReplayError::BadInput)?;
     let scenario = run_section
         .get("scenario")
         .and_then(|v| v.as_str())
@@ -665,20 +659,9 @@ pub fn run(opts: &ReplayOptions) -> Result<ReplayReport, ReplayError> {
         command: spec.command_text.clone(),
         tolerance: opts.tolerance,
         episodes: episodes.clone(),
-        inputs_sent: 0,
-        inputs_without_recorded_answer: 0,
-        answers: 0,
-        answers_equal: 0,
-        answers_differing: 0,
-        answers_missing: 0,
-        differing_fields: BTreeMap::new(),
-        first_difference: None,
-        stopped: None,
         truncated: rec.truncated.clone(),
-        seconds: 0.0,
-        frames_per_second: 0.0,
         log,
-        passed: false,
+        ..ReplayReport::default()
     };
     let result = (|| -> Result<(), ReplayError> {
         // Our ports first, so the candidate's inputs are connected when it comes up.
@@ -750,15 +733,10 @@ pub fn run(opts: &ReplayOptions) -> Result<ReplayReport, ReplayError> {
                 report.answers_missing += 1;
                 if let Some(e) = sup.stages.first().and_then(|s| s.exits.last()) {
                     report.stopped = Some(format!(
-                        "the candidate ended at episode {} frame {}: {}{}",
+                        "the candidate ended at episode {} frame {}: {}",
                         key.0,
                         key.1,
-                        e.reason,
-                        if e.last_log_line.is_empty() {
-                            String::new()
-                        } else {
-                            format!(" ({})", e.last_log_line)
-                        }
+                        e.described()
                     ));
                     break;
                 }
@@ -914,13 +892,8 @@ fn wait_ready(
         let _ = sup.poll();
         if let Some(e) = sup.stages.first().and_then(|s| s.exits.last()) {
             return Err(ReplayError::Setup(format!(
-                "the candidate ended before it was ready: {}{}",
-                e.reason,
-                if e.last_log_line.is_empty() {
-                    String::new()
-                } else {
-                    format!(" ({})", e.last_log_line)
-                }
+                "the candidate ended before it was ready: {}",
+                e.described()
             )));
         }
         if started.elapsed() > opts.startup_timeout {
@@ -972,27 +945,7 @@ mod tests {
     }
 
     fn empty_report() -> ReplayReport {
-        ReplayReport {
-            recording: String::new(),
-            stage: String::new(),
-            command: String::new(),
-            tolerance: 0.0,
-            episodes: Vec::new(),
-            inputs_sent: 0,
-            inputs_without_recorded_answer: 0,
-            answers: 0,
-            answers_equal: 0,
-            answers_differing: 0,
-            answers_missing: 0,
-            differing_fields: BTreeMap::new(),
-            first_difference: None,
-            stopped: None,
-            truncated: None,
-            seconds: 0.0,
-            frames_per_second: 0.0,
-            log: String::new(),
-            passed: false,
-        }
+        ReplayReport::default()
     }
 
     #[test]

@@ -36,6 +36,17 @@ pub struct ExitRecord {
     pub first_output_ms: Option<f64>,
 }
 
+impl ExitRecord {
+    /// Why it ended, with the last line it logged in brackets when there is one.
+    pub fn described(&self) -> String {
+        if self.last_log_line.is_empty() {
+            self.reason.clone()
+        } else {
+            format!("{} ({})", self.reason, self.last_log_line)
+        }
+    }
+}
+
 /// One supervised stage.
 #[derive(Debug)]
 pub struct ManagedStage {

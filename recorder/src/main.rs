@@ -46,12 +46,18 @@ struct Args {
     ready_file: Option<PathBuf>,
 }
 
-/// `m`'s bytes on its raw contract channel.
-fn contract<T: Message, W: std::io::Write + std::io::Seek>(
+/// After `written` (its Foxglove message), `m`'s bytes on its raw contract channel when `raw`.
+fn also_raw<T: Message, W: std::io::Write + std::io::Seek>(
     rec: &mut Recorder<W>,
     m: &cel_stage::Received<T>,
+    raw: bool,
+    written: Result<(), cel_recorder::RecordError>,
 ) -> Result<(), cel_recorder::RecordError> {
-    rec.contract(T::SERVICE, T::contract_type_name(), m.header(), m.bytes())
+    written?;
+    if raw {
+        rec.contract(T::SERVICE, T::contract_type_name(), m.header(), m.bytes())?;
+    }
+    Ok(())
 }
 
 fn main() -> ExitCode {
@@ -168,36 +174,26 @@ fn run(args: &Args) -> Result<(), String> {
             w.drain_events();
         }
         let _ = world.take_all(|m| {
-            fail(rec.world(&m));
-            if raw {
-                fail(contract(&mut rec, &m));
-            }
+            let r = rec.world(&m);
+            fail(also_raw(&mut rec, &m, raw, r))
         });
         let _ = truth.take_all(|m| fail(rec.truth(&m)));
         let _ = frames.take_all(|m| fail(rec.frame(&m)));
         let _ = similarity.take_all(|m| {
-            fail(rec.similarity(&m));
-            if raw {
-                fail(contract(&mut rec, &m));
-            }
+            let r = rec.similarity(&m);
+            fail(also_raw(&mut rec, &m, raw, r))
         });
         let _ = fused.take_all(|m| {
-            fail(rec.fused(&m));
-            if raw {
-                fail(contract(&mut rec, &m));
-            }
+            let r = rec.fused(&m);
+            fail(also_raw(&mut rec, &m, raw, r))
         });
         let _ = decisions.take_all(|m| {
-            fail(rec.decision(&m));
-            if raw {
-                fail(contract(&mut rec, &m));
-            }
+            let r = rec.decision(&m);
+            fail(also_raw(&mut rec, &m, raw, r))
         });
         let _ = actions.take_all(|m| {
-            fail(rec.action(&m));
-            if raw {
-                fail(contract(&mut rec, &m));
-            }
+            let r = rec.action(&m);
+            fail(also_raw(&mut rec, &m, raw, r))
         });
         let mut beats = Vec::new();
         let _ = heartbeats.take_all(|hb| beats.push(*hb));
