@@ -15,7 +15,7 @@
 //! passthrough, EL(EA)) the ranked peaks of m_t stand in, keyed by rank.
 
 use crate::config::AcmConfig;
-use shared_types::{anomaly, FusedState, MAX_PEAKS};
+use shared_types::{anomaly, FusedState, GRID, MAX_PEAKS};
 
 /// The ACM's classification of one state.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
@@ -133,6 +133,30 @@ pub struct Acm {
     nondominant_start: Option<u64>,
     absent_start: Option<u64>,
     locked: Option<u32>,
+}
+
+/// The fused map's largest value at the image block where the ground point `world` appears,
+/// and its eight neighbours; `None` when the point is outside the image.
+fn fused_near(f: &FusedState, (x, y): (f32, f32)) -> Option<f32> {
+    let (w, h) = (
+        (2.0 * f.camera.cx).round() as u32,
+        (2.0 * f.camera.cy).round() as u32,
+    );
+    let (u, v) = shared_types::geometry::world_to_pixel(&f.pose, &f.camera, [x, y, 0.0])?;
+    let (bx, by) = shared_types::geometry::pixel_to_block(u, v, w, h)?;
+    let mut best = None::<f32>;
+    for dy in -1i32..=1 {
+        for dx in -1i32..=1 {
+            let (cx, cy) = (bx as i32 + dx, by as i32 + dy);
+            if (0..GRID as i32).contains(&cx) && (0..GRID as i32).contains(&cy) {
+                let v = f.fused[cy as usize * GRID + cx as usize];
+                if v.is_finite() {
+                    best = Some(best.map_or(v, |b: f32| b.max(v)));
+                }
+            }
+        }
+    }
+    best
 }
 
 /// Whether the leader dominates the runner-up (0 when there is none).
@@ -294,11 +318,20 @@ impl Acm {
         // The target: the strongest candidate inside the gate (tracked peaks only: ranked
         // peaks have no world position, so without tracking the gate does not apply).
         let gate = gate.filter(|_| n_tracked > 0);
+        // Identity by similarity (tracked peaks only): low enough, the target scores above
+        // what else leads at its block of the fused map.
+        let identity = (cfg.identity_min_similarity > 0.0
+            && n_tracked > 0
+            && f.pose.z < cfg.identity_max_altitude_m)
+            .then_some(cfg.identity_min_similarity);
+        let looks_like_target = |i: usize| {
+            identity.is_none_or(|min| fused_near(f, worlds[i]).is_some_and(|v| v >= min))
+        };
         let target = match gate {
             Some(g) => (0..n)
-                .filter(|&i| g.holds(worlds[i]))
+                .filter(|&i| g.holds(worlds[i]) && looks_like_target(i))
                 .max_by(|&i, &j| cands[i].value.total_cmp(&cands[j].value)),
-            None => top,
+            None => top.filter(|&t| looks_like_target(t)),
         };
         out.target = target.map(|t| Leader {
             id: cands[t].id,
@@ -397,5 +430,70 @@ impl Acm {
             AnomalyClass::Normal
         };
         out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use shared_types::geometry::{intrinsics_for, pixel_to_ground};
+    use shared_types::{Message, TrackedPeak, UavPose};
+
+    /// One tracked peak at the ground point under the image centre, the fused map `value` at
+    /// its block, the UAV at `altitude`.
+    fn frame_with_peak(value: f32, altitude: f32) -> (Box<FusedState>, (f32, f32)) {
+        let mut f = FusedState::boxed_zeroed();
+        f.pose = UavPose {
+            x: 0.0,
+            y: 0.0,
+            z: altitude,
+            yaw: 0.0,
+        };
+        f.camera = intrinsics_for(480, 480, 1.2, 0.6);
+        let at = pixel_to_ground(&f.pose, &f.camera, 240.0, 240.0, 0.0).expect("ground in view");
+        f.fused[7 * GRID + 7] = value;
+        f.raw[7 * GRID + 7] = value;
+        f.n_tracked = 1;
+        f.tracked[0] = TrackedPeak {
+            id: 1,
+            age: 10,
+            world_x: at.0,
+            world_y: at.1,
+            cumulative: 0.9,
+            dominance: 1.0,
+        };
+        (f, at)
+    }
+
+    #[test]
+    fn below_the_identity_level_a_peak_in_the_gate_is_not_the_target_at_cruise_altitude_only() {
+        let cfg = AcmConfig {
+            identity_min_similarity: 0.93,
+            ..AcmConfig::default()
+        };
+        let target_of = |value: f32, altitude: f32| {
+            let (f, at) = frame_with_peak(value, altitude);
+            let gate = TargetGate {
+                x: at.0,
+                y: at.1,
+                radius: 3.0,
+            };
+            Acm::new(cfg.clone())
+                .observe_gated(&f, 0, Some(gate))
+                .target
+        };
+        assert!(target_of(0.97, 12.0).is_some(), "the target's level");
+        assert!(
+            target_of(0.88, 12.0).is_none(),
+            "a look-alike's level at 12 m"
+        );
+        assert!(
+            target_of(0.88, 20.0).is_some(),
+            "from 14 m up similarity does not tell them apart: the check is off"
+        );
+        let off = Acm::new(AcmConfig::default())
+            .observe_gated(&frame_with_peak(0.88, 12.0).0, 0, None)
+            .target;
+        assert!(off.is_some(), "off by default");
     }
 }

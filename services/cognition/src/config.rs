@@ -137,6 +137,15 @@ pub struct AcmConfig {
     pub target_gate_growth_mps: f32,
     /// The gate never grows beyond this radius, metres. Default 15.
     pub target_gate_max_m: f32,
+    /// Identity by similarity (an addition to the paper, docs/cognition.md, "What holds the
+    /// lead when CEL(Rules) fails"): below `identity_max_altitude_m`, a tracked peak is the
+    /// target only if the fused map at its image block (or a neighbour) is at least this.
+    /// A look-alike scores lower than the target there (p50 0.88 against 0.97 at 12 m).
+    /// Default 0: off.
+    pub identity_min_similarity: f32,
+    /// The identity check applies only below this altitude, metres (from 14 m up the target
+    /// and what else leads score alike). Default 14.
+    pub identity_max_altitude_m: f32,
 }
 
 impl Default for AcmConfig {
@@ -154,6 +163,8 @@ impl Default for AcmConfig {
             target_gate_m: 0.0,
             target_gate_growth_mps: 1.5,
             target_gate_max_m: 15.0,
+            identity_min_similarity: 0.0,
+            identity_max_altitude_m: 14.0,
         }
     }
 }
@@ -453,6 +464,8 @@ impl CognitionConfig {
         non_negative("acm.target_gate_m", a.target_gate_m)?;
         non_negative("acm.target_gate_growth_mps", a.target_gate_growth_mps)?;
         non_negative("acm.target_gate_max_m", a.target_gate_max_m)?;
+        non_negative("acm.identity_min_similarity", a.identity_min_similarity)?;
+        non_negative("acm.identity_max_altitude_m", a.identity_max_altitude_m)?;
         let r = &self.rule_one;
         non_negative(
             "rule_one.occluder_search_radius_m",
