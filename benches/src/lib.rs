@@ -1,5 +1,6 @@
 //! Shared helpers of the benchmark and evaluation binaries.
 
+pub mod hop;
 pub mod sfc;
 
 /// `a` of `b` as a share for the evaluation tables: "12.5 %", or "n/a" when `b` is 0.

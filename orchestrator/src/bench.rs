@@ -231,6 +231,24 @@ pub struct BenchReport {
     pub e2e_histogram_bin_ms: f64,
     pub e2e_histogram: Vec<u64>,
     pub run_dir: String,
+    /// How the stages waited for their inputs (`block`, `spin:US`, or per stage).
+    #[serde(default)]
+    pub wait: String,
+}
+
+/// The stages' wait strategies in a few words: one strategy if all share it, else per stage.
+pub fn describe_wait(pipeline: &crate::pipeline::Pipeline) -> String {
+    let first = pipeline.stages.first().map(|s| s.wait);
+    if pipeline.stages.iter().all(|s| Some(s.wait) == first) {
+        first.map(|w| w.to_string()).unwrap_or_default()
+    } else {
+        pipeline
+            .stages
+            .iter()
+            .map(|s| format!("{}={}", s.role.name(), s.wait))
+            .collect::<Vec<_>>()
+            .join(", ")
+    }
 }
 
 impl BenchReport {
@@ -289,6 +307,7 @@ impl BenchReport {
             e2e_histogram_bin_ms: crate::run::E2E_BIN_MS,
             e2e_histogram: s.e2e_histogram.clone(),
             run_dir: s.run_dir.clone(),
+            wait: String::new(),
         }
     }
 
@@ -297,10 +316,15 @@ impl BenchReport {
         let mut out = String::new();
         let _ = writeln!(
             out,
-            "# cel bench: {} on {}, realtime 30 fps, {} frames, CPUs {}, quota {}\n",
+            "# cel bench: {} on {}, realtime 30 fps, {} frames, wait {}, CPUs {}, quota {}\n",
             self.pipeline,
             self.scenario,
             self.frames,
+            if self.wait.is_empty() {
+                "block"
+            } else {
+                &self.wait
+            },
             self.cpus
                 .as_ref()
                 .map(|c| c
@@ -417,6 +441,21 @@ impl BenchReport {
 /// `cel bench --compare A B`: the figures of two reports side by side, with B / A.
 pub fn render_comparison(a: &BenchReport, b: &BenchReport, an: &str, bn: &str) -> String {
     let mut out = String::new();
+    let wait = |r: &BenchReport| {
+        if r.wait.is_empty() {
+            "block".to_string()
+        } else {
+            r.wait.clone()
+        }
+    };
+    let _ = writeln!(
+        out,
+        "A: {an} (wait {}, {} frames); B: {bn} (wait {}, {} frames)\n",
+        wait(a),
+        a.frames,
+        wait(b),
+        b.frames
+    );
     let _ = writeln!(
         out,
         "| figure | {an} | {bn} | B / A |\n|---|---:|---:|---:|"
@@ -440,6 +479,13 @@ pub fn render_comparison(a: &BenchReport, b: &BenchReport, an: &str, bn: &str) -
         b.deadline_miss_percent,
     );
     row("drops", a.drops as f64, b.drops as f64);
+    row(
+        "transport, % of e2e p50",
+        100.0 * a.transport_share_of_e2e_p50,
+        100.0 * b.transport_share_of_e2e_p50,
+    );
+    let cpu = |r: &BenchReport| r.cpu_percent.iter().map(|(_, c)| c).sum::<f64>();
+    row("CPU, all stages (% of a core)", cpu(a), cpu(b));
     for sa in &a.stages {
         if let Some(sb) = b.stages.iter().find(|s| s.stage == sa.stage) {
             row(&format!("{} p50 (us)", sa.stage), sa.p50_us, sb.p50_us);

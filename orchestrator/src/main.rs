@@ -312,6 +312,11 @@ struct BenchArgs {
     /// what recording costs against a bench without it.
     #[arg(long, value_name = "PATH.mcap")]
     record: Option<PathBuf>,
+    /// How every stage waits for its inputs, overriding the pipeline file's `wait`: `block`
+    /// (sleep on the event) or `spin:US` (poll the subscriber from US microseconds before the
+    /// input's expected arrival to US after it; docs/benchmarks.md, "Wait strategies").
+    #[arg(long, value_name = "block|spin:US")]
+    wait: Option<cel_stage::WaitStrategy>,
 }
 
 #[derive(clap::Args)]
@@ -480,6 +485,10 @@ struct RunArgs {
     /// No recording at all.
     #[arg(long)]
     no_record: bool,
+    /// How every stage waits for its inputs, overriding the pipeline file's `wait`: `block` or
+    /// `spin:US` (docs/benchmarks.md, "Wait strategies"; pays off in realtime only).
+    #[arg(long, value_name = "block|spin:US")]
+    wait: Option<cel_stage::WaitStrategy>,
 }
 
 fn main() -> ExitCode {
@@ -606,6 +615,9 @@ fn cmd_run(args: RunArgs) -> ExitCode {
         if let Err(e) = pipeline.override_stage(spec) {
             return bad_input(e);
         }
+    }
+    if let Some(w) = args.wait {
+        pipeline.set_wait(w);
     }
     if !args.scenario.is_file() {
         return bad_input(format!(
@@ -745,10 +757,13 @@ fn cmd_bench(args: BenchArgs) -> ExitCode {
         );
         return ExitCode::SUCCESS;
     }
-    let pipeline = match Pipeline::load(&args.pipeline) {
+    let mut pipeline = match Pipeline::load(&args.pipeline) {
         Ok(p) => p,
         Err(e) => return bad_input(e),
     };
+    if let Some(w) = args.wait {
+        pipeline.set_wait(w);
+    }
     if !args.scenario.is_file() {
         return bad_input(format!(
             "{}: scenario file not found",
@@ -776,6 +791,7 @@ fn cmd_bench(args: BenchArgs) -> ExitCode {
         Err(code) => return code,
     };
     let run_dir = args.out.clone().unwrap_or_else(|| default_run_dir("bench"));
+    let opts_wait = bench::describe_wait(&pipeline);
     let opts = RunOptions {
         episodes: 1000,
         seed: args.seed,
@@ -823,7 +839,8 @@ fn cmd_bench(args: BenchArgs) -> ExitCode {
             return ExitCode::from(code::RUN_FAILED);
         }
     };
-    let report = BenchReport::from_summary(&summary, cpus, args.cpu_quota);
+    let mut report = BenchReport::from_summary(&summary, cpus, args.cpu_quota);
+    report.wait = opts_wait;
     let json = serde_json::to_string_pretty(&report).unwrap_or_default();
     let md = report.render_markdown();
     let failed = !write_all(

@@ -12,11 +12,14 @@
 //! restart_window_s = 60           # any window of this many seconds (then the run fails)
 //! heartbeat_timeout_ms = 3000
 //! input_deadline_ms = 1000        # hung: an input held this long without an output
+//! wait = "block"                  # or "spin:US": poll the inputs around their expected
+//!                                 # arrival (docs/benchmarks.md, "Wait strategies")
 //! [stages.perception.config]      # written to the stage's --config file
 //! threshold = 0.6
 //! ```
 
 use cel_stage::toml_location::{field_at, line_col};
+use cel_stage::wait::{WaitStrategy, WaitStrategyError};
 use serde::Deserialize;
 use shared_types::StageId;
 use std::collections::BTreeMap;
@@ -59,6 +62,7 @@ struct StageFile {
     heartbeat_timeout_ms: u64,
     #[serde(default = "default_input_deadline_ms")]
     input_deadline_ms: u64,
+    wait: Option<toml::Spanned<String>>,
     #[serde(default)]
     config: toml::Table,
 }
@@ -99,6 +103,8 @@ pub struct StageSpec {
     /// A stage that holds an input this long without publishing its output is hung (the
     /// supervisor observes every service; docs/faults.md).
     pub input_deadline_ms: u64,
+    /// How the stage waits for its inputs (written to its `[run] wait`).
+    pub wait: WaitStrategy,
     pub config: toml::Table,
 }
 
@@ -132,6 +138,13 @@ fn location(line: Option<usize>, column: Option<usize>) -> String {
 }
 
 impl Pipeline {
+    /// Every stage waits for its inputs this way (`--wait`), whatever the file says.
+    pub fn set_wait(&mut self, wait: WaitStrategy) {
+        for s in &mut self.stages {
+            s.wait = wait;
+        }
+    }
+
     /// Reads, parses and checks `path`; resolves every command. Nothing is spawned.
     pub fn load(path: &Path) -> Result<Pipeline, PipelineError> {
         let text = std::fs::read_to_string(path).map_err(|e| PipelineError {
@@ -206,6 +219,16 @@ impl Pipeline {
                     ),
                 )
             })?;
+            let wait = match &spec.wait {
+                None => WaitStrategy::Block,
+                Some(w) => w.get_ref().parse().map_err(|e: WaitStrategyError| {
+                    err_at(
+                        Some(w.span().start),
+                        Some(format!("stages.{}.wait", name.get_ref())),
+                        e.to_string(),
+                    )
+                })?,
+            };
             stages.push(StageSpec {
                 role,
                 command_text: command.to_string(),
@@ -223,6 +246,7 @@ impl Pipeline {
                 ),
                 heartbeat_timeout_ms: spec.heartbeat_timeout_ms.max(100),
                 input_deadline_ms: spec.input_deadline_ms.max(50),
+                wait,
                 config: spec.config.clone(),
             });
         }
@@ -411,6 +435,22 @@ mod tests {
         let text = full().replace(&format!("[stages.memory]\ncommand = \"{SH}\"\n"), "");
         let e = parse(&text).unwrap_err();
         assert!(e.message.contains("missing stage"), "{e}");
+    }
+
+    #[test]
+    fn a_stages_wait_strategy_is_read_and_a_bad_one_names_its_line_and_field() {
+        let p = parse(&full().replace(
+            "[stages.memory]\n",
+            "[stages.memory]\nwait = \"spin:250\"\n",
+        ))
+        .expect("loads");
+        let waits: Vec<_> = p.stages.iter().map(|s| s.wait.to_string()).collect();
+        assert_eq!(waits, ["block", "block", "spin:250", "block", "block"]);
+        let text = full().replace("[stages.memory]\n", "[stages.memory]\nwait = \"poll\"\n");
+        let e = parse(&text).unwrap_err();
+        assert_eq!(e.field.as_deref(), Some("stages.memory.wait"), "{e}");
+        assert_eq!(e.line, Some(6), "{e}");
+        assert!(e.to_string().contains("spin:US"), "{e}");
     }
 
     #[test]

@@ -865,6 +865,7 @@ fn candidate_spec(opts: &ReplayOptions, config: toml::Table) -> Result<StageSpec
         restart_window: Duration::from_secs(60),
         heartbeat_timeout_ms: u64::MAX / 4,
         input_deadline_ms: u64::MAX / 4,
+        wait: cel_stage::WaitStrategy::Block,
         config,
     })
 }

@@ -218,7 +218,9 @@ impl Supervisor {
             let name = spec.role.name();
             let config_path = configs.join(format!("{name}.toml"));
             let mut table = toml::Table::new();
-            table.insert("run".into(), toml::Value::Table(run_section.clone()));
+            let mut run = run_section.clone();
+            run.insert("wait".into(), toml::Value::String(spec.wait.to_string()));
+            table.insert("run".into(), toml::Value::Table(run));
             table.insert("stage".into(), toml::Value::Table(spec.config.clone()));
             let text = toml::to_string(&table).unwrap_or_default();
             std::fs::write(&config_path, text).map_err(|source| SpawnError::File {

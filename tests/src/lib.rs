@@ -285,6 +285,18 @@ pub fn stand_in_scenario() -> String {
         .to_string()
 }
 
+/// Reads the JSON file a command wrote; if it is missing or unreadable, the panic names the
+/// command's exit and its output, so a failure on another machine says why.
+pub fn read_output_json(path: &Path, status: &ExitStatus, output: &str) -> serde_json::Value {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| {
+        panic!(
+            "{}: {e}; the command ended with {status}; its output:\n{output}",
+            path.display()
+        )
+    });
+    serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
 /// Reads a summary JSON file.
 pub fn read_json(path: &Path) -> serde_json::Value {
     let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));

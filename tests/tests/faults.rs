@@ -17,8 +17,9 @@ fn run(
     let mut args = cel_run_args(pipeline, &scenario, domain, &out, &["--quiet"]);
     args.extend(extra.iter().map(|a| a.to_string()));
     let (status, stdout, stderr) = run_cel(&args, scratch, "cel", Duration::from_secs(90));
-    let summary = read_json(&out.join("summary.json"));
-    (status.code(), summary, format!("{stdout}\n{stderr}"))
+    let output = format!("{stdout}\n{stderr}");
+    let summary = read_output_json(&out.join("summary.json"), &status, &output);
+    (status.code(), summary, output)
 }
 
 fn stage<'a>(s: &'a serde_json::Value, name: &str) -> &'a serde_json::Value {

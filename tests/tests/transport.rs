@@ -166,6 +166,50 @@ fn realtime_mode_paces_frames_at_thirty_per_second() {
     assert_clean(&domain);
 }
 
+#[test]
+fn the_spin_wait_strategy_reaches_every_stage_and_polls_in_realtime() {
+    let domain = unique_domain("spin");
+    let scratch = Scratch::new("spin");
+    let s = run_loop(
+        &domain,
+        &scratch,
+        &[
+            "--episodes",
+            "1",
+            "--max-steps",
+            "90",
+            "--mode",
+            "realtime",
+            "--wait",
+            "spin:2000",
+        ],
+    );
+    assert_eq!(s["frames"].as_u64(), Some(90), "{s:#}");
+    let out = scratch.path("run");
+    let mut polled = 0u64;
+    for stage in ["simulator", "perception", "memory", "cognition", "policy"] {
+        let config = std::fs::read_to_string(out.join(format!("config/{stage}.toml")))
+            .expect("stage config");
+        assert!(config.contains("wait = \"spin:2000\""), "{stage}: {config}");
+        let log = std::fs::read_to_string(out.join(format!("logs/{stage}.log"))).expect("log");
+        let line = log
+            .lines()
+            .find(|l| l.contains("spin wait (window +-2000 us)"))
+            .unwrap_or_else(|| panic!("{stage} did not wait by spinning: {log}"));
+        polled += line
+            .split("us): ")
+            .nth(1)
+            .and_then(|rest| rest.split_whitespace().next())
+            .and_then(|n| n.parse::<u64>().ok())
+            .unwrap_or_else(|| panic!("{stage}: {line}"));
+    }
+    assert!(
+        polled > 0,
+        "no input of 90 frames x 5 stages was taken while polling"
+    );
+    assert_clean(&domain);
+}
+
 /// A `cel run`'s children: its five stages and the MCAP recorder (docs/recording.md).
 fn assert_five_stages_and_the_recorder(children: &[u32]) {
     let recorders = children

@@ -77,128 +77,32 @@ fn idle_stage_cpu(seconds: u64) -> f64 {
         / seconds as f64
 }
 
-/// Two processes, event-driven, one message in flight: the one-way latency of each hop from
-/// the trace stamps (sender's send stamp to the receiver's receive stamp), for `n` round trips
-/// paced every `gap_us` (0 = back to back).
-fn ping_pong(mode: &str, n: usize, gap_us: u64) -> (Vec<u64>, Vec<u64>) {
-    use cel_stage::{Input, Output, Wakeable};
-    use iceoryx2::prelude::*;
-    use shared_types::*;
-    let domain = Domain::new(&format!("bench-pp-{mode}-{}", std::process::id())).unwrap();
-    let config = domain.iceoryx_config().unwrap();
-    let (mut out_hop, mut back_hop) = (Vec::with_capacity(n), Vec::with_capacity(n));
-    {
-        let node = NodeBuilder::new()
-            .config(&config)
-            .create::<ipc::Service>()
-            .unwrap();
-        let mut child = Command::new(bin("cel-bench-echo"))
-            .args([
-                "--domain",
-                domain.as_str(),
-                "--mode",
-                mode,
-                "--log-level",
-                "warn",
-            ])
-            .stdin(Stdio::null())
-            .spawn()
-            .expect("cel-bench-echo");
-        let frames: Output<Frame> = Output::open(&node, &domain, StageId::Simulator).unwrap();
-        let maps_out: Output<SimilarityMap> =
-            Output::open(&node, &domain, StageId::Simulator).unwrap();
-        let maps_in: Input<SimilarityMap> = Input::open_standalone(&node, &domain).unwrap();
-        let fused_in: Input<FusedState> = Input::open_standalone(&node, &domain).unwrap();
-        let send = |k: u64| {
-            let h = Header {
-                frame_id: k,
-                ..Header::default()
-            };
-            if mode == "frame" {
-                frames
-                    .publish(h, Some(monotonic_ns()), |f| {
-                        f.width = 480;
-                        f.height = 480;
-                        f.stride = 480 * 3;
-                        f.encoding = encoding::RGB8;
-                        f.pixels[..691_200].fill(k as u8);
-                    })
-                    .unwrap();
-            } else {
-                maps_out
-                    .publish(h, Some(monotonic_ns()), |m| {
-                        m.values = [k as f32; GRID_CELLS]
-                    })
-                    .unwrap();
-            }
-        };
-        // Returns the reply's trace and our receive time.
-        let wait = || -> Option<(Trace, u64)> {
-            for _ in 0..200 {
-                if mode == "frame" {
-                    let _ = maps_in
-                        .listener()
-                        .timed_wait(|_| {}, Duration::from_millis(10));
-                    if let Ok(Some(m)) = maps_in.take_latest() {
-                        return Some((m.header.trace, m.recv_ns));
-                    }
-                } else {
-                    let _ = fused_in
-                        .listener()
-                        .timed_wait(|_| {}, Duration::from_millis(10));
-                    if let Ok(Some(f)) = fused_in.take_latest() {
-                        return Some((f.header.trace, f.recv_ns));
-                    }
-                }
-            }
-            None
-        };
-        let mut up = false;
-        for _ in 0..300 {
-            send(0);
-            if wait().is_some() {
-                up = true;
-                break;
-            }
-        }
-        assert!(up, "echo never answered");
-        for k in 1..=n as u64 {
-            send(k);
-            let (trace, recv) = wait().expect("reply");
-            let st = trace.stamps();
-            out_hop.push(st[1].recv_ns - st[0].send_ns);
-            back_hop.push(recv - st[1].send_ns);
-            if gap_us > 0 {
-                std::thread::sleep(Duration::from_micros(gap_us));
-            }
-        }
-        // SAFETY: kill has no memory-safety preconditions.
-        unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
-        let _ = child.wait();
-    }
-    cel_orchestrator::cleanup::clean_domain(&domain, &config);
-    (out_hop, back_hop)
-}
-
 fn main() {
     let args = Args::parse();
     let pct = |v: &[u64]| cel_orchestrator::metrics::percentiles(v, 1e3);
     println!("One hop, two processes, one message in flight (one-way, from trace stamps)\n");
     println!("| hop | pacing | p50 us | p99 us |");
     println!("|---|---|---:|---:|");
-    for (mode, label, back_label) in [
+    for (payload, back_label) in [
         (
-            "frame",
-            "Frame 480x480 RGB (691,200 B written)",
+            cel_benches::hop::HopPayload::Frame {
+                width: 480,
+                height: 480,
+            },
             "SimilarityMap 15x15 f32 (reply)",
         ),
-        ("map", "SimilarityMap 15x15 f32", "FusedState (reply)"),
+        (cel_benches::hop::HopPayload::Map, "FusedState (reply)"),
     ] {
         for (gap, pacing) in [(0u64, "back to back"), (33_333, "30 Hz")] {
             let n = if gap == 0 { 5000 } else { 300 };
-            let (out_hop, back_hop) = ping_pong(mode, n, gap);
-            let (o, b) = (pct(&out_hop), pct(&back_hop));
-            println!("| {label} | {pacing} | {:.1} | {:.1} |", o.p50, o.p99);
+            let hops = cel_benches::hop::iceoryx(payload, n, gap).expect("one hop");
+            let (o, b) = (pct(&hops.out_ns), pct(&hops.back_ns));
+            println!(
+                "| {} | {pacing} | {:.1} | {:.1} |",
+                payload.label(),
+                o.p50,
+                o.p99
+            );
             println!("| {back_label} | {pacing} | {:.1} | {:.1} |", b.p50, b.p99);
         }
     }

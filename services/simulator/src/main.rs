@@ -35,6 +35,8 @@ struct RunSection {
     mode: Option<String>,
     seed: Option<i64>,
     pipeline: Option<String>,
+    /// The wait strategy (read by the stage runtime).
+    wait: Option<String>,
 }
 
 #[derive(Debug, serde::Deserialize)]

@@ -10,6 +10,9 @@
 pub mod log;
 pub mod testing;
 pub mod toml_location;
+pub mod wait;
+
+pub use wait::WaitStrategy;
 
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
@@ -17,7 +20,7 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use iceoryx2::sample::Sample;
-use iceoryx2::waitset::WaitSetRunResult;
+use iceoryx2::waitset::{WaitSet, WaitSetAttachmentId, WaitSetRunResult};
 use shared_types::{
     monotonic_ns, open_event, open_publish_subscribe, stage_state, Domain, Header, Heartbeat,
     Message, ServiceError, StageId, TraceStamp,
@@ -121,6 +124,9 @@ pub struct Stage {
     heartbeat_seq: Cell<u64>,
     run_id: Cell<u64>,
     counters: Rc<Counters>,
+    /// How [`Stage::run`] waits for inputs: the configuration's `[run] wait` (the pipeline
+    /// file's `wait`, or `cel run/bench --wait`); default block.
+    wait: WaitStrategy,
 }
 
 /// What woke the handler.
@@ -160,6 +166,20 @@ impl Stage {
             Some(path) => (load_config(path)?, Some(path.clone())),
             None => (toml::Table::new(), None),
         };
+        let wait = match config.get("run").and_then(|r| r.get("wait")) {
+            None => WaitStrategy::Block,
+            Some(v) => v
+                .as_str()
+                .ok_or_else(|| "not a string".to_string())
+                .and_then(|t| t.parse::<WaitStrategy>().map_err(|e| e.to_string()))
+                .map_err(|detail| StageError::Config {
+                    path: config_path
+                        .as_ref()
+                        .map(|p| p.display().to_string())
+                        .unwrap_or_else(|| "<no config>".into()),
+                    detail: format!("[run] wait: {detail}"),
+                })?,
+        };
         let iox_config = domain.iceoryx_config()?;
         let node_name: NodeName = name.try_into().map_err(|e| StageError::Node {
             name: name.to_string(),
@@ -187,6 +207,7 @@ impl Stage {
             heartbeat_seq: Cell::new(0),
             run_id: Cell::new(0),
             counters,
+            wait,
         };
         stage.send_heartbeat(stage_state::STARTING)?;
         Ok(stage)
@@ -206,6 +227,11 @@ impl Stage {
     }
     pub fn counters(&self) -> &Counters {
         &self.counters
+    }
+
+    /// How this stage waits for its inputs.
+    pub fn wait_strategy(&self) -> WaitStrategy {
+        self.wait
     }
 
     /// The stage's configuration table (empty without `--config`).
@@ -334,8 +360,26 @@ impl Stage {
 
         let mut stop = false;
         let mut fatal: Option<StageError> = None;
-        let result = waitset.wait_and_process(|id| {
-            let wake = if id.has_event_from(&tick) {
+        // One wake-up handled: the handler's verdict, its error counted (fatal for a service).
+        let mut dispatch = |wake: Wake| -> bool {
+            match handler(wake) {
+                Ok(Flow::Continue) => {}
+                Ok(Flow::Stop) => stop = true,
+                Err(e) => {
+                    Counters::add(&self.counters.errors, 1);
+                    if matches!(e, StageError::Service(_)) {
+                        fatal = Some(e);
+                        stop = true;
+                    } else {
+                        crate::warn!("{e}");
+                    }
+                }
+            }
+            stop
+        };
+        // What an attachment's event means; inputs have their events drained.
+        let classify = |id: &WaitSetAttachmentId<ipc::Service>| {
+            if id.has_event_from(&tick) {
                 if let Err(e) = self.send_heartbeat(stage_state::READY) {
                     crate::warn!("heartbeat: {e}");
                 }
@@ -347,28 +391,24 @@ impl Stage {
                     inputs[i].drain_events();
                     Wake::Input(i)
                 })
-            };
-            if let Some(wake) = wake {
-                match handler(wake) {
-                    Ok(Flow::Continue) => {}
-                    Ok(Flow::Stop) => stop = true,
-                    Err(e) => {
-                        Counters::add(&self.counters.errors, 1);
-                        if matches!(e, StageError::Service(_)) {
-                            fatal = Some(e);
-                            stop = true;
-                        } else {
-                            crate::warn!("{e}");
-                        }
-                    }
+            }
+        };
+        let result = match self.wait {
+            WaitStrategy::Block => waitset.wait_and_process(|id| {
+                if classify(&id).is_some_and(&mut dispatch) {
+                    CallbackProgression::Stop
+                } else {
+                    CallbackProgression::Continue
                 }
-            }
-            if stop {
-                CallbackProgression::Stop
-            } else {
-                CallbackProgression::Continue
-            }
-        });
+            }),
+            WaitStrategy::Spin { window_us } => spin_loop(
+                &waitset,
+                inputs,
+                u64::from(window_us) * 1_000,
+                classify,
+                &mut dispatch,
+            ),
+        };
         let _ = self.send_heartbeat(stage_state::STOPPING);
         if let Some(e) = fatal {
             return Err(e);
@@ -380,6 +420,100 @@ impl Stage {
             Err(e) => Err(StageError::WaitSet(format!("{e:?}"))),
         }
     }
+}
+
+/// [`Stage::run`]'s loop with [`WaitStrategy::Spin`]: blocks until the window before the
+/// next expected input, polls the subscribers through the window, blocks again.
+fn spin_loop(
+    waitset: &WaitSet<ipc::Service>,
+    inputs: &[&dyn Wakeable],
+    half_ns: u64,
+    classify: impl Fn(&WaitSetAttachmentId<ipc::Service>) -> Option<Wake>,
+    dispatch: &mut dyn FnMut(Wake) -> bool,
+) -> Result<WaitSetRunResult, iceoryx2::waitset::WaitSetRunError> {
+    let mut clocks = vec![wait::ArrivalClock::default(); inputs.len()];
+    // Inputs taken while polling, and by a wake-up (reported when the loop ends).
+    let (mut caught, mut woken) = (0u64, 0u64);
+    let result = loop {
+        let now = monotonic_ns();
+        // The earliest window still to come (or open now).
+        let next = clocks
+            .iter()
+            .filter_map(|c| c.window(half_ns))
+            .filter(|&(_, end)| end > now)
+            .map(|(start, _)| start)
+            .min();
+        // Windows that passed while the stage was busy or asleep are spent.
+        for c in clocks.iter_mut() {
+            if c.window(half_ns).is_some_and(|(_, end)| end <= now) {
+                c.spend();
+            }
+        }
+        if let Some(start) = next.filter(|&start| start <= now) {
+            // Poll through the window: the first input with a sample is handled at once.
+            let end = clocks
+                .iter()
+                .filter_map(|c| c.window(half_ns))
+                .map(|(_, end)| end)
+                .max()
+                .unwrap_or(start);
+            let mut found = None;
+            while found.is_none() && monotonic_ns() < end {
+                found = inputs.iter().position(|i| i.has_samples());
+                // Leave the core to whoever else is runnable after every poll: on one core the
+                // stage producing the sample needs it, and on two the other spinning stages do
+                // (measured: yielding after every poll gave the lowest hops, never yielding the
+                // highest; docs/benchmarks.md).
+                std::thread::yield_now();
+            }
+            for c in clocks.iter_mut() {
+                c.spend();
+            }
+            if let Some(i) = found {
+                inputs[i].drain_events();
+                clocks[i].arrived(monotonic_ns());
+                caught += 1;
+                if dispatch(Wake::Input(i)) {
+                    break Ok(WaitSetRunResult::StopRequest);
+                }
+                continue;
+            }
+        }
+        // Block until an event, or until the next window opens.
+        let timeout = next
+            .filter(|&start| start > now)
+            .map_or(Duration::MAX, |start| Duration::from_nanos(start - now));
+        let mut stop = false;
+        let result = waitset.wait_and_process_once_with_timeout(
+            |id| {
+                let wake = classify(&id);
+                // A wake for a sample the spin already took finds none: not an arrival.
+                if let Some(Wake::Input(i)) = wake {
+                    if inputs[i].has_samples() {
+                        clocks[i].arrived(monotonic_ns());
+                        woken += 1;
+                    }
+                }
+                if wake.is_some_and(&mut *dispatch) {
+                    stop = true;
+                    CallbackProgression::Stop
+                } else {
+                    CallbackProgression::Continue
+                }
+            },
+            timeout,
+        );
+        match result {
+            _ if stop => break Ok(WaitSetRunResult::StopRequest),
+            Ok(WaitSetRunResult::AllEventsHandled) => {}
+            other => break other,
+        }
+    };
+    crate::info!(
+        "spin wait (window +-{} us): {caught} inputs taken while polling, {woken} by a wake-up",
+        half_ns / 1_000
+    );
+    result
 }
 
 fn load_config(path: &std::path::Path) -> Result<toml::Table, StageError> {
@@ -399,6 +533,11 @@ pub trait Wakeable {
     /// Consumes pending wake-up events so the wait set does not fire again for them.
     fn drain_events(&self) {
         let _ = self.listener().try_wait(|_| {});
+    }
+    /// Whether a sample is waiting, read from shared memory without a system call (the spin
+    /// wait strategy polls this). Default: never, so such an input only wakes by its event.
+    fn has_samples(&self) -> bool {
+        false
     }
 }
 
@@ -560,6 +699,9 @@ impl<T: Message> Input<T> {
 impl<T: Message> Wakeable for Input<T> {
     fn listener(&self) -> &Listener<ipc::Service> {
         &self.listener
+    }
+    fn has_samples(&self) -> bool {
+        self.subscriber.has_samples().unwrap_or(false)
     }
 }
 
