@@ -132,6 +132,9 @@ pub struct Acm {
     zero_run_start: Option<u64>,
     nondominant_start: Option<u64>,
     absent_start: Option<u64>,
+    /// First frame of the current run in which the identity check alone rejected the peak
+    /// inside the gate.
+    identity_reject_start: Option<u64>,
     locked: Option<u32>,
 }
 
@@ -177,6 +180,7 @@ impl Acm {
             zero_run_start: None,
             nondominant_start: None,
             absent_start: None,
+            identity_reject_start: None,
             locked: None,
             cfg,
         }
@@ -191,6 +195,7 @@ impl Acm {
         self.zero_run_start = None;
         self.nondominant_start = None;
         self.absent_start = None;
+        self.identity_reject_start = None;
         self.locked = None;
     }
 
@@ -327,12 +332,29 @@ impl Acm {
         let looks_like_target = |i: usize| {
             identity.is_none_or(|min| fused_near(f, worlds[i]).is_some_and(|v| v >= min))
         };
-        let target = match gate {
+        let pick = |identity_checked: bool| match gate {
             Some(g) => (0..n)
-                .filter(|&i| g.holds(worlds[i]) && looks_like_target(i))
+                .filter(|&i| g.holds(worlds[i]) && (!identity_checked || looks_like_target(i)))
                 .max_by(|&i, &j| cands[i].value.total_cmp(&cands[j].value)),
-            None => top.filter(|&t| looks_like_target(t)),
+            None => top.filter(|&t| !identity_checked || looks_like_target(t)),
         };
+        let mut target = pick(true);
+        // A peak that fails the identity check only for a moment is still taken for the
+        // target: the target's own block dips below the level now and then (its 5th
+        // percentile is 0.89 at 12 m).
+        if identity.is_some() && target.is_none() {
+            match pick(false) {
+                Some(unchecked) => {
+                    let start = *self.identity_reject_start.get_or_insert(frame_id);
+                    if frame_id.saturating_sub(start) + 1 < cfg.identity_window_frames as u64 {
+                        target = Some(unchecked);
+                    }
+                }
+                None => self.identity_reject_start = None,
+            }
+        } else {
+            self.identity_reject_start = None;
+        }
         out.target = target.map(|t| Leader {
             id: cands[t].id,
             cumulative: cands[t].value,
@@ -463,6 +485,30 @@ mod tests {
             dominance: 1.0,
         };
         (f, at)
+    }
+
+    #[test]
+    fn a_peak_is_rejected_by_identity_only_after_failing_it_for_the_window() {
+        let cfg = AcmConfig {
+            identity_min_similarity: 0.93,
+            identity_window_frames: 3,
+            ..AcmConfig::default()
+        };
+        let mut acm = Acm::new(cfg);
+        let (low, at) = frame_with_peak(0.88, 12.0);
+        let (high, _) = frame_with_peak(0.97, 12.0);
+        let gate = Some(TargetGate {
+            x: at.0,
+            y: at.1,
+            radius: 3.0,
+        });
+        let targets: Vec<bool> = [&low, &low, &high, &low, &low, &low, &low]
+            .iter()
+            .enumerate()
+            .map(|(k, f)| acm.observe_gated(f, k as u64, gate).target.is_some())
+            .collect();
+        // Two low frames pass, a high one resets the run, then the third low in a row fails.
+        assert_eq!(targets, [true, true, true, true, true, false, false]);
     }
 
     #[test]

@@ -146,6 +146,9 @@ pub struct AcmConfig {
     /// The identity check applies only below this altitude, metres (from 14 m up the target
     /// and what else leads score alike). Default 14.
     pub identity_max_altitude_m: f32,
+    /// The identity check rejects a peak only after it failed it this many frames in a row
+    /// (a moment's dip of the target's own block is not a look-alike). Default 1: at once.
+    pub identity_window_frames: u32,
 }
 
 impl Default for AcmConfig {
@@ -165,6 +168,7 @@ impl Default for AcmConfig {
             target_gate_max_m: 15.0,
             identity_min_similarity: 0.0,
             identity_max_altitude_m: 14.0,
+            identity_window_frames: 1,
         }
     }
 }
@@ -219,6 +223,11 @@ pub struct RuleOneConfig {
     /// Route "watch": once the target is seen again, the watch follows it back down and hands
     /// back within this height above the altitude Rule 1 took over at, metres. Default 1.
     pub watch_return_tolerance_m: f32,
+    /// Route "watch": once the target has been hidden this long, seconds, the watch sweeps
+    /// its aim up to `watch_sweep_deg` left and right of the prediction. Default 8.
+    pub watch_sweep_after_s: f32,
+    /// Route "watch": the sweep's amplitude, degrees. Default 0: no sweep.
+    pub watch_sweep_deg: f32,
 }
 
 impl Default for RuleOneConfig {
@@ -241,6 +250,8 @@ impl Default for RuleOneConfig {
             watch_altitude_m: 30.0,
             watch_horizon_s: 4.0,
             watch_return_tolerance_m: 1.0,
+            watch_sweep_after_s: 8.0,
+            watch_sweep_deg: 0.0,
         }
     }
 }
@@ -505,6 +516,8 @@ impl CognitionConfig {
         positive("rule_one.waypoint_reach_m", r.waypoint_reach_m)?;
         positive("rule_one.watch_altitude_m", r.watch_altitude_m)?;
         positive("rule_one.watch_horizon_s", r.watch_horizon_s)?;
+        non_negative("rule_one.watch_sweep_after_s", r.watch_sweep_after_s)?;
+        non_negative("rule_one.watch_sweep_deg", r.watch_sweep_deg)?;
         positive(
             "rule_one.watch_return_tolerance_m",
             r.watch_return_tolerance_m,

@@ -2,8 +2,9 @@
 //!
 //! A stage binary parses [`CommonArgs`], creates a [`Stage`], opens its [`Input`]s and
 //! [`Output`]s, and hands a handler to [`Stage::run`]: a WaitSet loop woken only by events on
-//! its inputs and by the heartbeat tick (nothing busy-polls), that returns on SIGTERM or
-//! SIGINT. Inputs are latest-wins: a stage that falls behind takes only the newest sample and
+//! its inputs and by the heartbeat tick (nothing busy-polls, unless the stage's wait strategy
+//! is `spin:US`: then it polls in a window around each input's expected arrival, [`wait`]),
+//! that returns on SIGTERM or SIGINT. Inputs are latest-wins: a stage that falls behind takes only the newest sample and
 //! counts what it skipped. Outputs stamp the frame's trace. The algorithm itself lives in the
 //! stage's `lib.rs`; `main.rs` only wires it here.
 
