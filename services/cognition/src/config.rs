@@ -223,11 +223,6 @@ pub struct RuleOneConfig {
     /// Route "watch": once the target is seen again, the watch follows it back down and hands
     /// back within this height above the altitude Rule 1 took over at, metres. Default 1.
     pub watch_return_tolerance_m: f32,
-    /// Route "watch": once the target has been hidden this long, seconds, the watch sweeps
-    /// its aim up to `watch_sweep_deg` left and right of the prediction. Default 8.
-    pub watch_sweep_after_s: f32,
-    /// Route "watch": the sweep's amplitude, degrees. Default 0: no sweep.
-    pub watch_sweep_deg: f32,
 }
 
 impl Default for RuleOneConfig {
@@ -250,8 +245,6 @@ impl Default for RuleOneConfig {
             watch_altitude_m: 30.0,
             watch_horizon_s: 4.0,
             watch_return_tolerance_m: 1.0,
-            watch_sweep_after_s: 8.0,
-            watch_sweep_deg: 0.0,
         }
     }
 }
@@ -516,8 +509,6 @@ impl CognitionConfig {
         positive("rule_one.waypoint_reach_m", r.waypoint_reach_m)?;
         positive("rule_one.watch_altitude_m", r.watch_altitude_m)?;
         positive("rule_one.watch_horizon_s", r.watch_horizon_s)?;
-        non_negative("rule_one.watch_sweep_after_s", r.watch_sweep_after_s)?;
-        non_negative("rule_one.watch_sweep_deg", r.watch_sweep_deg)?;
         positive(
             "rule_one.watch_return_tolerance_m",
             r.watch_return_tolerance_m,

@@ -144,11 +144,6 @@ pub struct Watch {
     /// The target was seen again (and is being approached).
     pub reacquired: bool,
     pub camera: CameraIntrinsics,
-    /// Once the target has been hidden this long, seconds, the aim sweeps left and right of
-    /// the prediction by up to `sweep_rad` (0: never), so that the image covers more of where
-    /// the target may come out.
-    pub sweep_after_s: f32,
-    pub sweep_rad: f32,
 }
 
 impl Watch {
@@ -182,37 +177,11 @@ impl Watch {
         (self.from.0 + dx * k, self.from.1 + dy * k)
     }
 
-    /// The point to centre: the prediction, or, sweeping, the prediction turned about the UAV
-    /// by the sweep's angle now (a triangle wave of amplitude `sweep_rad` that the world's turn
-    /// rate, one `steps.yaw_deg` a frame, can follow).
-    pub fn aim(&self, pose: &UavPose, steps: &ActionSteps) -> P2 {
-        let p = self.predicted();
-        let t = self.hidden_s - self.sweep_after_s;
-        let turn_rate = steps.yaw_deg.to_radians() / self.frame_s.max(1e-3);
-        if self.reacquired || self.sweep_rad <= 0.0 || t <= 0.0 || turn_rate <= 0.0 {
-            return p;
-        }
-        let period = 4.0 * self.sweep_rad / turn_rate;
-        let phase = (t / period).fract();
-        // 0 -> +A -> 0 -> -A -> 0 over one period.
-        let tri = if phase < 0.25 {
-            4.0 * phase
-        } else if phase < 0.75 {
-            2.0 - 4.0 * phase
-        } else {
-            4.0 * phase - 4.0
-        };
-        let angle = self.sweep_rad * tri;
-        let (dx, dy) = (p.0 - pose.x, p.1 - pose.y);
-        let (sin, cos) = angle.sin_cos();
-        (pose.x + dx * cos - dy * sin, pose.y + dx * sin + dy * cos)
-    }
-
-    /// The action after which the aim point appears closest to the image centre, with
+    /// The action after which the predicted point appears closest to the image centre, with
     /// altitude away from the watch altitude costing a little (one-step look-ahead over the
     /// 12 actions with the world's step sizes).
     fn action(&self, pose: &UavPose, steps: &ActionSteps) -> FlightAction {
-        let p = self.aim(pose, steps);
+        let p = self.predicted();
         let mut best = (f32::INFINITY, FlightAction::Up);
         for a in FlightAction::ALL {
             let next = a.apply(pose, steps);
@@ -513,8 +482,6 @@ fn plan_watch(ctx: &PlanContext) -> (Plan, Option<Notice>) {
         return_altitude_m: ctx.pose.z,
         reacquired: false,
         camera: ctx.camera,
-        sweep_after_s: r1.watch_sweep_after_s,
-        sweep_rad: r1.watch_sweep_deg.to_radians(),
     };
     plan.target_estimate = Some(watch.predicted());
     plan.face_point = plan.target_estimate;
@@ -747,63 +714,4 @@ pub fn plan_rule_two(
         }
     }
     (plan, None)
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn watch(sweep_deg: f32) -> Watch {
-        Watch {
-            from: (10.0, 0.0),
-            velocity: (0.0, 0.0),
-            hidden_s: 0.0,
-            frame_s: 1.0 / 30.0,
-            horizon_s: 4.0,
-            lead_max_m: 6.0,
-            altitude_m: 30.0,
-            return_altitude_m: 12.0,
-            reacquired: false,
-            camera: CameraIntrinsics::default(),
-            sweep_after_s: 8.0,
-            sweep_rad: sweep_deg.to_radians(),
-        }
-    }
-
-    #[test]
-    fn the_watch_sweeps_its_aim_about_the_uav_once_the_target_has_been_hidden_long() {
-        let pose = UavPose::default();
-        let steps = ActionSteps {
-            horizontal_m: 0.15,
-            vertical_m: 0.1,
-            yaw_deg: 2.0,
-        };
-        let mut w = watch(20.0);
-        w.hidden_s = 7.0;
-        assert_eq!(w.aim(&pose, &steps), w.predicted(), "not yet");
-        // Over one period (4 x 20 degrees at 60 degrees/s: 1.33 s) the aim turns to +20,
-        // back, to -20 and back, at the prediction's distance from the UAV.
-        let mut angles = Vec::new();
-        for k in 0..=40 {
-            w.hidden_s = 8.0 + k as f32 / 30.0;
-            let a = w.aim(&pose, &steps);
-            assert!((a.0.hypot(a.1) - 10.0).abs() < 1e-3, "{a:?}");
-            angles.push(a.1.atan2(a.0).to_degrees());
-        }
-        let max = angles.iter().cloned().fold(f32::MIN, f32::max);
-        let min = angles.iter().cloned().fold(f32::MAX, f32::min);
-        assert!(
-            (max - 20.0).abs() < 1.0 && (min + 20.0).abs() < 1.0,
-            "{min} {max}"
-        );
-        w.reacquired = true;
-        assert_eq!(
-            w.aim(&pose, &steps),
-            w.predicted(),
-            "a target seen again is followed"
-        );
-        let mut off = watch(0.0);
-        off.hidden_s = 20.0;
-        assert_eq!(off.aim(&pose, &steps), off.predicted(), "off by default");
-    }
 }
