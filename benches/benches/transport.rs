@@ -8,7 +8,7 @@ use cel_stage::{Input, Output, Wakeable};
 use criterion::{criterion_group, criterion_main, Criterion};
 use iceoryx2::prelude::*;
 use shared_types::*;
-use std::process::{Child, Command, Stdio};
+use std::process::Child;
 use std::time::Duration;
 
 struct Peer(Child);
@@ -21,24 +21,8 @@ impl Drop for Peer {
     }
 }
 
-fn echo_bin() -> std::path::PathBuf {
-    let exe = std::env::current_exe().expect("exe");
-    let dir = exe.parent().and_then(|d| d.parent()).expect("target dir");
-    dir.join("cel-bench-echo")
-}
-
 fn spawn_peer(domain: &Domain, mode: &str) -> Peer {
-    let child = Command::new(echo_bin())
-        .args([
-            "--domain",
-            domain.as_str(),
-            "--mode",
-            mode,
-            "--log-level",
-            "warn",
-        ])
-        .stdin(Stdio::null())
-        .spawn()
+    let child = cel_benches::hop::spawn_echo(domain, mode)
         .expect("cel-bench-echo: build it with `cargo build --release -p cel-benches`");
     Peer(child)
 }

@@ -85,6 +85,39 @@ pub struct Hops {
     pub back_ns: Vec<u64>,
 }
 
+impl Hops {
+    /// One round trip: the reply's trace (our send stamp, the peer's) and our receive time.
+    fn record(&mut self, stamps: &[TraceStamp], recv_ns: u64) {
+        if let [ours, peer, ..] = stamps {
+            self.out_ns.push(peer.recv_ns.saturating_sub(ours.send_ns));
+            self.back_ns.push(recv_ns.saturating_sub(peer.send_ns));
+        }
+    }
+}
+
+/// Waits `gap_us` between round trips (0: back to back).
+fn pace(gap_us: u64) {
+    if gap_us > 0 {
+        std::thread::sleep(Duration::from_micros(gap_us));
+    }
+}
+
+/// Starts `cel-bench-echo` in `domain`, answering frames (`mode` "frame") or maps ("map").
+pub fn spawn_echo(domain: &Domain, mode: &str) -> Result<Child, String> {
+    Command::new(bin("cel-bench-echo"))
+        .args([
+            "--domain",
+            domain.as_str(),
+            "--mode",
+            mode,
+            "--log-level",
+            "warn",
+        ])
+        .stdin(Stdio::null())
+        .spawn()
+        .map_err(|e| format!("cel-bench-echo (cargo build --release --workspace): {e}"))
+}
+
 /// The binaries next to the running one (target/release).
 pub fn bin(name: &str) -> PathBuf {
     let exe = std::env::current_exe().unwrap_or_default();
@@ -133,18 +166,7 @@ fn iceoryx_in(
     } else {
         "frame"
     };
-    let child = Command::new(bin("cel-bench-echo"))
-        .args([
-            "--domain",
-            domain.as_str(),
-            "--mode",
-            mode,
-            "--log-level",
-            "warn",
-        ])
-        .stdin(Stdio::null())
-        .spawn()
-        .map_err(|e| format!("cel-bench-echo (cargo build --release --workspace): {e}"))?;
+    let child = spawn_echo(domain, mode)?;
     let io = || -> Result<Hops, String> {
         let e = |e: cel_stage::StageError| e.to_string();
         let frames: Output<Frame> = Output::open(&node, domain, StageId::Simulator).map_err(e)?;
@@ -212,13 +234,8 @@ fn iceoryx_in(
         for k in 1..=n as u64 {
             send(k)?;
             let (trace, recv) = wait().ok_or("no reply within 2 s")?;
-            let st = trace.stamps();
-            hops.out_ns
-                .push(st[1].recv_ns.saturating_sub(st[0].send_ns));
-            hops.back_ns.push(recv.saturating_sub(st[1].send_ns));
-            if gap_us > 0 {
-                std::thread::sleep(Duration::from_micros(gap_us));
-            }
+            hops.record(trace.stamps(), recv);
+            pace(gap_us);
         }
         Ok(hops)
     };
@@ -331,6 +348,16 @@ pub fn uds(payload: HopPayload, n: usize, gap_us: u64) -> Result<Hops, String> {
     result
 }
 
+/// The sender's stamp: sent now.
+fn sent_now() -> TraceStamp {
+    TraceStamp {
+        stage: StageId::Simulator as u32,
+        _reserved: 0,
+        recv_ns: 0,
+        send_ns: monotonic_ns(),
+    }
+}
+
 fn uds_with(socket: &Path, payload: HopPayload, n: usize, gap_us: u64) -> Result<Hops, String> {
     let mut s = None;
     for _ in 0..500 {
@@ -364,23 +391,13 @@ fn uds_with(socket: &Path, payload: HopPayload, n: usize, gap_us: u64) -> Result
                 frame.encoding = encoding::RGB8;
                 frame.pixels[..(width * height * 3) as usize].fill(k as u8);
                 frame.header = header;
-                frame.header.trace.push(TraceStamp {
-                    stage: StageId::Simulator as u32,
-                    _reserved: 0,
-                    recv_ns: 0,
-                    send_ns: monotonic_ns(),
-                });
+                frame.header.trace.push(sent_now());
                 out.extend_from_slice(&bytes_of(&*frame)[..payload.used_bytes()]);
             }
             HopPayload::Map => {
                 map.values = [k as f32; GRID_CELLS];
                 map.header = header;
-                map.header.trace.push(TraceStamp {
-                    stage: StageId::Simulator as u32,
-                    _reserved: 0,
-                    recv_ns: 0,
-                    send_ns: monotonic_ns(),
-                });
+                map.header.trace.push(sent_now());
                 out.extend_from_slice(bytes_of(&*map));
             }
         }
@@ -397,16 +414,11 @@ fn uds_with(socket: &Path, payload: HopPayload, n: usize, gap_us: u64) -> Result
             }
         };
         let recv = monotonic_ns();
-        let st = trace.stamps();
         // Round 0 connects and warms up.
-        if k > 0 && st.len() >= 2 {
-            hops.out_ns
-                .push(st[1].recv_ns.saturating_sub(st[0].send_ns));
-            hops.back_ns.push(recv.saturating_sub(st[1].send_ns));
+        if k > 0 {
+            hops.record(trace.stamps(), recv);
         }
-        if gap_us > 0 {
-            std::thread::sleep(Duration::from_micros(gap_us));
-        }
+        pace(gap_us);
     }
     Ok(hops)
 }

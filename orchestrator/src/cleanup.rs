@@ -151,6 +151,23 @@ pub fn domains_with_files() -> Vec<Domain> {
         .collect()
 }
 
+/// How long the files of a domain without any node must have been left alone before they
+/// count as a dead run's (far longer than a node takes to be created).
+const ORPHAN_AGE: std::time::Duration = std::time::Duration::from_secs(120);
+
+/// Whether the domain has files and none of them was modified within `age`.
+fn untouched_for(domain: &Domain, config: &Config, age: std::time::Duration) -> bool {
+    let files = domain_files(domain, config);
+    !files.is_empty()
+        && files.iter().all(|f| {
+            std::fs::metadata(f)
+                .and_then(|m| m.modified())
+                .ok()
+                .and_then(|t| t.elapsed().ok())
+                .is_some_and(|e| e >= age)
+        })
+}
+
 /// What `remove_dead_domains` removed of one domain.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct DeadDomain {
@@ -172,9 +189,11 @@ pub fn remove_dead_domains(keep: Option<&Domain>) -> Vec<DeadDomain> {
             continue;
         };
         // Dead only when some node is known dead and none is alive or in any other state
-        // (a node being created is not yet alive: its domain must not be touched).
+        // (a node being created is not yet alive: its domain must not be touched), or when it
+        // has no node at all and none of its files changed for a while (what a process killed
+        // while it created its node leaves: a lone `..._node..._global_mgmt` file).
         let (alive, dead, other) = node_counts(&config);
-        if alive > 0 || other > 0 || dead == 0 {
+        if alive > 0 || other > 0 || (dead == 0 && !untouched_for(&domain, &config, ORPHAN_AGE)) {
             continue;
         }
         let report = clean_domain(&domain, &config);
@@ -201,4 +220,52 @@ pub fn require_fresh(domain: &Domain, config: &Config, tool: &str) -> Result<(),
     }
     clean_domain(domain, config);
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A file in /dev/shm named as `domain`'s, last modified `age_s` ago.
+    fn orphan_file(domain: &Domain, age_s: i64) -> PathBuf {
+        let path = Path::new(SHM_DIR).join(format!(
+            "{}{}_node.0_10_0.global_mgmt",
+            domain.file_prefix(),
+            "9204dd183d1c4d8e1ff592a30766ffa6765aa8b5"
+        ));
+        std::fs::write(&path, [0u8; 16]).expect("write /dev/shm");
+        let then = libc::timespec {
+            tv_sec: std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map(|d| d.as_secs() as i64)
+                .unwrap_or(0)
+                - age_s,
+            tv_nsec: 0,
+        };
+        let times = [then, then];
+        let c = std::ffi::CString::new(path.as_os_str().as_encoded_bytes()).expect("path");
+        // SAFETY: `c` is a NUL-terminated path and `times` holds the two timespecs utimensat
+        // reads.
+        let rc = unsafe { libc::utimensat(libc::AT_FDCWD, c.as_ptr(), times.as_ptr(), 0) };
+        assert_eq!(rc, 0, "utimensat");
+        path
+    }
+
+    #[test]
+    fn a_domain_without_nodes_is_dead_only_once_its_files_are_old() {
+        let pid = std::process::id();
+        let old = Domain::new(&format!("t-orphan-old-{pid}")).expect("domain");
+        let new = Domain::new(&format!("t-orphan-new-{pid}")).expect("domain");
+        let old_file = orphan_file(&old, 600);
+        let new_file = orphan_file(&new, 0);
+        let removed = remove_dead_domains(None);
+        let names: Vec<&str> = removed.iter().map(|d| d.domain.as_str()).collect();
+        let _ = std::fs::remove_file(&new_file);
+        assert!(names.contains(&old.as_str()), "{names:?}");
+        assert!(!old_file.exists(), "the old orphan's file is removed");
+        assert!(
+            !names.contains(&new.as_str()),
+            "a domain whose node may be being created is left alone: {names:?}"
+        );
+    }
 }
