@@ -132,7 +132,7 @@ enum SimCommand {
 #[derive(clap::Args)]
 struct EvalArgs {
     /// Pipeline files of the agents (rows of the table); default: cel-rules, el-ea-si and
-    /// el-ea in orchestrator/pipelines (with --paper: the paper's six, all but tracker-rules).
+    /// el-ea in orchestrator/pipelines (with --paper: the paper's seven built so far, NBV included, all but tracker-rules).
     #[arg(long = "pipeline")]
     pipelines: Vec<PathBuf>,
     /// Scenario files (columns of the table); default: scenarios/test-1.toml .. test-5.toml.
@@ -163,8 +163,8 @@ struct EvalArgs {
     /// 1000,2000,3000 (Fig. 5a-b), test-2 at occlusion_ratio 0.4-0.7 (Fig. 5c-d), test-3 at
     /// 1, 2, 4, 6, 8, 10 distractors (Fig. 5e-f), test-4 at 2, 6, 10 distractors (Table 1),
     /// test-5 at occlusion_ratio 0.5, 0.6, 0.7 (Table 2): 19 columns (the distractors near
-    /// the route follow the count: N on test-3, min(4, N) on test-4); with the six agents,
-    /// --runs 10 and --episodes 10, 11,400 episodes (hours; see --dry-run).
+    /// the route follow the count: N on test-3, min(4, N) on test-4); with the seven agents,
+    /// --runs 10 and --episodes 10, 13,300 episodes (hours; see --dry-run).
     #[arg(long)]
     paper: bool,
     /// Print the plan (every cell, its seeds, what --resume keeps) and the episodes it costs;

@@ -3,6 +3,7 @@
 
 pub mod dqn;
 pub mod features;
+pub mod nbv;
 pub mod qnet;
 pub mod tracker;
 pub mod weights;
@@ -50,6 +51,8 @@ pub enum Controller {
     /// The learning-free map-steered reference agent (`tracker::MapTracker`): no weights;
     /// eval mode only.
     Tracker,
+    /// The paper's next-best-view baseline (`nbv::NextBestView`): no weights; eval mode only.
+    Nbv,
 }
 
 /// The policy stage's `[stage]` configuration.
@@ -57,9 +60,10 @@ pub enum Controller {
 #[serde(deny_unknown_fields, default)]
 pub struct PolicyConfig {
     pub mode: Mode,
-    /// What acts in normal states: "network" (default) or "tracker".
+    /// What acts in normal states: "network" (default), "tracker" or "nbv".
     pub controller: Controller,
     pub tracker: tracker::TrackerConfig,
+    pub nbv: nbv::NbvConfig,
     /// Weights file; in train mode the starting point (absent: fresh network).
     pub weights: Option<PathBuf>,
     /// Hidden layer widths of a fresh network.
@@ -77,6 +81,7 @@ impl Default for PolicyConfig {
             mode: Mode::Eval,
             controller: Controller::Network,
             tracker: tracker::TrackerConfig::default(),
+            nbv: nbv::NbvConfig::default(),
             weights: None,
             hidden: vec![128, 64],
             out_dir: None,

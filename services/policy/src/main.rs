@@ -5,6 +5,7 @@
 
 use cel_policy::dqn::{argmax, Learner};
 use cel_policy::features::normalise_state;
+use cel_policy::nbv::NextBestView;
 use cel_policy::qnet::QNetwork;
 use cel_policy::tracker::MapTracker;
 use cel_policy::{imposed_action, weights, Controller, Mode, PolicyConfig};
@@ -51,12 +52,18 @@ fn run(args: &Args) -> Result<cel_stage::StopReason, StageError> {
             cfg.weights = Some(dir.join(w));
         }
     }
-    if cfg.controller == Controller::Tracker {
+    if cfg.controller != Controller::Network {
+        let (name, mut agent): (&str, Box<dyn LearningFree>) = match cfg.controller {
+            Controller::Nbv => ("nbv", Box::new(NextBestView::new(cfg.nbv.clone()))),
+            _ => ("tracker", Box::new(MapTracker::new(cfg.tracker.clone()))),
+        };
         if cfg.mode == Mode::Train {
-            fail("the tracker controller learns nothing: it runs in eval mode only".into());
+            fail(format!(
+                "the {name} controller learns nothing: it runs in eval mode only"
+            ));
         }
-        cel_stage::info!("controller: map-steered tracker (no network)");
-        return run_tracker(&stage, &cfg);
+        cel_stage::info!("controller: {name} (no network)");
+        return run_learning_free(&stage, agent.as_mut());
     }
     // A training policy restarted by the supervisor (a crash, a fault) resumes from its last
     // checkpoint instead of its starting weights, so the run keeps what it learned up to
@@ -129,11 +136,37 @@ fn run(args: &Args) -> Result<cel_stage::StopReason, StageError> {
     }
 }
 
-/// Eval mode with the map-steered reference agent in normal states.
-fn run_tracker(stage: &Stage, cfg: &PolicyConfig) -> Result<cel_stage::StopReason, StageError> {
+/// A controller without weights: the map-steered tracker or NBV.
+trait LearningFree {
+    fn reset(&mut self);
+    fn act(&mut self, s: &[f32; shared_types::POLICY_STATE_DIM]) -> u8;
+}
+
+impl LearningFree for MapTracker {
+    fn reset(&mut self) {
+        MapTracker::reset(self)
+    }
+    fn act(&mut self, s: &[f32; shared_types::POLICY_STATE_DIM]) -> u8 {
+        MapTracker::act(self, s)
+    }
+}
+
+impl LearningFree for NextBestView {
+    fn reset(&mut self) {
+        NextBestView::reset(self)
+    }
+    fn act(&mut self, s: &[f32; shared_types::POLICY_STATE_DIM]) -> u8 {
+        NextBestView::act(self, s)
+    }
+}
+
+/// Eval mode with a learning-free controller in normal states.
+fn run_learning_free(
+    stage: &Stage,
+    tracker: &mut dyn LearningFree,
+) -> Result<cel_stage::StopReason, StageError> {
     let decisions = stage.input::<Decision>()?;
     let actions = stage.output::<Action>()?;
-    let mut tracker = MapTracker::new(cfg.tracker.clone());
     let mut episode: Option<(u64, u32)> = None;
     stage.run(&[&decisions], None, |wake| {
         if wake != Wake::Input(0) {
