@@ -391,19 +391,23 @@ fn eval_paper_dry_run_prints_the_whole_plan_and_runs_nothing() {
         "{}",
         String::from_utf8_lossy(&o.stderr)
     );
-    // Six agents x 19 columns, 10 runs of 10 episodes each.
+    // Seven agents x 19 columns, 10 runs of 10 episodes each.
     assert!(
-        text.contains("114 cells, 114 to run: 11400 episodes (10 runs of 10 per cell)"),
+        text.contains("133 cells, 133 to run: 13300 episodes (10 runs of 10 per cell)"),
         "{text}"
     );
     assert!(
         text.contains(
-            "[1/114] CEL(Rules) on test-1 max_steps=1000: 10 x 10 episodes, seeds 1..100"
+            "[1/133] CEL(Rules) on test-1 max_steps=1000: 10 x 10 episodes, seeds 1..100"
         ),
         "{text}"
     );
     assert!(
         text.contains("EL(EA) on test-5 occlusion_ratio=0.7"),
+        "{text}"
+    );
+    assert!(
+        text.contains("[133/133] NBV on test-5 occlusion_ratio=0.7"),
         "{text}"
     );
     assert!(!text.contains("tracker"), "{text}");
