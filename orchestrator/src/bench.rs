@@ -311,6 +311,16 @@ impl BenchReport {
         }
     }
 
+    /// How the stages waited; reports written before wait strategies existed say nothing,
+    /// and then they blocked.
+    pub fn wait_label(&self) -> &str {
+        if self.wait.is_empty() {
+            "block"
+        } else {
+            &self.wait
+        }
+    }
+
     /// The markdown report: the set-up line, end to end, per stage and per hop.
     pub fn render_markdown(&self) -> String {
         let mut out = String::new();
@@ -320,11 +330,7 @@ impl BenchReport {
             self.pipeline,
             self.scenario,
             self.frames,
-            if self.wait.is_empty() {
-                "block"
-            } else {
-                &self.wait
-            },
+            self.wait_label(),
             self.cpus
                 .as_ref()
                 .map(|c| c
@@ -441,19 +447,12 @@ impl BenchReport {
 /// `cel bench --compare A B`: the figures of two reports side by side, with B / A.
 pub fn render_comparison(a: &BenchReport, b: &BenchReport, an: &str, bn: &str) -> String {
     let mut out = String::new();
-    let wait = |r: &BenchReport| {
-        if r.wait.is_empty() {
-            "block".to_string()
-        } else {
-            r.wait.clone()
-        }
-    };
     let _ = writeln!(
         out,
         "A: {an} (wait {}, {} frames); B: {bn} (wait {}, {} frames)\n",
-        wait(a),
+        a.wait_label(),
         a.frames,
-        wait(b),
+        b.wait_label(),
         b.frames
     );
     let _ = writeln!(

@@ -791,7 +791,7 @@ fn cmd_bench(args: BenchArgs) -> ExitCode {
         Err(code) => return code,
     };
     let run_dir = args.out.clone().unwrap_or_else(|| default_run_dir("bench"));
-    let opts_wait = bench::describe_wait(&pipeline);
+    let wait = bench::describe_wait(&pipeline);
     let opts = RunOptions {
         episodes: 1000,
         seed: args.seed,
@@ -840,7 +840,7 @@ fn cmd_bench(args: BenchArgs) -> ExitCode {
         }
     };
     let mut report = BenchReport::from_summary(&summary, cpus, args.cpu_quota);
-    report.wait = opts_wait;
+    report.wait = wait;
     let json = serde_json::to_string_pretty(&report).unwrap_or_default();
     let md = report.render_markdown();
     let failed = !write_all(

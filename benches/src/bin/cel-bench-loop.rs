@@ -8,6 +8,7 @@
 //! map, and the small messages after it): it measures iceoryx2, the stage runtime and the
 //! supervisor, not the CEL algorithms.
 
+use cel_benches::hop::bin;
 use clap::Parser;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -32,14 +33,6 @@ fn workspace() -> PathBuf {
         .parent()
         .unwrap()
         .to_path_buf()
-}
-
-fn bin(name: &str) -> PathBuf {
-    std::env::current_exe()
-        .unwrap()
-        .parent()
-        .unwrap()
-        .join(name)
 }
 
 fn cpu_ticks(pid: u32) -> u64 {

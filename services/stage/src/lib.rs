@@ -174,10 +174,7 @@ impl Stage {
                 .ok_or_else(|| "not a string".to_string())
                 .and_then(|t| t.parse::<WaitStrategy>().map_err(|e| e.to_string()))
                 .map_err(|detail| StageError::Config {
-                    path: config_path
-                        .as_ref()
-                        .map(|p| p.display().to_string())
-                        .unwrap_or_else(|| "<no config>".into()),
+                    path: config_path_text(config_path.as_ref()),
                     detail: format!("[run] wait: {detail}"),
                 })?,
         };
@@ -230,11 +227,6 @@ impl Stage {
         &self.counters
     }
 
-    /// How this stage waits for its inputs.
-    pub fn wait_strategy(&self) -> WaitStrategy {
-        self.wait
-    }
-
     /// The stage's configuration table (empty without `--config`).
     pub fn config(&self) -> &toml::Table {
         &self.config
@@ -253,11 +245,7 @@ impl Stage {
                     .clone()
                     .try_into()
                     .map_err(|e: toml::de::Error| StageError::Config {
-                        path: self
-                            .config_path
-                            .as_ref()
-                            .map(|p| p.display().to_string())
-                            .unwrap_or_else(|| "<no config>".into()),
+                        path: config_path_text(self.config_path.as_ref()),
                         detail: format!("[{section}]: {e}"),
                     })
             }
@@ -437,27 +425,23 @@ fn spin_loop(
     let (mut caught, mut woken) = (0u64, 0u64);
     let result = loop {
         let now = monotonic_ns();
-        // The earliest window still to come (or open now).
-        let next = clocks
-            .iter()
-            .filter_map(|c| c.window(half_ns))
-            .filter(|&(_, end)| end > now)
-            .map(|(start, _)| start)
-            .min();
-        // Windows that passed while the stage was busy or asleep are spent.
+        // Windows that passed while the stage was busy or asleep are spent; of the others, the
+        // earliest start, and the latest end of those open now.
+        let (mut next_start, mut open_end) = (None::<u64>, None::<u64>);
         for c in clocks.iter_mut() {
-            if c.window(half_ns).is_some_and(|(_, end)| end <= now) {
-                c.spend();
+            match c.window(half_ns) {
+                Some((_, end)) if end <= now => c.spend(),
+                Some((start, end)) => {
+                    next_start = Some(next_start.map_or(start, |s| s.min(start)));
+                    if start <= now {
+                        open_end = Some(open_end.map_or(end, |e| e.max(end)));
+                    }
+                }
+                None => {}
             }
         }
-        if let Some(start) = next.filter(|&start| start <= now) {
-            // Poll through the window: the first input with a sample is handled at once.
-            let end = clocks
-                .iter()
-                .filter_map(|c| c.window(half_ns))
-                .map(|(_, end)| end)
-                .max()
-                .unwrap_or(start);
+        if let Some(end) = open_end {
+            // Poll through the open windows: the first input with a sample is handled at once.
             let mut found = None;
             while found.is_none() && monotonic_ns() < end {
                 found = inputs.iter().position(|i| i.has_samples());
@@ -467,9 +451,6 @@ fn spin_loop(
                 // highest; docs/benchmarks.md).
                 std::thread::yield_now();
             }
-            for c in clocks.iter_mut() {
-                c.spend();
-            }
             if let Some(i) = found {
                 inputs[i].drain_events();
                 clocks[i].arrived(monotonic_ns());
@@ -477,13 +458,12 @@ fn spin_loop(
                 if dispatch(Wake::Input(i)) {
                     break Ok(WaitSetRunResult::StopRequest);
                 }
-                continue;
             }
+            // Polled through: those windows have ended and are spent on the next pass.
+            continue;
         }
-        // Block until an event, or until the next window opens.
-        let timeout = next
-            .filter(|&start| start > now)
-            .map_or(Duration::MAX, |start| Duration::from_nanos(start - now));
+        // Block until an event, or until the next window opens (every start is ahead now).
+        let timeout = next_start.map_or(Duration::MAX, |start| Duration::from_nanos(start - now));
         let mut stop = false;
         let result = waitset.wait_and_process_once_with_timeout(
             |id| {
@@ -515,6 +495,12 @@ fn spin_loop(
         half_ns / 1_000
     );
     result
+}
+
+/// The configuration file's path for an error message.
+fn config_path_text(path: Option<&PathBuf>) -> String {
+    path.map(|p| p.display().to_string())
+        .unwrap_or_else(|| "<no config>".into())
 }
 
 fn load_config(path: &std::path::Path) -> Result<toml::Table, StageError> {
