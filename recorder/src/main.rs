@@ -60,9 +60,49 @@ fn also_raw<T: Message, W: std::io::Write + std::io::Seek>(
     Ok(())
 }
 
+/// A file to carry in the recording: its name, media type and bytes.
+struct Attachment {
+    name: String,
+    media: &'static str,
+    data: Vec<u8>,
+}
+
+/// The arguments checked before anything is created: bad input exits 2 and leaves no file.
+fn check(args: &Args) -> Result<(Domain, Vec<Attachment>), String> {
+    if args.every == 0 {
+        return Err("--every must be at least 1".into());
+    }
+    let domain = Domain::new(&args.domain).map_err(|e| format!("--domain: {e}"))?;
+    let mut attachments = Vec::new();
+    for a in &args.attach {
+        let (name, path) = a
+            .split_once('=')
+            .ok_or_else(|| format!("--attach {a}: want NAME=PATH"))?;
+        let data = std::fs::read(path).map_err(|e| format!("--attach {a}: {path}: {e}"))?;
+        let media = if path.ends_with(".toml") {
+            "application/toml"
+        } else {
+            "application/octet-stream"
+        };
+        attachments.push(Attachment {
+            name: name.to_string(),
+            media,
+            data,
+        });
+    }
+    Ok((domain, attachments))
+}
+
 fn main() -> ExitCode {
     let args = Args::parse();
-    match run(&args) {
+    let (domain, attachments) = match check(&args) {
+        Ok(checked) => checked,
+        Err(e) => {
+            eprintln!("cel-recorder: {e}");
+            return ExitCode::from(2);
+        }
+    };
+    match run(&args, &domain, &attachments) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("cel-recorder: {e}");
@@ -71,11 +111,7 @@ fn main() -> ExitCode {
     }
 }
 
-fn run(args: &Args) -> Result<(), String> {
-    if args.every == 0 {
-        return Err("--every must be at least 1".into());
-    }
-    let domain = Domain::new(&args.domain).map_err(|e| format!("--domain: {e}"))?;
+fn run(args: &Args, domain: &Domain, attachments: &[Attachment]) -> Result<(), String> {
     let config = domain
         .iceoryx_config()
         .map_err(|e| format!("iceoryx2 config: {e}"))?;
@@ -98,28 +134,20 @@ fn run(args: &Args) -> Result<(), String> {
     fn open(what: &'static str) -> impl Fn(cel_stage::StageError) -> String {
         move |e| format!("{what}: {e}")
     }
-    let frames: Input<Frame> = Input::open_standalone(&node, &domain).map_err(open("frame"))?;
+    let frames: Input<Frame> = Input::open_standalone(&node, domain).map_err(open("frame"))?;
     let similarity: Input<SimilarityMap> =
-        Input::open_standalone(&node, &domain).map_err(open("similarity"))?;
-    let fused: Input<FusedState> = Input::open_standalone(&node, &domain).map_err(open("fused"))?;
+        Input::open_standalone(&node, domain).map_err(open("similarity"))?;
+    let fused: Input<FusedState> = Input::open_standalone(&node, domain).map_err(open("fused"))?;
     let decisions: Input<Decision> =
-        Input::open_standalone(&node, &domain).map_err(open("decision"))?;
-    let actions: Input<Action> = Input::open_standalone(&node, &domain).map_err(open("action"))?;
-    let truth: Input<Truth> = Input::open_standalone(&node, &domain).map_err(open("truth"))?;
-    let world: Input<WorldMap> = Input::open_standalone(&node, &domain).map_err(open("world"))?;
+        Input::open_standalone(&node, domain).map_err(open("decision"))?;
+    let actions: Input<Action> = Input::open_standalone(&node, domain).map_err(open("action"))?;
+    let truth: Input<Truth> = Input::open_standalone(&node, domain).map_err(open("truth"))?;
+    let world: Input<WorldMap> = Input::open_standalone(&node, domain).map_err(open("world"))?;
     let heartbeats: Input<Heartbeat> =
-        Input::open_standalone(&node, &domain).map_err(open("heartbeat"))?;
-    for a in &args.attach {
-        let (name, path) = a
-            .split_once('=')
-            .ok_or_else(|| format!("--attach {a}: want NAME=PATH"))?;
-        let data = std::fs::read(path).map_err(|e| format!("--attach {a}: {path}: {e}"))?;
-        let media = if path.ends_with(".toml") {
-            "application/toml"
-        } else {
-            "application/octet-stream"
-        };
-        rec.attach(name, media, &data).map_err(|e| e.to_string())?;
+        Input::open_standalone(&node, domain).map_err(open("heartbeat"))?;
+    for a in attachments {
+        rec.attach(&a.name, a.media, &a.data)
+            .map_err(|e| e.to_string())?;
     }
     if let Some(path) = &args.ready_file {
         std::fs::write(path, b"ready\n").map_err(|e| format!("{}: {e}", path.display()))?;

@@ -26,11 +26,23 @@ pub fn bin_dir() -> PathBuf {
     } else {
         deps.to_path_buf()
     };
-    assert!(
-        dir.join("cel").is_file(),
-        "{}/cel is missing: build the workspace first (the README's test command does)",
-        dir.display()
-    );
+    // `cargo test` builds a package's binaries only for that package's integration tests;
+    // every binary a `cel run` starts has one (services/*/tests, recorder/tests).
+    for name in [
+        "cel",
+        "cel-simulator",
+        "cel-perception",
+        "cel-memory",
+        "cel-cognition",
+        "cel-policy",
+        "cel-recorder",
+    ] {
+        assert!(
+            dir.join(name).is_file(),
+            "{}/{name} is missing: build the workspace first (the README's test command does)",
+            dir.display()
+        );
+    }
     dir
 }
 
