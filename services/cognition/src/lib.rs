@@ -7,7 +7,7 @@
 //!    the rule in force (RRM, [`rules`]): Rule 1 for prolonged occlusion, Rule 2 for intense
 //!    interference, when the configured rule set holds it;
 //! 3. while a rule acts, tests recovery with the correction function delta on the
-//!    cumulative similarity (AEM) and switches back, escalates, or gives up;
+//!    cumulative similarity (AEM, `aem.rs`) and switches back, escalates, or gives up;
 //! 4. computes the terms of the categorical objective function (COF, [`cof`]);
 //! 5. writes the [`Decision`]: mode, anomaly, rule, rule action (safety-checked, [`safety`]),
 //!    AEM status, COF terms, the pose, and the policy state s_t.
@@ -17,6 +17,7 @@
 //! is lost between the modes. No transport code here: `main.rs` wires it to iceoryx2.
 
 pub mod acm;
+mod aem;
 pub mod cof;
 pub mod config;
 pub mod path;
@@ -30,12 +31,14 @@ pub use rules::{Notice, Phase, Plan, Route, RuleId, Waypoint};
 pub use safety::{SafetyOutcome, WorldError, WorldSummary, WorldView};
 
 use acm::Acm;
+use aem::{Handler, Verdict};
 use cof::{Cof, CofFrame};
 use rules::{PlanContext, StepParams};
 use shared_types::geometry::ActionSteps;
 use shared_types::state::flatten_policy_state;
 use shared_types::{
-    aem, mode, rule, Decision, FusedState, Landmark, WorldMap, HISTORY, NO_ACTION, POLICY_STATE_DIM,
+    aem as aem_status, mode, rule, Decision, FusedState, Landmark, WorldMap, HISTORY, NO_ACTION,
+    POLICY_STATE_DIM,
 };
 use track::{Breadcrumbs, Sighting, TargetTrack};
 
@@ -63,7 +66,7 @@ pub enum Transition {
     Switched { from: RuleId, to: RuleId },
     /// The AEM found the target again: back to normal.
     Recovered,
-    /// The AEM's limit ran out: back to normal, aem::GAVE_UP.
+    /// The AEM's limit ran out: back to normal, aem_status::GAVE_UP.
     GaveUp,
 }
 
@@ -88,35 +91,10 @@ pub struct DecisionStats {
     pub held_for_history: bool,
 }
 
-/// The rule handling one anomaly.
-#[derive(Debug, Clone)]
-struct Handler {
-    rule: RuleId,
-    anomaly: AnomalyClass,
-    /// First frame of the handling (across escalation): the AEM's give-up clock.
-    handling_start: u64,
-    /// First frame of the rule in force.
-    rule_start: u64,
-    /// s: the cumulative similarity before the rule's actions A_r (the locked peak's).
-    s_before: f32,
-    plan: Plan,
-    streak: u32,
-    /// The rule in force changed once already (at most one switch per anomaly, so an
-    /// escalation cannot ping-pong).
-    switched: bool,
-}
-
 /// An anomaly the ACM recognised that no rule handles (its COF terms still run).
 #[derive(Debug, Clone, Copy)]
 struct Unhandled {
     s_before: f32,
-}
-
-enum Verdict {
-    Continue,
-    Recovered { delta: f32 },
-    GiveUp,
-    Switch(RuleId),
 }
 
 /// The cognition stage's algorithm.
@@ -165,7 +143,7 @@ impl Cognition {
             unhandled: None,
             cooldown_until: None,
             given_up: None,
-            aem_status: aem::IDLE,
+            aem_status: aem_status::IDLE,
             episode: None,
             last_frame: None,
             crumbs: Breadcrumbs::default(),
@@ -218,7 +196,7 @@ impl Cognition {
         self.unhandled = None;
         self.cooldown_until = None;
         self.given_up = None;
-        self.aem_status = aem::IDLE;
+        self.aem_status = aem_status::IDLE;
         self.episode = None;
         self.last_frame = None;
         self.crumbs.reset();
@@ -283,78 +261,6 @@ impl Cognition {
                 self.landmark_for_rule_two(landmark).as_ref(),
                 &self.crumbs,
             ),
-        }
-    }
-
-    /// The AEM: has the rule eliminated the anomaly, should it hand over, or give up?
-    fn evaluate(
-        &self,
-        h: &mut Handler,
-        a: &AcmFrame,
-        frame: u64,
-        landmark: Option<Landmark>,
-        z: f32,
-    ) -> Verdict {
-        let e = &self.cfg.aem;
-        let s_new = a.leader.map_or(0.0, |l| l.cumulative);
-        let delta = cof::correction(h.s_before, s_new, e.theta);
-        // Back to s_n: a peak dominates, M != 0, and delta(s, s_new) > 0.
-        let seen =
-            a.class == AnomalyClass::Normal && !a.map_zero && a.instant_dominant && a.target_leads;
-        // Rule 1's watch hands back only once it has brought the UAV back down to the altitude
-        // it took over at, following the target it sees again (docs/cognition.md).
-        let watch_done = match h.plan.watch_mut() {
-            Some(w) => {
-                if a.class == AnomalyClass::Normal && !a.map_zero {
-                    if let Some(at) = a.target.and_then(|l| l.world) {
-                        w.sighted(at);
-                    }
-                }
-                !w.reacquired || w.returned(z, self.cfg.rule_one.watch_return_tolerance_m)
-            }
-            None => true,
-        };
-        if seen && delta > 0.0 && watch_done {
-            h.streak += 1;
-            if h.streak >= e.confirm_frames {
-                return Verdict::Recovered { delta };
-            }
-        } else {
-            h.streak = 0;
-        }
-        if frame.saturating_sub(h.handling_start) >= e.give_up_frames as u64 {
-            return Verdict::GiveUp;
-        }
-        let in_rule = frame.saturating_sub(h.rule_start);
-        match h.rule {
-            RuleId::One => {
-                let out_of_time = in_rule >= e.rule_one_max_frames as u64;
-                let interference = a.class == AnomalyClass::IntenseInterference;
-                let can_escalate = e.escalate
-                    && !h.switched
-                    && self.cfg.rules.has_rule_two()
-                    && self.landmark_for_rule_two(landmark).is_some();
-                if (out_of_time || interference) && can_escalate {
-                    Verdict::Switch(RuleId::Two)
-                } else if out_of_time {
-                    Verdict::GiveUp
-                } else {
-                    Verdict::Continue
-                }
-            }
-            RuleId::Two => {
-                if a.class == AnomalyClass::ProlongedOcclusion
-                    && e.escalate
-                    && !h.switched
-                    && self.cfg.rules.has_rule_one()
-                {
-                    Verdict::Switch(RuleId::One)
-                } else if in_rule >= e.rule_two_max_frames as u64 {
-                    Verdict::GiveUp
-                } else {
-                    Verdict::Continue
-                }
-            }
         }
     }
 
@@ -450,12 +356,12 @@ impl Cognition {
                 Verdict::Continue => self.handler = Some(handler),
                 Verdict::Recovered { delta } => {
                     stats.transition = Transition::Recovered;
-                    self.aem_status = aem::RECOVERED;
+                    self.aem_status = aem_status::RECOVERED;
                     self.cof.end(frame, true, delta);
                 }
                 Verdict::GiveUp => {
                     stats.transition = Transition::GaveUp;
-                    self.aem_status = aem::GAVE_UP;
+                    self.aem_status = aem_status::GAVE_UP;
                     self.cooldown_until = Some(frame + self.cfg.aem.cooldown_frames as u64);
                     self.given_up = Some(handler.anomaly);
                     self.cof.end(frame, false, 0.0);
@@ -498,7 +404,7 @@ impl Cognition {
                 });
                 stats.transition = Transition::Entered(rule);
                 stats.notice = notice;
-                self.aem_status = aem::HANDLING;
+                self.aem_status = aem_status::HANDLING;
                 self.cof.start(a.class, a.onset_frame.unwrap_or(frame));
             } else if a.class.is_anomalous() {
                 // Recognised, not handled (no rule for it, or cooling down): the COF still
@@ -536,7 +442,7 @@ impl Cognition {
                 out.mode = mode::ANOMALY;
                 out.anomaly = handler.anomaly.wire();
                 out.rule = handler.rule.wire();
-                out.aem = aem::HANDLING;
+                out.aem = aem_status::HANDLING;
                 out.rule_action = action.map_or(NO_ACTION, |a| a.index());
             }
             None => {

@@ -180,7 +180,7 @@ fn occlusion_for_the_window_hands_that_frame_to_rule_one_and_recovery_hands_it_b
         start_pose(),
     );
     track(&mut scene, (27.0, 0.0), 20);
-    assert_eq!(scene.out.aem, aem::IDLE);
+    assert_eq!(scene.out.aem, aem_status::IDLE);
 
     // The map goes all zero: normal until the run reaches the window.
     for k in 0..window {
@@ -199,7 +199,7 @@ fn occlusion_for_the_window_hands_that_frame_to_rule_one_and_recovery_hands_it_b
             assert_eq!(scene.out.mode, mode::ANOMALY);
             assert_eq!(scene.out.anomaly, anomaly::PROLONGED_OCCLUSION);
             assert_eq!(scene.out.rule, rule::RULE_ONE);
-            assert_eq!(scene.out.aem, aem::HANDLING);
+            assert_eq!(scene.out.aem, aem_status::HANDLING);
             assert!(FlightAction::from_index(scene.out.rule_action).is_some());
         }
     }
@@ -223,7 +223,7 @@ fn occlusion_for_the_window_hands_that_frame_to_rule_one_and_recovery_hands_it_b
         (scene.out.mode, scene.out.rule, scene.out.rule_action),
         (mode::NORMAL, rule::NONE, NO_ACTION)
     );
-    assert_eq!(scene.out.aem, aem::RECOVERED);
+    assert_eq!(scene.out.aem, aem_status::RECOVERED);
     assert_eq!(scene.out.anomaly, anomaly::NONE);
     // R_ocl includes R_r on recovery; C_t is the time since the first zero frame.
     let c = &scene.cog.config().cof;
@@ -257,7 +257,7 @@ fn a_weaker_reacquisition_below_theta_does_not_end_rule_one() {
         scene.step();
         assert_eq!(
             (scene.out.mode, scene.out.aem),
-            (mode::ANOMALY, aem::HANDLING)
+            (mode::ANOMALY, aem_status::HANDLING)
         );
     }
 }
@@ -444,7 +444,7 @@ fn interference_hands_over_to_rule_two_which_returns_to_the_landmark_and_recover
             recovered = Some(k);
             assert_eq!(
                 (scene.out.mode, scene.out.rule_action, scene.out.aem),
-                (mode::NORMAL, NO_ACTION, aem::RECOVERED)
+                (mode::NORMAL, NO_ACTION, aem_status::RECOVERED)
             );
             break;
         }
@@ -494,7 +494,7 @@ fn rule_one_gives_up_after_its_limit_and_the_policy_gets_a_cooldown() {
                 gave_up = Some(f);
                 assert_eq!(
                     (scene.out.mode, scene.out.aem, scene.out.rule_action),
-                    (mode::NORMAL, aem::GAVE_UP, NO_ACTION)
+                    (mode::NORMAL, aem_status::GAVE_UP, NO_ACTION)
                 );
             }
             _ => {
@@ -504,7 +504,7 @@ fn rule_one_gives_up_after_its_limit_and_the_policy_gets_a_cooldown() {
                         (scene.out.mode, scene.out.anomaly),
                         (mode::NORMAL, anomaly::PROLONGED_OCCLUSION)
                     );
-                    assert_eq!(scene.out.aem, aem::GAVE_UP);
+                    assert_eq!(scene.out.aem, aem_status::GAVE_UP);
                     // The same occlusion going on is not a second loss instance.
                     assert_eq!(scene.out.cof.c_res, 1.0);
                 }
@@ -594,7 +594,7 @@ fn without_rules_the_acm_reports_anomalies_but_the_mode_stays_normal() {
         assert_eq!(scene.out.mode, mode::NORMAL);
     }
     assert_eq!(scene.out.anomaly, anomaly::INTENSE_INTERFERENCE);
-    assert_eq!(scene.out.aem, aem::IDLE);
+    assert_eq!(scene.out.aem, aem_status::IDLE);
 }
 
 /// Frames of ACM classes while a look-alike walks next to the target, the target's
@@ -917,7 +917,7 @@ fn a_new_episode_or_an_earlier_frame_resets_the_state() {
     assert!(s.reset);
     assert_eq!(
         (scene.out.mode, scene.out.aem, scene.out.anomaly),
-        (mode::NORMAL, aem::IDLE, anomaly::NONE)
+        (mode::NORMAL, aem_status::IDLE, anomaly::NONE)
     );
     assert_eq!(scene.out.cof.j_n, 0.0);
     let s = scene.step();

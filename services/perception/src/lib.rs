@@ -14,14 +14,16 @@
 //! [`SimilarityEngine::compute`] per frame `(rgb, width, height, stride)`. An evaluation compares
 //! [`FrameStats::peak_block`] (or the arg-max of the map) with a truth block.
 
+pub mod altitude;
 pub mod config;
-pub mod engine;
 mod features;
 pub mod ppm;
+pub mod sfc;
 pub mod synthetic;
 pub mod wiring;
 
-pub use config::{ConfigError, FeatureKind, PerceptionConfig};
-pub use engine::{
+pub use altitude::AltitudeBands;
+pub use config::{ConfigError, FeatureKind, HighAltitude, PerceptionConfig};
+pub use sfc::{
     FrameStats, PerceptionError, SimilarityEngine, TemplateError, TemplateStats, TemplateView,
 };

@@ -9,7 +9,7 @@ use cel_policy::nbv::NextBestView;
 use cel_policy::qnet::QNetwork;
 use cel_policy::tracker::MapTracker;
 use cel_policy::{imposed_action, weights, Controller, Mode, PolicyConfig};
-use cel_stage::{exit_code, exit_with, CommonArgs, Flow, Stage, StageError, Wake};
+use cel_stage::{exit_with, CommonArgs, Flow, Stage, StageError, Wake};
 use clap::Parser;
 use shared_types::*;
 use std::collections::VecDeque;
@@ -37,11 +37,6 @@ fn main() {
     exit_with(run(&args));
 }
 
-fn fail(msg: String) -> ! {
-    cel_stage::error!("{msg}");
-    std::process::exit(exit_code::USAGE)
-}
-
 fn run(args: &Args) -> Result<cel_stage::StopReason, StageError> {
     let stage = Stage::start(StageId::Policy, "policy", &args.common)?;
     let mut cfg: PolicyConfig = stage.config_section("stage")?;
@@ -58,9 +53,9 @@ fn run(args: &Args) -> Result<cel_stage::StopReason, StageError> {
             _ => ("tracker", Box::new(MapTracker::new(cfg.tracker.clone()))),
         };
         if cfg.mode == Mode::Train {
-            fail(format!(
+            return Err(StageError::Usage(format!(
                 "the {name} controller learns nothing: it runs in eval mode only"
-            ));
+            )));
         }
         cel_stage::info!("controller: {name} (no network)");
         return run_learning_free(&stage, agent.as_mut());
@@ -80,22 +75,26 @@ fn run(args: &Args) -> Result<cel_stage::StopReason, StageError> {
         }
     }
     let net = match &cfg.weights {
-        Some(path) => weights::load(path, POLICY_STATE_DIM).unwrap_or_else(|e| fail(e.to_string())),
+        Some(path) => {
+            weights::load(path, POLICY_STATE_DIM).map_err(|e| StageError::Usage(e.to_string()))?
+        }
         None if cfg.mode == Mode::Train => {
             let mut widths = vec![POLICY_STATE_DIM];
             widths.extend(&cfg.hidden);
             widths.push(NUM_ACTIONS);
             QNetwork::new(&widths, cfg.train.seed)
         }
-        None => fail(
-            "no weights: set `weights = \"...\"` in the policy's [stages.policy.config]".into(),
-        ),
+        None => {
+            return Err(StageError::Usage(
+                "no weights: set `weights = \"...\"` in the policy's [stages.policy.config]".into(),
+            ))
+        }
     };
     if net.output_dim() != NUM_ACTIONS {
-        fail(format!(
+        return Err(StageError::Usage(format!(
             "the network has {} outputs, the contract has {NUM_ACTIONS} actions",
             net.output_dim()
-        ));
+        )));
     }
     cel_stage::info!(
         "network {:?} ({} parameters), mode {:?}",
@@ -201,18 +200,23 @@ fn train(
     let out_dir = cfg
         .out_dir
         .clone()
-        .unwrap_or_else(|| fail("train mode needs `out_dir`".into()));
+        .ok_or_else(|| StageError::Usage("train mode needs `out_dir`".into()))?;
     std::fs::create_dir_all(&out_dir)
-        .unwrap_or_else(|e| fail(format!("{}: {e}", out_dir.display())));
+        .map_err(|e| StageError::Usage(format!("{}: {e}", out_dir.display())))?;
     let csv_path = out_dir.join("training.csv");
     let fresh = !csv_path.exists();
     let mut csv = std::fs::OpenOptions::new()
         .create(true)
         .append(true)
         .open(&csv_path)
-        .unwrap_or_else(|e| fail(format!("{}: {e}", csv_path.display())));
+        .map_err(|e| StageError::Usage(format!("{}: {e}", csv_path.display())))?;
+    let csv_error = |e: std::io::Error| StageError::Write {
+        path: csv_path.display().to_string(),
+        source: e,
+    };
     if fresh {
-        let _ = writeln!(csv, "episode,steps,episode_reward,avg_reward_1000,epsilon,loss,replay,stored,withheld,gradient_steps,env_steps,status,guide,guided");
+        writeln!(csv, "episode,steps,episode_reward,avg_reward_1000,epsilon,loss,replay,stored,withheld,gradient_steps,env_steps,status,guide,guided")
+            .map_err(csv_error)?;
     }
     let truths = stage.observer_input::<Truth>()?;
     let mut learner = Learner::new(net, cfg.train.clone());
@@ -257,7 +261,7 @@ fn train(
             history.push_back(episode_reward);
             let avg = history.iter().sum::<f32>() / history.len() as f32;
             let s = learner.stats;
-            let _ = writeln!(
+            writeln!(
                 csv,
                 concat!(
                     "{},{},{:.4},{:.4},{:.4},{:.5},",
@@ -277,8 +281,9 @@ fn train(
                 episode_status::name(status),
                 learner.guide(),
                 s.guided
-            );
-            let _ = csv.flush();
+            )
+            .and_then(|()| csv.flush())
+            .map_err(csv_error)?;
             episodes += 1;
             if cfg.checkpoint_every > 0 && episodes.is_multiple_of(cfg.checkpoint_every) {
                 if let Err(e) = weights::save(&latest, &learner.online, POLICY_STATE_DIM) {
@@ -322,9 +327,17 @@ fn train(
         Ok(Flow::Continue)
     });
     let final_path = out_dir.join("policy.celq");
-    match weights::save(&final_path, &learner.online, POLICY_STATE_DIM) {
+    // The weights are written even when the run ended with an error; a failed write is the
+    // run's error (after the run's own, which comes first).
+    let saved = weights::save(&final_path, &learner.online, POLICY_STATE_DIM);
+    match &saved {
         Ok(()) => cel_stage::info!("weights written to {}", final_path.display()),
         Err(e) => cel_stage::error!("{e}"),
     }
-    result
+    let reason = result?;
+    saved.map_err(|e| StageError::Write {
+        path: final_path.display().to_string(),
+        source: std::io::Error::other(e),
+    })?;
+    Ok(reason)
 }

@@ -5,7 +5,7 @@
 
 use cel_simulator::episode::{judge_action, Verdict};
 use cel_simulator::{Scenario, Simulation};
-use cel_stage::{exit_code, exit_with, CommonArgs, Flow, Output, Stage, StageError, Wake};
+use cel_stage::{exit_with, CommonArgs, Flow, Output, Stage, StageError, Wake};
 use clap::Parser;
 use shared_types::*;
 use std::path::PathBuf;
@@ -118,10 +118,7 @@ fn run(args: &Args) -> Result<cel_stage::StopReason, StageError> {
                 cel_stage::info!("scenario '{}' from {}", s.name, p.display());
                 scenarios.push(s);
             }
-            Err(e) => {
-                cel_stage::error!("{e}");
-                std::process::exit(exit_code::USAGE);
-            }
+            Err(e) => return Err(StageError::Usage(e.to_string())),
         }
     }
     let scenario = scenarios[0].clone();
@@ -137,8 +134,9 @@ fn run(args: &Args) -> Result<cel_stage::StopReason, StageError> {
         .iter()
         .any(|s| (s.uav.image_width, s.uav.image_height) != (width, height))
     {
-        cel_stage::error!("all scenarios of a run must have the same image size");
-        std::process::exit(exit_code::USAGE);
+        return Err(StageError::Usage(
+            "all scenarios of a run must have the same image size".into(),
+        ));
     }
 
     // Captures the current frame: truth (with the previous action's outcome), then the image.

@@ -83,6 +83,17 @@ pub enum StageError {
     WaitSet(String),
     #[error("{path}: {detail}")]
     Config { path: String, detail: String },
+    /// A stage's own configuration or inputs cannot be used (a bad scenario, missing weights);
+    /// the message says what and where.
+    #[error("{0}")]
+    Usage(String),
+    /// A file the stage writes (a table, weights) could not be written.
+    #[error("{path}: {source}")]
+    Write {
+        path: String,
+        #[source]
+        source: std::io::Error,
+    },
 }
 
 impl StageError {
@@ -91,7 +102,9 @@ impl StageError {
         match self {
             StageError::Service(ServiceError::TypeMismatch { .. })
             | StageError::Service(ServiceError::QosMismatch { .. }) => exit_code::CONTRACT,
-            StageError::Domain(_) | StageError::Config { .. } => exit_code::USAGE,
+            StageError::Domain(_) | StageError::Config { .. } | StageError::Usage(_) => {
+                exit_code::USAGE
+            }
             _ => exit_code::RUNTIME,
         }
     }
