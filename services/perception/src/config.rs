@@ -94,40 +94,6 @@ pub struct PerceptionConfig {
     /// side (0 = uniform). Down-weights the ground around the target in a template crop.
     /// Default 0.15.
     pub template_sigma: f32,
-    /// Other settings for frames taken from high above (an addition to the paper: its learned
-    /// extractors see a small target; ours lose it inside a 32-pixel block). Default none:
-    /// one setting at every altitude.
-    pub high_altitude: Option<HighAltitude>,
-}
-
-/// `[stage.high_altitude]`: from `above_m` up, frames are scored with these fields instead of
-/// the base ones (docs/perception-eval.md, "In closed loop, by altitude").
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct HighAltitude {
-    /// The UAV altitude (metres, the frame's pose) from which these settings apply.
-    pub above_m: f32,
-    /// The threshold up there (default: the base one).
-    pub threshold: Option<f32>,
-    /// The window sizes up there (default: the base ones).
-    pub window_blocks: Option<Vec<f32>>,
-}
-
-impl PerceptionConfig {
-    /// The configuration for frames from `above_m` up: the base one with the high-altitude
-    /// fields in place of its own, or `None` without a `high_altitude` section.
-    pub fn high_altitude_config(&self) -> Option<(f32, PerceptionConfig)> {
-        let high = self.high_altitude.as_ref()?;
-        let mut c = self.clone();
-        c.high_altitude = None;
-        if let Some(t) = high.threshold {
-            c.threshold = t;
-        }
-        if let Some(w) = &high.window_blocks {
-            c.window_blocks = w.clone();
-        }
-        Some((high.above_m, c))
-    }
 }
 
 impl Default for PerceptionConfig {
@@ -155,7 +121,6 @@ impl Default for PerceptionConfig {
             weigh_windows: false,
             centre_surround: false,
             template_sigma: 0.15,
-            high_altitude: None,
         }
     }
 }
@@ -325,30 +290,6 @@ impl PerceptionConfig {
                 self.template_sigma,
                 "must be >= 0",
             ));
-        }
-        if let Some((above_m, high)) = self.high_altitude_config() {
-            if !(above_m.is_finite() && above_m > 0.0) {
-                return Err(out_of_range(
-                    "high_altitude.above_m",
-                    above_m,
-                    "must be > 0",
-                ));
-            }
-            high.validate().map_err(|e| match e {
-                ConfigError::OutOfRange {
-                    field,
-                    value,
-                    reason,
-                } => ConfigError::OutOfRange {
-                    field: match field {
-                        "threshold" => "high_altitude.threshold",
-                        "window_blocks" => "high_altitude.window_blocks",
-                        other => other,
-                    },
-                    value,
-                    reason,
-                },
-            })?;
         }
         Ok(())
     }

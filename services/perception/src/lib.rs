@@ -14,7 +14,6 @@
 //! [`SimilarityEngine::compute`] per frame `(rgb, width, height, stride)`. An evaluation compares
 //! [`FrameStats::peak_block`] (or the arg-max of the map) with a truth block.
 
-pub mod altitude;
 pub mod config;
 mod features;
 pub mod ppm;
@@ -22,8 +21,7 @@ pub mod sfc;
 pub mod synthetic;
 pub mod wiring;
 
-pub use altitude::AltitudeBands;
-pub use config::{ConfigError, FeatureKind, HighAltitude, PerceptionConfig};
+pub use config::{ConfigError, FeatureKind, PerceptionConfig};
 pub use sfc::{
     FrameStats, PerceptionError, SimilarityEngine, TemplateError, TemplateStats, TemplateView,
 };

@@ -3,7 +3,7 @@
 //! map"). The algorithm is `cel_perception::SimilarityEngine`; this file only wires it.
 
 use cel_perception::wiring::{TemplateTracker, Throttle};
-use cel_perception::{AltitudeBands, PerceptionConfig, PerceptionError};
+use cel_perception::{PerceptionConfig, PerceptionError, SimilarityEngine};
 use cel_stage::{exit_with, info, warn, CommonArgs, Flow, Input, Output, Stage, StageError, Wake};
 use clap::Parser;
 use shared_types::{Frame, SimilarityMap, StageId, Templates, GRID_CELLS};
@@ -30,7 +30,7 @@ fn run(args: &Args) -> Result<cel_stage::StopReason, StageError> {
         &args.common,
     )?;
     let config: PerceptionConfig = stage.config_section("stage")?;
-    let mut engine = AltitudeBands::new(config).map_err(|e| StageError::Config {
+    let mut engine = SimilarityEngine::new(config).map_err(|e| StageError::Config {
         path: args
             .common
             .config
@@ -95,7 +95,7 @@ fn run(args: &Args) -> Result<cel_stage::StopReason, StageError> {
             frame.height as usize,
             frame.stride as usize,
         );
-        match engine.compute(frame.pose.z, rgb, w, h, stride, &mut values, &mut best) {
+        match engine.compute(rgb, w, h, stride, &mut values, &mut best) {
             Ok(stats) => {
                 output.publish_derived(&frame, |m| {
                     m.pose = frame.pose;
