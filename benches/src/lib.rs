@@ -1,33 +1,4 @@
-//! Shared helpers of the benchmark and evaluation binaries.
+//! Shared code of the performance binaries and benchmarks (the accuracy tools are in
+//! `evaluation/`).
 
 pub mod hop;
-pub mod sfc;
-
-/// `a` of `b` as a share for the evaluation tables: "12.5 %", or "n/a" when `b` is 0.
-pub fn share(a: u64, b: u64) -> String {
-    if b == 0 {
-        "n/a".to_string()
-    } else {
-        format!("{:.1} %", 100.0 * a as f64 / b as f64)
-    }
-}
-
-/// The `q` quantile of `v` (sorted in place): the element at index floor(len * q), or None
-/// when `v` is empty. `quantile(v, 0.5)` is the upper median.
-pub fn quantile(v: &mut [f32], q: f32) -> Option<f32> {
-    v.sort_by(|a, b| a.total_cmp(b));
-    let last = v.len().checked_sub(1)?;
-    v.get(((v.len() as f32 * q) as usize).min(last)).copied()
-}
-
-/// The exit of an evaluation binary: success, or its error on stderr (prefixed by `tool`) and
-/// exit code 2.
-pub fn finish(tool: &str, result: Result<(), String>) -> std::process::ExitCode {
-    match result {
-        Ok(()) => std::process::ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("{tool}: {e}");
-            std::process::ExitCode::from(2)
-        }
-    }
-}

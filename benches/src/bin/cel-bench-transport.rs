@@ -133,13 +133,17 @@ fn run(args: &Args) -> Result<(), String> {
 
 fn main() -> ExitCode {
     let args = Args::parse();
-    if let Some(socket) = &args.peer {
-        let payload = match args.payload.first().map(|p| HopPayload::parse(p)) {
-            Some(Ok(p)) => p,
-            Some(Err(e)) => return cel_benches::finish("cel-bench-transport", Err(e)),
-            None => HopPayload::Map,
-        };
-        return cel_benches::finish("cel-bench-transport", hop::uds_peer(socket, payload));
+    let result = match &args.peer {
+        Some(socket) => match args.payload.first().map(|p| HopPayload::parse(p)) {
+            Some(Err(e)) => Err(e),
+            Some(Ok(payload)) => hop::uds_peer(socket, payload),
+            None => hop::uds_peer(socket, HopPayload::Map),
+        },
+        None => run(&args),
+    };
+    if let Err(e) = result {
+        eprintln!("cel-bench-transport: {e}");
+        return ExitCode::from(2);
     }
-    cel_benches::finish("cel-bench-transport", run(&args))
+    ExitCode::SUCCESS
 }

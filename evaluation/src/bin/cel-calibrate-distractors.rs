@@ -14,7 +14,7 @@
 //!   shift `hue_shift_for(level)`), and the share of their frames whose ratio falls in the
 //!   band.
 //!
-//!     cargo run --release -p cel-benches --bin cel-calibrate-distractors -- --pixel-step 2 --set background_exponent=0.5 [--check-bands]
+//!     cargo run --release -p cel-evaluation --bin cel-calibrate-distractors -- --pixel-step 2 --set background_exponent=0.5 [--check-bands]
 
 use cel_perception::{PerceptionConfig, SimilarityEngine};
 use cel_simulator::oracle::oracle_action;
@@ -104,12 +104,12 @@ fn ratios(
 }
 
 fn median(v: &mut [f32]) -> f32 {
-    cel_benches::quantile(v, 0.5).unwrap_or(f32::NAN)
+    cel_evaluation::quantile(v, 0.5).unwrap_or(f32::NAN)
 }
 
 /// p10, p50 and p90 of `v` (NaN when it is empty).
 fn quantiles(v: &mut [f32]) -> [f32; 3] {
-    [0.1, 0.5, 0.9].map(|q| cel_benches::quantile(v, q).unwrap_or(f32::NAN))
+    [0.1, 0.5, 0.9].map(|q| cel_evaluation::quantile(v, q).unwrap_or(f32::NAN))
 }
 
 fn run(args: &Args) -> Result<(), String> {
@@ -193,7 +193,7 @@ fn run(args: &Args) -> Result<(), String> {
             p10,
             p50,
             p90,
-            cel_benches::share(inside as u64, all.len() as u64),
+            cel_evaluation::share(inside as u64, all.len() as u64),
             all.len() - inside - below,
             args.looks,
         );
@@ -203,5 +203,5 @@ fn run(args: &Args) -> Result<(), String> {
 
 fn main() -> ExitCode {
     let args = <Args as clap::Parser>::parse();
-    cel_benches::finish("cel-calibrate-distractors", run(&args))
+    cel_evaluation::finish("cel-calibrate-distractors", run(&args))
 }

@@ -1,7 +1,7 @@
 //! What a scenario allows (issue 13, "scenarios that a seeing agent can win"): per scenario,
 //! the success rate of two truth-steered controllers that bound what an agent can reach.
 //!
-//!     cargo run --release -p cel-benches --bin cel-eval-bounds -- scenarios/*.toml
+//!     cargo run --release -p cel-evaluation --bin cel-eval-bounds -- scenarios/*.toml
 //!
 //! - `sees-through`: `reference_action`, truth every frame, through occluders (the guide of
 //!   guided training): the worlds' upper bound.
@@ -121,7 +121,7 @@ fn episode(
 
 fn main() -> ExitCode {
     let args = Args::parse();
-    cel_benches::finish("cel-eval-bounds", run(&args))
+    cel_evaluation::finish("cel-eval-bounds", run(&args))
 }
 
 fn run(args: &Args) -> Result<(), String> {

@@ -2,7 +2,7 @@
 //! frames whose arg-max block is the true target, raw map S_t^raw against fused map S_t, and
 //! the pseudo-peaks per frame in each (docs/memory.md, "Measured on simulator sequences").
 //!
-//!     cargo run --release -p cel-benches --bin cel-eval-scm -- scenarios/*.toml
+//!     cargo run --release -p cel-evaluation --bin cel-eval-scm -- scenarios/*.toml
 //!
 //! Every step of an episode is rendered, run through the perception stage's engine with the
 //! pipeline's perception configuration and fed, as the `SimilarityMap` the perception stage
@@ -313,7 +313,7 @@ fn main() -> ExitCode {
                 sim.apply(a);
             }
         }
-        let pct = cel_benches::share;
+        let pct = cel_evaluation::share;
         let per = |a: u64, b: u64| {
             if b == 0 {
                 "n/a".to_string()

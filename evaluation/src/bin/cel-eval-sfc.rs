@@ -4,13 +4,13 @@
 //! - target fully occluded: share of all-zero maps, with and without a look-alike in view;
 //! - the map value at look-alikes' blocks, for the calibration of the similarity levels.
 //!
-//!     cargo run --release -p cel-benches --bin cel-eval-sfc -- --threshold 0.7 --pixel-step 2 scenarios/*.toml
+//!     cargo run --release -p cel-evaluation --bin cel-eval-sfc -- --threshold 0.7 --pixel-step 2 scenarios/*.toml
 //!
-//! The frames and their truth by pixel are `cel_benches::sfc`'s (shared with
+//! The frames and their truth by pixel are `cel_evaluation::sfc`'s (shared with
 //! `cel-explain-sfc`).
 
-use cel_benches::quantile;
-use cel_benches::sfc::{self, SfcArgs};
+use cel_evaluation::quantile;
+use cel_evaluation::sfc::{self, SfcArgs};
 use shared_types::geometry::{pixel_to_block, world_to_pixel};
 use shared_types::GRID;
 use std::process::ExitCode;
@@ -119,7 +119,7 @@ fn run(args: &Args) -> Result<(), String> {
                 t.partly += 1;
             }
         })?;
-        let pct = |a: usize, b: usize| match cel_benches::share(a as u64, b as u64) {
+        let pct = |a: usize, b: usize| match cel_evaluation::share(a as u64, b as u64) {
             s if b == 0 => s,
             s => format!("{s} ({a}/{b})"),
         };
@@ -164,5 +164,5 @@ fn run(args: &Args) -> Result<(), String> {
 
 fn main() -> ExitCode {
     let args = <Args as clap::Parser>::parse();
-    cel_benches::finish("cel-eval-sfc", run(&args))
+    cel_evaluation::finish("cel-eval-sfc", run(&args))
 }

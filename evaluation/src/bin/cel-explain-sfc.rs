@@ -1,4 +1,4 @@
-//! What the perception (SFC) misses show, on the frames of `cel-eval-sfc` (`cel_benches::sfc`:
+//! What the perception (SFC) misses show, on the frames of `cel-eval-sfc` (`cel_evaluation::sfc`:
 //! the same frames, the same truth by pixel):
 //! - `--select occluded` (default): the target fully occluded and no look-alike in view, yet the
 //!   map is not all zero: every non-zero block;
@@ -16,7 +16,7 @@
 //! the truth is by pixel, an occluded frame with no look-alike in view has no walker pixel at
 //! all: what its non-zero blocks show is scenery.)
 
-use cel_benches::sfc::{self, SfcArgs, SfcFrame};
+use cel_evaluation::sfc::{self, SfcArgs, SfcFrame};
 use cel_simulator::{PixelShows, SceneLabel, WalkerPart};
 use shared_types::geometry::pixel_to_ground;
 use shared_types::GRID;
@@ -272,7 +272,7 @@ fn label_block(
 }
 
 fn p50(v: &mut [f32]) -> String {
-    cel_benches::quantile(v, 0.5).map_or_else(|| "n/a".into(), |x| format!("{x:.3}"))
+    cel_evaluation::quantile(v, 0.5).map_or_else(|| "n/a".into(), |x| format!("{x:.3}"))
 }
 
 /// A table of `key` -> frames (counted by their highest block), blocks, the blocks' p50 value
@@ -301,7 +301,7 @@ fn table(title: &str, blocks: &[Block], key: impl Fn(&Block) -> String) {
     );
     println!("|---|---:|---:|---:|---:|---:|");
     for (k, (frames, mut values, mut raw, mut walker)) in rows {
-        let share = cel_benches::quantile(&mut walker, 0.5)
+        let share = cel_evaluation::quantile(&mut walker, 0.5)
             .map_or_else(|| "n/a".into(), |x| format!("{:.0} %", 100.0 * x));
         println!(
             "| {k} | {frames} | {} | {} | {} | {share} |",
@@ -448,5 +448,5 @@ fn run(args: &Args) -> Result<(), String> {
 
 fn main() -> ExitCode {
     let args = <Args as clap::Parser>::parse();
-    cel_benches::finish("cel-explain-sfc", run(&args))
+    cel_evaluation::finish("cel-explain-sfc", run(&args))
 }
