@@ -1416,26 +1416,19 @@ pub fn run(opts: &ConformanceOptions) -> Result<ConformanceReport, ConformanceEr
     crate::cleanup::require_fresh(&opts.domain, &config, "conformance")
         .map_err(ConformanceError::BadInput)?;
     let run_id = monotonic_ns() ^ ((std::process::id() as u64) << 40);
-    let mut run_section = toml::Table::new();
-    run_section.insert("run_id".into(), toml::Value::String(run_id.to_string()));
     let scenario_path = opts
         .scenario
         .canonicalize()
         .unwrap_or_else(|_| opts.scenario.clone());
-    run_section.insert(
-        "scenario".into(),
-        toml::Value::String(scenario_path.display().to_string()),
-    );
-    run_section.insert("mode".into(), toml::Value::String("lockstep".into()));
-    run_section.insert("seed".into(), toml::Value::Integer(opts.seed as i64));
-    run_section.insert(
-        "pipeline".into(),
-        toml::Value::String(opts.pipeline_name.clone()),
-    );
-    run_section.insert(
-        "pipeline_dir".into(),
-        toml::Value::String(opts.pipeline_dir.display().to_string()),
-    );
+    let run_section = shared_types::RunSection {
+        run_id: Some(run_id.to_string()),
+        scenario: Some(scenario_path.clone()),
+        mode: Some("lockstep".into()),
+        seed: Some(opts.seed as i64),
+        pipeline: Some(opts.pipeline_name.clone()),
+        pipeline_dir: Some(opts.pipeline_dir.clone()),
+        ..Default::default()
+    };
     let subs = vec![
         ("scenario".to_string(), scenario_path.display().to_string()),
         ("run_dir".to_string(), opts.work_dir.display().to_string()),
@@ -1456,7 +1449,7 @@ pub fn run(opts: &ConformanceOptions) -> Result<ConformanceReport, ConformanceEr
         opts.domain.as_str(),
         &opts.work_dir,
         &opts.log_level,
-        run_section,
+        &run_section,
         subs,
     )
     .map_err(setup("candidate"))?;

@@ -452,7 +452,7 @@ fn recorded_config(
     rec: &Recording,
     stage: StageId,
     path: &Path,
-) -> Result<(toml::Table, toml::Table), ReplayError> {
+) -> Result<(shared_types::RunSection, toml::Table), ReplayError> {
     let name = cel_recorder::config_attachment(stage.name());
     let data = rec.attachments.get(&name).ok_or_else(|| {
         ReplayError::BadInput(format!(
@@ -469,7 +469,9 @@ fn recorded_config(
         Some(toml::Value::Table(t)) => t,
         _ => toml::Table::new(),
     };
-    let run = take(&mut table, "run");
+    let run: shared_types::RunSection = take(&mut table, "run")
+        .try_into()
+        .map_err(|e| ReplayError::BadInput(format!("{}: {name}: [run]: {e}", path.display())))?;
     let stage_table = take(&mut table, "stage");
     Ok((run, stage_table))
 }
@@ -620,10 +622,10 @@ pub fn run(opts: &ReplayOptions) -> Result<ReplayReport, ReplayError> {
     crate::cleanup::require_fresh(&opts.domain, &config, "replay")
         .map_err(ReplayError::BadInput)?;
     let scenario = run_section
-        .get("scenario")
-        .and_then(|v| v.as_str())
-        .unwrap_or_default()
-        .to_string();
+        .scenario
+        .as_ref()
+        .map(|p| p.display().to_string())
+        .unwrap_or_default();
     let subs = vec![
         ("scenario".to_string(), scenario),
         ("run_dir".to_string(), opts.work_dir.display().to_string()),
@@ -643,7 +645,7 @@ pub fn run(opts: &ReplayOptions) -> Result<ReplayReport, ReplayError> {
         opts.domain.as_str(),
         &opts.work_dir,
         &opts.log_level,
-        run_section,
+        &run_section,
         subs,
     )
     .map_err(setup("candidate"))?;

@@ -251,6 +251,14 @@ pub struct RunControl {
 pub enum RunError {
     #[error("{0}")]
     Setup(String),
+    /// The supervisor's own port on a service could not be opened: a contract mismatch
+    /// (another type or QoS on the service) keeps its typed source.
+    #[error("the supervisor's port on '{service}': {source}")]
+    Port {
+        service: &'static str,
+        #[source]
+        source: cel_stage::StageError,
+    },
     #[error(transparent)]
     Spawn(#[from] crate::supervisor::SpawnError),
 }
@@ -396,8 +404,17 @@ enum Phase {
     Done,
 }
 
+/// Set once any run of this process has seen SIGINT or SIGTERM: iceoryx2 reports a signal to
+/// one wait set only, and `cel eval --jobs N` runs N at once, so every run checks this too and
+/// all of them stop (within the 20 ms tick), not only the one that saw it.
+static STOP_REQUESTED: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
 fn setup<E: std::fmt::Display>(what: &str) -> impl Fn(E) -> RunError + '_ {
     move |e| RunError::Setup(format!("{what}: {e}"))
+}
+
+fn port(service: &'static str) -> impl Fn(cel_stage::StageError) -> RunError {
+    move |source| RunError::Port { service, source }
 }
 
 /// A fresh run id: time and pid, so two runs never share one.
@@ -436,70 +453,53 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
         .map_err(|e| RunError::Setup(format!("cannot create the supervisor node: {e:?}")))?;
     let services = open_all_services(&node, &opts.domain)?;
     let control: Output<Control> =
-        Output::open(&node, &opts.domain, StageId::Supervisor).map_err(setup("control"))?;
-    let truth: Input<Truth> =
-        Input::open_standalone(&node, &opts.domain).map_err(setup("truth"))?;
+        Output::open(&node, &opts.domain, StageId::Supervisor).map_err(port("control"))?;
+    let truth: Input<Truth> = Input::open_standalone(&node, &opts.domain).map_err(port("truth"))?;
     let heartbeats: Input<Heartbeat> =
-        Input::open_standalone(&node, &opts.domain).map_err(setup("heartbeat"))?;
+        Input::open_standalone(&node, &opts.domain).map_err(port("heartbeat"))?;
     // Decisions, for the mode-switch timing (observer: every sample, not the latest).
     let decisions: Input<Decision> =
-        Input::open_standalone(&node, &opts.domain).map_err(setup("decision"))?;
+        Input::open_standalone(&node, &opts.domain).map_err(port("decision"))?;
     // The other stages' outputs, for the input deadline (Supervisor::on_output): read on
     // every wake-up, never waited on.
     let similarity: Input<SimilarityMap> =
-        Input::open_standalone(&node, &opts.domain).map_err(setup("similarity"))?;
+        Input::open_standalone(&node, &opts.domain).map_err(port("similarity"))?;
     let fused: Input<FusedState> =
-        Input::open_standalone(&node, &opts.domain).map_err(setup("fused"))?;
+        Input::open_standalone(&node, &opts.domain).map_err(port("fused"))?;
     let actions: Input<Action> =
-        Input::open_standalone(&node, &opts.domain).map_err(setup("action"))?;
+        Input::open_standalone(&node, &opts.domain).map_err(port("action"))?;
     // Frames: only their headers are read, and each sample is released at once.
     let frames: Input<Frame> =
-        Input::open_standalone(&node, &opts.domain).map_err(setup("frame"))?;
+        Input::open_standalone(&node, &opts.domain).map_err(port("frame"))?;
     let mut switch_log = crate::switches::SwitchLog::default();
 
     let scenario = opts
         .scenario
         .canonicalize()
         .unwrap_or_else(|_| opts.scenario.clone());
-    let mut run_section = toml::Table::new();
-    run_section.insert("run_id".into(), toml::Value::String(run_id.to_string()));
-    run_section.insert(
-        "scenario".into(),
-        toml::Value::String(scenario.display().to_string()),
-    );
-    run_section.insert(
-        "mode".into(),
-        toml::Value::String(format!("{:?}", opts.mode).to_lowercase()),
-    );
-    run_section.insert("seed".into(), toml::Value::Integer(opts.seed as i64));
-    run_section.insert(
-        "pipeline".into(),
-        toml::Value::String(opts.pipeline.name.clone()),
-    );
     // Stages resolve relative paths in their configuration (weights, ...) against this.
     let pipeline_dir = opts
         .pipeline
         .path
         .canonicalize()
         .ok()
-        .and_then(|p| p.parent().map(|d| d.display().to_string()))
-        .unwrap_or_else(|| ".".into());
-    run_section.insert("pipeline_dir".into(), toml::Value::String(pipeline_dir));
-    if opts.scenarios.len() > 1 {
-        let list = opts
-            .scenarios
-            .iter()
-            .map(|p| {
-                toml::Value::String(
-                    p.canonicalize()
-                        .unwrap_or_else(|_| p.clone())
-                        .display()
-                        .to_string(),
-                )
-            })
-            .collect();
-        run_section.insert("scenarios".into(), toml::Value::Array(list));
-    }
+        .and_then(|p| p.parent().map(std::path::Path::to_path_buf))
+        .unwrap_or_else(|| PathBuf::from("."));
+    let run_section = shared_types::RunSection {
+        run_id: Some(run_id.to_string()),
+        scenario: Some(scenario.clone()),
+        mode: Some(format!("{:?}", opts.mode).to_lowercase()),
+        seed: Some(opts.seed as i64),
+        pipeline: Some(opts.pipeline.name.clone()),
+        pipeline_dir: Some(pipeline_dir),
+        scenarios: (opts.scenarios.len() > 1).then(|| {
+            opts.scenarios
+                .iter()
+                .map(|p| p.canonicalize().unwrap_or_else(|_| p.clone()))
+                .collect()
+        }),
+        wait: None,
+    };
     let subs = vec![
         ("scenario".to_string(), scenario.display().to_string()),
         ("run_dir".to_string(), opts.run_dir.display().to_string()),
@@ -510,7 +510,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
         opts.domain.as_str(),
         &opts.run_dir,
         &opts.log_level,
-        run_section,
+        &run_section,
         subs,
     )?;
     let mut recorder = match &opts.record {
@@ -600,8 +600,15 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
             got_tick |= id.has_event_from(&tick);
             CallbackProgression::Continue
         });
+        let signalled = matches!(
+            waited,
+            Ok(WaitSetRunResult::TerminationRequest) | Ok(WaitSetRunResult::Interrupt)
+        );
+        if signalled {
+            STOP_REQUESTED.store(true, std::sync::atomic::Ordering::SeqCst);
+        }
         match waited {
-            Ok(WaitSetRunResult::TerminationRequest) | Ok(WaitSetRunResult::Interrupt) => {
+            _ if signalled || STOP_REQUESTED.load(std::sync::atomic::Ordering::SeqCst) => {
                 interrupted = true;
                 if let Phase::Episode { index, started } = phase {
                     results.push(EpisodeResult::aborted(

@@ -9,10 +9,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-/// Exit code a stage uses when a service exists with another type (see `cel_stage::exit_code`).
-pub const EXIT_CONTRACT: i32 = 3;
-/// Exit code of a stage whose command line or configuration is wrong.
-pub const EXIT_USAGE: i32 = 2;
+use shared_types::exit_code::{CONTRACT as EXIT_CONTRACT, USAGE as EXIT_USAGE};
 
 /// How one incarnation of a stage ended.
 #[derive(Debug, Clone, serde::Serialize)]
@@ -202,7 +199,7 @@ impl Supervisor {
         domain: &str,
         run_dir: &Path,
         log_level: &str,
-        run_section: toml::Table,
+        run_section: &shared_types::RunSection,
         substitutions: Vec<(String, String)>,
     ) -> Result<Self, SpawnError> {
         let logs = run_dir.join("logs");
@@ -218,8 +215,14 @@ impl Supervisor {
             let name = spec.role.name();
             let config_path = configs.join(format!("{name}.toml"));
             let mut table = toml::Table::new();
-            let mut run = run_section.clone();
-            run.insert("wait".into(), toml::Value::String(spec.wait.to_string()));
+            let run = shared_types::RunSection {
+                wait: Some(spec.wait.to_string()),
+                ..run_section.clone()
+            };
+            let run = toml::Table::try_from(&run).map_err(|e| SpawnError::File {
+                path: config_path.display().to_string(),
+                source: std::io::Error::other(e),
+            })?;
             table.insert("run".into(), toml::Value::Table(run));
             table.insert("stage".into(), toml::Value::Table(spec.config.clone()));
             let text = toml::to_string(&table).unwrap_or_default();

@@ -113,3 +113,17 @@ pub const POLICY_STATE_DIM: usize =
     GRID_CELLS + HISTORY * GRID_CELLS + 4 + HISTORY * 4 + PEAK_STATE_DIM + HISTORY * PEAK_STATE_DIM;
 /// Length of one flattened m_t = [n, v1, x1, y1, ..., v8, x8, y8].
 pub const PEAK_STATE_DIM: usize = 1 + 3 * MAX_PEAKS;
+
+/// The exit codes of a stage process, which the supervisor reads (docs/contract.md): a user's
+/// replacement stage uses the same ones.
+pub mod exit_code {
+    /// Clean stop (SIGTERM, SIGINT, or the work is done).
+    pub const OK: i32 = 0;
+    /// A runtime failure.
+    pub const RUNTIME: i32 = 1;
+    /// Bad command line or configuration: restarting cannot help.
+    pub const USAGE: i32 = 2;
+    /// A service exists with another type or QoS than this stage's contract: restarting
+    /// cannot help.
+    pub const CONTRACT: i32 = 3;
+}

@@ -10,12 +10,14 @@ pub mod geometry;
 pub mod header;
 pub mod messages;
 pub mod rng;
+pub mod run_section;
 pub mod services;
 pub mod state;
 
 pub use constants::*;
 pub use header::{monotonic_ns, Header, StageId, Trace, TraceStamp};
 pub use messages::*;
+pub use run_section::RunSection;
 pub use services::{
     open_event, open_publish_subscribe, Domain, DomainError, Message, Qos, ServiceError,
     ALL_SERVICES,

@@ -22,13 +22,6 @@ struct Args {
     common: CommonArgs,
 }
 
-/// The keys of the supervisor's `[run]` section this stage reads.
-#[derive(Debug, Default, serde::Deserialize)]
-#[serde(default)]
-struct RunSection {
-    pipeline_dir: Option<std::path::PathBuf>,
-}
-
 /// The checkpoint a training policy writes every `checkpoint_every` episodes.
 const LATEST_CHECKPOINT: &str = "policy-latest.celq";
 
@@ -40,7 +33,7 @@ fn main() {
 fn run(args: &Args) -> Result<cel_stage::StopReason, StageError> {
     let stage = Stage::start(StageId::Policy, "policy", &args.common)?;
     let mut cfg: PolicyConfig = stage.config_section("stage")?;
-    let run: RunSection = stage.config_section("run")?;
+    let run: shared_types::RunSection = stage.config_section("run")?;
     // Relative paths in the pipeline file are relative to the pipeline file.
     if let (Some(w), Some(dir)) = (&cfg.weights, &run.pipeline_dir) {
         if w.is_relative() {

@@ -24,21 +24,6 @@ struct Args {
     set: Vec<String>,
 }
 
-#[derive(Debug, Default, serde::Deserialize)]
-#[serde(deny_unknown_fields, default)]
-struct RunSection {
-    scenario: Option<PathBuf>,
-    /// Training on several scenarios: episode i runs scenarios[i % n].
-    scenarios: Option<Vec<PathBuf>>,
-    pipeline_dir: Option<PathBuf>,
-    run_id: Option<String>,
-    mode: Option<String>,
-    seed: Option<i64>,
-    pipeline: Option<String>,
-    /// The wait strategy (read by the stage runtime).
-    wait: Option<String>,
-}
-
 #[derive(Debug, serde::Deserialize)]
 #[serde(deny_unknown_fields, default)]
 struct SimConfig {
@@ -89,7 +74,7 @@ fn main() {
 
 fn run(args: &Args) -> Result<cel_stage::StopReason, StageError> {
     let stage = Stage::start(StageId::Simulator, "simulator", &args.common)?;
-    let run: RunSection = stage.config_section("run")?;
+    let run: shared_types::RunSection = stage.config_section("run")?;
     let cfg: SimConfig = stage.config_section("stage")?;
     let path = args
         .scenario

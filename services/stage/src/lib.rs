@@ -31,17 +31,8 @@ use std::path::PathBuf;
 use std::rc::Rc;
 use std::time::Duration;
 
-/// Exit codes shared by every stage (and checked by the supervisor).
-pub mod exit_code {
-    /// Clean stop (SIGTERM, SIGINT, or the work is done).
-    pub const OK: i32 = 0;
-    /// A runtime failure.
-    pub const RUNTIME: i32 = 1;
-    /// Bad command line or configuration.
-    pub const USAGE: i32 = 2;
-    /// A service exists with another type or QoS than this stage's contract.
-    pub const CONTRACT: i32 = 3;
-}
+/// The stage exit codes (defined with the contract).
+pub use shared_types::exit_code;
 
 /// The flags every stage takes.
 #[derive(Debug, Clone, clap::Args)]
@@ -180,16 +171,22 @@ impl Stage {
             Some(path) => (load_config(path)?, Some(path.clone())),
             None => (toml::Table::new(), None),
         };
-        let wait = match config.get("run").and_then(|r| r.get("wait")) {
-            None => WaitStrategy::Block,
+        let config_error = |detail: String| StageError::Config {
+            path: config_path_text(config_path.as_ref()),
+            detail,
+        };
+        let run: shared_types::RunSection = match config.get("run") {
+            None => Default::default(),
             Some(v) => v
-                .as_str()
-                .ok_or_else(|| "not a string".to_string())
-                .and_then(|t| t.parse::<WaitStrategy>().map_err(|e| e.to_string()))
-                .map_err(|detail| StageError::Config {
-                    path: config_path_text(config_path.as_ref()),
-                    detail: format!("[run] wait: {detail}"),
-                })?,
+                .clone()
+                .try_into()
+                .map_err(|e: toml::de::Error| config_error(format!("[run]: {e}")))?,
+        };
+        let wait = match run.wait {
+            None => WaitStrategy::Block,
+            Some(text) => text
+                .parse::<WaitStrategy>()
+                .map_err(|e| config_error(format!("[run] wait: {e}")))?,
         };
         let iox_config = domain.iceoryx_config()?;
         let node_name: NodeName = name.try_into().map_err(|e| StageError::Node {
