@@ -1324,6 +1324,7 @@ fn cmd_eval(args: EvalArgs) -> ExitCode {
     let bar = eval_progress_bar(todo.len() as u64 * episodes_per_cell);
     let next = std::sync::atomic::AtomicUsize::new(0);
     let stop = std::sync::atomic::AtomicBool::new(false);
+    let summaries_unwritten = std::sync::atomic::AtomicBool::new(false);
     let results: std::sync::Mutex<Vec<Option<cel_orchestrator::eval::EvalCell>>> =
         std::sync::Mutex::new(vec![None; total]);
     std::thread::scope(|scope| {
@@ -1340,6 +1341,9 @@ fn cmd_eval(args: EvalArgs) -> ExitCode {
                 let cell = eval_cell(&args, &out, planned, (i, total), started, &bar);
                 if cell.interrupted {
                     stop.store(true, Ordering::SeqCst);
+                }
+                if cell.unwritten {
+                    summaries_unwritten.store(true, Ordering::SeqCst);
                 }
                 if let Ok(mut r) = results.lock() {
                     r[i] = Some(cell.cell);
@@ -1394,7 +1398,7 @@ fn cmd_eval(args: EvalArgs) -> ExitCode {
         return ExitCode::from(code::RUN_FAILED);
     }
     println!("tables: {}  (and eval.json)", out.join("eval.md").display());
-    write_plots(&cel_orchestrator::eval::plots(&cells), &out);
+    let plots_written = write_plots(&cel_orchestrator::eval::plots(&cells), &out);
     if interrupted {
         eprintln!(
             "cel: interrupted; the tables hold the {finished} cells that were run and {} kept",
@@ -1402,7 +1406,11 @@ fn cmd_eval(args: EvalArgs) -> ExitCode {
         );
         return ExitCode::from(code::INTERRUPTED);
     }
-    if cells.iter().any(|c| c.failure.is_some()) {
+    // A run directory's summary or a plot that could not be written fails the command too.
+    if cells.iter().any(|c| c.failure.is_some())
+        || !plots_written
+        || summaries_unwritten.load(std::sync::atomic::Ordering::SeqCst)
+    {
         ExitCode::from(code::RUN_FAILED)
     } else {
         ExitCode::SUCCESS
@@ -1412,6 +1420,8 @@ fn cmd_eval(args: EvalArgs) -> ExitCode {
 struct CellOutcome {
     cell: cel_orchestrator::eval::EvalCell,
     interrupted: bool,
+    /// A run directory's summary.json or summary.txt could not be written.
+    unwritten: bool,
 }
 
 /// One cell of `cel eval`: an agent on a scenario, at one sweep value and step limit.
@@ -1425,12 +1435,17 @@ struct EvalPlanCell {
 
 /// Writes each chart as SVG and PNG into `dir`, and says where; a chart that cannot be drawn
 /// is reported and the others go on.
-fn write_plots(plots: &[(String, cel_orchestrator::plot::Chart)], dir: &Path) {
+/// Writes every plot; a plot that cannot be written is said. Returns whether all were.
+fn write_plots(plots: &[(String, cel_orchestrator::plot::Chart)], dir: &Path) -> bool {
     let mut written = Vec::new();
+    let mut ok = true;
     for (stem, chart) in plots {
         match cel_orchestrator::plot::write(chart, dir, stem) {
             Ok(files) => written.extend(files),
-            Err(e) => eprintln!("cel: plot {stem}: {e}"),
+            Err(e) => {
+                eprintln!("cel: plot {stem}: {e}");
+                ok = false;
+            }
         }
     }
     if !written.is_empty() {
@@ -1440,6 +1455,7 @@ fn write_plots(plots: &[(String, cel_orchestrator::plot::Chart)], dir: &Path) {
             .collect();
         println!("plots: {} in {}", names.join(", "), dir.display());
     }
+    ok
 }
 
 /// `cel eval --training-curves CSV...`: the curves of several trainings in one chart (Fig. 4).
@@ -1471,7 +1487,9 @@ fn cmd_training_curves(files: &[PathBuf], out: Option<&Path>) -> ExitCode {
         return bad_input(format!("--out {}: {e}", out.display()));
     }
     let chart = cel_orchestrator::train::curves_chart(&curves);
-    write_plots(&[("training-curves".to_string(), chart)], &out);
+    if !write_plots(&[("training-curves".to_string(), chart)], &out) {
+        return ExitCode::from(code::RUN_FAILED);
+    }
     ExitCode::SUCCESS
 }
 
@@ -1582,6 +1600,7 @@ fn eval_cell(
     );
     let mut parts = Vec::new();
     let mut interrupted = false;
+    let mut unwritten = false;
     for r in 0..runs {
         let run_dir = if runs > 1 {
             cell_dir.join(format!("run-{:02}", r + 1))
@@ -1641,6 +1660,7 @@ fn eval_cell(
         ] {
             if let Err(e) = std::fs::write(run_dir.join(file), text) {
                 eprintln!("cel: {}: {e}", run_dir.join(file).display());
+                unwritten = true;
             }
         }
         parts.push(EvalCell::from_summary(&summary));
@@ -1692,7 +1712,11 @@ fn eval_cell(
             cell.anomalies
         ),
     );
-    CellOutcome { cell, interrupted }
+    CellOutcome {
+        cell,
+        interrupted,
+        unwritten,
+    }
 }
 
 /// `KEY=VALUE` with a TOML value; a bare word that is no TOML value is taken as a string.
@@ -1841,13 +1865,18 @@ fn cmd_train(args: TrainArgs) -> ExitCode {
     let summary_written = write_all(vec![(run_dir.join("summary.json"), json)], None, "");
     let csv = std::fs::read_to_string(training_dir.join("training.csv")).unwrap_or_default();
     let curve = cel_orchestrator::train::read_curve(&csv);
+    let mut svg_written = true;
     match cel_orchestrator::train::curve_svg(&curve, &format!("Training {name}")) {
         Ok(svg) => {
             if let Err(e) = std::fs::write(training_dir.join("training.svg"), svg) {
                 eprintln!("cel: cannot write training.svg: {e}");
+                svg_written = false;
             }
         }
-        Err(e) => eprintln!("cel: training.svg: {e}"),
+        Err(e) => {
+            eprintln!("cel: training.svg: {e}");
+            svg_written = false;
+        }
     }
     let steps_per_s = if summary.wall_s > 0.0 {
         summary.frames as f64 / summary.wall_s
@@ -1868,7 +1897,7 @@ fn cmd_train(args: TrainArgs) -> ExitCode {
         training_dir.join("policy.celq").display(),
         training_dir.join("training.csv").display()
     );
-    if !summary_written {
+    if !summary_written || !svg_written {
         return ExitCode::from(code::RUN_FAILED);
     }
     summary_exit_code(&summary)
