@@ -220,6 +220,9 @@ pub struct RuleOneConfig {
     /// Route "watch": how long the prediction follows the last heading before it holds,
     /// seconds. Default 4 (a route turns every 10-15 m: 8-12 s of walking).
     pub watch_horizon_s: f32,
+    /// Route "watch": the farthest the prediction moves from the last sighting, metres.
+    /// Default none: `target_lead_max_m`, which also bounds the target gate's centre.
+    pub watch_lead_max_m: Option<f32>,
     /// Route "watch": once the target is seen again, the watch follows it back down and hands
     /// back within this height above the altitude Rule 1 took over at, metres. Default 1.
     pub watch_return_tolerance_m: f32,
@@ -244,6 +247,7 @@ impl Default for RuleOneConfig {
             waypoint_reach_m: 0.5,
             watch_altitude_m: 30.0,
             watch_horizon_s: 4.0,
+            watch_lead_max_m: None,
             watch_return_tolerance_m: 1.0,
         }
     }
@@ -498,6 +502,9 @@ impl CognitionConfig {
             "must be >= 1",
         )?;
         non_negative("rule_one.target_lead_max_m", r.target_lead_max_m)?;
+        if let Some(m) = r.watch_lead_max_m {
+            non_negative("rule_one.watch_lead_max_m", m)?;
+        }
         non_negative("rule_one.heading_min_speed_mps", r.heading_min_speed_mps)?;
         check(
             (2..=MAX_HEADING_WINDOW).contains(&r.heading_window_frames),

@@ -99,7 +99,7 @@ fn plan_watch(ctx: &PlanContext) -> (Plan, Option<Notice>) {
         hidden_s: ctx.seconds_since_seen.max(0.0),
         frame_s: 1.0 / cfg.frame_rate_hz,
         horizon_s: r1.watch_horizon_s,
-        lead_max_m: r1.target_lead_max_m,
+        lead_max_m: r1.watch_lead_max_m.unwrap_or(r1.target_lead_max_m),
         altitude_m: r1.watch_altitude_m.min(ceiling).max(ctx.pose.z),
         return_altitude_m: ctx.pose.z,
         reacquired: false,
@@ -264,4 +264,49 @@ pub fn plan_rule_one(ctx: &PlanContext) -> (Plan, Option<Notice>) {
         (None, None) => plan_for(Route::Around).0,
     };
     (chosen, None)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use shared_types::geometry::intrinsics_for;
+
+    /// Where the watch puts a target walking 1.2 m/s along +x, hidden for `hidden_s`.
+    fn watched(cfg: &CognitionConfig, hidden_s: f32) -> P2 {
+        let ctx = PlanContext {
+            cfg,
+            pose: UavPose {
+                x: 0.0,
+                y: 0.0,
+                z: 12.0,
+                yaw: 0.0,
+            },
+            camera: intrinsics_for(480, 480, 50.0, 50.0),
+            world: None,
+            target_last: Some((10.0, 0.0)),
+            target_velocity: Some((1.2, 0.0)),
+            seconds_since_seen: hidden_s,
+        };
+        let (plan, _) = plan_rule_one(&ctx);
+        plan.watch().expect("a watch").predicted()
+    }
+
+    #[test]
+    fn the_watch_leads_the_hidden_target_up_to_its_own_cap_and_the_gate_keeps_the_shared_one() {
+        let mut cfg = CognitionConfig::default();
+        cfg.rule_one.route = RouteChoice::Watch;
+        cfg.rule_one.watch_horizon_s = 20.0;
+        // Without its own cap the watch stops where the gate's centre does: 6 m on.
+        let p = watched(&cfg, 15.0);
+        assert!((p.0 - 16.0).abs() < 1e-4, "{p:?}");
+        cfg.rule_one.watch_lead_max_m = Some(10.0);
+        let p = watched(&cfg, 5.0);
+        assert!((p.0 - 16.0).abs() < 1e-4, "5 s at 1.2 m/s: {p:?}");
+        let p = watched(&cfg, 15.0);
+        assert!((p.0 - 20.0).abs() < 1e-4, "held at 10 m on: {p:?}");
+        assert_eq!(
+            cfg.rule_one.target_lead_max_m, 6.0,
+            "the gate's cap is untouched"
+        );
+    }
 }
