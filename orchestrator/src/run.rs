@@ -417,6 +417,11 @@ fn port(service: &'static str) -> impl Fn(cel_stage::StageError) -> RunError {
     move |source| RunError::Port { service, source }
 }
 
+/// The supervisor's subscriber on `T`'s service (named by the contract in an error).
+fn observe<T: Message>(node: &Node<ipc::Service>, domain: &Domain) -> Result<Input<T>, RunError> {
+    Input::open_standalone(node, domain).map_err(port(T::SERVICE))
+}
+
 /// A fresh run id: time and pid, so two runs never share one.
 fn new_run_id() -> u64 {
     monotonic_ns() ^ ((std::process::id() as u64) << 40)
@@ -453,24 +458,18 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
         .map_err(|e| RunError::Setup(format!("cannot create the supervisor node: {e:?}")))?;
     let services = open_all_services(&node, &opts.domain)?;
     let control: Output<Control> =
-        Output::open(&node, &opts.domain, StageId::Supervisor).map_err(port("control"))?;
-    let truth: Input<Truth> = Input::open_standalone(&node, &opts.domain).map_err(port("truth"))?;
-    let heartbeats: Input<Heartbeat> =
-        Input::open_standalone(&node, &opts.domain).map_err(port("heartbeat"))?;
+        Output::open(&node, &opts.domain, StageId::Supervisor).map_err(port(Control::SERVICE))?;
+    let truth: Input<Truth> = observe(&node, &opts.domain)?;
+    let heartbeats: Input<Heartbeat> = observe(&node, &opts.domain)?;
     // Decisions, for the mode-switch timing (observer: every sample, not the latest).
-    let decisions: Input<Decision> =
-        Input::open_standalone(&node, &opts.domain).map_err(port("decision"))?;
+    let decisions: Input<Decision> = observe(&node, &opts.domain)?;
     // The other stages' outputs, for the input deadline (Supervisor::on_output): read on
     // every wake-up, never waited on.
-    let similarity: Input<SimilarityMap> =
-        Input::open_standalone(&node, &opts.domain).map_err(port("similarity"))?;
-    let fused: Input<FusedState> =
-        Input::open_standalone(&node, &opts.domain).map_err(port("fused"))?;
-    let actions: Input<Action> =
-        Input::open_standalone(&node, &opts.domain).map_err(port("action"))?;
+    let similarity: Input<SimilarityMap> = observe(&node, &opts.domain)?;
+    let fused: Input<FusedState> = observe(&node, &opts.domain)?;
+    let actions: Input<Action> = observe(&node, &opts.domain)?;
     // Frames: only their headers are read, and each sample is released at once.
-    let frames: Input<Frame> =
-        Input::open_standalone(&node, &opts.domain).map_err(port("frame"))?;
+    let frames: Input<Frame> = observe(&node, &opts.domain)?;
     let mut switch_log = crate::switches::SwitchLog::default();
 
     let scenario = opts
