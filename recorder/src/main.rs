@@ -60,6 +60,11 @@ fn also_raw<T: Message, W: std::io::Write + std::io::Seek>(
     Ok(())
 }
 
+/// The recorder's subscriber on `T`'s service; an error is prefixed by the contract's name.
+fn subscribe<T: Message>(node: &Node<ipc::Service>, domain: &Domain) -> Result<Input<T>, String> {
+    Input::open_standalone(node, domain).map_err(|e| format!("{}: {e}", T::SERVICE))
+}
+
 /// A file to carry in the recording: its name, media type and bytes.
 struct Attachment {
     name: String,
@@ -131,20 +136,14 @@ fn run(args: &Args, domain: &Domain, attachments: &[Attachment]) -> Result<(), S
         .config(&config)
         .create::<ipc::Service>()
         .map_err(|e| format!("cannot create the recorder's node: {e:?}"))?;
-    fn open(what: &'static str) -> impl Fn(cel_stage::StageError) -> String {
-        move |e| format!("{what}: {e}")
-    }
-    let frames: Input<Frame> = Input::open_standalone(&node, domain).map_err(open("frame"))?;
-    let similarity: Input<SimilarityMap> =
-        Input::open_standalone(&node, domain).map_err(open("similarity"))?;
-    let fused: Input<FusedState> = Input::open_standalone(&node, domain).map_err(open("fused"))?;
-    let decisions: Input<Decision> =
-        Input::open_standalone(&node, domain).map_err(open("decision"))?;
-    let actions: Input<Action> = Input::open_standalone(&node, domain).map_err(open("action"))?;
-    let truth: Input<Truth> = Input::open_standalone(&node, domain).map_err(open("truth"))?;
-    let world: Input<WorldMap> = Input::open_standalone(&node, domain).map_err(open("world"))?;
-    let heartbeats: Input<Heartbeat> =
-        Input::open_standalone(&node, domain).map_err(open("heartbeat"))?;
+    let frames: Input<Frame> = subscribe(&node, domain)?;
+    let similarity: Input<SimilarityMap> = subscribe(&node, domain)?;
+    let fused: Input<FusedState> = subscribe(&node, domain)?;
+    let decisions: Input<Decision> = subscribe(&node, domain)?;
+    let actions: Input<Action> = subscribe(&node, domain)?;
+    let truth: Input<Truth> = subscribe(&node, domain)?;
+    let world: Input<WorldMap> = subscribe(&node, domain)?;
+    let heartbeats: Input<Heartbeat> = subscribe(&node, domain)?;
     for a in attachments {
         rec.attach(&a.name, a.media, &a.data)
             .map_err(|e| e.to_string())?;

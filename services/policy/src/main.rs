@@ -33,7 +33,7 @@ fn main() {
 fn run(args: &Args) -> Result<cel_stage::StopReason, StageError> {
     let stage = Stage::start(StageId::Policy, "policy", &args.common)?;
     let mut cfg: PolicyConfig = stage.config_section("stage")?;
-    let run: shared_types::RunSection = stage.config_section("run")?;
+    let run = stage.run_section();
     // Relative paths in the pipeline file are relative to the pipeline file.
     if let (Some(w), Some(dir)) = (&cfg.weights, &run.pipeline_dir) {
         if w.is_relative() {
@@ -328,9 +328,12 @@ fn train(
         Err(e) => cel_stage::error!("{e}"),
     }
     let reason = result?;
-    saved.map_err(|e| StageError::Write {
-        path: final_path.display().to_string(),
-        source: std::io::Error::other(e),
+    saved.map_err(|e| match e {
+        weights::WeightsError::Io { path, source } => StageError::Write { path, source },
+        other => StageError::Write {
+            path: final_path.display().to_string(),
+            source: std::io::Error::other(other),
+        },
     })?;
     Ok(reason)
 }

@@ -74,7 +74,7 @@ fn main() {
 
 fn run(args: &Args) -> Result<cel_stage::StopReason, StageError> {
     let stage = Stage::start(StageId::Simulator, "simulator", &args.common)?;
-    let run: shared_types::RunSection = stage.config_section("run")?;
+    let run = stage.run_section().clone();
     let cfg: SimConfig = stage.config_section("stage")?;
     let path = args
         .scenario

@@ -129,6 +129,8 @@ pub struct Stage {
     heartbeat_seq: Cell<u64>,
     run_id: Cell<u64>,
     counters: Rc<Counters>,
+    /// The supervisor's `[run]` section, read once at start.
+    run: shared_types::RunSection,
     /// How [`Stage::run`] waits for inputs: the configuration's `[run] wait` (the pipeline
     /// file's `wait`, or `cel run/bench --wait`); default block.
     wait: WaitStrategy,
@@ -171,22 +173,15 @@ impl Stage {
             Some(path) => (load_config(path)?, Some(path.clone())),
             None => (toml::Table::new(), None),
         };
-        let config_error = |detail: String| StageError::Config {
-            path: config_path_text(config_path.as_ref()),
-            detail,
-        };
-        let run: shared_types::RunSection = match config.get("run") {
-            None => Default::default(),
-            Some(v) => v
-                .clone()
-                .try_into()
-                .map_err(|e: toml::de::Error| config_error(format!("[run]: {e}")))?,
-        };
-        let wait = match run.wait {
+        let run: shared_types::RunSection = section(&config, config_path.as_ref(), "run")?;
+        let wait = match &run.wait {
             None => WaitStrategy::Block,
             Some(text) => text
                 .parse::<WaitStrategy>()
-                .map_err(|e| config_error(format!("[run] wait: {e}")))?,
+                .map_err(|e| StageError::Config {
+                    path: config_path_text(config_path.as_ref()),
+                    detail: format!("[run] wait: {e}"),
+                })?,
         };
         let iox_config = domain.iceoryx_config()?;
         let node_name: NodeName = name.try_into().map_err(|e| StageError::Node {
@@ -215,6 +210,7 @@ impl Stage {
             heartbeat_seq: Cell::new(0),
             run_id: Cell::new(0),
             counters,
+            run,
             wait,
         };
         stage.send_heartbeat(stage_state::STARTING)?;
@@ -248,18 +244,12 @@ impl Stage {
         &self,
         section: &str,
     ) -> Result<C, StageError> {
-        match self.config.get(section) {
-            None => Ok(C::default()),
-            Some(value) => {
-                value
-                    .clone()
-                    .try_into()
-                    .map_err(|e: toml::de::Error| StageError::Config {
-                        path: config_path_text(self.config_path.as_ref()),
-                        detail: format!("[{section}]: {e}"),
-                    })
-            }
-        }
+        self::section(&self.config, self.config_path.as_ref(), section)
+    }
+
+    /// The supervisor's `[run]` section (all keys empty for a stage started by hand).
+    pub fn run_section(&self) -> &shared_types::RunSection {
+        &self.run
     }
 
     /// Opens a latest-wins input on `T`'s service.
@@ -505,6 +495,24 @@ fn spin_loop(
         half_ns / 1_000
     );
     result
+}
+
+/// `[name]` of `config` as `C`; a missing section gives `C::default()`.
+fn section<C: serde::de::DeserializeOwned + Default>(
+    config: &toml::Table,
+    path: Option<&PathBuf>,
+    name: &str,
+) -> Result<C, StageError> {
+    match config.get(name) {
+        None => Ok(C::default()),
+        Some(value) => value
+            .clone()
+            .try_into()
+            .map_err(|e: toml::de::Error| StageError::Config {
+                path: config_path_text(path),
+                detail: format!("[{name}]: {e}"),
+            }),
+    }
 }
 
 /// The configuration file's path for an error message.
