@@ -136,7 +136,13 @@ pub struct Acm {
     /// inside the gate.
     identity_reject_start: Option<u64>,
     locked: Option<u32>,
+    /// Track ids seen beside the confidently tracked target this episode (at most
+    /// `MAX_DISTRACTORS`; `AcmConfig::distractor_separation_m`).
+    distractors: Vec<u32>,
 }
+
+/// How many known distractor ids an episode remembers; later ones are not added.
+const MAX_DISTRACTORS: usize = 64;
 
 /// The fused map's largest value at the image block where the ground point `world` appears,
 /// and its eight neighbours; `None` when the point is outside the image.
@@ -182,6 +188,7 @@ impl Acm {
             absent_start: None,
             identity_reject_start: None,
             locked: None,
+            distractors: Vec::with_capacity(MAX_DISTRACTORS),
             cfg,
         }
     }
@@ -197,6 +204,12 @@ impl Acm {
         self.absent_start = None;
         self.identity_reject_start = None;
         self.locked = None;
+        self.distractors.clear();
+    }
+
+    /// Track ids this episode has seen beside the confidently tracked target.
+    pub fn known_distractors(&self) -> &[u32] {
+        &self.distractors
     }
 
     /// The id of the peak that last dominated the window, if any in this episode.
@@ -332,9 +345,19 @@ impl Acm {
         let looks_like_target = |i: usize| {
             identity.is_none_or(|min| fused_near(f, worlds[i]).is_some_and(|v| v >= min))
         };
+        // Known distractors (tracked peaks only): never the target. A memory whose history
+        // restarted numbers its tracks anew, so the ids it had are forgotten.
+        if f.history_restarted != 0 {
+            self.distractors.clear();
+        }
+        let distractors = &self.distractors;
         let pick = |identity_checked: bool| match gate {
             Some(g) => (0..n)
-                .filter(|&i| g.holds(worlds[i]) && (!identity_checked || looks_like_target(i)))
+                .filter(|&i| {
+                    g.holds(worlds[i])
+                        && !distractors.contains(&cands[i].id)
+                        && (!identity_checked || looks_like_target(i))
+                })
                 .max_by(|&i, &j| cands[i].value.total_cmp(&cands[j].value)),
             None => top.filter(|&t| !identity_checked || looks_like_target(t)),
         };
@@ -363,6 +386,26 @@ impl Acm {
         out.target_leads = top.is_some() && target.map(|t| cands[t].id) == top.map(|t| cands[t].id);
         // Candidates are already above min_peak_cumulative.
         out.instant_dominant = top.is_some_and(|t| dominates(cfg, cands[t].value, second));
+        // The target confidently tracked (inside the gate, leading, dominating the frame):
+        // every other track far enough from it is something else.
+        if let Some(t) = target.filter(|_| {
+            cfg.distractor_separation_m > 0.0
+                && gate.is_some()
+                && out.target_leads
+                && out.instant_dominant
+        }) {
+            let (tx, ty) = worlds[t];
+            for i in (0..n).filter(|&i| i != t) {
+                let far = (worlds[i].0 - tx).hypot(worlds[i].1 - ty) >= cfg.distractor_separation_m;
+                let id = cands[i].id;
+                if far
+                    && !self.distractors.contains(&id)
+                    && self.distractors.len() < MAX_DISTRACTORS
+                {
+                    self.distractors.push(id);
+                }
+            }
+        }
         out.locked_cumulative = self
             .locked
             .and_then(|id| cands[..n].iter().find(|c| c.id == id))

@@ -149,6 +149,12 @@ pub struct AcmConfig {
     /// The identity check rejects a peak only after it failed it this many frames in a row
     /// (a moment's dip of the target's own block is not a look-alike). Default 1: at once.
     pub identity_window_frames: u32,
+    /// Known distractors (an addition to the paper, docs/cognition.md, "Known distractors"):
+    /// while the target is confidently tracked inside the gate, every other tracked peak at
+    /// least this far from it, metres, is remembered for the episode as a distractor and is
+    /// never taken for the target again (the memory's track ids are stable). Needs the gate.
+    /// Default 0: off.
+    pub distractor_separation_m: f32,
 }
 
 impl Default for AcmConfig {
@@ -169,6 +175,7 @@ impl Default for AcmConfig {
             identity_min_similarity: 0.0,
             identity_max_altitude_m: 14.0,
             identity_window_frames: 1,
+            distractor_separation_m: 0.0,
         }
     }
 }
@@ -223,6 +230,10 @@ pub struct RuleOneConfig {
     /// Route "watch": the farthest the prediction moves from the last sighting, metres.
     /// Default none: `target_lead_max_m`, which also bounds the target gate's centre.
     pub watch_lead_max_m: Option<f32>,
+    /// Route "watch": a target seen again and then unseen for this long, seconds, sends the
+    /// watch back up to `watch_altitude_m` to watch for it from its last sighting. Default 0:
+    /// never (the watch stays at the altitude it came down to).
+    pub watch_rearm_s: f32,
     /// Route "watch": once the target is seen again, the watch follows it back down and hands
     /// back within this height above the altitude Rule 1 took over at, metres. Default 1.
     pub watch_return_tolerance_m: f32,
@@ -248,6 +259,7 @@ impl Default for RuleOneConfig {
             watch_altitude_m: 30.0,
             watch_horizon_s: 4.0,
             watch_lead_max_m: None,
+            watch_rearm_s: 0.0,
             watch_return_tolerance_m: 1.0,
         }
     }
@@ -474,6 +486,7 @@ impl CognitionConfig {
         non_negative("acm.target_gate_max_m", a.target_gate_max_m)?;
         non_negative("acm.identity_min_similarity", a.identity_min_similarity)?;
         non_negative("acm.identity_max_altitude_m", a.identity_max_altitude_m)?;
+        non_negative("acm.distractor_separation_m", a.distractor_separation_m)?;
         let r = &self.rule_one;
         non_negative(
             "rule_one.occluder_search_radius_m",
@@ -516,6 +529,7 @@ impl CognitionConfig {
         positive("rule_one.waypoint_reach_m", r.waypoint_reach_m)?;
         positive("rule_one.watch_altitude_m", r.watch_altitude_m)?;
         positive("rule_one.watch_horizon_s", r.watch_horizon_s)?;
+        non_negative("rule_one.watch_rearm_s", r.watch_rearm_s)?;
         positive(
             "rule_one.watch_return_tolerance_m",
             r.watch_return_tolerance_m,

@@ -183,6 +183,11 @@ impl Cognition {
         self.world.as_ref()
     }
 
+    /// The anomaly cognition module (its windows, lock and known distractors).
+    pub fn acm(&self) -> &acm::Acm {
+        &self.acm
+    }
+
     /// The plan of the rule in force, if one is.
     pub fn plan(&self) -> Option<&Plan> {
         self.handler.as_ref().map(|h| &h.plan)

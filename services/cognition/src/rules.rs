@@ -142,6 +142,10 @@ pub struct Watch {
     pub horizon_s: f32,
     pub lead_max_m: f32,
     pub altitude_m: f32,
+    /// The altitude climbed to while the target is unseen (`altitude_m` until a sighting).
+    pub climb_altitude_m: f32,
+    /// Unseen this long after a sighting, seconds, the watch climbs again (0: never).
+    pub rearm_s: f32,
     /// The altitude Rule 1 took over at: once the target is seen again the watch brings the
     /// UAV back down to it, keeping the target centred, before it hands back (the network
     /// flies from the altitudes it was trained at).
@@ -310,6 +314,11 @@ impl Plan {
     pub fn step(&mut self, pose: &UavPose, p: &StepParams) -> FlightAction {
         if let Some(w) = self.watch.as_mut() {
             w.hidden_s += w.frame_s;
+            if w.reacquired && w.rearm_s > 0.0 && w.hidden_s >= w.rearm_s {
+                // Seen again, then lost again: back up to watch from the last sighting.
+                w.reacquired = false;
+                w.altitude_m = w.climb_altitude_m;
+            }
             self.target_estimate = Some(w.predicted());
             self.face_point = self.target_estimate;
             return w.action(pose, &p.steps);

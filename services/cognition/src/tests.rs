@@ -1171,6 +1171,55 @@ fn rule_one_watch_climbs_and_keeps_the_predicted_target_in_view() {
     );
 }
 
+/// Route "watch" with `watch_rearm_s`: a target seen again (the watch comes down towards it)
+/// and then lost again sends the watch back up; without it the watch stays down.
+#[test]
+fn rule_one_watch_climbs_again_when_the_target_it_came_down_for_is_lost_again() {
+    let run = |rearm_s: f32| {
+        let mut cfg = test_config(RuleSet::RuleOne);
+        cfg.acm.occlusion_window_frames = 5;
+        cfg.rule_one.route = RouteChoice::Watch;
+        cfg.rule_one.watch_altitude_m = 20.0;
+        cfg.rule_one.watch_rearm_s = rearm_s;
+        cfg.aem.rule_one_max_frames = 900;
+        cfg.aem.give_up_frames = 900;
+        let tree = building(25.0, 0.0, 3.0, 6.0);
+        let mut scene = Scene::new(cfg, Some(world(&[tree])), start_pose());
+        track(&mut scene, (22.0, 0.0), 12);
+        for _ in 0..150 {
+            scene.occlude();
+            scene.step();
+        }
+        let high = scene.pose().z;
+        // Seen for a moment (the watch turns back down), then hidden again.
+        for _ in 0..30 {
+            scene.see_target((24.0, 1.0), 0.9);
+            scene.step();
+        }
+        let after_sighting = scene.pose().z;
+        for _ in 0..150 {
+            scene.occlude();
+            scene.step();
+        }
+        assert_eq!(scene.out.rule, rule::RULE_ONE, "still handling");
+        (high, after_sighting, scene.pose().z)
+    };
+    let (high, down, stays) = run(0.0);
+    assert!(
+        down < high,
+        "the sighting brings the watch down: {high} -> {down}"
+    );
+    assert!(
+        stays <= down + 0.01,
+        "without re-arming it stays down: {down} -> {stays}"
+    );
+    let (_, down, climbs) = run(1.0);
+    assert!(
+        climbs > down + 2.0 && climbs > 19.0,
+        "re-armed it climbs again: {down} -> {climbs}"
+    );
+}
+
 /// Route "watch": when the target shows again, Rule 1 keeps control, follows it and brings the
 /// UAV back down to the altitude it took over at; only then does the AEM hand back.
 #[test]
@@ -1254,6 +1303,62 @@ fn a_look_alike_far_from_the_target_does_not_hide_its_occlusion_from_the_gated_a
             .iter()
             .all(|&c| c == AnomalyClass::Normal)
     );
+}
+
+/// Known distractors: a look-alike tracked beside the target is remembered, so when the target
+/// goes under cover and the look-alike, inside the widened gate, is the only peak, it is not
+/// taken for the target: the empty gate is prolonged occlusion. A track that appears only
+/// later (the target coming out) is still accepted.
+#[test]
+fn a_look_alike_seen_beside_the_target_is_never_taken_for_it_once_the_target_is_hidden() {
+    let run = |separation_m: f32| {
+        let mut cfg = test_config(RuleSet::RuleOne);
+        cfg.acm.target_gate_m = 3.0;
+        cfg.acm.distractor_separation_m = separation_m;
+        let window = cfg.acm.occlusion_window_frames as usize;
+        let mut scene = Scene::new(
+            cfg,
+            Some(world(&[building(20.0, 0.0, 5.0, 15.0)])),
+            start_pose(),
+        );
+        // The target (id 1) leads; a weaker look-alike (id 2) walks 2.5 m beside it.
+        for _ in 0..20 {
+            scene.set_peaks(&[(1, 0.8, (14.0, 0.0)), (2, 0.3, (14.0, 2.5))]);
+            scene.fused.landmark.x = 14.0;
+            scene.fused.landmark.y = 0.0;
+            scene.fused.landmark.valid = 1;
+            scene.step();
+            assert_eq!(scene.out.mode, mode::NORMAL);
+        }
+        // The target is hidden; the look-alike, inside the gate, is the only peak.
+        let mut classes = Vec::new();
+        for _ in 0..window + 5 {
+            scene.set_peaks(&[(2, 0.8, (14.0, 2.5))]);
+            classes.push(scene.step().class);
+        }
+        (scene, classes)
+    };
+    let (_, off) = run(0.0);
+    assert!(
+        !off.contains(&AnomalyClass::ProlongedOcclusion)
+            && off.last() == Some(&AnomalyClass::Normal),
+        "{off:?}"
+    );
+    let (mut scene, on) = run(2.0);
+    assert_eq!(on.last(), Some(&AnomalyClass::ProlongedOcclusion), "{on:?}");
+    assert_eq!(scene.out.rule, rule::RULE_ONE);
+    assert_eq!(scene.cog.acm().known_distractors(), &[2]);
+    // A new track near the prediction is the target coming out: Rule 1 hands back.
+    let mut handed_back = false;
+    for _ in 0..60 {
+        scene.set_peaks(&[(3, 0.9, (14.5, 0.5)), (2, 0.3, (14.0, 2.5))]);
+        scene.step();
+        if scene.out.mode == mode::NORMAL {
+            handed_back = true;
+            break;
+        }
+    }
+    assert!(handed_back, "the new track was not taken for the target");
 }
 
 /// With the gate, Rule 1 hands back only when a peak inside the gate leads again: a look-alike

@@ -101,6 +101,8 @@ fn plan_watch(ctx: &PlanContext) -> (Plan, Option<Notice>) {
         horizon_s: r1.watch_horizon_s,
         lead_max_m: r1.watch_lead_max_m.unwrap_or(r1.target_lead_max_m),
         altitude_m: r1.watch_altitude_m.min(ceiling).max(ctx.pose.z),
+        climb_altitude_m: r1.watch_altitude_m.min(ceiling).max(ctx.pose.z),
+        rearm_s: r1.watch_rearm_s,
         return_altitude_m: ctx.pose.z,
         reacquired: false,
         camera: ctx.camera,
