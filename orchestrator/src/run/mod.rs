@@ -2,7 +2,7 @@
 //! `truth`, stop everything and report.
 
 use crate::cleanup;
-use crate::metrics::{mean_sd, percentiles, stage_name, EpisodeResult, LatencyStats, Percentiles};
+use crate::metrics::{EpisodeResult, LatencyStats};
 use crate::pipeline::Pipeline;
 use crate::supervisor::{StageEvent, Supervisor};
 use cel_stage::{Input, Output, Wakeable};
@@ -75,123 +75,15 @@ pub struct RecordSpec {
     pub contract: bool,
 }
 
-/// The recorder process of a run: an observer beside the stages, outside the supervisor's
-/// restart and heartbeat rules (a recorder that dies loses the recording, not the run).
-struct RecorderProcess {
-    child: std::process::Child,
-    stats: PathBuf,
-    /// Made by the recorder once its subscriptions are open.
-    ready_file: PathBuf,
-    started: Instant,
-}
+mod recorder;
+mod summary;
 
-/// What the recorder made, and what it cost.
-struct RecorderOutcome {
-    stats: Option<serde_json::Value>,
-    cpu_seconds: Option<f64>,
-    wall_seconds: f64,
-}
-
-impl RecorderProcess {
-    fn start(
-        spec: &RecordSpec,
-        domain: &Domain,
-        run_dir: &std::path::Path,
-        stages: &[crate::supervisor::ManagedStage],
-    ) -> Result<Self, RunError> {
-        let program = crate::pipeline::resolve_command("cel-recorder", std::path::Path::new("."))
-            .unwrap_or_else(|| PathBuf::from("cel-recorder"));
-        let stats = run_dir.join("recording.json");
-        let ready_file = run_dir.join("recorder.ready");
-        let _ = std::fs::remove_file(&ready_file);
-        let log = std::fs::File::create(run_dir.join("logs").join("recorder.log"))
-            .map_err(|e| RunError::Setup(format!("recorder log: {e}")))?;
-        let mut cmd = std::process::Command::new(&program);
-        if spec.contract {
-            cmd.arg("--contract");
-            for stage in stages {
-                let name = stage.spec.role.name();
-                cmd.arg("--attach").arg(format!(
-                    "{}={}",
-                    cel_recorder::config_attachment(name),
-                    stage.config_path.display()
-                ));
-            }
-        }
-        cmd.arg("--ready-file").arg(&ready_file);
-        cmd.arg("--domain")
-            .arg(domain.as_str())
-            .arg("--out")
-            .arg(&spec.path)
-            .arg("--every")
-            .arg(spec.every.to_string())
-            .arg("--cap-mb")
-            .arg(spec.cap_mb.to_string())
-            .arg("--stats")
-            .arg(&stats)
-            .stdin(std::process::Stdio::null())
-            .stdout(std::process::Stdio::null())
-            .stderr(std::process::Stdio::from(log));
-        crate::supervisor::die_with_supervisor(&mut cmd);
-        let child = cmd
-            .spawn()
-            .map_err(|e| RunError::Setup(format!("cannot start {}: {e}", program.display())))?;
-        Ok(RecorderProcess {
-            child,
-            stats,
-            ready_file,
-            started: Instant::now(),
-        })
-    }
-
-    /// Whether its subscriptions are open (or it has ended: nothing to wait for).
-    fn ready(&mut self) -> bool {
-        self.ready_file.exists() || !matches!(self.child.try_wait(), Ok(None))
-    }
-
-    /// SIGTERM, then up to `grace` for the file's summary and footer, then SIGKILL.
-    fn stop(mut self, grace: Duration) -> RecorderOutcome {
-        let wall_seconds = self.started.elapsed().as_secs_f64();
-        let _ = std::fs::remove_file(&self.ready_file);
-        if let Ok(Some(status)) = self.child.try_wait() {
-            eprintln!(
-                "cel: the recorder ended before the run ({status}); the recording reads back up to its last flush"
-            );
-            return RecorderOutcome {
-                stats: None,
-                cpu_seconds: None,
-                wall_seconds,
-            };
-        }
-        // Its CPU time so far (it is idle from here on: the stages are stopped).
-        let cpu_seconds = crate::supervisor::proc_cpu_ticks(self.child.id())
-            .map(|t| t as f64 / crate::supervisor::clock_ticks_per_second());
-        // SAFETY: kill(2) on our own child's pid.
-        unsafe {
-            libc::kill(self.child.id() as libc::pid_t, libc::SIGTERM);
-        }
-        let until = Instant::now() + grace;
-        loop {
-            match self.child.try_wait() {
-                Ok(Some(_)) => break,
-                Ok(None) if Instant::now() < until => std::thread::sleep(Duration::from_millis(10)),
-                _ => {
-                    let _ = self.child.kill();
-                    let _ = self.child.wait();
-                    eprintln!("cel: the recorder did not finish in time; the recording reads back up to its last flush");
-                    break;
-                }
-            }
-        }
-        RecorderOutcome {
-            stats: std::fs::read_to_string(&self.stats)
-                .ok()
-                .and_then(|t| serde_json::from_str(&t).ok()),
-            cpu_seconds,
-            wall_seconds,
-        }
-    }
-}
+use recorder::RecorderProcess;
+use summary::summarize;
+pub use summary::{
+    render_summary, CleanupSummary, FrameControl, HopSummary, RecordingSummary, RunSummary,
+    StageSummary, E2E_BINS, E2E_BIN_MS,
+};
 
 /// A callback for each finished episode, shareable between runs on several threads.
 #[derive(Clone)]
@@ -263,34 +155,6 @@ pub enum RunError {
     Spawn(#[from] crate::supervisor::SpawnError),
 }
 
-/// Per-stage lines of the summary.
-#[derive(Debug, Clone, serde::Serialize)]
-pub struct StageSummary {
-    pub stage: String,
-    pub command: String,
-    pub starts: u32,
-    pub restarts: u32,
-    pub cpu_seconds: f64,
-    /// CPU time over the run's wall time, in % of one core.
-    pub cpu_percent: f64,
-    pub latency_us: Percentiles,
-    pub exits: Vec<crate::supervisor::ExitRecord>,
-    pub recovery_ms: Vec<f64>,
-    pub gave_up: Option<String>,
-    pub log: String,
-    /// Inputs the stage skipped (latest wins: it processed a newer one instead).
-    pub skipped: u64,
-}
-
-/// One hop's latency.
-#[derive(Debug, Clone, serde::Serialize)]
-pub struct HopSummary {
-    pub from: String,
-    pub to: String,
-    pub latency_us: Percentiles,
-}
-
-/// Width of one bin of `RunSummary::e2e_histogram`, ms.
 /// How often the supervisor checks its children for exits and hangs: a killed stage is seen
 /// within this (docs/faults.md).
 const SUPERVISOR_TICK: Duration = Duration::from_millis(20);
@@ -313,90 +177,8 @@ impl<T: Message> OutputSeen for Input<T> {
     }
 }
 
-pub const E2E_BIN_MS: f64 = 0.25;
-/// Bins of `RunSummary::e2e_histogram` (the last holds everything from 39.75 ms up).
-pub const E2E_BINS: usize = 160;
-
-/// The summary `cel run` prints and writes as JSON.
-#[derive(Debug, Clone, serde::Serialize)]
-pub struct RunSummary {
-    pub pipeline: String,
-    pub pipeline_file: String,
-    pub scenario: String,
-    pub mode: TimeMode,
-    pub domain: String,
-    pub run_id: u64,
-    pub run_dir: String,
-    pub episodes: usize,
-    pub episodes_requested: u32,
-    pub successes: usize,
-    pub success_rate: f64,
-    pub rpl_mean: Option<f64>,
-    pub rpl_sd: Option<f64>,
-    pub frames: u64,
-    pub e2e_ms_p50: f64,
-    pub e2e_ms_p99: f64,
-    pub e2e_ms: Percentiles,
-    /// End-to-end latency histogram: `E2E_BIN_MS`-wide bins from 0, the last one open.
-    pub e2e_histogram: Vec<u64>,
-    pub deadline_misses: u64,
-    pub rejected_actions: u64,
-    pub restarts: u32,
-    pub wall_s: f64,
-    pub interrupted: bool,
-    /// Set when the run could not go on (a stage gave up, a contract mismatch, ...).
-    pub failure: Option<String>,
-    pub hops: Vec<HopSummary>,
-    pub stages: Vec<StageSummary>,
-    pub episode_results: Vec<EpisodeResult>,
-    pub cleanup: CleanupSummary,
-    /// Mode-switch timing medians (details in switches.json in the run directory).
-    pub mode_switches: crate::switches::SwitchSummary,
-    /// Frames in which the target was not tracked, by cause (`crate::lost`).
-    pub lost_causes: crate::lost::LostCauses,
-    /// The same, over the frames from the onset of an anomaly after which the target was never
-    /// tracked again to the end of its episode.
-    pub lost_causes_unrecovered: crate::lost::LostCauses,
-    /// Every frame's capture time and whether its action was applied, in the order the frames
-    /// came (`cel chaos` counts the frames each fault cost). Not in the JSON summary.
-    #[serde(skip)]
-    pub frame_control: Vec<FrameControl>,
-    /// The MCAP recording, if the run made one: its path and the recorder's counts.
-    pub recording: Option<RecordingSummary>,
-}
-
-#[derive(Debug, Clone, serde::Serialize)]
-pub struct RecordingSummary {
-    pub path: String,
-    /// The recorder's counts (messages, bytes, images, images_skipped, images_capped,
-    /// dropped), or null if it wrote none.
-    pub stats: Option<serde_json::Value>,
-    /// The recorder's CPU time over the run, and as a share of one core.
-    pub cpu_seconds: Option<f64>,
-    pub cpu_percent: Option<f64>,
-}
-
-/// One frame of a run, for the frames-lost count of `cel chaos`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct FrameControl {
-    /// CLOCK_MONOTONIC ns of the frame's capture.
-    pub capture_ns: u64,
-    pub episode: u32,
-    pub frame: u64,
-    /// The frame whose action this frame's truth reports applied, if one was.
-    pub applied_for: Option<u64>,
-}
-
 /// Frames kept for `RunSummary::frame_control`: 18 hours at 30 fps, 40 bytes each.
 const FRAME_CONTROL_CAP: usize = 2_000_000;
-
-#[derive(Debug, Clone, Copy, serde::Serialize)]
-pub struct CleanupSummary {
-    pub killed_after_grace: usize,
-    pub dead_nodes_removed: usize,
-    pub files_removed: usize,
-    pub files_left: usize,
-}
 
 enum Phase {
     WaitingForStages { since: Instant },
@@ -1055,104 +837,6 @@ fn open_all_services(
     Ok(ServiceHandles(v))
 }
 
-#[allow(clippy::too_many_arguments)]
-fn summarize(
-    opts: &RunOptions,
-    run_id: u64,
-    wall_s: f64,
-    sup: &Supervisor,
-    stats: &LatencyStats,
-    results: Vec<EpisodeResult>,
-    interrupted: bool,
-    failure: Option<String>,
-    cleanup: CleanupSummary,
-) -> RunSummary {
-    let successes = results.iter().filter(|r| r.success).count();
-    let rpls: Vec<f64> = results.iter().filter_map(|r| r.rpl).collect();
-    let (rpl_mean, rpl_sd) = mean_sd(&rpls);
-    let e2e = percentiles(&stats.e2e_ns, 1e6);
-    let order = |id: u32| {
-        StageId::from_u32(id)
-            .and_then(|s| StageId::PIPELINE.iter().position(|p| *p == s))
-            .unwrap_or(99)
-    };
-    let mut hops: Vec<_> = stats.hops.iter().collect();
-    hops.sort_by_key(|((from, to), _)| (order(*from), order(*to)));
-    let stages = sup
-        .stages
-        .iter()
-        .enumerate()
-        .map(|(i, s)| StageSummary {
-            stage: s.spec.role.name().to_string(),
-            command: s.spec.command_text.clone(),
-            starts: s.starts,
-            restarts: s.restarts,
-            cpu_seconds: sup.cpu_seconds(i),
-            cpu_percent: if wall_s > 0.0 {
-                100.0 * sup.cpu_seconds(i) / wall_s
-            } else {
-                0.0
-            },
-            latency_us: stats
-                .stage_ns
-                .get(&(s.spec.role as u32))
-                .map(|v| percentiles(v, 1e3))
-                .unwrap_or_default(),
-            exits: s.exits.clone(),
-            recovery_ms: s.recovery_ms(),
-            gave_up: s.gave_up.clone(),
-            log: s.log_path.display().to_string(),
-            skipped: s.skipped_by_pid.values().sum(),
-        })
-        .collect();
-    RunSummary {
-        pipeline: opts.pipeline.name.clone(),
-        pipeline_file: opts.pipeline.path.display().to_string(),
-        scenario: opts.scenario.display().to_string(),
-        mode: opts.mode,
-        domain: opts.domain.to_string(),
-        run_id,
-        run_dir: opts.run_dir.display().to_string(),
-        episodes: results.len(),
-        episodes_requested: opts.episodes,
-        successes,
-        success_rate: if results.is_empty() {
-            0.0
-        } else {
-            successes as f64 / results.len() as f64
-        },
-        rpl_mean,
-        rpl_sd,
-        frames: stats.applied + stats.missed + stats.rejected,
-        e2e_ms_p50: e2e.p50,
-        e2e_ms_p99: e2e.p99,
-        e2e_ms: e2e,
-        e2e_histogram: crate::metrics::histogram(&stats.e2e_ns, E2E_BIN_MS * 1e6, E2E_BINS),
-        deadline_misses: stats.missed,
-        rejected_actions: results.iter().map(|r| r.rejected_actions as u64).sum(),
-        restarts: sup.stages.iter().map(|s| s.restarts).sum(),
-        wall_s,
-        interrupted,
-        failure,
-        hops: hops
-            .into_iter()
-            .map(|((from, to), v)| HopSummary {
-                from: stage_name(*from),
-                to: stage_name(*to),
-                latency_us: percentiles(v, 1e3),
-            })
-            .collect(),
-        stages,
-        episode_results: results,
-        cleanup,
-        mode_switches: Default::default(),
-        lost_causes: Default::default(),
-        lost_causes_unrecovered: Default::default(),
-        frame_control: Vec::new(),
-        recording: None,
-    }
-}
-
 /// Tells the simulator to end episode `episode` of run `run_id` (it reports it as aborted).
 fn stop_episode(control: &Output<Control>, run_id: u64, episode: u32) {
     let header = Header {
@@ -1203,111 +887,4 @@ fn lead_peak(d: &Decision) -> Option<(f32, f32)> {
     use shared_types::state::layout::M_T;
     let s = &d.policy_state;
     (d.policy_state_len as usize > M_T + 3 && s[M_T] >= 1.0).then(|| (s[M_T + 2], s[M_T + 3]))
-}
-
-/// The human-readable summary.
-pub fn render_summary(s: &RunSummary) -> String {
-    use std::fmt::Write;
-    let mut out = String::new();
-    let _ = writeln!(
-        out,
-        "CEL run: {} on {} ({:?}, domain {})",
-        s.pipeline, s.scenario, s.mode, s.domain
-    );
-    let _ = writeln!(
-        out,
-        "  episodes {} of {}   success rate {:.3}   RPL {}",
-        s.episodes,
-        s.episodes_requested,
-        s.success_rate,
-        match (s.rpl_mean, s.rpl_sd) {
-            (Some(m), Some(sd)) => format!("{m:.2} ± {sd:.2}"),
-            _ => "n/a (no successful episode)".into(),
-        }
-    );
-    let _ = writeln!(
-        out,
-        "  frames {}   end-to-end latency p50 {:.3} ms  p99 {:.3} ms   deadline misses {}   rejected actions {}   restarts {}",
-        s.frames, s.e2e_ms_p50, s.e2e_ms_p99, s.deadline_misses, s.rejected_actions, s.restarts
-    );
-    if !s.hops.is_empty() {
-        let _ = writeln!(out, "  per hop (p50 / p99 us):");
-        for h in &s.hops {
-            let _ = writeln!(
-                out,
-                "    {:>10} -> {:<10} {:>9.1} / {:>9.1}",
-                h.from, h.to, h.latency_us.p50, h.latency_us.p99
-            );
-        }
-    }
-    let _ = writeln!(
-        out,
-        "  per stage (processing p50 us, CPU % of a core, restarts):"
-    );
-    for st in &s.stages {
-        let _ = writeln!(
-            out,
-            "    {:<11} {:>9.1} us  {:>6.2} %  {}{}",
-            st.stage,
-            st.latency_us.p50,
-            st.cpu_percent,
-            st.restarts,
-            st.gave_up
-                .as_ref()
-                .map(|g| format!("  FAILED: {g}"))
-                .unwrap_or_default()
-        );
-    }
-    let m = &s.mode_switches;
-    if m.anomalies > 0 {
-        let f = |v: Option<f64>| v.map(|x| format!("{x:.0}")).unwrap_or_else(|| "-".into());
-        let _ = writeln!(
-            out,
-            "  anomalies {} ({} began during anomaly handling; of the others: recognised {}, recovered {}): onset to recognition p50 {} frames ({} ms), to first rule action {} frames, to recovery {} frames ({} ms)",
-            m.anomalies, m.already_in_anomaly_mode, m.recognised, m.recovered,
-            f(m.recognition_frames_p50), f(m.recognition_ms_p50), f(m.first_rule_action_frames_p50),
-            f(m.recovery_frames_p50), f(m.recovery_ms_p50)
-        );
-        let _ = writeln!(
-            out,
-            "  target tracked again (truth) after {} of {} anomalies",
-            m.reacquired, m.anomalies
-        );
-    }
-    if s.lost_causes.total() > 0 {
-        let _ = writeln!(out, "  target not tracked: {}", s.lost_causes.shares());
-        let _ = writeln!(
-            out,
-            "  after the anomalies never recovered: {}",
-            s.lost_causes_unrecovered.shares()
-        );
-    }
-    if let Some(f) = &s.failure {
-        let _ = writeln!(out, "  run failed: {f}");
-    }
-    if s.interrupted {
-        let _ = writeln!(out, "  interrupted");
-    }
-    if let Some(r) = &s.recording {
-        let n = |k: &str| {
-            r.stats
-                .as_ref()
-                .and_then(|v| v.get(k))
-                .and_then(|v| v.as_u64())
-                .map_or("?".to_string(), |v| v.to_string())
-        };
-        let _ = writeln!(
-            out,
-            "  recording: {} ({} messages, {} images, {} images past the cap, {} samples missed; recorder CPU {})",
-            r.path,
-            n("messages"),
-            n("images"),
-            n("images_capped"),
-            n("dropped"),
-            r.cpu_percent
-                .map_or("?".to_string(), |p| format!("{p:.1} % of a core"))
-        );
-    }
-    let _ = writeln!(out, "  run directory: {}", s.run_dir);
-    out
 }
