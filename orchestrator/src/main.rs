@@ -1,7 +1,7 @@
 //! `cel`: the CEL pipeline's command line and supervisor.
 
 use cel_orchestrator::pipeline::Pipeline;
-use cel_orchestrator::run::{render_summary, run, RunOptions, TimeMode};
+use cel_orchestrator::run::{render_summary, run, RecordSpec, RunOptions, TimeMode, Timeouts};
 use cel_orchestrator::{cleanup, status};
 use clap::{Parser, Subcommand};
 use shared_types::{Domain, StageId};
@@ -437,7 +437,7 @@ struct RunArgs {
     #[arg(long, default_value_t = 0)]
     max_steps: u32,
     /// Lockstep: how long the simulator waits for an action before counting a miss.
-    #[arg(long, default_value_t = 1000)]
+    #[arg(long, default_value_t = Timeouts::RUN.lockstep_ms)]
     lockstep_timeout_ms: u32,
     /// Domain (isolates this run's services); default: a fresh one per run.
     #[arg(long)]
@@ -452,13 +452,13 @@ struct RunArgs {
     #[arg(long, default_value = "info")]
     log_level: String,
     /// Seconds a stage may take to report ready.
-    #[arg(long, default_value_t = 20)]
+    #[arg(long, default_value_t = Timeouts::RUN.startup.as_secs())]
     startup_timeout_s: u64,
     /// Seconds one episode may take before it is aborted.
-    #[arg(long, default_value_t = 600)]
+    #[arg(long, default_value_t = Timeouts::RUN.episode.as_secs())]
     episode_timeout_s: u64,
     /// Milliseconds between SIGTERM and SIGKILL when stopping.
-    #[arg(long, default_value_t = 3000)]
+    #[arg(long, default_value_t = Timeouts::RUN.stop_grace.as_millis() as u64)]
     stop_grace_ms: u64,
     /// No per-episode progress lines.
     #[arg(long)]
@@ -642,18 +642,14 @@ fn cmd_run(args: RunArgs) -> ExitCode {
     let record = if args.no_record {
         None
     } else {
-        let explicit = args.record.is_some();
-        Some(cel_orchestrator::run::RecordSpec {
-            path: args
-                .record
-                .clone()
-                .unwrap_or_else(|| run_dir.join("run.mcap")),
-            every: args.record_every.unwrap_or(if explicit { 3 } else { 30 }),
-            cap_mb: args
-                .record_cap_mb
-                .unwrap_or(if explicit { 2048 } else { 32 }),
-            contract: explicit || args.record_contract,
-        })
+        let mut spec = match args.record.clone() {
+            Some(path) => RecordSpec::asked_for(path),
+            None => RecordSpec::in_run_dir(&run_dir),
+        };
+        spec.every = args.record_every.unwrap_or(spec.every);
+        spec.cap_mb = args.record_cap_mb.unwrap_or(spec.cap_mb);
+        spec.contract |= args.record_contract;
+        Some(spec)
     };
     if let Some(dir) = record
         .as_ref()
@@ -669,11 +665,13 @@ fn cmd_run(args: RunArgs) -> ExitCode {
         episodes: args.episodes,
         seed: args.seed,
         max_steps: args.max_steps,
-        lockstep_timeout_ms: args.lockstep_timeout_ms,
         log_level: args.log_level.clone(),
-        startup_timeout: Duration::from_secs(args.startup_timeout_s),
-        episode_timeout: Duration::from_secs(args.episode_timeout_s),
-        stop_grace: Duration::from_millis(args.stop_grace_ms),
+        timeouts: Timeouts {
+            lockstep_ms: args.lockstep_timeout_ms,
+            startup: Duration::from_secs(args.startup_timeout_s),
+            episode: Duration::from_secs(args.episode_timeout_s),
+            stop_grace: Duration::from_millis(args.stop_grace_ms),
+        },
         progress: !args.quiet,
         ..RunOptions::new(
             pipeline,
@@ -796,15 +794,7 @@ fn cmd_bench(args: BenchArgs) -> ExitCode {
         episodes: 1000,
         seed: args.seed,
         stop_after_frames: Some(args.frames),
-        record: args
-            .record
-            .clone()
-            .map(|path| cel_orchestrator::run::RecordSpec {
-                path,
-                every: 3,
-                cap_mb: 4096,
-                contract: true,
-            }),
+        record: args.record.clone().map(RecordSpec::bench),
         ..RunOptions::new(
             pipeline,
             args.scenario.clone(),
@@ -1841,10 +1831,7 @@ fn cmd_train(args: TrainArgs) -> ExitCode {
         episodes: args.episodes,
         seed: args.seed,
         max_steps: args.max_steps,
-        lockstep_timeout_ms: 2000,
-        startup_timeout: Duration::from_secs(30),
-        episode_timeout: Duration::from_secs(1200),
-        stop_grace: Duration::from_millis(5000),
+        timeouts: Timeouts::TRAIN,
         progress: !args.quiet,
         ..RunOptions::new(
             pipeline,

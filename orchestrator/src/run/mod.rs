@@ -36,13 +36,10 @@ pub struct RunOptions {
     pub seed: u64,
     /// 0: the scenario's own step limit.
     pub max_steps: u32,
-    pub lockstep_timeout_ms: u32,
     pub domain: Domain,
     pub run_dir: PathBuf,
     pub log_level: String,
-    pub startup_timeout: Duration,
-    pub episode_timeout: Duration,
-    pub stop_grace: Duration,
+    pub timeouts: Timeouts,
     /// Print a line per episode on stderr.
     pub progress: bool,
     /// End the run once this many frames have been captured (`cel bench`); the episode in
@@ -56,6 +53,38 @@ pub struct RunOptions {
     pub record: Option<RecordSpec>,
 }
 
+/// How long a run waits, in one of the named presets.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Timeouts {
+    /// Lockstep: how long the simulator waits for an action before counting a miss, ms.
+    pub lockstep_ms: u32,
+    /// How long a stage may take to report ready.
+    pub startup: Duration,
+    /// How long one episode may take before it is aborted.
+    pub episode: Duration,
+    /// Between SIGTERM and SIGKILL when the stages are stopped.
+    pub stop_grace: Duration,
+}
+
+impl Timeouts {
+    /// Every command's but `cel train`'s (and `cel run`'s defaults): a 1 s lockstep timeout,
+    /// 20 s to start, 600 s per episode, 3 s between SIGTERM and SIGKILL.
+    pub const RUN: Timeouts = Timeouts {
+        lockstep_ms: 1000,
+        startup: Duration::from_secs(20),
+        episode: Duration::from_secs(600),
+        stop_grace: Duration::from_millis(3000),
+    };
+    /// `cel train`'s, for a policy that trains: a 2 s lockstep timeout, 30 s to start, 1200 s
+    /// per episode, 5 s between SIGTERM and SIGKILL.
+    pub const TRAIN: Timeouts = Timeouts {
+        lockstep_ms: 2000,
+        startup: Duration::from_secs(30),
+        episode: Duration::from_secs(1200),
+        stop_grace: Duration::from_millis(5000),
+    };
+}
+
 /// What `cel-recorder` writes, and where.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RecordSpec {
@@ -67,6 +96,39 @@ pub struct RecordSpec {
     /// Every sample of the small services byte for byte, and the stages' configurations
     /// attached: what `cel replay` needs.
     pub contract: bool,
+}
+
+impl RecordSpec {
+    /// `cel run --record PATH`: every 3rd camera frame, images up to 2048 MB, the raw samples.
+    pub fn asked_for(path: PathBuf) -> RecordSpec {
+        RecordSpec {
+            path,
+            every: 3,
+            cap_mb: 2048,
+            contract: true,
+        }
+    }
+
+    /// `cel run` without `--record`: run.mcap in the run directory, every 30th camera frame,
+    /// images up to 32 MB, no raw samples.
+    pub fn in_run_dir(run_dir: &std::path::Path) -> RecordSpec {
+        RecordSpec {
+            path: run_dir.join("run.mcap"),
+            every: 30,
+            cap_mb: 32,
+            contract: false,
+        }
+    }
+
+    /// `cel bench --record PATH`: every 3rd camera frame, images up to 4096 MB, the raw samples.
+    pub fn bench(path: PathBuf) -> RecordSpec {
+        RecordSpec {
+            path,
+            every: 3,
+            cap_mb: 4096,
+            contract: true,
+        }
+    }
 }
 
 mod logs;
@@ -92,8 +154,7 @@ impl std::fmt::Debug for EpisodeHook {
 
 impl RunOptions {
     /// Options with the defaults every command starts from: one episode from seed 1 at the
-    /// scenario's step limit, a 1 s lockstep timeout, 20 s to start, 600 s per episode, 3 s
-    /// between SIGTERM and SIGKILL, no progress lines.
+    /// scenario's step limit, the [`Timeouts::RUN`] timeouts, no progress lines.
     pub fn new(
         pipeline: Pipeline,
         scenario: PathBuf,
@@ -109,13 +170,10 @@ impl RunOptions {
             mode,
             seed: 1,
             max_steps: 0,
-            lockstep_timeout_ms: 1000,
             domain,
             run_dir,
             log_level: "info".into(),
-            startup_timeout: Duration::from_secs(20),
-            episode_timeout: Duration::from_secs(600),
-            stop_grace: Duration::from_millis(3000),
+            timeouts: Timeouts::RUN,
             progress: false,
             stop_after_frames: None,
             record: None,

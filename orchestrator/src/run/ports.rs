@@ -118,7 +118,7 @@ impl Ports {
                 c.time_mode = opts.mode.wire();
                 c.seed = opts.seed_of(index);
                 c.max_steps = opts.max_steps;
-                c.lockstep_timeout_ms = opts.lockstep_timeout_ms;
+                c.lockstep_timeout_ms = opts.timeouts.lockstep_ms;
             })
             .map(|_| ())
             .map_err(|e| e.to_string())

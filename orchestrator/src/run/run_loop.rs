@@ -133,7 +133,7 @@ impl<'o, 'p> RunLoop<'o, 'p> {
             )?),
             None => None,
         };
-        sup.startup_timeout = opts.startup_timeout;
+        sup.startup_timeout = opts.timeouts.startup;
         sup.realtime = opts.mode == TimeMode::Realtime;
         sup.spawn_all()?;
         let logs = RunLogs::create(&opts.run_dir);
@@ -382,7 +382,7 @@ impl<'o, 'p> RunLoop<'o, 'p> {
         }
         match self.phase {
             Phase::WaitingForStages { since } => self.on_waiting(since),
-            Phase::Episode { index, started } if started.elapsed() > self.opts.episode_timeout => {
+            Phase::Episode { index, started } if started.elapsed() > self.opts.timeouts.episode => {
                 self.end_episode_in_flight("episode timeout");
                 self.begin_episode(index + 1)
             }
@@ -454,7 +454,7 @@ impl<'o, 'p> RunLoop<'o, 'p> {
         {
             return self.begin_episode(self.results.len() as u32);
         }
-        if since.elapsed() > self.opts.startup_timeout + Duration::from_secs(5) {
+        if since.elapsed() > self.opts.timeouts.startup + Duration::from_secs(5) {
             let missing: Vec<_> = self
                 .sup
                 .stages
@@ -532,7 +532,7 @@ impl<'o, 'p> RunLoop<'o, 'p> {
         if let Some(c) = &opts.control {
             c.stopping.store(true, Ordering::SeqCst);
         }
-        let killed = sup.stop_all(opts.stop_grace).len();
+        let killed = sup.stop_all(opts.timeouts.stop_grace).len();
         let recording = recorder.map(|r| r.stop(Duration::from_secs(10)));
         Stopped {
             opts,
