@@ -1,9 +1,11 @@
 //! The `cel` supervisor as a library: pipeline files, process supervision, runs, metrics,
-//! status and cleanup. The binary in `main.rs` is only its command line.
+//! status and cleanup, and the commands (`cmd`). The binary in `main.rs` is only its command
+//! line.
 
 pub mod bench;
 pub mod chaos;
 pub mod cleanup;
+pub mod cmd;
 pub mod conformance;
 pub mod eval;
 pub mod lost;

@@ -1,6 +1,10 @@
 //! `cel train`: the whole multi-process pipeline in lockstep with the policy stage in train
 //! mode, and the training curve as a picture.
 
+use crate::pipeline::Pipeline;
+use shared_types::StageId;
+use std::path::PathBuf;
+
 /// One row of the policy's training.csv.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CurvePoint {
@@ -93,9 +97,132 @@ pub fn curves_chart(curves: &[(String, Vec<CurvePoint>)]) -> crate::plot::Chart 
     }
 }
 
+/// How `cel train` turns an agent's pipeline into its training run.
+#[derive(Debug, Clone, Default)]
+pub struct TrainingSetup {
+    /// Where the policy writes its weights, checkpoints and training.csv.
+    pub out_dir: PathBuf,
+    /// Weights to start from; none: a fresh network.
+    pub resume: Option<PathBuf>,
+    /// Store every transition in the replay buffer, rule-decided ones too (no COF).
+    pub store_all: bool,
+    /// Training settings of the policy (`[stages.policy.config.train]`), KEY = VALUE.
+    pub settings: Vec<(String, toml::Value)>,
+}
+
+/// Rewrites the stages' configurations for training: the simulator computes its reference
+/// actions (guided exploration reads them; docs/policy.md), the policy runs in train mode,
+/// writes into `out_dir`, starts from `resume` (absolute) or from a fresh network, and takes
+/// `store_all` and the settings into its `train` table. Fails if there is no policy stage.
+pub fn training_pipeline(pipeline: &mut Pipeline, setup: &TrainingSetup) -> Result<(), String> {
+    if let Some(sim) = pipeline
+        .stages
+        .iter_mut()
+        .find(|s| s.role == StageId::Simulator)
+    {
+        sim.config
+            .insert("reference_actions".into(), toml::Value::Boolean(true));
+    }
+    let Some(policy) = pipeline
+        .stages
+        .iter_mut()
+        .find(|s| s.role == StageId::Policy)
+    else {
+        return Err("the pipeline has no policy stage".into());
+    };
+    let config = &mut policy.config;
+    config.insert("mode".into(), toml::Value::String("train".into()));
+    config.insert(
+        "out_dir".into(),
+        toml::Value::String(setup.out_dir.display().to_string()),
+    );
+    match &setup.resume {
+        Some(r) => {
+            let abs = r.canonicalize().unwrap_or_else(|_| r.clone());
+            config.insert(
+                "weights".into(),
+                toml::Value::String(abs.display().to_string()),
+            );
+        }
+        None => {
+            config.remove("weights");
+        }
+    }
+    let mut train = config
+        .get("train")
+        .and_then(|v| v.as_table().cloned())
+        .unwrap_or_default();
+    if setup.store_all {
+        train.insert("store_all".into(), toml::Value::Boolean(true));
+    }
+    for (k, v) in &setup.settings {
+        train.insert(k.clone(), v.clone());
+    }
+    if !train.is_empty() {
+        config.insert("train".into(), toml::Value::Table(train));
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn pipeline(policy_config: &str) -> Pipeline {
+        let text: String = StageId::PIPELINE
+            .iter()
+            .map(|r| format!("[stages.{}]\ncommand = \"/bin/sh\"\n", r.name()))
+            .collect();
+        Pipeline::parse(
+            std::path::Path::new("p.toml"),
+            &format!("{text}{policy_config}"),
+        )
+        .unwrap()
+    }
+
+    fn stage(p: &Pipeline, role: StageId) -> &toml::Table {
+        &p.stages.iter().find(|s| s.role == role).unwrap().config
+    }
+
+    #[test]
+    fn a_training_pipeline_asks_for_reference_actions_and_trains_the_policy() {
+        let mut p = pipeline(
+            "[stages.policy.config]\nweights = \"w.celq\"\n[stages.policy.config.train]\ngamma = 0.9\n",
+        );
+        let setup = TrainingSetup {
+            out_dir: PathBuf::from("/tmp/out"),
+            resume: None,
+            store_all: true,
+            settings: vec![("guide_start".into(), toml::Value::Float(0.5))],
+        };
+        training_pipeline(&mut p, &setup).unwrap();
+        let sim = stage(&p, StageId::Simulator);
+        assert_eq!(sim["reference_actions"], toml::Value::Boolean(true));
+        let policy = stage(&p, StageId::Policy);
+        assert_eq!(policy["mode"].as_str(), Some("train"));
+        assert_eq!(policy["out_dir"].as_str(), Some("/tmp/out"));
+        // No resume: a fresh network, whatever the pipeline's weights.
+        assert!(!policy.contains_key("weights"));
+        let train = policy["train"].as_table().unwrap();
+        assert_eq!(train["gamma"].as_float(), Some(0.9));
+        assert_eq!(train["store_all"].as_bool(), Some(true));
+        assert_eq!(train["guide_start"].as_float(), Some(0.5));
+    }
+
+    #[test]
+    fn a_training_pipeline_resumes_from_given_weights_and_needs_a_policy() {
+        let mut p = pipeline("");
+        let setup = TrainingSetup {
+            resume: Some(PathBuf::from("/nonexistent/w.celq")),
+            ..TrainingSetup::default()
+        };
+        training_pipeline(&mut p, &setup).unwrap();
+        let policy = stage(&p, StageId::Policy);
+        assert_eq!(policy["weights"].as_str(), Some("/nonexistent/w.celq"));
+        assert!(!policy.contains_key("train"));
+        p.stages.retain(|s| s.role != StageId::Policy);
+        assert!(training_pipeline(&mut p, &setup).is_err());
+    }
 
     #[test]
     fn the_curve_is_read_from_the_policys_csv() {

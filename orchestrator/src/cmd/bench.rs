@@ -1,0 +1,202 @@
+//! `cel bench`: the pipeline in realtime on constrained CPUs, and its latency report.
+
+use super::{
+    bad_input, choose_domain, code, default_run_dir, load_pipeline, run_failed, summary_exit_code,
+    write_all,
+};
+use crate::bench::{self, BenchReport};
+use crate::run::{run, RecordSpec, RunOptions, TimeMode};
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+#[derive(clap::Args)]
+pub struct BenchArgs {
+    /// Pipeline file.
+    #[arg(long, default_value = "orchestrator/pipelines/cel-rules.toml")]
+    pipeline: PathBuf,
+    /// Scenario file.
+    #[arg(long, default_value = "scenarios/test-1.toml")]
+    scenario: PathBuf,
+    /// Frames to capture (episodes follow each other until then).
+    #[arg(long, default_value_t = 1800)]
+    frames: u64,
+    /// CPUs every process of the pipeline may run on, e.g. `0` or `0,1` or `0-3`
+    /// (sched_setaffinity); default: all.
+    #[arg(long, value_name = "LIST")]
+    cpus: Option<String>,
+    /// CPU quota for the whole pipeline, in % of one core (cgroup v2 cpu.max, or cgroup v1
+    /// cpu.cfs_quota_us where only v1 is mounted); needs root. Exit 2 where neither works.
+    #[arg(long, value_name = "PCT")]
+    cpu_quota: Option<f64>,
+    /// Seed of the first episode.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Write the report as JSON here (also bench.json in the run directory).
+    #[arg(long)]
+    json: Option<PathBuf>,
+    /// Run directory; default: runs/<time>-bench.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Domain (isolates this run's services); default: a fresh one.
+    #[arg(long)]
+    domain: Option<String>,
+    /// Compare two reports (`--json` files of earlier benches) side by side; runs nothing.
+    #[arg(long, num_args = 2, value_names = ["A.json", "B.json"])]
+    compare: Option<Vec<PathBuf>>,
+    /// Record the bench into this MCAP file (every 3rd frame; docs/recording.md), to measure
+    /// what recording costs against a bench without it.
+    #[arg(long, value_name = "PATH.mcap")]
+    record: Option<PathBuf>,
+    /// How every stage waits for its inputs, overriding the pipeline file's `wait`: `block`
+    /// (sleep on the event) or `spin:US` (poll the subscriber from US microseconds before the
+    /// input's expected arrival to US after it; docs/benchmarks.md, "Wait strategies").
+    #[arg(long, value_name = "block|spin:US")]
+    wait: Option<cel_stage::WaitStrategy>,
+}
+
+/// `cel bench`.
+pub fn command(args: BenchArgs) -> ExitCode {
+    if let Some(files) = &args.compare {
+        return compare(files);
+    }
+    match bench_run(&args) {
+        Ok(code) | Err(code) => code,
+    }
+}
+
+/// `--compare A.json B.json`: two reports side by side.
+fn compare(files: &[PathBuf]) -> ExitCode {
+    let mut reports = Vec::new();
+    for f in files {
+        let text = match std::fs::read_to_string(f) {
+            Ok(t) => t,
+            Err(e) => return bad_input(format!("{}: {e}", f.display())),
+        };
+        match serde_json::from_str::<BenchReport>(&text) {
+            Ok(r) => reports.push(r),
+            Err(e) => {
+                return bad_input(format!(
+                    "{}: not a cel bench report (line {}, column {}): {e}",
+                    f.display(),
+                    e.line(),
+                    e.column()
+                ))
+            }
+        }
+    }
+    print!(
+        "{}",
+        bench::render_comparison(
+            &reports[0],
+            &reports[1],
+            &files[0].display().to_string(),
+            &files[1].display().to_string()
+        )
+    );
+    ExitCode::SUCCESS
+}
+
+/// The bench itself: inputs checked, CPUs pinned and the quota joined, then the run and its
+/// report.
+fn bench_run(args: &BenchArgs) -> Result<ExitCode, ExitCode> {
+    let mut pipeline = load_pipeline(&args.pipeline)?;
+    if let Some(w) = args.wait {
+        pipeline.set_wait(w);
+    }
+    if !args.scenario.is_file() {
+        return Err(bad_input(format!(
+            "{}: scenario file not found",
+            args.scenario.display()
+        )));
+    }
+    if args.frames == 0 {
+        return Err(bad_input("--frames must be at least 1"));
+    }
+    let cpus = args
+        .cpus
+        .as_deref()
+        .map(bench::parse_cpu_list)
+        .transpose()
+        .map_err(bad_input)?;
+    if let (Some(c), Some(list)) = (&cpus, args.cpus.as_deref()) {
+        bench::pin_to_cpus(c, list).map_err(bad_input)?;
+    }
+    let group = args
+        .cpu_quota
+        .map(bench::QuotaGroup::join)
+        .transpose()
+        .map_err(bad_input)?;
+    let domain = choose_domain(args.domain.as_deref(), "bench")?;
+    let run_dir = args.out.clone().unwrap_or_else(|| default_run_dir("bench"));
+    let wait = bench::describe_wait(&pipeline);
+    let opts = RunOptions {
+        episodes: 1000,
+        seed: args.seed,
+        stop_after_frames: Some(args.frames),
+        record: args.record.clone().map(RecordSpec::bench),
+        ..RunOptions::new(
+            pipeline,
+            args.scenario.clone(),
+            TimeMode::Realtime,
+            domain,
+            run_dir.clone(),
+        )
+    };
+    eprintln!(
+        "cel bench: {} frames in realtime ({:.0} s){}{}",
+        args.frames,
+        args.frames as f64 / 30.0,
+        args.cpus
+            .as_deref()
+            .map(|c| format!(", CPUs {c}"))
+            .unwrap_or_default(),
+        group
+            .as_ref()
+            .map(|g| format!(
+                ", quota {} % of a core ({})",
+                args.cpu_quota.unwrap_or(0.0),
+                g.kind
+            ))
+            .unwrap_or_default()
+    );
+    let result = run(&opts);
+    drop(group);
+    let summary = result.map_err(run_failed)?;
+    let mut report = BenchReport::from_summary(&summary, cpus, args.cpu_quota);
+    report.wait = wait;
+    if !write_report(&report, &summary, &run_dir, args) {
+        return Ok(ExitCode::from(code::RUN_FAILED));
+    }
+    Ok(summary_exit_code(&summary))
+}
+
+/// Prints the report and writes it (bench.json, bench.md, the histogram, summary.json, and
+/// `--json`); whether every file was written.
+fn write_report(
+    report: &BenchReport,
+    summary: &crate::run::RunSummary,
+    run_dir: &std::path::Path,
+    args: &BenchArgs,
+) -> bool {
+    let json = serde_json::to_string_pretty(report).unwrap_or_default();
+    let md = report.render_markdown();
+    let written = write_all(
+        vec![
+            (run_dir.join("bench.json"), json.clone()),
+            (run_dir.join("bench.md"), md.clone()),
+            (run_dir.join("bench-histogram.svg"), report.histogram_svg()),
+            (
+                run_dir.join("summary.json"),
+                serde_json::to_string_pretty(summary).unwrap_or_default(),
+            ),
+        ],
+        args.json.as_deref(),
+        &json,
+    );
+    print!("{md}");
+    println!(
+        "\nreport: {} (and bench.json, bench-histogram.svg)",
+        run_dir.join("bench.md").display()
+    );
+    written
+}
