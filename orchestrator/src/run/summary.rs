@@ -131,40 +131,6 @@ pub(super) fn summarize(
     let rpls: Vec<f64> = results.iter().filter_map(|r| r.rpl).collect();
     let (rpl_mean, rpl_sd) = mean_sd(&rpls);
     let e2e = percentiles(&stats.e2e_ns, 1e6);
-    let order = |id: u32| {
-        StageId::from_u32(id)
-            .and_then(|s| StageId::PIPELINE.iter().position(|p| *p == s))
-            .unwrap_or(99)
-    };
-    let mut hops: Vec<_> = stats.hops.iter().collect();
-    hops.sort_by_key(|((from, to), _)| (order(*from), order(*to)));
-    let stages = sup
-        .stages
-        .iter()
-        .enumerate()
-        .map(|(i, s)| StageSummary {
-            stage: s.spec.role.name().to_string(),
-            command: s.spec.command_text.clone(),
-            starts: s.starts,
-            restarts: s.restarts,
-            cpu_seconds: sup.cpu_seconds(i),
-            cpu_percent: if wall_s > 0.0 {
-                100.0 * sup.cpu_seconds(i) / wall_s
-            } else {
-                0.0
-            },
-            latency_us: stats
-                .stage_ns
-                .get(&(s.spec.role as u32))
-                .map(|v| percentiles(v, 1e3))
-                .unwrap_or_default(),
-            exits: s.exits.clone(),
-            recovery_ms: s.recovery_ms(),
-            gave_up: s.gave_up.clone(),
-            log: s.log_path.display().to_string(),
-            skipped: s.skipped_by_pid.values().sum(),
-        })
-        .collect();
     RunSummary {
         pipeline: opts.pipeline.name.clone(),
         pipeline_file: opts.pipeline.path.display().to_string(),
@@ -194,15 +160,8 @@ pub(super) fn summarize(
         wall_s,
         interrupted,
         failure,
-        hops: hops
-            .into_iter()
-            .map(|((from, to), v)| HopSummary {
-                from: stage_name(*from),
-                to: stage_name(*to),
-                latency_us: percentiles(v, 1e3),
-            })
-            .collect(),
-        stages,
+        hops: hop_summaries(stats),
+        stages: stage_summaries(sup, stats, wall_s),
         episode_results: results,
         cleanup,
         mode_switches: Default::default(),
@@ -211,6 +170,54 @@ pub(super) fn summarize(
         frame_control: Vec::new(),
         recording: None,
     }
+}
+
+/// Every hop's latency, in data-flow order.
+fn hop_summaries(stats: &LatencyStats) -> Vec<HopSummary> {
+    let order = |id: u32| {
+        StageId::from_u32(id)
+            .and_then(|s| StageId::PIPELINE.iter().position(|p| *p == s))
+            .unwrap_or(99)
+    };
+    let mut hops: Vec<_> = stats.hops.iter().collect();
+    hops.sort_by_key(|((from, to), _)| (order(*from), order(*to)));
+    hops.into_iter()
+        .map(|((from, to), v)| HopSummary {
+            from: stage_name(*from),
+            to: stage_name(*to),
+            latency_us: percentiles(v, 1e3),
+        })
+        .collect()
+}
+
+/// Every stage's starts, CPU, processing time, exits and recoveries.
+fn stage_summaries(sup: &Supervisor, stats: &LatencyStats, wall_s: f64) -> Vec<StageSummary> {
+    sup.stages
+        .iter()
+        .enumerate()
+        .map(|(i, s)| StageSummary {
+            stage: s.spec.role.name().to_string(),
+            command: s.spec.command_text.clone(),
+            starts: s.starts,
+            restarts: s.restarts,
+            cpu_seconds: sup.cpu_seconds(i),
+            cpu_percent: if wall_s > 0.0 {
+                100.0 * sup.cpu_seconds(i) / wall_s
+            } else {
+                0.0
+            },
+            latency_us: stats
+                .stage_ns
+                .get(&(s.spec.role as u32))
+                .map(|v| percentiles(v, 1e3))
+                .unwrap_or_default(),
+            exits: s.exits.clone(),
+            recovery_ms: s.recovery_ms(),
+            gave_up: s.gave_up.clone(),
+            log: s.log_path.display().to_string(),
+            skipped: s.skipped_by_pid.values().sum(),
+        })
+        .collect()
 }
 
 /// The human-readable summary.
@@ -238,6 +245,24 @@ pub fn render_summary(s: &RunSummary) -> String {
         "  frames {}   end-to-end latency p50 {:.3} ms  p99 {:.3} ms   deadline misses {}   rejected actions {}   restarts {}",
         s.frames, s.e2e_ms_p50, s.e2e_ms_p99, s.deadline_misses, s.rejected_actions, s.restarts
     );
+    render_hops_and_stages(&mut out, s);
+    render_anomalies(&mut out, s);
+    if let Some(f) = &s.failure {
+        let _ = writeln!(out, "  run failed: {f}");
+    }
+    if s.interrupted {
+        let _ = writeln!(out, "  interrupted");
+    }
+    if let Some(r) = &s.recording {
+        render_recording(&mut out, r);
+    }
+    let _ = writeln!(out, "  run directory: {}", s.run_dir);
+    out
+}
+
+/// The summary's latency per hop and processing time, CPU and restarts per stage.
+fn render_hops_and_stages(out: &mut String, s: &RunSummary) {
+    use std::fmt::Write;
     if !s.hops.is_empty() {
         let _ = writeln!(out, "  per hop (p50 / p99 us):");
         for h in &s.hops {
@@ -266,6 +291,11 @@ pub fn render_summary(s: &RunSummary) -> String {
                 .unwrap_or_default()
         );
     }
+}
+
+/// The summary's mode-switch timing and why the target was not tracked.
+fn render_anomalies(out: &mut String, s: &RunSummary) {
+    use std::fmt::Write;
     let m = &s.mode_switches;
     if m.anomalies > 0 {
         let f = |v: Option<f64>| v.map(|x| format!("{x:.0}")).unwrap_or_else(|| "-".into());
@@ -290,32 +320,27 @@ pub fn render_summary(s: &RunSummary) -> String {
             s.lost_causes_unrecovered.shares()
         );
     }
-    if let Some(f) = &s.failure {
-        let _ = writeln!(out, "  run failed: {f}");
-    }
-    if s.interrupted {
-        let _ = writeln!(out, "  interrupted");
-    }
-    if let Some(r) = &s.recording {
-        let n = |k: &str| {
-            r.stats
-                .as_ref()
-                .and_then(|v| v.get(k))
-                .and_then(|v| v.as_u64())
-                .map_or("?".to_string(), |v| v.to_string())
-        };
-        let _ = writeln!(
-            out,
-            "  recording: {} ({} messages, {} images, {} images past the cap, {} samples missed; recorder CPU {})",
-            r.path,
-            n("messages"),
-            n("images"),
-            n("images_capped"),
-            n("dropped"),
-            r.cpu_percent
-                .map_or("?".to_string(), |p| format!("{p:.1} % of a core"))
-        );
-    }
-    let _ = writeln!(out, "  run directory: {}", s.run_dir);
-    out
+}
+
+/// The summary's line on the recording.
+fn render_recording(out: &mut String, r: &RecordingSummary) {
+    use std::fmt::Write;
+    let n = |k: &str| {
+        r.stats
+            .as_ref()
+            .and_then(|v| v.get(k))
+            .and_then(|v| v.as_u64())
+            .map_or("?".to_string(), |v| v.to_string())
+    };
+    let _ = writeln!(
+        out,
+        "  recording: {} ({} messages, {} images, {} images past the cap, {} samples missed; recorder CPU {})",
+        r.path,
+        n("messages"),
+        n("images"),
+        n("images_capped"),
+        n("dropped"),
+        r.cpu_percent
+            .map_or("?".to_string(), |p| format!("{p:.1} % of a core"))
+    );
 }
