@@ -131,6 +131,157 @@ impl ManagedStage {
     pub fn recovery_ms(&self) -> Vec<f64> {
         self.exits.iter().filter_map(|e| e.ready_again_ms).collect()
     }
+
+    /// The process ended with `status`: its exit record, then a restart after its backoff, or
+    /// the stage given up on (not while the run stops).
+    fn on_exit(
+        &mut self,
+        status: std::process::ExitStatus,
+        now: Instant,
+        elapsed: f64,
+        stopping: bool,
+        events: &mut Vec<StageEvent>,
+    ) {
+        let role = self.spec.role;
+        let pid = self.pid.unwrap_or(0);
+        self.child = None;
+        self.ready = false;
+        self.cpu_ticks_done += self.cpu_ticks_current;
+        self.cpu_ticks_current = 0;
+        self.down_since = Some(now);
+        self.awaiting_first_output = Some(now);
+        let code = status.code();
+        let signal = status.signal();
+        let reason = self.exit_reason(code, signal);
+        let success = code == Some(0) && self.killed_for.is_none();
+        self.exits.push(ExitRecord {
+            pid,
+            code,
+            signal,
+            at_s: elapsed,
+            reason: reason.clone(),
+            last_log_line: last_log_line(&self.log_path),
+            at_ns: shared_types::monotonic_ns(),
+            ready_again_ms: None,
+            first_output_ms: None,
+        });
+        let allowed = match self.spec.restart {
+            RestartPolicy::Never => false,
+            RestartPolicy::OnFailure => !success,
+            RestartPolicy::Always => true,
+        };
+        // A contract mismatch or a configuration error (exit 2) would fail again.
+        let contract = code == Some(EXIT_CONTRACT) || code == Some(EXIT_USAGE);
+        let recent = self.recent_restarts(now);
+        let restarting = !stopping && !contract && allowed && recent < self.spec.max_restarts;
+        // Back off only in a crash loop: each incarnation in a row that died within
+        // `CRASH_LOOP_LIFETIME` of its start doubles the delay (100 ms to 1.6 s); one that ran
+        // longer resets it, so isolated faults are restarted at once.
+        if now.duration_since(self.spawned_at) < CRASH_LOOP_LIFETIME {
+            self.quick_failures += 1;
+        } else {
+            self.quick_failures = 0;
+        }
+        if restarting {
+            let backoff =
+                Duration::from_millis(100 << self.quick_failures.saturating_sub(1).min(4));
+            self.next_start = Some(now + backoff);
+        } else if !stopping {
+            let why = self.why_given_up(&reason, contract, allowed, recent);
+            self.gave_up = Some(why.clone());
+            events.push(StageEvent::GaveUp { role, reason: why });
+        }
+        events.push(StageEvent::Exited {
+            role,
+            record_index: self.exits.len() - 1,
+            restarting,
+        });
+    }
+
+    /// How the process ended, in words.
+    fn exit_reason(&self, code: Option<i32>, signal: Option<i32>) -> String {
+        match (&self.killed_for, code, signal) {
+            (Some(why), _, _) => format!("killed: {why}"),
+            (None, Some(0), _) => "exited".to_string(),
+            (None, Some(EXIT_CONTRACT), _) => "contract mismatch".to_string(),
+            (None, Some(EXIT_USAGE), _) => "configuration error".to_string(),
+            (None, Some(c), _) => format!("failed with exit code {c}"),
+            (None, None, Some(s)) => format!("killed by signal {s}"),
+            (None, None, None) => "ended".to_string(),
+        }
+    }
+
+    /// The budget: restarts within the last `restart_window` (older ones forgotten).
+    fn recent_restarts(&mut self, now: Instant) -> u32 {
+        let window = self.spec.restart_window;
+        while self
+            .restart_times
+            .front()
+            .is_some_and(|t| now.duration_since(*t) > window)
+        {
+            self.restart_times.pop_front();
+        }
+        self.restart_times.len() as u32
+    }
+
+    /// Why a stage that ended for `reason` is not restarted.
+    fn why_given_up(&self, reason: &str, contract: bool, allowed: bool, recent: u32) -> String {
+        if contract {
+            format!(
+                "{reason}: {}",
+                self.exits
+                    .last()
+                    .map(|e| e.last_log_line.as_str())
+                    .unwrap_or("")
+            )
+        } else if allowed {
+            format!(
+                "{reason}; gave up after {recent} restarts within {:.0} s",
+                self.spec.restart_window.as_secs_f64()
+            )
+        } else {
+            format!("{reason}; restart policy {:?}", self.spec.restart)
+        }
+    }
+
+    /// A hang: no heartbeat for too long, never ready, or an input held past the input
+    /// deadline. A hung stage is killed (SIGKILL to its group) and its exit seen later.
+    fn check_hang(
+        &mut self,
+        now: Instant,
+        startup_timeout: Duration,
+        events: &mut Vec<StageEvent>,
+    ) {
+        if self.child.is_none() {
+            return;
+        }
+        let limit = Duration::from_millis(self.spec.heartbeat_timeout_ms);
+        let silent = match self.last_heartbeat {
+            Some(t) => self.ready && now.duration_since(t) > limit,
+            None => now.duration_since(self.spawned_at) > startup_timeout,
+        };
+        let deadline = Duration::from_millis(self.spec.input_deadline_ms);
+        let held = if self.ready {
+            self.deadline.waited(now).filter(|w| *w > deadline)
+        } else {
+            None
+        };
+        if (silent || held.is_some()) && self.killed_for.is_none() {
+            self.killed_for = Some(if let (false, Some(w)) = (silent, held) {
+                format!("held an input for {} ms without an output", w.as_millis())
+            } else if self.last_heartbeat.is_some() {
+                format!("no heartbeat for {} ms", self.spec.heartbeat_timeout_ms)
+            } else {
+                format!("not ready after {} s", startup_timeout.as_secs())
+            });
+            if let Some(pid) = self.pid {
+                signal_group(pid, libc::SIGKILL);
+            }
+            events.push(StageEvent::Hung {
+                role: self.spec.role,
+            });
+        }
+    }
 }
 
 /// Something that happened to a stage, for the run loop to act on and report.
@@ -471,152 +622,46 @@ impl Supervisor {
         let mut events = Vec::new();
         let now = Instant::now();
         let elapsed = self.elapsed_s();
-        let stopping = self.stopping;
-        let startup_timeout = self.startup_timeout;
         for i in 0..self.stages.len() {
             let stage = &mut self.stages[i];
-            let role = stage.spec.role;
             // An exit?
             let exited = match stage.child.as_mut().map(|c| c.try_wait()) {
                 Some(Ok(Some(status))) => Some(status),
                 _ => None,
             };
             if let Some(status) = exited {
-                let pid = stage.pid.unwrap_or(0);
-                stage.child = None;
-                stage.ready = false;
-                stage.cpu_ticks_done += stage.cpu_ticks_current;
-                stage.cpu_ticks_current = 0;
-                stage.down_since = Some(now);
-                stage.awaiting_first_output = Some(now);
-                let code = status.code();
-                let signal = status.signal();
-                let reason = match (&stage.killed_for, code, signal) {
-                    (Some(why), _, _) => format!("killed: {why}"),
-                    (None, Some(0), _) => "exited".to_string(),
-                    (None, Some(EXIT_CONTRACT), _) => "contract mismatch".to_string(),
-                    (None, Some(EXIT_USAGE), _) => "configuration error".to_string(),
-                    (None, Some(c), _) => format!("failed with exit code {c}"),
-                    (None, None, Some(s)) => format!("killed by signal {s}"),
-                    (None, None, None) => "ended".to_string(),
-                };
-                let success = code == Some(0) && stage.killed_for.is_none();
-                stage.exits.push(ExitRecord {
-                    pid,
-                    code,
-                    signal,
-                    at_s: elapsed,
-                    reason: reason.clone(),
-                    last_log_line: last_log_line(&stage.log_path),
-                    at_ns: shared_types::monotonic_ns(),
-                    ready_again_ms: None,
-                    first_output_ms: None,
-                });
-                let allowed = match stage.spec.restart {
-                    RestartPolicy::Never => false,
-                    RestartPolicy::OnFailure => !success,
-                    RestartPolicy::Always => true,
-                };
-                // A contract mismatch or a configuration error (exit 2) would fail again.
-                let contract = code == Some(EXIT_CONTRACT) || code == Some(EXIT_USAGE);
-                // The budget: restarts within the last `restart_window`.
-                let window = stage.spec.restart_window;
-                while stage
-                    .restart_times
-                    .front()
-                    .is_some_and(|t| now.duration_since(*t) > window)
-                {
-                    stage.restart_times.pop_front();
-                }
-                let recent = stage.restart_times.len() as u32;
-                let restarting =
-                    !stopping && !contract && allowed && recent < stage.spec.max_restarts;
-                // Back off only in a crash loop: each incarnation in a row that died within
-                // `CRASH_LOOP_LIFETIME` of its start doubles the delay (100 ms to 1.6 s); one
-                // that ran longer resets it, so isolated faults are restarted at once.
-                if now.duration_since(stage.spawned_at) < CRASH_LOOP_LIFETIME {
-                    stage.quick_failures += 1;
-                } else {
-                    stage.quick_failures = 0;
-                }
-                if restarting {
-                    let backoff =
-                        Duration::from_millis(100 << stage.quick_failures.saturating_sub(1).min(4));
-                    stage.next_start = Some(now + backoff);
-                } else if !stopping {
-                    let why = if contract {
-                        format!(
-                            "{reason}: {}",
-                            stage
-                                .exits
-                                .last()
-                                .map(|e| e.last_log_line.as_str())
-                                .unwrap_or("")
-                        )
-                    } else if allowed {
-                        format!(
-                            "{reason}; gave up after {recent} restarts within {:.0} s",
-                            window.as_secs_f64()
-                        )
-                    } else {
-                        format!("{reason}; restart policy {:?}", stage.spec.restart)
-                    };
-                    stage.gave_up = Some(why.clone());
-                    events.push(StageEvent::GaveUp { role, reason: why });
-                }
-                events.push(StageEvent::Exited {
-                    role,
-                    record_index: stage.exits.len() - 1,
-                    restarting,
-                });
+                stage.on_exit(status, now, elapsed, self.stopping, &mut events);
                 continue;
             }
-            // A hang: no heartbeat for too long, or never ready.
-            if let (Some(_), false) = (stage.child.as_ref(), stopping) {
-                let limit = Duration::from_millis(stage.spec.heartbeat_timeout_ms);
-                let silent = match stage.last_heartbeat {
-                    Some(t) => stage.ready && now.duration_since(t) > limit,
-                    None => now.duration_since(stage.spawned_at) > startup_timeout,
-                };
-                let deadline = Duration::from_millis(stage.spec.input_deadline_ms);
-                let held = if stage.ready {
-                    stage.deadline.waited(now).filter(|w| *w > deadline)
-                } else {
-                    None
-                };
-                if (silent || held.is_some()) && stage.killed_for.is_none() {
-                    stage.killed_for = Some(if let (false, Some(w)) = (silent, held) {
-                        format!("held an input for {} ms without an output", w.as_millis())
-                    } else if stage.last_heartbeat.is_some() {
-                        format!("no heartbeat for {} ms", stage.spec.heartbeat_timeout_ms)
-                    } else {
-                        format!("not ready after {} s", startup_timeout.as_secs())
-                    });
-                    if let Some(pid) = stage.pid {
-                        signal_group(pid, libc::SIGKILL);
-                    }
-                    events.push(StageEvent::Hung { role });
-                }
+            if !self.stopping {
+                stage.check_hang(now, self.startup_timeout, &mut events);
             }
-            // A restart that is due.
-            if stage.next_start.is_some_and(|t| now >= t) && !stopping {
-                self.stages[i].restarts += 1;
-                self.stages[i].restart_times.push_back(now);
-                match self.spawn(i) {
-                    Ok(()) => events.push(StageEvent::Restarted {
-                        role,
-                        pid: self.stages[i].pid.unwrap_or(0),
-                    }),
-                    Err(e) => {
-                        let reason = e.to_string();
-                        self.stages[i].gave_up = Some(reason.clone());
-                        self.stages[i].next_start = None;
-                        events.push(StageEvent::GaveUp { role, reason });
-                    }
-                }
-            }
+            self.restart_if_due(i, now, &mut events);
         }
         events
+    }
+
+    /// A restart that is due: the stage spawned again, or given up on if it cannot be.
+    fn restart_if_due(&mut self, i: usize, now: Instant, events: &mut Vec<StageEvent>) {
+        let due = self.stages[i].next_start.is_some_and(|t| now >= t) && !self.stopping;
+        if !due {
+            return;
+        }
+        let role = self.stages[i].spec.role;
+        self.stages[i].restarts += 1;
+        self.stages[i].restart_times.push_back(now);
+        match self.spawn(i) {
+            Ok(()) => events.push(StageEvent::Restarted {
+                role,
+                pid: self.stages[i].pid.unwrap_or(0),
+            }),
+            Err(e) => {
+                let reason = e.to_string();
+                self.stages[i].gave_up = Some(reason.clone());
+                self.stages[i].next_start = None;
+                events.push(StageEvent::GaveUp { role, reason });
+            }
+        }
     }
 
     /// Reads each live stage's CPU time from /proc.
