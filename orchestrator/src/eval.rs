@@ -575,186 +575,228 @@ pub fn plots(cells: &[EvalCell]) -> Vec<(String, crate::plot::Chart)> {
             .copied()
             .filter(|c| c.scenario == scenario && c.sweep_key.as_deref() == key)
             .collect();
-        let distinct = |f: &dyn Fn(&EvalCell) -> String| {
-            let mut v: Vec<String> = Vec::new();
-            for c in &group {
-                let x = f(c);
-                if !v.contains(&x) {
-                    v.push(x);
-                }
-            }
-            v
-        };
-        let values = distinct(&|c| c.sweep_value.clone().unwrap_or_default());
-        let limits = distinct(&|c| c.max_steps.to_string());
-        let numeric = values.iter().all(|v| v.parse::<f64>().is_ok());
-        // (x axis name, x of a cell, the other variable's value of a cell, its name)
-        type Axis<'a> = (
-            String,
-            Box<dyn Fn(&EvalCell) -> Option<f64> + 'a>,
-            Box<dyn Fn(&EvalCell) -> String + 'a>,
-        );
-        let mut axes: Vec<(Axis, Vec<String>, &str)> = Vec::new();
-        if let (Some(k), true, true) = (key, values.len() >= 2, numeric) {
-            axes.push((
-                (
-                    k.to_string(),
-                    Box::new(|c: &EvalCell| c.sweep_value.as_deref().and_then(|v| v.parse().ok())),
-                    Box::new(|c: &EvalCell| c.max_steps.to_string()),
-                ),
-                limits.clone(),
-                "max_steps",
-            ));
-        }
-        if limits.len() >= 2 {
-            axes.push((
-                (
-                    "max_steps".to_string(),
-                    Box::new(|c: &EvalCell| Some(c.max_steps as f64)),
-                    Box::new(|c: &EvalCell| c.sweep_value.clone().unwrap_or_default()),
-                ),
-                values.clone(),
-                key.unwrap_or(""),
-            ));
-        }
-        for ((x_name, x_of, other_of), others, other_name) in axes {
-            for other in &others {
-                let at: Vec<&EvalCell> = group
-                    .iter()
-                    .copied()
-                    .filter(|c| other_of(c) == *other)
-                    .collect();
-                let mut stem_tail = format!("{scenario}-{x_name}");
-                let mut title_tail = format!("{scenario}, against {x_name}");
-                if others.len() > 1 {
-                    let _ = write!(stem_tail, "-{other_name}={other}");
-                    let _ = write!(title_tail, ", {other_name}={other}");
-                }
-                let runs = at.iter().map(|c| c.runs).max().unwrap_or(1);
-                if runs > 1 {
-                    let _ = write!(title_tail, " (mean ± SD over {runs} runs)");
-                }
-                let series = |y: &YOf| {
-                    let mut agents: Vec<&str> = Vec::new();
-                    for c in &at {
-                        if !agents.contains(&c.agent.as_str()) {
-                            agents.push(&c.agent);
-                        }
-                    }
-                    agents
-                        .iter()
-                        .enumerate()
-                        .map(|(i, a)| {
-                            let mut points: Vec<(f64, f64, Option<f64>)> = at
-                                .iter()
-                                .filter(|c| c.agent == *a)
-                                .filter_map(|c| {
-                                    let (v, sd) = y(c)?;
-                                    Some((x_of(c)?, v, sd.filter(|_| c.runs > 1)))
-                                })
-                                .collect();
-                            points.sort_by(|p, q| p.0.total_cmp(&q.0));
-                            crate::plot::Series {
-                                label: a.to_string(),
-                                points,
-                                colour: crate::plot::PALETTE[i % crate::plot::PALETTE.len()],
-                                stroke: 2,
-                                marks: true,
-                            }
-                        })
-                        .collect::<Vec<_>>()
-                };
-                out.push((
-                    format!("sr-{stem_tail}"),
-                    crate::plot::Chart {
-                        title: format!("Success rate, {title_tail}"),
-                        x_label: x_name.clone(),
-                        y_label: "SR (%)".into(),
-                        series: series(&|c| {
-                            Some((100.0 * c.sr_mean, c.sr_sd.map(|sd| 100.0 * sd)))
-                        }),
-                        y_range: Some((0.0, 100.0)),
-                    },
-                ));
-                out.push((
-                    format!("rpl-{stem_tail}"),
-                    crate::plot::Chart {
-                        title: format!("Relative path length, {title_tail}"),
-                        x_label: x_name.clone(),
-                        y_label: "RPL".into(),
-                        series: series(&|c| c.rpl_mean.map(|m| (m, c.rpl_sd))),
-                        y_range: None,
-                    },
-                ));
+        for axis in plot_axes(&group, key) {
+            for other in &axis.others {
+                out.extend(plot_pair(scenario, &axis, other, &group));
             }
         }
     }
     out
 }
 
-/// The markdown tables: SR and RPL per agent (rows) and scenario (columns), then the anomalies
-/// and how the episodes ended.
-pub fn render_markdown(cells: &[EvalCell]) -> String {
+/// One x axis of a group's plots: the sweep value or the step limit. The other of the two
+/// takes `others`, a pair of plots for each.
+struct PlotAxis<'a> {
+    name: String,
+    x_of: fn(&EvalCell) -> Option<f64>,
+    other_of: fn(&EvalCell) -> String,
+    others: Vec<String>,
+    other_name: &'a str,
+}
+
+/// The axes a group of cells (one scenario and sweep key) is plotted against: the sweep key
+/// if it takes two numeric values or more, the step limit if it takes two or more.
+fn plot_axes<'a>(group: &[&EvalCell], key: Option<&'a str>) -> Vec<PlotAxis<'a>> {
+    let distinct = |f: &dyn Fn(&EvalCell) -> String| {
+        let mut v: Vec<String> = Vec::new();
+        for c in group {
+            let x = f(c);
+            if !v.contains(&x) {
+                v.push(x);
+            }
+        }
+        v
+    };
+    let values = distinct(&|c| c.sweep_value.clone().unwrap_or_default());
+    let limits = distinct(&|c| c.max_steps.to_string());
+    let numeric = values.iter().all(|v| v.parse::<f64>().is_ok());
+    let mut axes = Vec::new();
+    if let (Some(k), true, true) = (key, values.len() >= 2, numeric) {
+        axes.push(PlotAxis {
+            name: k.to_string(),
+            x_of: |c| c.sweep_value.as_deref().and_then(|v| v.parse().ok()),
+            other_of: |c| c.max_steps.to_string(),
+            others: limits.clone(),
+            other_name: "max_steps",
+        });
+    }
+    if limits.len() >= 2 {
+        axes.push(PlotAxis {
+            name: "max_steps".to_string(),
+            x_of: |c| Some(c.max_steps as f64),
+            other_of: |c| c.sweep_value.clone().unwrap_or_default(),
+            others: values,
+            other_name: key.unwrap_or(""),
+        });
+    }
+    axes
+}
+
+/// SR and RPL of the cells of `group` at `other`, against `axis`.
+fn plot_pair(
+    scenario: &str,
+    axis: &PlotAxis,
+    other: &str,
+    group: &[&EvalCell],
+) -> [(String, crate::plot::Chart); 2] {
+    let x_name = &axis.name;
+    let at: Vec<&EvalCell> = group
+        .iter()
+        .copied()
+        .filter(|c| (axis.other_of)(c) == other)
+        .collect();
+    let mut stem_tail = format!("{scenario}-{x_name}");
+    let mut title_tail = format!("{scenario}, against {x_name}");
+    if axis.others.len() > 1 {
+        let _ = write!(stem_tail, "-{}={other}", axis.other_name);
+        let _ = write!(title_tail, ", {}={other}", axis.other_name);
+    }
+    let runs = at.iter().map(|c| c.runs).max().unwrap_or(1);
+    if runs > 1 {
+        let _ = write!(title_tail, " (mean ± SD over {runs} runs)");
+    }
+    let series = |y: &YOf| agent_series(&at, axis.x_of, y);
+    [
+        (
+            format!("sr-{stem_tail}"),
+            crate::plot::Chart {
+                title: format!("Success rate, {title_tail}"),
+                x_label: x_name.clone(),
+                y_label: "SR (%)".into(),
+                series: series(&|c| Some((100.0 * c.sr_mean, c.sr_sd.map(|sd| 100.0 * sd)))),
+                y_range: Some((0.0, 100.0)),
+            },
+        ),
+        (
+            format!("rpl-{stem_tail}"),
+            crate::plot::Chart {
+                title: format!("Relative path length, {title_tail}"),
+                x_label: x_name.clone(),
+                y_label: "RPL".into(),
+                series: series(&|c| c.rpl_mean.map(|m| (m, c.rpl_sd))),
+                y_range: None,
+            },
+        ),
+    ]
+}
+
+/// A line per agent of `at`: `y` of its cells against `x_of`, with the SD as error bars when
+/// a cell has several runs.
+fn agent_series(
+    at: &[&EvalCell],
+    x_of: fn(&EvalCell) -> Option<f64>,
+    y: &YOf,
+) -> Vec<crate::plot::Series> {
     let mut agents: Vec<&str> = Vec::new();
-    let mut scenarios: Vec<&str> = Vec::new();
-    for c in cells {
+    for c in at {
         if !agents.contains(&c.agent.as_str()) {
             agents.push(&c.agent);
         }
-        if !scenarios.contains(&c.column.as_str()) {
-            scenarios.push(&c.column);
+    }
+    agents
+        .iter()
+        .enumerate()
+        .map(|(i, a)| {
+            let mut points: Vec<(f64, f64, Option<f64>)> = at
+                .iter()
+                .filter(|c| c.agent == *a)
+                .filter_map(|c| {
+                    let (v, sd) = y(c)?;
+                    Some((x_of(c)?, v, sd.filter(|_| c.runs > 1)))
+                })
+                .collect();
+            points.sort_by(|p, q| p.0.total_cmp(&q.0));
+            crate::plot::Series {
+                label: a.to_string(),
+                points,
+                colour: crate::plot::PALETTE[i % crate::plot::PALETTE.len()],
+                stroke: 2,
+                marks: true,
+            }
+        })
+        .collect()
+}
+
+/// The agents (rows) and columns of the tables, in the order the cells come.
+struct Grid<'a> {
+    cells: &'a [EvalCell],
+    agents: Vec<&'a str>,
+    columns: Vec<&'a str>,
+}
+
+impl<'a> Grid<'a> {
+    fn new(cells: &'a [EvalCell]) -> Grid<'a> {
+        let mut agents: Vec<&str> = Vec::new();
+        let mut columns: Vec<&str> = Vec::new();
+        for c in cells {
+            if !agents.contains(&c.agent.as_str()) {
+                agents.push(&c.agent);
+            }
+            if !columns.contains(&c.column.as_str()) {
+                columns.push(&c.column);
+            }
+        }
+        Grid {
+            cells,
+            agents,
+            columns,
         }
     }
-    let find = |a: &str, s: &str| cells.iter().find(|c| c.agent == a && c.column == s);
-    let mut out = String::new();
-    let header = |out: &mut String, first: &str| {
-        let _ = write!(out, "| {first} |");
-        for s in &scenarios {
+
+    /// A table under `title`: `f` of each agent's cell in each column, `-` where there is none.
+    fn table(&self, out: &mut String, title: &str, f: &dyn Fn(&EvalCell) -> String) {
+        let _ = writeln!(out, "{title}\n");
+        let _ = write!(out, "| agent |");
+        for s in &self.columns {
             let _ = write!(out, " {s} |");
         }
         let _ = write!(out, "\n|---|");
-        for _ in &scenarios {
+        for _ in &self.columns {
             let _ = write!(out, "---:|");
         }
         out.push('\n');
-    };
-    let table = |out: &mut String, title: &str, f: &dyn Fn(&EvalCell) -> String| {
-        let _ = writeln!(out, "{title}\n");
-        header(out, "agent");
-        for a in &agents {
+        for a in &self.agents {
             let _ = write!(out, "| {a} |");
-            for s in &scenarios {
-                let v = find(a, s).map(f).unwrap_or_else(|| "-".into());
+            for s in &self.columns {
+                let cell = self.cells.iter().find(|c| c.agent == *a && c.column == *s);
+                let v = cell.map(f).unwrap_or_else(|| "-".into());
                 let _ = write!(out, " {v} |");
             }
             out.push('\n');
         }
         out.push('\n');
-    };
+    }
+}
+
+/// The markdown tables: SR and RPL per agent (rows) and scenario (columns), then the anomalies
+/// and how the episodes ended.
+pub fn render_markdown(cells: &[EvalCell]) -> String {
+    let grid = Grid::new(cells);
+    let mut out = String::new();
     if cells.iter().any(|c| c.runs > 1) {
-        table(
+        grid.table(
             &mut out,
             "Success rate (mean ± SD over the runs; successes / episodes of all runs):",
             &success_rate,
         );
-        table(
+        grid.table(
             &mut out,
             "Relative path length of the successful episodes (mean ± SD of the runs' means; with one run, over its episodes):",
             &rpl,
         );
     } else {
-        table(
+        grid.table(
             &mut out,
             "Success rate (successes / episodes):",
             &success_rate,
         );
-        table(
+        grid.table(
             &mut out,
             "Relative path length of the successful episodes (mean ± SD):",
             &rpl,
         );
     }
-    table(
+    grid.table(
         &mut out,
         "Anomalies after which truth saw the target tracked again (reacquired / anomalies):",
         &|c| format!("{}/{}", c.reacquired, c.anomalies),
@@ -763,17 +805,17 @@ pub fn render_markdown(cells: &[EvalCell]) -> String {
         Some(p) => format!("{:.0} / {:.0} / {:.0} / {:.0}", p[0], p[1], p[2], p[3]),
         None => "- / - / - / -".to_string(),
     };
-    table(
+    grid.table(
         &mut out,
         "Why the target was not tracked (% of untracked frames: hidden / look-alike / off-centre / out of view):",
         &|c| shares(&c.lost_causes),
     );
-    table(
+    grid.table(
         &mut out,
         "The same after the anomalies never recovered:",
         &|c| shares(&c.lost_causes_unrecovered),
     );
-    table(&mut out, "How the episodes ended:", &|c| {
+    grid.table(&mut out, "How the episodes ended:", &|c| {
         c.outcomes
             .iter()
             .map(|(k, n)| format!("{n} {}", k.trim_start_matches("failed: ")))
