@@ -159,100 +159,20 @@ impl Pipeline {
 
     /// Parses pipeline text as if it were the file `path`.
     pub fn parse(path: &Path, text: &str) -> Result<Pipeline, PipelineError> {
-        let err_at = |offset: Option<usize>, field: Option<String>, message: String| {
-            let (line, column) = match offset {
-                Some(o) => {
-                    let (l, c) = line_col(text, o);
-                    (Some(l), Some(c))
-                }
-                None => (None, None),
-            };
-            PipelineError {
-                path: path.to_path_buf(),
-                line,
-                column,
-                field,
-                message,
-            }
-        };
+        let src = Source { path, text };
         let file: PipelineFile = toml::from_str(text).map_err(|e| {
             let offset = e.span().map(|s| s.start);
             let field = offset.and_then(|o| field_at(text, o));
-            err_at(offset, field, e.message().trim().to_string())
+            src.error(offset, field, e.message().trim().to_string())
         })?;
         let base_dir = path.parent().unwrap_or(Path::new(".")).to_path_buf();
         let mut stages = Vec::new();
         for (name, stage) in &file.stages {
-            let role = StageId::from_name(name.get_ref())
-                .filter(|r| *r != StageId::Supervisor)
-                .ok_or_else(|| {
-                    err_at(
-                        Some(name.span().start),
-                        Some(format!("stages.{}", name.get_ref())),
-                        format!(
-                            "unknown stage '{}'; the stages are simulator, perception, memory, cognition, policy",
-                            name.get_ref()
-                        ),
-                    )
-                })?;
-            let spec = stage.get_ref();
-            let field = format!("stages.{}.command", name.get_ref());
-            let command = spec.command.as_deref().map(str::trim).unwrap_or("");
-            if command.is_empty() {
-                return Err(err_at(
-                    Some(stage.span().start),
-                    Some(field),
-                    "missing command: say which program runs this stage".into(),
-                ));
-            }
-            let program = resolve_command(command, &base_dir).ok_or_else(|| {
-                err_at(
-                    Some(stage.span().start),
-                    Some(field.clone()),
-                    format!(
-                        "command '{command}' not found (looked {})",
-                        if command.contains('/') {
-                            format!("relative to {}", base_dir.display())
-                        } else {
-                            "next to the cel binary and on $PATH".into()
-                        }
-                    ),
-                )
-            })?;
-            let wait = match &spec.wait {
-                None => WaitStrategy::Block,
-                Some(w) => w.get_ref().parse().map_err(|e: WaitStrategyError| {
-                    err_at(
-                        Some(w.span().start),
-                        Some(format!("stages.{}.wait", name.get_ref())),
-                        e.to_string(),
-                    )
-                })?,
-            };
-            stages.push(StageSpec {
-                role,
-                command_text: command.to_string(),
-                program,
-                args: spec.args.clone(),
-                env: spec.env.clone(),
-                restart: spec.restart,
-                max_restarts: spec.max_restarts,
-                restart_window: std::time::Duration::from_secs_f64(
-                    if spec.restart_window_s.is_finite() {
-                        spec.restart_window_s.clamp(0.1, 1e7)
-                    } else {
-                        1e7
-                    },
-                ),
-                heartbeat_timeout_ms: spec.heartbeat_timeout_ms.max(100),
-                input_deadline_ms: spec.input_deadline_ms.max(50),
-                wait,
-                config: spec.config.clone(),
-            });
+            stages.push(src.stage(name, stage, &base_dir)?);
         }
         for role in StageId::PIPELINE {
             if !stages.iter().any(|s| s.role == role) {
-                return Err(err_at(
+                return Err(src.error(
                     None,
                     Some(format!("stages.{}", role.name())),
                     format!(
@@ -319,6 +239,128 @@ impl Pipeline {
         stage.program = program;
         stage.args = words.map(str::to_string).collect();
         Ok(())
+    }
+}
+
+/// Pipeline text and the file it is read as, for errors that name a line and a field.
+struct Source<'a> {
+    path: &'a Path,
+    text: &'a str,
+}
+
+impl Source<'_> {
+    fn error(
+        &self,
+        offset: Option<usize>,
+        field: Option<String>,
+        message: String,
+    ) -> PipelineError {
+        let (line, column) = match offset {
+            Some(o) => {
+                let (l, c) = line_col(self.text, o);
+                (Some(l), Some(c))
+            }
+            None => (None, None),
+        };
+        PipelineError {
+            path: self.path.to_path_buf(),
+            line,
+            column,
+            field,
+            message,
+        }
+    }
+
+    /// The `[stages.NAME]` table: its role, program (resolved against `base_dir`), restart
+    /// rules, wait strategy and configuration.
+    fn stage(
+        &self,
+        name: &toml::Spanned<String>,
+        stage: &toml::Spanned<StageFile>,
+        base_dir: &Path,
+    ) -> Result<StageSpec, PipelineError> {
+        let role = StageId::from_name(name.get_ref())
+            .filter(|r| *r != StageId::Supervisor)
+            .ok_or_else(|| {
+                self.error(
+                    Some(name.span().start),
+                    Some(format!("stages.{}", name.get_ref())),
+                    format!(
+                        "unknown stage '{}'; the stages are simulator, perception, memory, cognition, policy",
+                        name.get_ref()
+                    ),
+                )
+            })?;
+        let spec = stage.get_ref();
+        let (command, program) = self.command(name, stage, base_dir)?;
+        let wait = match &spec.wait {
+            None => WaitStrategy::Block,
+            Some(w) => w.get_ref().parse().map_err(|e: WaitStrategyError| {
+                self.error(
+                    Some(w.span().start),
+                    Some(format!("stages.{}.wait", name.get_ref())),
+                    e.to_string(),
+                )
+            })?,
+        };
+        Ok(StageSpec {
+            role,
+            command_text: command.to_string(),
+            program,
+            args: spec.args.clone(),
+            env: spec.env.clone(),
+            restart: spec.restart,
+            max_restarts: spec.max_restarts,
+            restart_window: std::time::Duration::from_secs_f64(
+                if spec.restart_window_s.is_finite() {
+                    spec.restart_window_s.clamp(0.1, 1e7)
+                } else {
+                    1e7
+                },
+            ),
+            heartbeat_timeout_ms: spec.heartbeat_timeout_ms.max(100),
+            input_deadline_ms: spec.input_deadline_ms.max(50),
+            wait,
+            config: spec.config.clone(),
+        })
+    }
+
+    /// A stage's command as written, and the program it names.
+    fn command<'s>(
+        &self,
+        name: &toml::Spanned<String>,
+        stage: &'s toml::Spanned<StageFile>,
+        base_dir: &Path,
+    ) -> Result<(&'s str, PathBuf), PipelineError> {
+        let field = format!("stages.{}.command", name.get_ref());
+        let command = stage
+            .get_ref()
+            .command
+            .as_deref()
+            .map(str::trim)
+            .unwrap_or("");
+        if command.is_empty() {
+            return Err(self.error(
+                Some(stage.span().start),
+                Some(field),
+                "missing command: say which program runs this stage".into(),
+            ));
+        }
+        let program = resolve_command(command, base_dir).ok_or_else(|| {
+            self.error(
+                Some(stage.span().start),
+                Some(field.clone()),
+                format!(
+                    "command '{command}' not found (looked {})",
+                    if command.contains('/') {
+                        format!("relative to {}", base_dir.display())
+                    } else {
+                        "next to the cel binary and on $PATH".into()
+                    }
+                ),
+            )
+        })?;
+        Ok((command, program))
     }
 }
 
