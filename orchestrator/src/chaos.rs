@@ -345,6 +345,48 @@ fn quantile(mut v: Vec<f64>, q: f64) -> Option<f64> {
     Some(v[rank - 1])
 }
 
+/// What became of fault `f`: its detection, the replacement's readiness and first output,
+/// control back and the frames lost, the episode it hit and how that ended.
+fn fault_outcome(
+    summary: &RunSummary,
+    f: &Fault,
+    period: Option<u64>,
+    captured: &CaptureTimes,
+    run_started_ns: u64,
+) -> FaultOutcome {
+    let exit = summary
+        .stages
+        .iter()
+        .filter(|s| s.stage == f.stage)
+        .flat_map(|s| s.exits.iter())
+        .find(|e| e.pid == f.pid);
+    let back = control_back(&summary.frame_control, captured, f.sent_ns);
+    let episode = episode_at(&summary.frame_control, f.sent_ns);
+    FaultOutcome {
+        stage: f.stage.clone(),
+        signal: f.signal,
+        pid: f.pid,
+        at_s: f.sent_ns.saturating_sub(run_started_ns) as f64 / 1e9,
+        detect_ms: exit.map(|e| e.at_ns.saturating_sub(f.sent_ns) as f64 / 1e6),
+        ready_ms: exit.and_then(|e| e.ready_again_ms),
+        first_output_ms: exit.and_then(|e| e.first_output_ms),
+        control_back_ms: back.map(|(applied, _)| applied.saturating_sub(f.sent_ns) as f64 / 1e6),
+        frames_lost: back
+            .zip(period)
+            .map(|((_, acted), p)| acted.saturating_sub(f.sent_ns) / p),
+        episode,
+        episode_outcome: episode.and_then(|e| {
+            summary
+                .episode_results
+                .iter()
+                .find(|r| r.episode == e)
+                .map(|r| r.status.clone())
+        }),
+        reason: exit.map(|e| e.reason.clone()),
+        recovered: exit.is_some_and(|e| e.ready_again_ms.is_some()),
+    }
+}
+
 impl ChaosReport {
     pub fn new(
         summary: &RunSummary,
@@ -356,40 +398,7 @@ impl ChaosReport {
         let captured = capture_times(&summary.frame_control);
         let outcomes: Vec<FaultOutcome> = faults
             .iter()
-            .map(|f| {
-                let exit = summary
-                    .stages
-                    .iter()
-                    .filter(|s| s.stage == f.stage)
-                    .flat_map(|s| s.exits.iter())
-                    .find(|e| e.pid == f.pid);
-                let back = control_back(&summary.frame_control, &captured, f.sent_ns);
-                let episode = episode_at(&summary.frame_control, f.sent_ns);
-                FaultOutcome {
-                    stage: f.stage.clone(),
-                    signal: f.signal,
-                    pid: f.pid,
-                    at_s: f.sent_ns.saturating_sub(run_started_ns) as f64 / 1e9,
-                    detect_ms: exit.map(|e| e.at_ns.saturating_sub(f.sent_ns) as f64 / 1e6),
-                    ready_ms: exit.and_then(|e| e.ready_again_ms),
-                    first_output_ms: exit.and_then(|e| e.first_output_ms),
-                    control_back_ms: back
-                        .map(|(applied, _)| applied.saturating_sub(f.sent_ns) as f64 / 1e6),
-                    frames_lost: back
-                        .zip(period)
-                        .map(|((_, acted), p)| acted.saturating_sub(f.sent_ns) / p),
-                    episode,
-                    episode_outcome: episode.and_then(|e| {
-                        summary
-                            .episode_results
-                            .iter()
-                            .find(|r| r.episode == e)
-                            .map(|r| r.status.clone())
-                    }),
-                    reason: exit.map(|e| e.reason.clone()),
-                    recovered: exit.is_some_and(|e| e.ready_again_ms.is_some()),
-                }
-            })
+            .map(|f| fault_outcome(summary, f, period, &captured, run_started_ns))
             .collect();
         let detect: Vec<f64> = outcomes.iter().filter_map(|o| o.detect_ms).collect();
         let ready: Vec<f64> = outcomes.iter().filter_map(|o| o.ready_ms).collect();

@@ -95,14 +95,49 @@ fn span(values: impl Iterator<Item = f64>) -> Option<(f64, f64)> {
         })
 }
 
+/// The x axis: the points' span, padded 4 % (2 wide around a single x); none without points.
+fn x_range(chart: &Chart) -> Option<(f64, f64)> {
+    let (x0, x1) = span(
+        chart
+            .series
+            .iter()
+            .flat_map(|s| s.points.iter())
+            .map(|p| p.0),
+    )?;
+    Some(if x1 - x0 < 1e-9 {
+        (x0 - 1.0, x1 + 1.0)
+    } else {
+        let pad = (x1 - x0) * 0.04;
+        (x0 - pad, x1 + pad)
+    })
+}
+
+/// The y axis: the chart's own, or the span of the points and their error bars, padded 5 %.
+fn y_range(chart: &Chart) -> (f64, f64) {
+    if let Some(r) = chart.y_range {
+        return r;
+    }
+    let points = chart.series.iter().flat_map(|s| s.points.iter());
+    let (lo, hi) = span(points.flat_map(|&(_, y, sd)| {
+        let sd = sd.unwrap_or(0.0);
+        [y - sd, y + sd]
+    }))
+    .unwrap_or((0.0, 1.0));
+    if hi - lo < 1e-9 {
+        (lo - 1.0, hi + 1.0)
+    } else {
+        let pad = (hi - lo) * 0.05;
+        (lo - pad, hi + pad)
+    }
+}
+
 fn draw<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, chart: &Chart) -> Result<(), String>
 where
     DB::ErrorType: 'static,
 {
     let err = |e: DrawingAreaErrorKind<DB::ErrorType>| e.to_string();
     root.fill(&WHITE).map_err(err)?;
-    let points = || chart.series.iter().flat_map(|s| s.points.iter());
-    let Some((x0, x1)) = span(points().map(|p| p.0)) else {
+    let Some((x0, x1)) = x_range(chart) else {
         root.draw(&Text::new(
             "no data yet",
             ((SIZE.0 / 2) as i32 - 40, (SIZE.1 / 2) as i32),
@@ -111,28 +146,7 @@ where
         .map_err(err)?;
         return Ok(());
     };
-    let (x0, x1) = if x1 - x0 < 1e-9 {
-        (x0 - 1.0, x1 + 1.0)
-    } else {
-        let pad = (x1 - x0) * 0.04;
-        (x0 - pad, x1 + pad)
-    };
-    let (y0, y1) = match chart.y_range {
-        Some(r) => r,
-        None => {
-            let (lo, hi) = span(points().flat_map(|&(_, y, sd)| {
-                let sd = sd.unwrap_or(0.0);
-                [y - sd, y + sd]
-            }))
-            .unwrap_or((0.0, 1.0));
-            if hi - lo < 1e-9 {
-                (lo - 1.0, hi + 1.0)
-            } else {
-                let pad = (hi - lo) * 0.05;
-                (lo - pad, hi + pad)
-            }
-        }
-    };
+    let (y0, y1) = y_range(chart);
     let mut c = ChartBuilder::on(root)
         .caption(&chart.title, (FONT, 18))
         .margin(12)
