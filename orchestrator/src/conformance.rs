@@ -14,7 +14,7 @@
 
 use crate::metrics::{percentiles, Percentiles};
 use crate::pipeline::{resolve_command, Pipeline, RestartPolicy, StageSpec};
-use crate::supervisor::Supervisor;
+use crate::supervisor::{ExitRecord, Supervisor};
 use cel_simulator::oracle::oracle_action;
 use cel_simulator::{Scenario, Simulation};
 use cel_stage::{Input, Output, Wakeable};
@@ -1505,6 +1505,31 @@ pub fn run(opts: &ConformanceOptions) -> Result<ConformanceReport, ConformanceEr
 
 type Checked = (Vec<Check>, ConformanceReport);
 
+/// The functional checks, skipped when the harness cannot join the candidate.
+const FUNCTIONAL_CHECKS: [&str; 8] = [
+    "ports",
+    "heartbeat",
+    "answers",
+    "header",
+    "trace",
+    "order",
+    "latency",
+    "payload",
+];
+
+/// What the steps of a check share: the options, the harness's node, the run, when the
+/// candidate started and the stage's input and output services.
+struct Harness<'a> {
+    opts: &'a ConformanceOptions,
+    node: &'a Node<ipc::Service>,
+    run_id: u64,
+    started: Instant,
+    ins: &'static [&'static str],
+    outs: &'static [&'static str],
+}
+
+/// The candidate's checks but `sigterm`: its services against the contract, then (if the
+/// harness can join them) its ports, heartbeat and answers to the inputs it is driven with.
 fn check_candidate(
     opts: &ConformanceOptions,
     config: &iceoryx2::config::Config,
@@ -1514,12 +1539,64 @@ fn check_candidate(
     scenario: &Scenario,
     started: Instant,
 ) -> Result<Checked, ConformanceError> {
-    let stage = opts.stage;
-    let (ins, outs) = stage_services(stage);
+    let (ins, outs) = stage_services(opts.stage);
+    let h = Harness {
+        opts,
+        node,
+        run_id,
+        started,
+        ins,
+        outs,
+    };
+    let mut report = new_report(opts);
+    let mut checks = Vec::new();
+    // 1. Discovery: wait until the candidate has created all its services (or ended).
     let mut expected: Vec<&'static str> = ins.iter().chain(outs.iter()).copied().collect();
     expected.push(Heartbeat::SERVICE);
-    let mut report = ConformanceReport {
-        stage: stage.name().to_string(),
+    let (found, ended) = h.discover(config, sup, &expected)?;
+    if !h.contract_checks(&expected, &found, ended.as_ref(), &mut checks) {
+        return Ok((checks, report));
+    }
+    // 2. The harness joins: heartbeats first, then the stage's neighbours.
+    let heartbeats: Input<Heartbeat> =
+        Input::open_standalone(node, &opts.domain).map_err(setup("heartbeat"))?;
+    let mut watch = Watch {
+        sup,
+        heartbeats: &heartbeats,
+        beats: Vec::new(),
+        ended: false,
+    };
+    let mut synth = Synth::new(scenario, opts.seed, opts.template_side);
+    let (ports, obs) = h.drive(&mut watch, &mut synth)?;
+    // Watch the heartbeats long enough for the gap check.
+    while started.elapsed() < MIN_WATCH && !watch.ended {
+        wait_on(&mut watch, &[], Duration::from_millis(50))?;
+    }
+    let watched = started.elapsed();
+    let pid = watch.sup.stages.first().and_then(|s| s.pid);
+    checks.push(ports);
+    checks.push(judge_heartbeats(opts.stage, pid, &watch.beats, watched));
+    let (mut judged, latency, own) = if opts.stage == StageId::Simulator {
+        judge_simulator(&obs, opts.budget)
+    } else {
+        judge_relay(opts.stage, &obs, opts.budget)
+    };
+    checks.append(&mut judged);
+    report.inputs_sent = obs.sent.iter().filter(|s| !s.burst).count() as u64;
+    report.burst = obs.sent.iter().filter(|s| s.burst).count() as u64;
+    report.answers = obs.answers.len() as u64;
+    report.latency_ms = percentiles(&latency, 1e6);
+    report.stage_time_ms = percentiles(&own, 1e6);
+    let mine: Vec<&Beat> = watch.beats.iter().filter(|b| Some(b.pid) == pid).collect();
+    report.heartbeats = mine.len() as u64;
+    report.skipped_reported = mine.last().map_or(0, |b| b.skipped);
+    Ok((checks, report))
+}
+
+/// The report before any check.
+fn new_report(opts: &ConformanceOptions) -> ConformanceReport {
+    ConformanceReport {
+        stage: opts.stage.name().to_string(),
         command: opts.spec.command_text.clone(),
         domain: opts.domain.to_string(),
         log: String::new(),
@@ -1534,113 +1611,183 @@ fn check_candidate(
         skipped_reported: 0,
         checks: Vec::new(),
         passed: false,
-    };
-    let mut checks = Vec::new();
+    }
+}
 
-    // 1. Discovery: wait until the candidate has created all its services (or ended).
-    let mut found;
-    let mut ended = None;
-    loop {
-        found = list_services(config, &opts.domain)?;
-        let complete = expected.iter().all(|s| {
-            found
-                .get(*s)
-                .is_some_and(|f| f.pubsub.is_some() && f.event.is_some())
-        });
-        let _ = sup.poll();
-        if let Some(e) = sup.stages.first().and_then(|s| s.exits.last()) {
-            ended = Some(e.clone());
-        }
-        if complete || ended.is_some() || started.elapsed() > opts.startup_timeout {
-            break;
-        }
-        std::thread::sleep(Duration::from_millis(25));
+/// A payload that is out of the contract: a negative or non-finite value, pose or camera not
+/// copied from the frame.
+fn similarity_problem(sent: &Sent, m: &SimilarityMap) -> Option<String> {
+    if m.values.iter().any(|v| !v.is_finite() || *v < 0.0) {
+        Some(format!(
+            "frame {}: a map value is negative or not finite",
+            m.header.frame_id
+        ))
+    } else if m.pose != sent.pose || m.camera != sent.camera {
+        Some(format!(
+            "frame {}: pose or camera not copied from the frame",
+            m.header.frame_id
+        ))
+    } else {
+        None
     }
-    let cmp = compare_with_contract(&expected, &found, &opts.domain);
-    let names: Vec<String> = expected.iter().map(|s| s.to_string()).collect();
-    let mut missing = cmp.missing.clone();
-    if let Some(e) = &ended {
-        missing.insert(
-            0,
-            format!(
-                "the candidate ended {:.1} s after its start: {}{}",
-                started.elapsed().as_secs_f64(),
-                e.reason,
-                if e.last_log_line.is_empty() {
-                    String::new()
-                } else {
-                    format!(": {}", e.last_log_line)
-                }
-            ),
-        );
-    } else if !missing.is_empty() {
-        missing.insert(
-            0,
-            format!("not opened within {} s", opts.startup_timeout.as_secs_f64()),
-        );
+}
+
+/// A payload that is out of the contract: a non-finite value, the pose not copied, a history
+/// or peaks out of bounds.
+fn fused_problem(sent: &Sent, f: &FusedState) -> Option<String> {
+    let finite = f.raw.iter().chain(f.fused.iter()).all(|v| v.is_finite());
+    if !finite {
+        Some(format!(
+            "frame {}: a map value is not finite",
+            f.header.frame_id
+        ))
+    } else if f.pose != sent.pose {
+        Some(format!("frame {}: pose not copied", f.header.frame_id))
+    } else if f.history_len as usize > HISTORY
+        || f.peaks.n as usize > MAX_PEAKS
+        || f.n_tracked as usize > MAX_PEAKS
+    {
+        Some(format!(
+            "frame {}: history_len {} / peaks {} / tracked {} out of bounds",
+            f.header.frame_id, f.history_len, f.peaks.n, f.n_tracked
+        ))
+    } else {
+        None
     }
-    checks.push(check(
-        "services",
-        &missing,
-        format!("opens {} (each with its event service)", names.join(", ")),
-    ));
-    checks.push(check(
-        "types",
-        &cmp.types,
-        "every payload type name, size and alignment as in the contract",
-    ));
-    checks.push(check(
-        "qos",
-        &cmp.qos,
-        "buffer, history, port, node and borrow limits and safe overflow as in the contract",
-    ));
-    let functional = [
-        "ports",
-        "heartbeat",
-        "answers",
-        "header",
-        "trace",
-        "order",
-        "latency",
-        "payload",
-    ];
-    if ended.is_some() || !cmp.types.is_empty() || !cmp.qos.is_empty() {
-        let why = if ended.is_some() {
-            "the candidate had ended"
-        } else {
-            "its services differ from the contract: the harness cannot join them"
-        };
-        for name in functional {
-            checks.push(skipped(name, why));
+}
+
+/// A payload that is out of the contract: the pose not copied, a rule action out of range, a
+/// policy state too long or not finite.
+fn decision_problem(sent: &Sent, dcs: &Decision) -> Option<String> {
+    let n = dcs.policy_state_len as usize;
+    if dcs.pose != sent.pose {
+        Some(format!("frame {}: pose not copied", dcs.header.frame_id))
+    } else if dcs.rule_action as usize >= NUM_ACTIONS && dcs.rule_action != NO_ACTION {
+        Some(format!(
+            "frame {}: rule action {}",
+            dcs.header.frame_id, dcs.rule_action
+        ))
+    } else if n > POLICY_STATE_DIM || dcs.policy_state[..n].iter().any(|v| !v.is_finite()) {
+        Some(format!(
+            "frame {}: policy state length {n} or a value not finite",
+            dcs.header.frame_id
+        ))
+    } else {
+        None
+    }
+}
+
+/// A payload that is out of the contract: an action index out of range.
+fn action_problem(_: &Sent, a: &Action) -> Option<String> {
+    (a.action as usize >= NUM_ACTIONS && a.action != NO_ACTION)
+        .then(|| format!("frame {}: action index {}", a.header.frame_id, a.action))
+}
+
+impl Harness<'_> {
+    /// Waits until the candidate has created every `expected` service (or ended, or the
+    /// startup timeout passed): the services found, and how it ended if it did.
+    fn discover(
+        &self,
+        config: &iceoryx2::config::Config,
+        sup: &mut Supervisor,
+        expected: &[&'static str],
+    ) -> Result<(BTreeMap<String, Found>, Option<ExitRecord>), ConformanceError> {
+        let opts = self.opts;
+        let mut ended = None;
+        loop {
+            let found = list_services(config, &opts.domain)?;
+            let complete = expected.iter().all(|s| {
+                found
+                    .get(*s)
+                    .is_some_and(|f| f.pubsub.is_some() && f.event.is_some())
+            });
+            let _ = sup.poll();
+            if let Some(e) = sup.stages.first().and_then(|s| s.exits.last()) {
+                ended = Some(e.clone());
+            }
+            if complete || ended.is_some() || self.started.elapsed() > opts.startup_timeout {
+                return Ok((found, ended));
+            }
+            std::thread::sleep(Duration::from_millis(25));
         }
-        return Ok((checks, report));
     }
 
-    // 2. The harness joins: heartbeats first, then the stage's neighbours.
-    let heartbeats: Input<Heartbeat> =
-        Input::open_standalone(node, &opts.domain).map_err(setup("heartbeat"))?;
-    let mut watch = Watch {
-        sup,
-        heartbeats: &heartbeats,
-        beats: Vec::new(),
-        ended: false,
-    };
-    let mut synth = Synth::new(scenario, opts.seed, opts.template_side);
-    let budget = opts.budget;
-    let d = &opts.domain;
-    // The driver opens its ports, checks the candidate's, then drives.
-    let ports_then = |watch: &mut Watch<'_>| -> Check {
-        // Give the candidate's ports a moment (they exist once its services do, normally).
+    /// The `services`, `types` and `qos` checks; whether the harness can join the candidate
+    /// (if not, the functional checks are pushed as skipped).
+    fn contract_checks(
+        &self,
+        expected: &[&'static str],
+        found: &BTreeMap<String, Found>,
+        ended: Option<&ExitRecord>,
+        checks: &mut Vec<Check>,
+    ) -> bool {
+        let opts = self.opts;
+        let cmp = compare_with_contract(expected, found, &opts.domain);
+        let names: Vec<String> = expected.iter().map(|s| s.to_string()).collect();
+        let mut missing = cmp.missing.clone();
+        if let Some(e) = ended {
+            missing.insert(
+                0,
+                format!(
+                    "the candidate ended {:.1} s after its start: {}{}",
+                    self.started.elapsed().as_secs_f64(),
+                    e.reason,
+                    if e.last_log_line.is_empty() {
+                        String::new()
+                    } else {
+                        format!(": {}", e.last_log_line)
+                    }
+                ),
+            );
+        } else if !missing.is_empty() {
+            missing.insert(
+                0,
+                format!("not opened within {} s", opts.startup_timeout.as_secs_f64()),
+            );
+        }
+        checks.push(check(
+            "services",
+            &missing,
+            format!("opens {} (each with its event service)", names.join(", ")),
+        ));
+        checks.push(check(
+            "types",
+            &cmp.types,
+            "every payload type name, size and alignment as in the contract",
+        ));
+        checks.push(check(
+            "qos",
+            &cmp.qos,
+            "buffer, history, port, node and borrow limits and safe overflow as in the contract",
+        ));
+        if ended.is_some() || !cmp.types.is_empty() || !cmp.qos.is_empty() {
+            let why = if ended.is_some() {
+                "the candidate had ended"
+            } else {
+                "its services differ from the contract: the harness cannot join them"
+            };
+            for name in FUNCTIONAL_CHECKS {
+                checks.push(skipped(name, why));
+            }
+            return false;
+        }
+        true
+    }
+
+    /// The `ports` check: a subscriber on every input, a publisher on every output and on the
+    /// heartbeat (given a moment: they exist once its services do, normally).
+    fn check_ports(&self, watch: &mut Watch<'_>) -> Check {
+        let (node, d) = (self.node, &self.opts.domain);
         let until = Instant::now() + Duration::from_secs(2);
         loop {
             let mut p = Vec::new();
-            for s in ins {
+            for s in self.ins {
                 match counts_by_name(node, d, s) {
                     Some((_, subs)) if subs >= 1 => {}
                     _ => p.push(format!("no subscriber on {}", d.service_name(s))),
                 }
             }
-            for s in outs.iter().chain([&Heartbeat::SERVICE]) {
+            for s in self.outs.iter().chain([&Heartbeat::SERVICE]) {
                 match counts_by_name(node, d, s) {
                     Some((pubs, _)) if pubs >= 1 => {}
                     _ => p.push(format!("no publisher on {}", d.service_name(s))),
@@ -1652,19 +1799,22 @@ fn check_candidate(
                     &p,
                     format!(
                         "subscribes {}, publishes {} and heartbeat",
-                        ins.join(", "),
-                        outs.join(", ")
+                        self.ins.join(", "),
+                        self.outs.join(", ")
                     ),
                 );
             }
             watch.take_heartbeats();
             std::thread::sleep(Duration::from_millis(20));
         }
-    };
-    // Wait for ready (or the startup timeout) before the first input.
-    let wait_ready = |watch: &mut Watch<'_>| -> Result<(), ConformanceError> {
+    }
+
+    /// Waits for the candidate's ready heartbeat (or the startup timeout) before the first
+    /// input.
+    fn wait_ready(&self, watch: &mut Watch<'_>) -> Result<(), ConformanceError> {
+        let (opts, stage) = (self.opts, self.opts.stage);
         let pid = watch.sup.stages.first().and_then(|s| s.pid);
-        while started.elapsed() < opts.startup_timeout && !watch.ended {
+        while self.started.elapsed() < opts.startup_timeout && !watch.ended {
             if watch.beats.iter().any(|b| {
                 Some(b.pid) == pid && b.stage == stage as u32 && b.state == stage_state::READY
             }) {
@@ -1673,200 +1823,162 @@ fn check_candidate(
             wait_on(watch, &[], Duration::from_millis(50))?;
         }
         Ok(())
-    };
-    let (ports, obs) = match stage {
-        StageId::Simulator => {
-            let ports = ports_then(&mut watch);
-            wait_ready(&mut watch)?;
-            (ports, drive_simulator(&mut watch, opts, run_id, node)?)
-        }
-        StageId::Perception => {
-            let feed: Output<Frame> =
-                Output::open(node, d, StageId::Simulator).map_err(setup("frame"))?;
-            let tmpl: Output<Templates> =
-                Output::open(node, d, StageId::Simulator).map_err(setup("templates"))?;
-            let out: Input<SimilarityMap> =
-                Input::open_standalone(node, d).map_err(setup("similarity"))?;
-            let ports = ports_then(&mut watch);
-            wait_ready(&mut watch)?;
-            let h = Header {
-                run_id,
-                capture_ns: monotonic_ns(),
-                ..Header::default()
-            };
-            let side = synth.template_side;
-            tmpl.publish(h, None, |t| {
-                t.generation = 1;
-                synth.sim.templates(t, side);
-            })
-            .map_err(setup("templates"))?;
-            // Templates are taken on their own wake-up; give them a moment.
-            wait_on(&mut watch, &[], Duration::from_millis(200))?;
-            let obs = drive_relay(
-                &mut watch,
-                opts,
-                run_id,
-                &mut synth,
-                &feed,
-                &out,
-                |s, f| s.frame(f),
-                |sent, m: &SimilarityMap| {
-                    if m.values.iter().any(|v| !v.is_finite() || *v < 0.0) {
-                        Some(format!(
-                            "frame {}: a map value is negative or not finite",
-                            m.header.frame_id
-                        ))
-                    } else if m.pose != sent.pose || m.camera != sent.camera {
-                        Some(format!(
-                            "frame {}: pose or camera not copied from the frame",
-                            m.header.frame_id
-                        ))
-                    } else {
-                        None
-                    }
-                },
-            )?;
-            (ports, obs)
-        }
-        StageId::Memory => {
-            let feed: Output<SimilarityMap> =
-                Output::open(node, d, StageId::Perception).map_err(setup("similarity"))?;
-            let out: Input<FusedState> = Input::open_standalone(node, d).map_err(setup("fused"))?;
-            let ports = ports_then(&mut watch);
-            wait_ready(&mut watch)?;
-            let obs = drive_relay(
-                &mut watch,
-                opts,
-                run_id,
-                &mut synth,
-                &feed,
-                &out,
-                |s, m| s.similarity(m),
-                |sent, f: &FusedState| {
-                    let finite = f.raw.iter().chain(f.fused.iter()).all(|v| v.is_finite());
-                    if !finite {
-                        Some(format!(
-                            "frame {}: a map value is not finite",
-                            f.header.frame_id
-                        ))
-                    } else if f.pose != sent.pose {
-                        Some(format!("frame {}: pose not copied", f.header.frame_id))
-                    } else if f.history_len as usize > HISTORY
-                        || f.peaks.n as usize > MAX_PEAKS
-                        || f.n_tracked as usize > MAX_PEAKS
-                    {
-                        Some(format!(
-                            "frame {}: history_len {} / peaks {} / tracked {} out of bounds",
-                            f.header.frame_id, f.history_len, f.peaks.n, f.n_tracked
-                        ))
-                    } else {
-                        None
-                    }
-                },
-            )?;
-            (ports, obs)
-        }
-        StageId::Cognition => {
-            let feed: Output<FusedState> =
-                Output::open(node, d, StageId::Memory).map_err(setup("fused"))?;
-            let world: Output<WorldMap> =
-                Output::open(node, d, StageId::Simulator).map_err(setup("world"))?;
-            let out: Input<Decision> =
-                Input::open_standalone(node, d).map_err(setup("decision"))?;
-            let ports = ports_then(&mut watch);
-            wait_ready(&mut watch)?;
-            let h = Header {
-                run_id,
-                capture_ns: monotonic_ns(),
-                ..Header::default()
-            };
-            world
-                .publish(h, None, |w| synth.sim.world_map(w))
-                .map_err(setup("world"))?;
-            wait_on(&mut watch, &[], Duration::from_millis(100))?;
-            let obs = drive_relay(
-                &mut watch,
-                opts,
-                run_id,
-                &mut synth,
-                &feed,
-                &out,
-                |s, f| s.fused(f),
-                |sent, dcs: &Decision| {
-                    let n = dcs.policy_state_len as usize;
-                    if dcs.pose != sent.pose {
-                        Some(format!("frame {}: pose not copied", dcs.header.frame_id))
-                    } else if dcs.rule_action as usize >= NUM_ACTIONS
-                        && dcs.rule_action != NO_ACTION
-                    {
-                        Some(format!(
-                            "frame {}: rule action {}",
-                            dcs.header.frame_id, dcs.rule_action
-                        ))
-                    } else if n > POLICY_STATE_DIM
-                        || dcs.policy_state[..n].iter().any(|v| !v.is_finite())
-                    {
-                        Some(format!(
-                            "frame {}: policy state length {n} or a value not finite",
-                            dcs.header.frame_id
-                        ))
-                    } else {
-                        None
-                    }
-                },
-            )?;
-            (ports, obs)
-        }
-        StageId::Policy => {
-            let feed: Output<Decision> =
-                Output::open(node, d, StageId::Cognition).map_err(setup("decision"))?;
-            let out: Input<Action> = Input::open_standalone(node, d).map_err(setup("action"))?;
-            let ports = ports_then(&mut watch);
-            wait_ready(&mut watch)?;
-            let obs = drive_relay(
-                &mut watch,
-                opts,
-                run_id,
-                &mut synth,
-                &feed,
-                &out,
-                |s, dcs| s.decision(dcs),
-                |_, a: &Action| {
-                    (a.action as usize >= NUM_ACTIONS && a.action != NO_ACTION)
-                        .then(|| format!("frame {}: action index {}", a.header.frame_id, a.action))
-                },
-            )?;
-            (ports, obs)
-        }
-        StageId::Supervisor => {
-            return Err(ConformanceError::BadInput(
-                "the supervisor is not a stage".into(),
-            ))
-        }
-    };
-    // Watch the heartbeats long enough for the gap check.
-    while started.elapsed() < MIN_WATCH && !watch.ended {
-        wait_on(&mut watch, &[], Duration::from_millis(50))?;
     }
-    let watched = started.elapsed();
-    let pid = watch.sup.stages.first().and_then(|s| s.pid);
-    checks.push(ports);
-    checks.push(judge_heartbeats(stage, pid, &watch.beats, watched));
-    let (mut judged, latency, own) = if stage == StageId::Simulator {
-        judge_simulator(&obs, budget)
-    } else {
-        judge_relay(stage, &obs, budget)
-    };
-    checks.append(&mut judged);
-    report.inputs_sent = obs.sent.iter().filter(|s| !s.burst).count() as u64;
-    report.burst = obs.sent.iter().filter(|s| s.burst).count() as u64;
-    report.answers = obs.answers.len() as u64;
-    report.latency_ms = percentiles(&latency, 1e6);
-    report.stage_time_ms = percentiles(&own, 1e6);
-    let mine: Vec<&Beat> = watch.beats.iter().filter(|b| Some(b.pid) == pid).collect();
-    report.heartbeats = mine.len() as u64;
-    report.skipped_reported = mine.last().map_or(0, |b| b.skipped);
-    Ok((checks, report))
+
+    /// The driver of the stage: it opens its ports, checks the candidate's, waits for it to
+    /// be ready, then drives it. The `ports` check and what was observed.
+    fn drive(
+        &self,
+        watch: &mut Watch<'_>,
+        synth: &mut Synth,
+    ) -> Result<(Check, Observed), ConformanceError> {
+        match self.opts.stage {
+            StageId::Simulator => {
+                let ports = self.check_ports(watch);
+                self.wait_ready(watch)?;
+                let obs = drive_simulator(watch, self.opts, self.run_id, self.node)?;
+                Ok((ports, obs))
+            }
+            StageId::Perception => self.drive_perception(watch, synth),
+            StageId::Memory => {
+                let (node, d) = (self.node, &self.opts.domain);
+                let feed: Output<SimilarityMap> =
+                    Output::open(node, d, StageId::Perception).map_err(setup("similarity"))?;
+                let out: Input<FusedState> =
+                    Input::open_standalone(node, d).map_err(setup("fused"))?;
+                self.join_and_relay(
+                    watch,
+                    synth,
+                    &feed,
+                    &out,
+                    |s, m| s.similarity(m),
+                    fused_problem,
+                )
+            }
+            StageId::Cognition => self.drive_cognition(watch, synth),
+            StageId::Policy => {
+                let (node, d) = (self.node, &self.opts.domain);
+                let feed: Output<Decision> =
+                    Output::open(node, d, StageId::Cognition).map_err(setup("decision"))?;
+                let out: Input<Action> =
+                    Input::open_standalone(node, d).map_err(setup("action"))?;
+                self.join_and_relay(
+                    watch,
+                    synth,
+                    &feed,
+                    &out,
+                    |s, dcs| s.decision(dcs),
+                    action_problem,
+                )
+            }
+            StageId::Supervisor => Err(ConformanceError::BadInput(
+                "the supervisor is not a stage".into(),
+            )),
+        }
+    }
+
+    /// A middle stage whose only input is `feed`: the ports check, ready, then the relay.
+    fn join_and_relay<I: Message, O: Message>(
+        &self,
+        watch: &mut Watch<'_>,
+        synth: &mut Synth,
+        feed: &Output<I>,
+        out: &Input<O>,
+        fill: impl FnMut(&mut Synth, &mut I),
+        validate: impl Fn(&Sent, &O) -> Option<String>,
+    ) -> Result<(Check, Observed), ConformanceError> {
+        let ports = self.check_ports(watch);
+        self.wait_ready(watch)?;
+        let obs = drive_relay(
+            watch,
+            self.opts,
+            self.run_id,
+            synth,
+            feed,
+            out,
+            fill,
+            validate,
+        )?;
+        Ok((ports, obs))
+    }
+
+    /// Perception: the templates first (taken on their own wake-up, given a moment), then the
+    /// frames.
+    fn drive_perception(
+        &self,
+        watch: &mut Watch<'_>,
+        synth: &mut Synth,
+    ) -> Result<(Check, Observed), ConformanceError> {
+        let (node, d) = (self.node, &self.opts.domain);
+        let feed: Output<Frame> =
+            Output::open(node, d, StageId::Simulator).map_err(setup("frame"))?;
+        let tmpl: Output<Templates> =
+            Output::open(node, d, StageId::Simulator).map_err(setup("templates"))?;
+        let out: Input<SimilarityMap> =
+            Input::open_standalone(node, d).map_err(setup("similarity"))?;
+        let ports = self.check_ports(watch);
+        self.wait_ready(watch)?;
+        let h = Header {
+            run_id: self.run_id,
+            capture_ns: monotonic_ns(),
+            ..Header::default()
+        };
+        let side = synth.template_side;
+        tmpl.publish(h, None, |t| {
+            t.generation = 1;
+            synth.sim.templates(t, side);
+        })
+        .map_err(setup("templates"))?;
+        // Templates are taken on their own wake-up; give them a moment.
+        wait_on(watch, &[], Duration::from_millis(200))?;
+        let obs = drive_relay(
+            watch,
+            self.opts,
+            self.run_id,
+            synth,
+            &feed,
+            &out,
+            |s, f| s.frame(f),
+            similarity_problem,
+        )?;
+        Ok((ports, obs))
+    }
+
+    /// Cognition: the world map first (given a moment), then the fused states.
+    fn drive_cognition(
+        &self,
+        watch: &mut Watch<'_>,
+        synth: &mut Synth,
+    ) -> Result<(Check, Observed), ConformanceError> {
+        let (node, d) = (self.node, &self.opts.domain);
+        let feed: Output<FusedState> =
+            Output::open(node, d, StageId::Memory).map_err(setup("fused"))?;
+        let world: Output<WorldMap> =
+            Output::open(node, d, StageId::Simulator).map_err(setup("world"))?;
+        let out: Input<Decision> = Input::open_standalone(node, d).map_err(setup("decision"))?;
+        let ports = self.check_ports(watch);
+        self.wait_ready(watch)?;
+        let h = Header {
+            run_id: self.run_id,
+            capture_ns: monotonic_ns(),
+            ..Header::default()
+        };
+        world
+            .publish(h, None, |w| synth.sim.world_map(w))
+            .map_err(setup("world"))?;
+        wait_on(watch, &[], Duration::from_millis(100))?;
+        let obs = drive_relay(
+            watch,
+            self.opts,
+            self.run_id,
+            synth,
+            &feed,
+            &out,
+            |s, f| s.fused(f),
+            decision_problem,
+        )?;
+        Ok((ports, obs))
+    }
 }
 
 /// The checks on a simulator candidate (lockstep: each action answered by the next frame).
