@@ -851,6 +851,36 @@ fn answer_timeout(opts: &ConformanceOptions) -> Duration {
     (opts.budget * 10).clamp(Duration::from_millis(500), Duration::from_secs(5))
 }
 
+/// Problems of a simulator candidate, by check.
+#[derive(Default)]
+struct Problems(BTreeMap<&'static str, Vec<String>>);
+
+impl Problems {
+    fn note(&mut self, check: &'static str, p: String) {
+        self.0.entry(check).or_default().push(p);
+    }
+}
+
+/// One frame as it came: its header, receive time and what is wrong with its image.
+type FrameSeen = (Header, u64, Option<String>);
+
+/// The harness's ports on a simulator candidate, and what they saw so far.
+struct SimDriver<'a> {
+    opts: &'a ConformanceOptions,
+    run_id: u64,
+    control: Output<Control>,
+    actions: Output<Action>,
+    frames: Input<Frame>,
+    truths: Input<Truth>,
+    templates: Input<Templates>,
+    worlds: Input<WorldMap>,
+    problems: Problems,
+    /// The episode's final status, once a truth said it ended.
+    ended: Option<u32>,
+    got_templates: bool,
+    got_world: bool,
+}
+
 /// Drives a simulator candidate: `control` starts a lockstep episode; every frame is answered
 /// with an action (rotate left and right in turn) carrying a full trace.
 fn drive_simulator(
@@ -859,102 +889,22 @@ fn drive_simulator(
     run_id: u64,
     node: &Node<ipc::Service>,
 ) -> Result<Observed, ConformanceError> {
-    let d = &opts.domain;
-    let control: Output<Control> =
-        Output::open(node, d, StageId::Supervisor).map_err(setup("control"))?;
-    let actions: Output<Action> =
-        Output::open(node, d, StageId::Policy).map_err(setup("action"))?;
-    let frames: Input<Frame> = Input::open_standalone(node, d).map_err(setup("frame"))?;
-    let truths: Input<Truth> = Input::open_standalone(node, d).map_err(setup("truth"))?;
-    let templates: Input<Templates> =
-        Input::open_standalone(node, d).map_err(setup("templates"))?;
-    let worlds: Input<WorldMap> = Input::open_standalone(node, d).map_err(setup("world"))?;
+    let mut sim = SimDriver::open(opts, run_id, node)?;
     let mut obs = Observed::default();
-    let mut problems: BTreeMap<&'static str, Vec<String>> = BTreeMap::new();
-    let mut note = |check: &'static str, p: String| problems.entry(check).or_default().push(p);
-    let header = Header {
-        run_id,
-        episode: 0,
-        capture_ns: monotonic_ns(),
-        ..Header::default()
-    };
     let total = opts.frames + 1;
-    control
-        .publish(header, None, |c| {
-            c.command = command::START_EPISODE;
-            c.time_mode = time_mode::LOCKSTEP;
-            c.seed = opts.seed;
-            c.max_steps = (total + 10) as u32;
-            c.lockstep_timeout_ms = 5000;
-        })
-        .map_err(setup("control"))?;
+    sim.start_episode(total)?;
     let timeout = answer_timeout(opts).max(Duration::from_secs(2));
     let mut last_action: Option<(Header, u64)> = None;
     let mut step_before: Option<u32> = None;
-    let mut ended: Option<u32> = None;
-    let mut got_templates = false;
-    let mut got_world = false;
-    'frames: for k in 0..total {
-        // Wait for frame k and its truth.
-        let until = Instant::now() + timeout;
-        let mut frame: Option<(Header, u64, Option<String>)> = None;
-        let mut truth_seen: Option<Truth> = None;
-        loop {
-            frames.drain_events();
-            truths.drain_events();
-            let _ = frames.take_all(|f| {
-                let problem = match f.rgb() {
-                    Err(e) => Some(format!("frame {}: {e}", f.header.frame_id)),
-                    Ok(px) if px.iter().step_by(997).all(|&b| b == 0) => {
-                        Some(format!("frame {}: an all-black image", f.header.frame_id))
-                    }
-                    Ok(_) => None,
-                };
-                frame = Some((f.header, f.recv_ns, problem));
-            });
-            let _ = truths.take_all(|t| {
-                if t.episode_status != episode_status::RUNNING {
-                    ended = Some(t.episode_status);
-                }
-                truth_seen = Some(*t);
-            });
-            templates.drain_events();
-            let _ = templates.take_all(|t| {
-                got_templates = true;
-                if t.header.run_id != run_id || t.count == 0 {
-                    note(
-                        "payload",
-                        format!(
-                            "templates: run id {} count {} (want run {run_id}, at least one image)",
-                            t.header.run_id, t.count
-                        ),
-                    );
-                }
-            });
-            worlds.drain_events();
-            let _ = worlds.take_all(|w| {
-                got_world = true;
-                if w.header.run_id != run_id {
-                    note("payload", format!("world: run id {}", w.header.run_id));
-                }
-            });
-            if frame.is_some() && truth_seen.is_some() || ended.is_some() || watch.ended {
-                break;
-            }
-            let left = until.saturating_duration_since(Instant::now());
-            if left.is_zero() {
-                break;
-            }
-            let ls: [&dyn Wakeable; 2] = [&frames, &truths];
-            wait_on(watch, &ls, left)?;
-        }
-        if let Some(status) = ended {
+    for k in 0..total {
+        let (frame, truth_seen) = sim.await_frame(watch, timeout)?;
+        if let Some(status) = sim.ended {
             // The last action was answered by the episode's final truth: an end, not a fault.
             obs.note = Some(format!(
                 "; the episode ended after {k} frames ({})",
                 episode_status::name(status)
             ));
-            break 'frames;
+            break;
         }
         let Some((fh, recv_ns, problem)) = frame else {
             obs.stopped = Some(format!("no frame {k} within {} ms", timeout.as_millis()));
@@ -975,8 +925,142 @@ fn drive_simulator(
                 camera: CameraIntrinsics::default(),
             });
         }
+        sim.check_frame(&fh);
+        match truth_seen {
+            None => sim
+                .problems
+                .note("answers", format!("frame {}: no truth", fh.frame_id)),
+            Some(t) => sim.check_truth(&fh, &t, last_action, &mut step_before),
+        }
+        if k + 1 == total {
+            break;
+        }
+        last_action = Some(sim.send_action(fh, k)?);
+        if watch.ended {
+            obs.stopped = Some("the candidate ended during the run".into());
+            break;
+        }
+    }
+    obs.extra = sim.finish();
+    Ok(obs)
+}
+
+impl<'a> SimDriver<'a> {
+    fn open(
+        opts: &'a ConformanceOptions,
+        run_id: u64,
+        node: &Node<ipc::Service>,
+    ) -> Result<SimDriver<'a>, ConformanceError> {
+        let d = &opts.domain;
+        Ok(SimDriver {
+            opts,
+            run_id,
+            control: Output::open(node, d, StageId::Supervisor).map_err(setup("control"))?,
+            actions: Output::open(node, d, StageId::Policy).map_err(setup("action"))?,
+            frames: Input::open_standalone(node, d).map_err(setup("frame"))?,
+            truths: Input::open_standalone(node, d).map_err(setup("truth"))?,
+            templates: Input::open_standalone(node, d).map_err(setup("templates"))?,
+            worlds: Input::open_standalone(node, d).map_err(setup("world"))?,
+            problems: Problems::default(),
+            ended: None,
+            got_templates: false,
+            got_world: false,
+        })
+    }
+
+    /// A lockstep episode of a few more steps than `total` frames.
+    fn start_episode(&self, total: u64) -> Result<(), ConformanceError> {
+        let header = Header {
+            run_id: self.run_id,
+            episode: 0,
+            capture_ns: monotonic_ns(),
+            ..Header::default()
+        };
+        self.control
+            .publish(header, None, |c| {
+                c.command = command::START_EPISODE;
+                c.time_mode = time_mode::LOCKSTEP;
+                c.seed = self.opts.seed;
+                c.max_steps = (total + 10) as u32;
+                c.lockstep_timeout_ms = 5000;
+            })
+            .map_err(setup("control"))?;
+        Ok(())
+    }
+
+    /// Waits up to `timeout` for the next frame and its truth (or the episode's end, or the
+    /// candidate's); takes the templates and world maps that come meanwhile.
+    fn await_frame(
+        &mut self,
+        watch: &mut Watch<'_>,
+        timeout: Duration,
+    ) -> Result<(Option<FrameSeen>, Option<Truth>), ConformanceError> {
+        let until = Instant::now() + timeout;
+        let mut frame: Option<FrameSeen> = None;
+        let mut truth_seen: Option<Truth> = None;
+        loop {
+            self.frames.drain_events();
+            self.truths.drain_events();
+            let _ = self.frames.take_all(|f| {
+                let problem = match f.rgb() {
+                    Err(e) => Some(format!("frame {}: {e}", f.header.frame_id)),
+                    Ok(px) if px.iter().step_by(997).all(|&b| b == 0) => {
+                        Some(format!("frame {}: an all-black image", f.header.frame_id))
+                    }
+                    Ok(_) => None,
+                };
+                frame = Some((f.header, f.recv_ns, problem));
+            });
+            let _ = self.truths.take_all(|t| {
+                if t.episode_status != episode_status::RUNNING {
+                    self.ended = Some(t.episode_status);
+                }
+                truth_seen = Some(*t);
+            });
+            self.take_templates_and_worlds();
+            if frame.is_some() && truth_seen.is_some() || self.ended.is_some() || watch.ended {
+                break;
+            }
+            let left = until.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                break;
+            }
+            let ls: [&dyn Wakeable; 2] = [&self.frames, &self.truths];
+            wait_on(watch, &ls, left)?;
+        }
+        Ok((frame, truth_seen))
+    }
+
+    fn take_templates_and_worlds(&mut self) {
+        let run_id = self.run_id;
+        self.templates.drain_events();
+        let _ = self.templates.take_all(|t| {
+            self.got_templates = true;
+            if t.header.run_id != run_id || t.count == 0 {
+                self.problems.note(
+                    "payload",
+                    format!(
+                        "templates: run id {} count {} (want run {run_id}, at least one image)",
+                        t.header.run_id, t.count
+                    ),
+                );
+            }
+        });
+        self.worlds.drain_events();
+        let _ = self.worlds.take_all(|w| {
+            self.got_world = true;
+            if w.header.run_id != run_id {
+                self.problems
+                    .note("payload", format!("world: run id {}", w.header.run_id));
+            }
+        });
+    }
+
+    /// The frame's header (run, episode) and trace (exactly the simulator's stamp).
+    fn check_frame(&mut self, fh: &Header) {
+        let run_id = self.run_id;
         if fh.run_id != run_id || fh.episode != 0 {
-            note(
+            self.problems.note(
                 "header",
                 format!(
                     "frame {}: run id {} episode {} (control said run {run_id} episode 0)",
@@ -989,7 +1073,7 @@ fn drive_simulator(
             || st[0].stage != StageId::Simulator as u32
             || st[0].recv_ns > st[0].send_ns
         {
-            note(
+            self.problems.note(
                 "trace",
                 format!(
                     "frame {}: the trace must hold exactly the simulator's stamp, it holds {:?}",
@@ -998,51 +1082,59 @@ fn drive_simulator(
                 ),
             );
         }
-        match truth_seen {
-            None => note("answers", format!("frame {}: no truth", fh.frame_id)),
-            Some(t) => {
-                if t.header.frame_id != fh.frame_id || t.header.capture_ns != fh.capture_ns {
-                    note(
-                        "header",
-                        format!(
-                            "truth for frame {} carries frame id {} / another capture time",
-                            fh.frame_id, t.header.frame_id
-                        ),
-                    );
-                }
-                if let Some((ah, _)) = last_action {
-                    let a = &t.last_action;
-                    if a.frame_id != ah.frame_id || a.outcome != action_outcome::APPLIED {
-                        note(
-                            "answers",
-                            format!(
-                                "truth of frame {}: last action frame {} outcome {} (want frame {}, applied)",
-                                fh.frame_id, a.frame_id, a.outcome, ah.frame_id
-                            ),
-                        );
-                    }
-                    if a.trace != ah.trace {
-                        note(
-                            "trace",
-                            format!(
-                                "truth of frame {}: last_action.trace is not the action's trace",
-                                fh.frame_id
-                            ),
-                        );
-                    }
-                }
-                if let Some(prev) = step_before {
-                    if t.step != prev + 1 {
-                        note("payload", format!("truth step {} after {prev}", t.step));
-                    }
-                }
-                step_before = Some(t.step);
+    }
+
+    /// The frame's truth: the same frame, the last action applied with its trace, the steps
+    /// counted one by one.
+    fn check_truth(
+        &mut self,
+        fh: &Header,
+        t: &Truth,
+        last_action: Option<(Header, u64)>,
+        step_before: &mut Option<u32>,
+    ) {
+        if t.header.frame_id != fh.frame_id || t.header.capture_ns != fh.capture_ns {
+            self.problems.note(
+                "header",
+                format!(
+                    "truth for frame {} carries frame id {} / another capture time",
+                    fh.frame_id, t.header.frame_id
+                ),
+            );
+        }
+        if let Some((ah, _)) = last_action {
+            let a = &t.last_action;
+            if a.frame_id != ah.frame_id || a.outcome != action_outcome::APPLIED {
+                self.problems.note(
+                    "answers",
+                    format!(
+                        "truth of frame {}: last action frame {} outcome {} (want frame {}, applied)",
+                        fh.frame_id, a.frame_id, a.outcome, ah.frame_id
+                    ),
+                );
+            }
+            if a.trace != ah.trace {
+                self.problems.note(
+                    "trace",
+                    format!(
+                        "truth of frame {}: last_action.trace is not the action's trace",
+                        fh.frame_id
+                    ),
+                );
             }
         }
-        if k + 1 == total {
-            break;
+        if let Some(prev) = *step_before {
+            if t.step != prev + 1 {
+                self.problems
+                    .note("payload", format!("truth step {} after {prev}", t.step));
+            }
         }
-        // Answer with an action carrying a full trace (perception to policy).
+        *step_before = Some(t.step);
+    }
+
+    /// Answers frame `fh` (the `k`-th) with an action carrying a full trace (perception to
+    /// policy): its header and send time.
+    fn send_action(&self, fh: Header, k: u64) -> Result<(Header, u64), ConformanceError> {
         let mut ah = fh;
         let base = monotonic_ns();
         for (i, s) in StageId::PIPELINE.iter().skip(1).enumerate() {
@@ -1053,37 +1145,41 @@ fn drive_simulator(
                 send_ns: base + 1000 * i as u64 + 500,
             });
         }
-        let index = if k % 2 == 0 {
+        let index = if k.is_multiple_of(2) {
             FlightAction::RotateLeft.index()
         } else {
             FlightAction::RotateRight.index()
         };
-        let send_ns = actions
+        let send_ns = self
+            .actions
             .publish(ah, None, |a| {
                 a.action = index;
                 a.source = action_source::POLICY;
             })
             .map_err(setup("action"))?;
-        last_action = Some((ah, send_ns));
-        if watch.ended {
-            obs.stopped = Some("the candidate ended during the run".into());
-            break;
+        Ok((ah, send_ns))
+    }
+
+    /// Ends the episode; the problems by check, with the templates and world map if none came.
+    fn finish(mut self) -> BTreeMap<&'static str, Vec<String>> {
+        let stop = Header {
+            run_id: self.run_id,
+            episode: 0,
+            ..Header::default()
+        };
+        let _ = self
+            .control
+            .publish(stop, None, |c| c.command = command::STOP_EPISODE);
+        if !self.got_templates {
+            self.problems
+                .note("answers", "no templates for the episode".into());
         }
+        if !self.got_world {
+            self.problems
+                .note("answers", "no world map for the episode".into());
+        }
+        self.problems.0
     }
-    let stop = Header {
-        run_id,
-        episode: 0,
-        ..Header::default()
-    };
-    let _ = control.publish(stop, None, |c| c.command = command::STOP_EPISODE);
-    if !got_templates {
-        note("answers", "no templates for the episode".into());
-    }
-    if !got_world {
-        note("answers", "no world map for the episode".into());
-    }
-    obs.extra = problems;
-    Ok(obs)
 }
 
 fn first_few(v: &[String]) -> String {
