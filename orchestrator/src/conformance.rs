@@ -766,23 +766,7 @@ fn drive_relay<I: Message, O: Message>(
     let mut obs = Observed::default();
     let timeout = answer_timeout(opts);
     let total = opts.frames + BURST;
-    let take = |obs: &mut Observed, answers: &Input<O>| -> usize {
-        answers.drain_events();
-        let mut n = 0;
-        let _ = answers.take_all(|o| {
-            n += 1;
-            let sent = obs
-                .sent
-                .iter()
-                .find(|s| s.header.frame_id == o.header().frame_id);
-            obs.answers.push(Answer {
-                header: *o.header(),
-                recv_ns: o.recv_ns,
-                problem: sent.and_then(|s| validate(s, &o)),
-            });
-        });
-        n
-    };
+    let take = |obs: &mut Observed, answers: &Input<O>| take_answers(obs, answers, &validate);
     for k in 0..total {
         let burst = k >= opts.frames;
         synth.advance();
@@ -821,10 +805,47 @@ fn drive_relay<I: Message, O: Message>(
         }
     }
     // The burst's answers (the newest at least), then nothing more for a short while.
-    let last = total - 1;
-    let until = Instant::now() + timeout.max(Duration::from_secs(2));
+    let wait = timeout.max(Duration::from_secs(2));
+    take_burst_answers(watch, &mut obs, answers, total - 1, wait, &validate)?;
+    Ok(obs)
+}
+
+/// Takes the answers that came, each with what is wrong with it; how many.
+fn take_answers<O: Message>(
+    obs: &mut Observed,
+    answers: &Input<O>,
+    validate: &impl Fn(&Sent, &O) -> Option<String>,
+) -> usize {
+    answers.drain_events();
+    let mut n = 0;
+    let _ = answers.take_all(|o| {
+        n += 1;
+        let sent = obs
+            .sent
+            .iter()
+            .find(|s| s.header.frame_id == o.header().frame_id);
+        obs.answers.push(Answer {
+            header: *o.header(),
+            recv_ns: o.recv_ns,
+            problem: sent.and_then(|s| validate(s, &o)),
+        });
+    });
+    n
+}
+
+/// After the burst: its answers up to frame `last` (within `wait`), then 100 ms more for any
+/// that come late.
+fn take_burst_answers<O: Message>(
+    watch: &mut Watch<'_>,
+    obs: &mut Observed,
+    answers: &Input<O>,
+    last: u64,
+    wait: Duration,
+    validate: &impl Fn(&Sent, &O) -> Option<String>,
+) -> Result<(), ConformanceError> {
+    let until = Instant::now() + wait;
     while Instant::now() < until && !watch.ended {
-        take(&mut obs, answers);
+        take_answers(obs, answers, validate);
         if obs.answers.iter().any(|a| a.header.frame_id >= last) {
             break;
         }
@@ -841,9 +862,9 @@ fn drive_relay<I: Message, O: Message>(
             &[answers as &dyn Wakeable],
             Duration::from_millis(20),
         )?;
-        take(&mut obs, answers);
+        take_answers(obs, answers, validate);
     }
-    Ok(obs)
+    Ok(())
 }
 
 /// How long the harness waits for one answer before it sends the next input.
@@ -1220,13 +1241,82 @@ fn judge_relay(
     obs: &Observed,
     budget: Duration,
 ) -> (Vec<Check>, Vec<u64>, Vec<u64>) {
-    let mut answers_p = Vec::new();
+    let mut answers_p = answer_problems(obs);
     let mut header_p = Vec::new();
     let mut trace_p = Vec::new();
-    let mut order_p = Vec::new();
     let mut payload_p = Vec::new();
     let mut latency = Vec::new();
     let mut own = Vec::new();
+    for a in &obs.answers {
+        let Some(s) = obs
+            .sent
+            .iter()
+            .find(|s| s.header.frame_id == a.header.frame_id)
+        else {
+            continue;
+        };
+        let (h, i) = (&a.header, &s.header);
+        if h.run_id != i.run_id
+            || h.episode != i.episode
+            || h.flags != i.flags
+            || h.capture_ns != i.capture_ns
+        {
+            header_p.push(format!(
+                "frame {}: run id/episode/flags/capture time differ from its input's",
+                h.frame_id
+            ));
+        }
+        match own_stamp_time(stage, a, s) {
+            Ok(t) => own.push(t),
+            Err(p) => trace_p.push(p),
+        }
+        if let Some(p) = &a.problem {
+            payload_p.push(p.clone());
+        }
+        if !s.burst {
+            latency.push(a.recv_ns.saturating_sub(s.send_ns));
+        }
+    }
+    let order_p = order_problems(obs);
+    if let Some(why) = &obs.stopped {
+        answers_p.push(why.clone());
+    }
+    let answered = obs.sent.iter().filter(|s| !s.burst).count();
+    let checks = vec![
+        check(
+            "answers",
+            &answers_p,
+            format!("each of {answered} inputs answered once, with its frame id"),
+        ),
+        check(
+            "header",
+            &header_p,
+            "every answer carries its input's run id, episode, flags, frame id and capture time",
+        ),
+        check(
+            "trace",
+            &trace_p,
+            format!(
+                "the input's stamps kept, one {} stamp appended, its times in order",
+                stage.name()
+            ),
+        ),
+        check(
+            "order",
+            &order_p,
+            format!(
+                "answers in frame order; after {BURST} inputs back to back the newest is answered"
+            ),
+        ),
+        latency_check(&latency, budget),
+        check("payload", &payload_p, payload_ok(stage)),
+    ];
+    (checks, latency, own)
+}
+
+/// Answers with frame ids no input had, inputs without an answer, frames answered twice.
+fn answer_problems(obs: &Observed) -> Vec<String> {
+    let mut answers_p = Vec::new();
     let mut by_id: BTreeMap<u64, usize> = BTreeMap::new();
     for a in &obs.answers {
         *by_id.entry(a.header.frame_id).or_default() += 1;
@@ -1266,67 +1356,54 @@ fn judge_relay(
     if !dup.is_empty() {
         answers_p.push(format!("frames answered more than once: {dup:?}"));
     }
-    for a in &obs.answers {
-        let Some(s) = obs
-            .sent
-            .iter()
-            .find(|s| s.header.frame_id == a.header.frame_id)
-        else {
-            continue;
-        };
-        let (h, i) = (&a.header, &s.header);
-        if h.run_id != i.run_id
-            || h.episode != i.episode
-            || h.flags != i.flags
-            || h.capture_ns != i.capture_ns
-        {
-            header_p.push(format!(
-                "frame {}: run id/episode/flags/capture time differ from its input's",
-                h.frame_id
-            ));
-        }
-        let (got, want) = (h.trace.stamps(), i.trace.stamps());
-        if got.len() < want.len() || got[..want.len()] != *want {
-            trace_p.push(format!(
-                "frame {}: the input's {} stamps are not kept in front",
-                h.frame_id,
-                want.len()
-            ));
-        } else if got.len() != want.len() + 1 {
-            trace_p.push(format!(
-                "frame {}: {} stamps added (want exactly one, its own)",
-                h.frame_id,
-                got.len() - want.len()
-            ));
-        } else {
-            let own_stamp = got[want.len()];
-            if own_stamp.stage != stage as u32 {
-                trace_p.push(format!(
-                    "frame {}: its stamp names stage {} (want {} = {})",
-                    h.frame_id,
-                    own_stamp.stage,
-                    stage as u32,
-                    stage.name()
-                ));
-            } else if own_stamp.recv_ns < s.send_ns
-                || own_stamp.send_ns < own_stamp.recv_ns
-                || own_stamp.send_ns > a.recv_ns
-            {
-                trace_p.push(format!(
-                    "frame {}: stamp times out of order (input sent {}, stamp {}..{}, answer taken {}; CLOCK_MONOTONIC ns)",
-                    h.frame_id, s.send_ns, own_stamp.recv_ns, own_stamp.send_ns, a.recv_ns
-                ));
-            } else {
-                own.push(own_stamp.send_ns - own_stamp.recv_ns);
-            }
-        }
-        if let Some(p) = &a.problem {
-            payload_p.push(p.clone());
-        }
-        if !s.burst {
-            latency.push(a.recv_ns.saturating_sub(s.send_ns));
-        }
+    answers_p
+}
+
+/// The answer's trace: the input's stamps in front, then exactly one of `stage`'s own, its
+/// times between the input's sending and the answer's taking. Its processing time, or what is
+/// wrong.
+fn own_stamp_time(stage: StageId, a: &Answer, s: &Sent) -> Result<u64, String> {
+    let h = &a.header;
+    let (got, want) = (h.trace.stamps(), s.header.trace.stamps());
+    if got.len() < want.len() || got[..want.len()] != *want {
+        return Err(format!(
+            "frame {}: the input's {} stamps are not kept in front",
+            h.frame_id,
+            want.len()
+        ));
     }
+    if got.len() != want.len() + 1 {
+        return Err(format!(
+            "frame {}: {} stamps added (want exactly one, its own)",
+            h.frame_id,
+            got.len() - want.len()
+        ));
+    }
+    let own_stamp = got[want.len()];
+    if own_stamp.stage != stage as u32 {
+        Err(format!(
+            "frame {}: its stamp names stage {} (want {} = {})",
+            h.frame_id,
+            own_stamp.stage,
+            stage as u32,
+            stage.name()
+        ))
+    } else if own_stamp.recv_ns < s.send_ns
+        || own_stamp.send_ns < own_stamp.recv_ns
+        || own_stamp.send_ns > a.recv_ns
+    {
+        Err(format!(
+            "frame {}: stamp times out of order (input sent {}, stamp {}..{}, answer taken {}; CLOCK_MONOTONIC ns)",
+            h.frame_id, s.send_ns, own_stamp.recv_ns, own_stamp.send_ns, a.recv_ns
+        ))
+    } else {
+        Ok(own_stamp.send_ns - own_stamp.recv_ns)
+    }
+}
+
+/// Answers out of frame order, and the newest input of the burst unanswered (latest wins).
+fn order_problems(obs: &Observed) -> Vec<String> {
+    let mut order_p = Vec::new();
     for w in obs.answers.windows(2) {
         if w[1].header.frame_id <= w[0].header.frame_id {
             order_p.push(format!(
@@ -1343,40 +1420,7 @@ fn judge_relay(
             ));
         }
     }
-    if let Some(why) = &obs.stopped {
-        answers_p.push(why.clone());
-    }
-    let answered = obs.sent.iter().filter(|s| !s.burst).count();
-    let checks = vec![
-        check(
-            "answers",
-            &answers_p,
-            format!("each of {answered} inputs answered once, with its frame id"),
-        ),
-        check(
-            "header",
-            &header_p,
-            "every answer carries its input's run id, episode, flags, frame id and capture time",
-        ),
-        check(
-            "trace",
-            &trace_p,
-            format!(
-                "the input's stamps kept, one {} stamp appended, its times in order",
-                stage.name()
-            ),
-        ),
-        check(
-            "order",
-            &order_p,
-            format!(
-                "answers in frame order; after {BURST} inputs back to back the newest is answered"
-            ),
-        ),
-        latency_check(&latency, budget),
-        check("payload", &payload_p, payload_ok(stage)),
-    ];
-    (checks, latency, own)
+    order_p
 }
 
 fn payload_ok(stage: StageId) -> &'static str {
@@ -1496,22 +1540,12 @@ fn judge_heartbeats(stage: StageId, pid: Option<u32>, beats: &[Beat], watched: D
     )
 }
 
-/// Runs the candidate alone against the harness and checks it.
-pub fn run(opts: &ConformanceOptions) -> Result<ConformanceReport, ConformanceError> {
-    let scenario = Scenario::load(&opts.scenario, &[])
-        .map_err(|e| ConformanceError::BadInput(e.to_string()))?;
-    if opts.frames == 0 {
-        return Err(ConformanceError::BadInput(
-            "--frames must be at least 1".into(),
-        ));
-    }
-    let config = opts
-        .domain
-        .iceoryx_config()
-        .map_err(setup("iceoryx2 config"))?;
-    crate::cleanup::require_fresh(&opts.domain, &config, "conformance")
-        .map_err(ConformanceError::BadInput)?;
-    let run_id = monotonic_ns() ^ ((std::process::id() as u64) << 40);
+/// The candidate's `[run]` section (a lockstep run) and its configuration's `${...}`
+/// placeholders.
+fn candidate_settings(
+    opts: &ConformanceOptions,
+    run_id: u64,
+) -> (shared_types::RunSection, Vec<(String, String)>) {
     let scenario_path = opts
         .scenario
         .canonicalize()
@@ -1530,6 +1564,58 @@ pub fn run(opts: &ConformanceOptions) -> Result<ConformanceReport, ConformanceEr
         ("run_dir".to_string(), opts.work_dir.display().to_string()),
         ("domain".to_string(), opts.domain.to_string()),
     ];
+    (run_section, subs)
+}
+
+/// The `sigterm` check: how the candidate ended when it was stopped (`already`: it had ended
+/// before; `exit`: its last exit; `in_grace`: nothing had to be killed after `grace`).
+fn sigterm_check(
+    already: Option<ExitRecord>,
+    exit: Option<ExitRecord>,
+    in_grace: bool,
+    grace: Duration,
+) -> Check {
+    match (already, exit) {
+        (Some(e), _) => Check {
+            name: "sigterm",
+            status: Status::Skipped,
+            detail: format!("it had ended before SIGTERM: {}", e.described()),
+        },
+        (None, Some(e)) if e.code == Some(0) && in_grace => Check {
+            name: "sigterm",
+            status: Status::Pass,
+            detail: "exit 0 on SIGTERM".into(),
+        },
+        (None, Some(e)) => Check {
+            name: "sigterm",
+            status: Status::Fail,
+            detail: format!(
+                "on SIGTERM: {} (want exit 0 within {} ms)",
+                e.reason,
+                grace.as_millis()
+            ),
+        },
+        (None, None) => skipped("sigterm", "no exit recorded"),
+    }
+}
+
+/// Runs the candidate alone against the harness and checks it.
+pub fn run(opts: &ConformanceOptions) -> Result<ConformanceReport, ConformanceError> {
+    let scenario = Scenario::load(&opts.scenario, &[])
+        .map_err(|e| ConformanceError::BadInput(e.to_string()))?;
+    if opts.frames == 0 {
+        return Err(ConformanceError::BadInput(
+            "--frames must be at least 1".into(),
+        ));
+    }
+    let config = opts
+        .domain
+        .iceoryx_config()
+        .map_err(setup("iceoryx2 config"))?;
+    crate::cleanup::require_fresh(&opts.domain, &config, "conformance")
+        .map_err(ConformanceError::BadInput)?;
+    let run_id = monotonic_ns() ^ ((std::process::id() as u64) << 40);
+    let (run_section, subs) = candidate_settings(opts, run_id);
 
     let node = NodeBuilder::new()
         .name(
@@ -1569,29 +1655,12 @@ pub fn run(opts: &ConformanceOptions) -> Result<ConformanceReport, ConformanceEr
     crate::cleanup::clean_domain(&opts.domain, &config);
 
     let (mut checks, mut report) = result?;
-    let sigterm = match (already, exit) {
-        (Some(e), _) => Check {
-            name: "sigterm",
-            status: Status::Skipped,
-            detail: format!("it had ended before SIGTERM: {}", e.described()),
-        },
-        (None, Some(e)) if e.code == Some(0) && killed.is_empty() => Check {
-            name: "sigterm",
-            status: Status::Pass,
-            detail: "exit 0 on SIGTERM".into(),
-        },
-        (None, Some(e)) => Check {
-            name: "sigterm",
-            status: Status::Fail,
-            detail: format!(
-                "on SIGTERM: {} (want exit 0 within {} ms)",
-                e.reason,
-                opts.stop_grace.as_millis()
-            ),
-        },
-        (None, None) => skipped("sigterm", "no exit recorded"),
-    };
-    checks.push(sigterm);
+    checks.push(sigterm_check(
+        already,
+        exit,
+        killed.is_empty(),
+        opts.stop_grace,
+    ));
     report.pid = pid;
     report.log = log;
     report.passed = checks.iter().all(|c| c.status == Status::Pass);
