@@ -563,25 +563,27 @@ fn open_ports(
     })
 }
 
-/// Checks the options and reads the recording: everything that can be refused is refused here
-/// (exit 2), before a process starts.
-pub fn run(opts: &ReplayOptions) -> Result<ReplayReport, ReplayError> {
-    let (inputs, answer_service) = replay_services(opts.stage).map_err(ReplayError::BadInput)?;
-    if !(opts.tolerance.is_finite() && opts.tolerance >= 0.0) {
-        return Err(ReplayError::BadInput(
-            "--tolerance must be a number at least 0".into(),
-        ));
-    }
-    let rec = read_recording(&opts.recording)?;
-    if rec.samples.is_empty() {
-        return Err(ReplayError::BadInput(format!(
-            "{}: no raw contract samples (/cel/contract/...): record with `cel run --record PATH` (or --record-contract) to replay a stage",
-            opts.recording.display()
-        )));
-    }
-    let (run_section, stage_config) = recorded_config(&rec, opts.stage, &opts.recording)?;
+/// What a replay feeds and expects, from the recording.
+struct ReplayPlan<'r> {
+    /// The input services fed; `drive`, the first, is answered.
+    inputs: &'static [&'static str],
+    drive: &'static str,
+    /// The recorded answers, by (episode, frame id); the first if a stage answered twice.
+    recorded: HashMap<(u32, u64), &'r Recorded>,
+    episodes: Vec<u32>,
+    /// The answer's fields compared.
+    leaves: Vec<Leaf>,
+}
+
+/// The recorded answers, the episodes (only `--episode` if given: it must be there) and the
+/// answer's fields.
+fn replay_plan<'r>(
+    opts: &ReplayOptions,
+    rec: &'r Recording,
+    inputs: &'static [&'static str],
+    answer_service: &'static str,
+) -> Result<ReplayPlan<'r>, ReplayError> {
     let drive = inputs[0];
-    // The recorded answers, by (episode, frame id); the first if a stage answered twice.
     let mut recorded: HashMap<(u32, u64), &Recorded> = HashMap::new();
     for s in rec.samples.iter().filter(|s| s.service == answer_service) {
         recorded.entry((s.episode(), s.frame_id())).or_insert(s);
@@ -608,9 +610,33 @@ pub fn run(opts: &ReplayOptions) -> Result<ReplayReport, ReplayError> {
         .find(|s| s.service == answer_service)
         .map(|s| s.rust_type)
         .unwrap_or_default();
-    let leaves = compared_leaves(answer_type);
+    Ok(ReplayPlan {
+        inputs,
+        drive,
+        recorded,
+        episodes,
+        leaves: compared_leaves(answer_type),
+    })
+}
 
-    let mut stage_config = stage_config;
+/// Checks the options and reads the recording: everything that can be refused is refused here
+/// (exit 2), before a process starts.
+pub fn run(opts: &ReplayOptions) -> Result<ReplayReport, ReplayError> {
+    let (inputs, answer_service) = replay_services(opts.stage).map_err(ReplayError::BadInput)?;
+    if !(opts.tolerance.is_finite() && opts.tolerance >= 0.0) {
+        return Err(ReplayError::BadInput(
+            "--tolerance must be a number at least 0".into(),
+        ));
+    }
+    let rec = read_recording(&opts.recording)?;
+    if rec.samples.is_empty() {
+        return Err(ReplayError::BadInput(format!(
+            "{}: no raw contract samples (/cel/contract/...): record with `cel run --record PATH` (or --record-contract) to replay a stage",
+            opts.recording.display()
+        )));
+    }
+    let (run_section, mut stage_config) = recorded_config(&rec, opts.stage, &opts.recording)?;
+    let plan = replay_plan(opts, &rec, inputs, answer_service)?;
     for (key, value) in &opts.settings {
         set_dotted(&mut stage_config, key, value.clone());
     }
@@ -621,16 +647,6 @@ pub fn run(opts: &ReplayOptions) -> Result<ReplayReport, ReplayError> {
         .map_err(setup("iceoryx2 config"))?;
     crate::cleanup::require_fresh(&opts.domain, &config, "replay")
         .map_err(ReplayError::BadInput)?;
-    let scenario = run_section
-        .scenario
-        .as_ref()
-        .map(|p| p.display().to_string())
-        .unwrap_or_default();
-    let subs = vec![
-        ("scenario".to_string(), scenario),
-        ("run_dir".to_string(), opts.work_dir.display().to_string()),
-        ("domain".to_string(), opts.domain.to_string()),
-    ];
     let node = NodeBuilder::new()
         .name(
             &"cel-replay"
@@ -640,123 +656,22 @@ pub fn run(opts: &ReplayOptions) -> Result<ReplayReport, ReplayError> {
         .config(&config)
         .create::<ipc::Service>()
         .map_err(|e| ReplayError::Setup(format!("cannot create the harness node: {e:?}")))?;
-    let mut sup = Supervisor::new(
-        std::slice::from_ref(&spec),
-        opts.domain.as_str(),
-        &opts.work_dir,
-        &opts.log_level,
-        &run_section,
-        subs,
-    )
-    .map_err(setup("candidate"))?;
-    sup.startup_timeout = Duration::from_secs(86_400);
-    let log = sup
-        .stages
-        .first()
-        .map(|s| s.log_path.display().to_string())
-        .unwrap_or_default();
+    let mut sup = candidate_supervisor(opts, &spec, &run_section)?;
     let mut report = ReplayReport {
         recording: opts.recording.display().to_string(),
         stage: opts.stage.name().to_string(),
         command: spec.command_text.clone(),
         tolerance: opts.tolerance,
-        episodes: episodes.clone(),
+        episodes: plan.episodes.clone(),
         truncated: rec.truncated.clone(),
-        log,
+        log: sup
+            .stages
+            .first()
+            .map(|s| s.log_path.display().to_string())
+            .unwrap_or_default(),
         ..ReplayReport::default()
     };
-    let result = (|| -> Result<(), ReplayError> {
-        // Our ports first, so the candidate's inputs are connected when it comes up.
-        let ports = open_ports(opts.stage, &node, &opts.domain)?;
-        let heartbeats: Input<Heartbeat> =
-            Input::open_standalone(&node, &opts.domain).map_err(setup("heartbeat"))?;
-        sup.spawn_all().map_err(setup("candidate"))?;
-        wait_ready(&mut sup, &heartbeats, opts)?;
-        let waitset = WaitSetBuilder::new()
-            .create::<ipc::Service>()
-            .map_err(|e| ReplayError::Setup(format!("wait set: {e:?}")))?;
-        let _guard = waitset
-            .attach_notification(ports.answer_listener().listener())
-            .map_err(|e| ReplayError::Setup(format!("wait set: {e:?}")))?;
-        let started = Instant::now();
-        let mut got = Vec::new();
-        for sample in rec
-            .samples
-            .iter()
-            .filter(|s| inputs.contains(&s.service.as_str()))
-            .filter(|s| episodes.contains(&s.episode()))
-        {
-            if opts.max_frames.is_some_and(|m| report.answers >= m) {
-                break;
-            }
-            let key = (sample.episode(), sample.frame_id());
-            let expected = if sample.service == drive {
-                match recorded.get(&key) {
-                    Some(r) => Some(*r),
-                    None => {
-                        report.inputs_without_recorded_answer += 1;
-                        continue;
-                    }
-                }
-            } else {
-                None
-            };
-            ports
-                .send(&sample.service, &sample.bytes)
-                .map_err(|e| ReplayError::Setup(format!("sending {}: {e}", sample.service)))?;
-            report.inputs_sent += 1;
-            let Some(expected) = expected else {
-                // A state input (cognition's world): read on the candidate's next wake-up,
-                // before the input that follows it.
-                std::thread::sleep(Duration::from_millis(20));
-                continue;
-            };
-            let until = Instant::now() + opts.answer_timeout;
-            let answer = loop {
-                ports.answers(&mut got);
-                if let Some(i) = got.iter().position(|(e, f, _)| (*e, *f) == key) {
-                    break Some(got.swap_remove(i).2);
-                }
-                got.clear();
-                let left = until.saturating_duration_since(Instant::now());
-                if left.is_zero() {
-                    break None;
-                }
-                let _ = waitset.wait_and_process_once_with_timeout(
-                    |_| CallbackProgression::Stop,
-                    left.min(Duration::from_millis(100)),
-                );
-                let _ = sup.poll();
-                if sup.stages.first().is_some_and(|s| !s.exits.is_empty()) {
-                    break None;
-                }
-            };
-            let Some(answer) = answer else {
-                report.answers_missing += 1;
-                if let Some(e) = sup.stages.first().and_then(|s| s.exits.last()) {
-                    report.stopped = Some(format!(
-                        "the candidate ended at episode {} frame {}: {}",
-                        key.0,
-                        key.1,
-                        e.described()
-                    ));
-                    break;
-                }
-                continue;
-            };
-            report.answers += 1;
-            compare(
-                &mut report,
-                &leaves,
-                key,
-                &expected.bytes,
-                &answer,
-                opts.tolerance,
-            );
-        }
-        report.seconds = started.elapsed().as_secs_f64();
-        Ok(())
-    })();
+    let result = feed(opts, &rec, &plan, &node, &mut sup, &mut report);
     let _ = sup.stop_all(opts.stop_grace);
     drop(node);
     crate::cleanup::clean_domain(&opts.domain, &config);
@@ -771,6 +686,144 @@ pub fn run(opts: &ReplayOptions) -> Result<ReplayReport, ReplayError> {
         && report.answers_differing == 0
         && report.answers_missing == 0;
     Ok(report)
+}
+
+/// The candidate's supervisor (nothing spawned yet), with the recorded `[run]` section.
+fn candidate_supervisor(
+    opts: &ReplayOptions,
+    spec: &StageSpec,
+    run_section: &shared_types::RunSection,
+) -> Result<Supervisor, ReplayError> {
+    let scenario = run_section
+        .scenario
+        .as_ref()
+        .map(|p| p.display().to_string())
+        .unwrap_or_default();
+    let subs = vec![
+        ("scenario".to_string(), scenario),
+        ("run_dir".to_string(), opts.work_dir.display().to_string()),
+        ("domain".to_string(), opts.domain.to_string()),
+    ];
+    let mut sup = Supervisor::new(
+        std::slice::from_ref(spec),
+        opts.domain.as_str(),
+        &opts.work_dir,
+        &opts.log_level,
+        run_section,
+        subs,
+    )
+    .map_err(setup("candidate"))?;
+    sup.startup_timeout = Duration::from_secs(86_400);
+    Ok(sup)
+}
+
+/// Opens the harness's ports, starts the candidate and waits for it to be ready, then feeds it
+/// the recorded inputs in order, each answer compared with the recorded one.
+fn feed(
+    opts: &ReplayOptions,
+    rec: &Recording,
+    plan: &ReplayPlan,
+    node: &Node<ipc::Service>,
+    sup: &mut Supervisor,
+    report: &mut ReplayReport,
+) -> Result<(), ReplayError> {
+    // Our ports first, so the candidate's inputs are connected when it comes up.
+    let ports = open_ports(opts.stage, node, &opts.domain)?;
+    let heartbeats: Input<Heartbeat> =
+        Input::open_standalone(node, &opts.domain).map_err(setup("heartbeat"))?;
+    sup.spawn_all().map_err(setup("candidate"))?;
+    wait_ready(sup, &heartbeats, opts)?;
+    let waitset = WaitSetBuilder::new()
+        .create::<ipc::Service>()
+        .map_err(|e| ReplayError::Setup(format!("wait set: {e:?}")))?;
+    let _guard = waitset
+        .attach_notification(ports.answer_listener().listener())
+        .map_err(|e| ReplayError::Setup(format!("wait set: {e:?}")))?;
+    let started = Instant::now();
+    let mut got = Vec::new();
+    for sample in rec
+        .samples
+        .iter()
+        .filter(|s| plan.inputs.contains(&s.service.as_str()))
+        .filter(|s| plan.episodes.contains(&s.episode()))
+    {
+        if opts.max_frames.is_some_and(|m| report.answers >= m) {
+            break;
+        }
+        let key = (sample.episode(), sample.frame_id());
+        let expected = if sample.service == plan.drive {
+            match plan.recorded.get(&key) {
+                Some(r) => Some(*r),
+                None => {
+                    report.inputs_without_recorded_answer += 1;
+                    continue;
+                }
+            }
+        } else {
+            None
+        };
+        ports
+            .send(&sample.service, &sample.bytes)
+            .map_err(|e| ReplayError::Setup(format!("sending {}: {e}", sample.service)))?;
+        report.inputs_sent += 1;
+        let Some(expected) = expected else {
+            // A state input (cognition's world): read on the candidate's next wake-up,
+            // before the input that follows it.
+            std::thread::sleep(Duration::from_millis(20));
+            continue;
+        };
+        let Some(answer) = await_answer(&*ports, &waitset, sup, &mut got, key, opts.answer_timeout)
+        else {
+            report.answers_missing += 1;
+            if let Some(e) = sup.stages.first().and_then(|s| s.exits.last()) {
+                report.stopped = Some(format!(
+                    "the candidate ended at episode {} frame {}: {}",
+                    key.0,
+                    key.1,
+                    e.described()
+                ));
+                break;
+            }
+            continue;
+        };
+        report.answers += 1;
+        let (leaves, tolerance) = (&plan.leaves, opts.tolerance);
+        compare(report, leaves, key, &expected.bytes, &answer, tolerance);
+    }
+    report.seconds = started.elapsed().as_secs_f64();
+    Ok(())
+}
+
+/// The candidate's answer to the input `key`, within `timeout`; none if it did not come or the
+/// candidate ended. Answers to other inputs that come meanwhile are dropped.
+fn await_answer(
+    ports: &dyn Feed,
+    waitset: &WaitSet<ipc::Service>,
+    sup: &mut Supervisor,
+    got: &mut Vec<(u32, u64, Vec<u8>)>,
+    key: (u32, u64),
+    timeout: Duration,
+) -> Option<Vec<u8>> {
+    let until = Instant::now() + timeout;
+    loop {
+        ports.answers(got);
+        if let Some(i) = got.iter().position(|(e, f, _)| (*e, *f) == key) {
+            return Some(got.swap_remove(i).2);
+        }
+        got.clear();
+        let left = until.saturating_duration_since(Instant::now());
+        if left.is_zero() {
+            return None;
+        }
+        let _ = waitset.wait_and_process_once_with_timeout(
+            |_| CallbackProgression::Stop,
+            left.min(Duration::from_millis(100)),
+        );
+        let _ = sup.poll();
+        if sup.stages.first().is_some_and(|s| !s.exits.is_empty()) {
+            return None;
+        }
+    }
 }
 
 fn compare(
