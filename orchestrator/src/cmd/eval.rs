@@ -7,7 +7,7 @@ use super::{
 };
 use crate::eval::{self, CellKey, EvalCell, PlanPoint};
 use crate::pipeline::Pipeline;
-use crate::run::{render_summary, run, EpisodeHook, RunOptions, RunSummary, TimeMode};
+use crate::run::{render_summary, run, EpisodeHook, RunOptions, RunSummary, TimeMode, Timeouts};
 use shared_types::Domain;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -610,6 +610,23 @@ fn eval_cell(
     }
 }
 
+/// How long an eval lets a stage hold an input, or go without a heartbeat, before it is
+/// declared hung, ms: at least this, whatever the pipeline file says. A lockstep eval measures
+/// the agent, not the machine: at a load average of 9-14 on two cores the simulator held an
+/// episode's last action for over a second while it built the next world, the default 1 s
+/// deadline killed it, and the cell lost episodes to the restarts (docs/eval.md).
+const EVAL_HANG_MS: u64 = 15_000;
+
+/// `pipeline` with its stages' hang limits raised to [`EVAL_HANG_MS`].
+fn patient(pipeline: &Pipeline) -> Pipeline {
+    let mut p = pipeline.clone();
+    for s in &mut p.stages {
+        s.input_deadline_ms = s.input_deadline_ms.max(EVAL_HANG_MS);
+        s.heartbeat_timeout_ms = s.heartbeat_timeout_ms.max(EVAL_HANG_MS);
+    }
+    p
+}
+
 /// Run `r` of a cell, its summary files written: its part of the cell, whether it was
 /// interrupted, whether a summary file could not be written.
 fn eval_run(
@@ -639,8 +656,9 @@ fn eval_run(
         seed,
         max_steps: planned.max_steps,
         on_episode: Some(on_episode),
+        timeouts: Timeouts::EVAL,
         ..RunOptions::new(
-            pipeline.clone(),
+            patient(pipeline),
             planned.scenario.clone(),
             TimeMode::Lockstep,
             planned.domain.clone(),
@@ -756,6 +774,8 @@ fn say_cell(bar: &indicatif::ProgressBar, names: &CellNames, cell: &EvalCell, ru
             },
             cell.reacquired,
             cell.anomalies
-        ),
+        ) + &cell.failure.as_ref().map_or(String::new(), |f| {
+            format!("; RUN FAILED, the cell is incomplete: {f}")
+        }),
     );
 }

@@ -75,6 +75,14 @@ impl Timeouts {
         episode: Duration::from_secs(600),
         stop_grace: Duration::from_millis(3000),
     };
+    /// `cel eval`'s: what [`Timeouts::RUN`] gives, with a 15 s lockstep timeout. An eval is a
+    /// measurement that must not depend on the machine's load: on a loaded machine a starved
+    /// simulator took over a second for an action (and for an episode's world), and a 1 s
+    /// timeout then moved the episode on without the action (docs/eval.md).
+    pub const EVAL: Timeouts = Timeouts {
+        lockstep_ms: 15_000,
+        ..Timeouts::RUN
+    };
     /// `cel train`'s, for a policy that trains: a 2 s lockstep timeout, 30 s to start, 1200 s
     /// per episode, 5 s between SIGTERM and SIGKILL.
     pub const TRAIN: Timeouts = Timeouts {
