@@ -3,13 +3,18 @@
 //! discrete actions, the truth of every frame, and episodes with success, failure, SR and RPL.
 //! No transport code here: `main.rs` wires it to iceoryx2.
 
+pub mod agents;
 pub mod episode;
 pub mod image;
+pub mod labels;
+pub mod looks;
 pub mod oracle;
 pub mod render;
 pub mod rng;
 pub mod scenario;
+mod scene;
 pub mod sim;
+pub mod truth;
 pub mod world;
 
 pub use scenario::{Scenario, ScenarioError};
