@@ -4,6 +4,7 @@
 //! No transport code here: `main.rs` wires it to iceoryx2.
 
 pub mod agents;
+pub mod driver;
 pub mod episode;
 pub mod image;
 pub mod labels;

@@ -1,9 +1,12 @@
 //! The simulator stage: the camera of the pipeline. Publishes `frame`, `truth`, `templates`
 //! and `world`; applies `action`; runs the episodes the supervisor starts on `control`, in
 //! realtime (30 fps, late action = hold + deadline miss) or lockstep (next frame once the
-//! action arrives, or a timeout counted as a miss).
+//! action arrives, or a timeout counted as a miss). The episodes are the library's
+//! (`cel_simulator::driver`); this file only wires them to the stage runtime (iceoryx2).
 
-use cel_simulator::episode::{judge_action, Verdict};
+use cel_simulator::driver::{
+    scenario_for, DriverOptions, EpisodeDriver, EpisodeOutput, Progress, SimulatedEpisode,
+};
 use cel_simulator::{Scenario, Simulation};
 use cel_stage::{exit_with, CommonArgs, Flow, Output, Stage, StageError, Wake};
 use clap::Parser;
@@ -52,21 +55,6 @@ impl Default for SimConfig {
     }
 }
 
-struct Running {
-    sim: Simulation,
-    header: Header,
-    mode: u32,
-    timeout_ns: u64,
-    /// Realtime: the action taken for the current frame before the next capture.
-    pending: Option<(Verdict, ActionOutcome)>,
-    answered: bool,
-    last: ActionOutcome,
-    misses: u32,
-    rejected: u32,
-    /// Publish the reference action on truth (training's guided exploration).
-    reference_actions: bool,
-}
-
 fn main() {
     let args = Args::parse();
     exit_with(run(&args));
@@ -113,7 +101,6 @@ fn run(args: &Args) -> Result<cel_stage::StopReason, StageError> {
     let truth = stage.output::<Truth>()?;
     let templates = stage.output::<Templates>()?;
     let world = stage.output::<WorldMap>()?;
-    let mut running: Option<Running> = None;
     let (width, height) = (scenario.uav.image_width, scenario.uav.image_height);
     if scenarios
         .iter()
@@ -124,54 +111,11 @@ fn run(args: &Args) -> Result<cel_stage::StopReason, StageError> {
         ));
     }
 
-    // Captures the current frame: truth (with the previous action's outcome), then the image.
-    let capture = |r: &mut Running| -> Result<(), StageError> {
-        r.header.capture_ns = monotonic_ns();
-        r.header.trace = Trace::default();
-        r.answered = false;
-        publish_truth(&truth, r, episode_status::RUNNING)?;
-        let header = r.header;
-        let sim = &mut r.sim;
-        frames.publish(header, Some(header.capture_ns), |f| {
-            f.width = width;
-            f.height = height;
-            f.stride = width * 3;
-            f.encoding = encoding::RGB8;
-            f.pose = sim.uav;
-            f.camera = sim.camera;
-            sim.render(&mut f.pixels, (width * 3) as usize);
-        })?;
-        Ok(())
+    let mut out = Wire {
+        frames: &frames,
+        truth: &truth,
     };
-
-    // Ends the current frame's step with `verdict`; captures the next frame or ends the episode.
-    let advance =
-        |r: &mut Running, verdict: Verdict, outcome: ActionOutcome| -> Result<bool, StageError> {
-            let action = match verdict {
-                Verdict::Apply(a) => Some(a),
-                _ => None,
-            };
-            if outcome.outcome == action_outcome::MISSED {
-                r.misses += 1;
-            }
-            r.last = outcome;
-            r.sim.apply(action);
-            r.header.frame_id += 1;
-            if r.sim.status != episode_status::RUNNING {
-                r.header.capture_ns = monotonic_ns();
-                publish_truth(&truth, r, r.sim.status)?;
-                cel_stage::info!(
-                    "episode {} ended: {} after {} steps",
-                    r.header.episode,
-                    episode_status::name(r.sim.status),
-                    r.sim.step
-                );
-                return Ok(false);
-            }
-            capture(r)?;
-            Ok(true)
-        };
-
+    let mut running: Option<EpisodeDriver<SimulatedEpisode>> = None;
     let inputs: [&dyn cel_stage::Wakeable; 2] = [&control, &actions];
     stage.run(
         &inputs,
@@ -183,49 +127,29 @@ fn run(args: &Args) -> Result<cel_stage::StopReason, StageError> {
                     control.take_all(|c| commands.push(*c))?;
                     for c in commands {
                         if c.command == command::START_EPISODE {
-                            let mut sc =
-                                scenarios[c.header.episode as usize % scenarios.len()].clone();
-                            if c.max_steps > 0 {
-                                sc.episode.max_steps = c.max_steps;
-                            }
+                            let sc = scenario_for(&scenarios, &c);
                             stage.note_run(c.header.run_id);
                             let mut sim = Simulation::new(&sc, c.seed);
                             sim.set_render_threads(render_threads);
-                            let header = Header {
-                                run_id: c.header.run_id,
-                                episode: c.header.episode,
-                                frame_id: 0,
-                                capture_ns: monotonic_ns(),
-                                ..Header::default()
+                            let episode = SimulatedEpisode {
+                                sim,
+                                reference_actions: cfg.reference_actions,
                             };
+                            let mut r = EpisodeDriver::new(episode, &c, DriverOptions::SIMULATOR);
+                            let header = *r.header();
+                            let sim = &mut r.world_mut().sim;
                             world.publish(header, None, |w| sim.world_map(w))?;
                             let side = cfg.template_side;
                             templates.publish(header, None, |t| {
                                 t.generation = c.header.episode + 1;
                                 sim.templates(t, side);
                             })?;
-                            let mut r = Running {
-                                sim,
-                                header,
-                                mode: c.time_mode,
-                                timeout_ns: c.lockstep_timeout_ms.max(1) as u64 * 1_000_000,
-                                pending: None,
-                                answered: false,
-                                last: ActionOutcome {
-                                    outcome: action_outcome::NONE,
-                                    ..ActionOutcome::default()
-                                },
-                                misses: 0,
-                                rejected: 0,
-                                reference_actions: cfg.reference_actions,
-                            };
-                            capture(&mut r)?;
+                            r.start(&mut out)?;
                             running = Some(r);
                         } else if c.command == command::STOP_EPISODE {
-                            if let Some(r) = running.as_mut() {
-                                let _ = publish_truth(&truth, r, episode_status::ABORTED);
+                            if let Some(r) = running.take() {
+                                let _ = r.stop(&mut out);
                             }
-                            running = None;
                         }
                     }
                 }
@@ -234,47 +158,21 @@ fn run(args: &Args) -> Result<cel_stage::StopReason, StageError> {
                     actions.take_all(|a| taken.push((*a, a.recv_ns)))?;
                     for (a, recv_ns) in taken {
                         let Some(r) = running.as_mut() else { continue };
-                        let verdict = judge_action(&a, &r.header, r.answered);
-                        if let Verdict::Reject(why) = verdict {
-                            r.rejected += 1;
+                        let progress = r.on_action(&a, recv_ns, &mut out)?;
+                        if let Progress::Rejected(why) = progress {
                             cel_stage::debug!(
                                 "rejected action {} for frame {}: {why:?}",
                                 a.action,
                                 a.header.frame_id
                             );
-                            continue;
                         }
-                        r.answered = true;
-                        let outcome = ActionOutcome {
-                            frame_id: a.header.frame_id,
-                            received_ns: recv_ns,
-                            capture_ns: a.header.capture_ns,
-                            outcome: action_outcome::APPLIED,
-                            action: a.action,
-                            source: a.source,
-                            trace: a.header.trace,
-                            ..ActionOutcome::default()
-                        };
-                        if r.mode == time_mode::LOCKSTEP {
-                            if !advance(r, verdict, outcome)? {
-                                running = None;
-                            }
-                        } else {
-                            r.pending = Some((verdict, outcome));
-                        }
+                        ended(&mut running, progress);
                     }
                 }
                 Wake::Timer => {
                     if let Some(r) = running.as_mut() {
-                        if r.mode == time_mode::REALTIME {
-                            let (verdict, outcome) = r
-                                .pending
-                                .take()
-                                .unwrap_or_else(|| (Verdict::Hold, missed(&r.header)));
-                            if !advance(r, verdict, outcome)? {
-                                running = None;
-                            }
-                        }
+                        let progress = r.on_frame_clock(&mut out)?;
+                        ended(&mut running, progress);
                     }
                 }
                 Wake::Tick => {
@@ -283,14 +181,8 @@ fn run(args: &Args) -> Result<cel_stage::StopReason, StageError> {
                     templates.update_connections()?;
                     world.update_connections()?;
                     if let Some(r) = running.as_mut() {
-                        if r.mode == time_mode::LOCKSTEP
-                            && monotonic_ns().saturating_sub(r.header.capture_ns) > r.timeout_ns
-                        {
-                            let outcome = missed(&r.header);
-                            if !advance(r, Verdict::Hold, outcome)? {
-                                running = None;
-                            }
-                        }
+                        let progress = r.on_tick(&mut out)?;
+                        ended(&mut running, progress);
                     }
                 }
             }
@@ -299,50 +191,46 @@ fn run(args: &Args) -> Result<cel_stage::StopReason, StageError> {
     )
 }
 
-fn missed(h: &Header) -> ActionOutcome {
-    ActionOutcome {
-        frame_id: h.frame_id,
-        capture_ns: h.capture_ns,
-        received_ns: monotonic_ns(),
-        outcome: action_outcome::MISSED,
-        action: NO_ACTION,
-        ..ActionOutcome::default()
+/// Logs the end of the episode in flight and drops it when `progress` ended it.
+fn ended(running: &mut Option<EpisodeDriver<SimulatedEpisode>>, progress: Progress) {
+    let Progress::Ended(status) = progress else {
+        return;
+    };
+    if let Some(r) = running.take() {
+        cel_stage::info!(
+            "episode {} ended: {} after {} steps",
+            r.header().episode,
+            episode_status::name(status),
+            r.world().sim.step
+        );
     }
 }
 
-fn publish_truth(out: &Output<Truth>, r: &Running, status: u32) -> Result<u64, StageError> {
-    let t = r.sim.truth();
-    let sim = &r.sim;
-    out.publish(r.header, None, |m| {
-        m.uav = sim.uav;
-        m.target_x = t.target[0];
-        m.target_y = t.target[1];
-        m.target_z = t.target[2];
-        m.target_heading = t.target_heading;
-        m.visible_fraction = t.visible_fraction;
-        m.in_image = t.in_image as u32;
-        m.image_u = t.image_uv.0;
-        m.image_v = t.image_uv.1;
-        m.block_x = t.block.map(|b| b.0 as i32).unwrap_or(-1);
-        m.block_y = t.block.map(|b| b.1 as i32).unwrap_or(-1);
-        m.occluder_id = t.occluder_id;
-        m.distractors_in_view = t.distractors_in_view;
-        m.r_g = t.r_g;
-        m.r_l = t.r_l;
-        m.r_b = t.r_b;
-        m.episode_status = status;
-        m.step = sim.step;
-        m.path_length = sim.path_length;
-        m.straight_line = sim.straight_line();
-        m.anomaly_truth = t.anomaly as u32;
-        m.deadline_misses = r.misses;
-        m.rejected_actions = r.rejected;
-        m.last_action = r.last;
-        m.tracking = t.tracking as u32;
-        m.reference_action = r
-            .reference_actions
-            .then(|| cel_simulator::oracle::reference_action(sim))
-            .flatten()
-            .map_or(NO_ACTION as u32, |a| a.index() as u32);
-    })
+/// The driver's messages on the stage's outputs.
+struct Wire<'a> {
+    frames: &'a Output<Frame>,
+    truth: &'a Output<Truth>,
+}
+
+impl EpisodeOutput for Wire<'_> {
+    type Error = StageError;
+
+    fn truth(
+        &mut self,
+        header: Header,
+        write: &mut dyn FnMut(&mut Truth),
+    ) -> Result<(), StageError> {
+        self.truth.publish(header, None, |m| write(m)).map(|_| ())
+    }
+
+    fn frame(
+        &mut self,
+        header: Header,
+        write: &mut dyn FnMut(&mut Frame),
+    ) -> Result<(), StageError> {
+        let capture_ns = Some(header.capture_ns);
+        self.frames
+            .publish(header, capture_ns, |f| write(f))
+            .map(|_| ())
+    }
 }
