@@ -7,7 +7,7 @@
 //! look-alike's look (its shirt's hue turned, `hue_shifted_look`), and the ratio of the two
 //! raw scores at the target's block is taken.
 //! - Default: the ratio per hue shift 0, 2.5, ..., 50 degrees (either direction), for
-//!   `cel_simulator::sim::CALIBRATION_UP` / `CALIBRATION_DOWN` (`--direction 1` / `-1`);
+//!   `cel_simulator::looks::CALIBRATION_UP` / `CALIBRATION_DOWN` (`--direction 1` / `-1`);
 //!   docs/scenarios.md records the tables.
 //! - `--check-bands`: per level (normal 55-75 %, moderate 75-90 %, intense > 90 %), looks drawn
 //!   the way the simulator draws them (a level uniform in the band, either direction, the
@@ -17,10 +17,11 @@
 //!     cargo run --release -p cel-evaluation --bin cel-calibrate-distractors -- --pixel-step 2 --set background_exponent=0.5 [--check-bands]
 
 use cel_perception::{PerceptionConfig, SimilarityEngine};
+use cel_simulator::agents::Walker;
+use cel_simulator::looks::{hue_shift_for, hue_shifted_look};
 use cel_simulator::oracle::oracle_action;
 use cel_simulator::rng::Rng;
 use cel_simulator::scenario::{InterferenceLevel, ShirtPattern};
-use cel_simulator::sim::{hue_shift_for, hue_shifted_look};
 use cel_simulator::{Scenario, Simulation};
 use shared_types::*;
 use std::process::ExitCode;
@@ -54,7 +55,7 @@ fn ratios(
     engine: &mut SimilarityEngine,
     scenario: &Scenario,
     seed: u64,
-    look: impl Fn(&cel_simulator::sim::Walker) -> Look,
+    look: impl Fn(&Walker) -> Look,
 ) -> Result<Vec<f32>, String> {
     let (w, h) = (
         scenario.uav.image_width as usize,

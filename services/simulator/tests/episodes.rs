@@ -273,7 +273,7 @@ fn the_target_under_a_canopy_is_hidden_from_the_camera() {
 
 #[test]
 fn distractor_levels_map_into_their_calibrated_hue_shifts() {
-    use cel_simulator::sim::{hue_shift_for, CALIBRATION_DOWN, CALIBRATION_UP};
+    use cel_simulator::looks::{hue_shift_for, CALIBRATION_DOWN, CALIBRATION_UP};
     for (direction, curve) in [(1.0f32, &CALIBRATION_UP[..]), (-1.0, &CALIBRATION_DOWN[..])] {
         // The more similar the level, the smaller the shift, in the asked direction.
         let mut prev = f32::MAX;
@@ -326,7 +326,7 @@ fn distractor_levels_map_into_their_calibrated_hue_shifts() {
 
 #[test]
 fn turning_the_hue_keeps_saturation_and_value_and_a_full_turn_is_the_same_colour() {
-    use cel_simulator::sim::hue_rotated;
+    use cel_simulator::looks::hue_rotated;
     let hsv = |c: [u8; 3]| {
         let max = *c.iter().max().unwrap_or(&0) as i32;
         let min = *c.iter().min().unwrap_or(&0) as i32;
