@@ -1,7 +1,10 @@
 //! The accuracy tools (`src/bin`): perception (SFC) and memory (SCM) tables on simulator
-//! frames, what the SFC misses, the distractors' similarity calibration and the scenarios' upper
-//! bounds. Each tool's `--help` says what it measures and which document holds its table.
-//! Performance lives in `benches/`.
+//! frames (`cel-eval-sfc`, `cel-eval-scm`), on synthetic scenes (`cel-eval-sfc-synthetic`,
+//! `cel-eval-scm-synthetic`) and on photographs (`cel-eval-sfc-photos`), what the SFC misses
+//! (`cel-explain-sfc`), the distractors' similarity calibration (`cel-calibrate-distractors`)
+//! and the scenarios' upper bounds (`cel-eval-bounds`). Each tool's `--help` says what it
+//! measures and which document holds its table. The memory's scoring (`cel_memory::eval`) stays
+//! in the memory crate, whose own tests score with it. Performance lives in `benches/`.
 
 pub mod sfc;
 

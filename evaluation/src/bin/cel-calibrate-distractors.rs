@@ -27,6 +27,11 @@ use shared_types::*;
 use std::process::ExitCode;
 
 /// Distractor similarity levels against the perception stage's own score.
+///
+/// By default the relative SFC score of a look-alike per hue shift (the calibration curves);
+/// with --check-bands the share of drawn looks whose score lands in their level's band.
+/// docs/scenarios.md, "Parameters" (distractor appearance and its calibration), holds the
+/// tables.
 #[derive(clap::Parser)]
 struct Args {
     /// Check the simulator's level bands instead of measuring the hue-shift curve.

@@ -1,12 +1,15 @@
-//! Measures the memory on the synthetic sequences (docs/memory.md): share of frames whose
-//! arg-max is the true target, and pseudo-peaks per frame, raw vs fused.
+//! Memory (SCM) on the synthetic sequences of `cel_memory::synthetic`: the share of frames
+//! whose arg-max is the true target, and pseudo-peaks per frame, raw against fused; then Fig. 6a
+//! (the cumulative similarity of the target's track and of a transient distractor).
+//! docs/memory.md, "Measurements on synthetic sequences", holds its tables.
 //!
-//! `cargo run -p cel-memory --release --example synthetic_eval [seeds]`
+//!     cargo run --release -p cel-evaluation --bin cel-eval-scm-synthetic [-- SEEDS]
 
 use cel_memory::synthetic::{add_blob, generate, SceneConfig, SyntheticFrame};
 use cel_memory::{
     evaluate_sequence, EvalConfig, MemoryConfig, SequenceMetrics, SequentialMemory, View,
 };
+use clap::Parser;
 use shared_types::{FusedState, Message};
 
 /// Fast UAV motion: the target crosses blocks every frame or two.
@@ -159,11 +162,26 @@ fn fig_6a(noise: f32) -> Result<(), Box<dyn std::error::Error>> {
     Ok(())
 }
 
+#[derive(Parser)]
+#[command(
+    about = "Memory (SCM) on synthetic sequences: arg-max on target and pseudo-peaks, raw vs fused, and Fig. 6a",
+    long_about = "Memory (SCM) on the synthetic sequences of cel_memory::synthetic \
+                  (docs/memory.md, \"Measurements on synthetic sequences\"): for the clean, \
+                  moderate, interference and fast-motion sequences (and the ablation with the \
+                  poses withheld), SEEDS sequences of 300 frames each through a memory with the \
+                  default configuration. Prints a markdown table of the share of frames whose \
+                  arg-max is the true target and the pseudo-peaks per frame, raw against fused; \
+                  then Fig. 6a, the cumulative similarity of the target's track and of a transient \
+                  distractor, without and with background noise."
+)]
+struct Args {
+    /// Sequences (seeds 0, 1, ...) per kind.
+    #[arg(default_value_t = 10)]
+    seeds: u64,
+}
+
 fn main() -> Result<(), Box<dyn std::error::Error>> {
-    let seeds: u64 = std::env::args()
-        .nth(1)
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(10);
+    let seeds = Args::parse().seeds;
     println!("| sequence ({seeds} seeds x 300 frames) | frames | target motion, blocks/frame | arg-max = target, raw | fused | pseudo-peaks/frame, raw | fused |");
     println!("|---|---|---|---|---|---|---|");
     run("clean", SceneConfig::clean, seeds, false)?;

@@ -32,7 +32,8 @@ use std::time::Instant;
 #[derive(Parser)]
 #[command(
     about = "Memory (SCM) on simulator sequences: arg-max on target and pseudo-peaks, raw vs fused",
-    long_about = "Memory (SCM) on simulator sequences: for every scenario, `--seeds` episodes of up \
+    long_about = "Memory (SCM) on simulator sequences (docs/memory.md, \"Measured on simulator \
+                  sequences\"): for every scenario, `--seeds` episodes of up \
                   to `--steps` steps flown by the truth-steered reference controller; every frame \
                   is rendered, turned into a similarity map by the perception engine and fused by \
                   the memory, both configured as in the pipeline file. Prints a markdown table: \

@@ -1,9 +1,9 @@
-//! Evaluates the similarity map on the real-photograph set of
-//! `services/perception/tools/make_photo_set.py`: how often the arg-max block holds the pasted
-//! copy of the template, and the similarity of the copy, of the rest of the photograph and of
-//! photographs without a copy.
+//! Perception (SFC) on the real-photograph set of `services/perception/tools/make_photo_set.py`:
+//! how often the arg-max block holds the pasted copy of the template, and the similarity of the
+//! copy, of the rest of the photograph and of photographs without a copy. docs/perception.md,
+//! "Measurements" ("The feature and its alternatives", "Design choices"), holds its tables.
 //!
-//! cargo run --release -p cel-perception --example photo_eval -- DIR [--set KEY=VALUE ...]
+//!     cargo run --release -p cel-evaluation --bin cel-eval-sfc-photos -- DIR [--set KEY=VALUE ...]
 //!
 //! `--set KEY=VALUE` overrides a field of the `[stage]` configuration (TOML syntax), e.g.
 //! `--set 'feature="hs"'`. PPM files are read by `cel_perception::ppm` (no image crate).
@@ -15,6 +15,15 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 #[derive(Parser)]
+#[command(
+    about = "Perception (SFC) on photographs: arg-max on the pasted copy, similarity of the copy, the background and frames without a copy",
+    long_about = "Perception (SFC) on the photograph set written by \
+                  services/perception/tools/make_photo_set.py (docs/perception.md, \
+                  \"Measurements\"): every frame is matched against the set's templates. Prints \
+                  how often the map's arg-max holds the pasted copy (overall, per template, per \
+                  background), the values of the copy, of the far background and of frames \
+                  without a copy, and how many of those give the all-zero map."
+)]
 struct Args {
     /// Directory written by make_photo_set.py.
     dir: PathBuf,
@@ -263,7 +272,7 @@ fn run(args: &Args) -> Result<(), String> {
 fn main() {
     let args = Args::parse();
     if let Err(e) = run(&args) {
-        eprintln!("photo_eval: {e}");
+        eprintln!("cel-eval-sfc-photos: {e}");
         std::process::exit(1);
     }
 }

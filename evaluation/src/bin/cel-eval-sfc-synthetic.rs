@@ -1,11 +1,14 @@
-//! Random synthetic trials (textured ground, the target pasted scaled and rotated) for one
-//! configuration: how often the map's arg-max holds the target, and the similarity of the
-//! target, of colour-shifted look-alikes and of the bare ground (target hidden).
+//! Perception (SFC) on random synthetic trials (textured ground, the target pasted scaled and
+//! rotated) for one configuration: how often the map's arg-max holds the target, and the
+//! similarity of the target, of colour-shifted look-alikes and of the bare ground (target
+//! hidden). docs/perception.md, "Measurements" ("The feature and its alternatives", "Design
+//! choices"), holds its tables.
 //!
-//! cargo run --release -p cel-perception --example sfc_eval -- \
-//!     [--trials 200] [--seed 1] [--scale-min 0.5 --scale-max 1.5] [--set feature="hs"] ...
+//!     cargo run --release -p cel-evaluation --bin cel-eval-sfc-synthetic -- \
+//!         [--trials 200] [--seed 1] [--scale-min 0.5 --scale-max 1.5] [--set feature="hs"] ...
 //!
-//! `--set KEY=VALUE` overrides a field of the `[stage]` configuration (TOML syntax).
+//! `--set KEY=VALUE` overrides a field of the `[stage]` configuration (TOML syntax). The
+//! scenes are `cel_perception::synthetic`'s.
 
 use cel_perception::synthetic::{
     paste, target_sprite, template_image, terrain, Image, Rng, Sprite,
@@ -15,9 +18,20 @@ use clap::Parser;
 use shared_types::{GRID, GRID_CELLS};
 
 #[derive(Parser)]
+#[command(
+    about = "Perception (SFC) on synthetic trials: arg-max on the target, similarity of the target, look-alikes and bare ground",
+    long_about = "Perception (SFC) on synthetic trials (docs/perception.md, \"Measurements\"): \
+                  `--trials` frames of textured ground with the target pasted at a random \
+                  position, scale and rotation, matched against three templates of it. Prints \
+                  how often the map's arg-max holds the target (by scale), the target's value \
+                  against the threshold, and the values of colour-shifted or reshaped look-alikes \
+                  and of the ground with the target hidden (mean, p5, median, p95, max)."
+)]
 struct Args {
+    /// Frames (trials), each with its own ground and placement.
     #[arg(long, default_value_t = 200)]
     trials: usize,
+    /// Seed of the trials (the tuning set is 1; 2 is held out).
     #[arg(long, default_value_t = 1)]
     seed: u64,
     /// Frame side in pixels.
@@ -26,8 +40,10 @@ struct Args {
     /// Target height in pixels at scale 1 (the sprite of the templates).
     #[arg(long, default_value_t = 48)]
     target: usize,
+    /// Smallest scale of the pasted target.
     #[arg(long, default_value_t = 0.5)]
     scale_min: f32,
+    /// Largest scale of the pasted target.
     #[arg(long, default_value_t = 1.5)]
     scale_max: f32,
     /// Print every miss (and write its frame as miss-TRIAL.ppm into this directory).

@@ -16,6 +16,10 @@ use shared_types::GRID;
 use std::process::ExitCode;
 
 /// Perception (SFC) quality on simulator frames labelled by truth (per pixel), per scenario.
+///
+/// For every scenario, arg-max on the target where it is visible (with and without a look-alike
+/// near or in view), all-zero maps where it is occluded, and the map's values at look-alikes.
+/// docs/perception-eval.md, "Result", holds the table.
 #[derive(clap::Parser)]
 struct Args {
     #[command(flatten)]

@@ -24,6 +24,11 @@ use std::collections::BTreeMap;
 use std::process::ExitCode;
 
 /// What the SFC's misses on simulator frames show, pixel by pixel.
+///
+/// On the frames of cel-eval-sfc it selects (--select occluded: the target hidden yet the map
+/// not all zero; --select missed: the target visible yet the arg-max elsewhere), what the
+/// pixels of the blocks in question show, from the labelled render: tables by object and by
+/// walker near. docs/perception-eval.md, "What the misses show", holds its tables.
 #[derive(clap::Parser)]
 struct Args {
     #[command(flatten)]
