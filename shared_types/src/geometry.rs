@@ -16,36 +16,137 @@ use crate::constants::GRID;
 use crate::constants::{FlightAction, NUM_ACTIONS};
 use crate::messages::{CameraIntrinsics, UavPose};
 use iceoryx2::prelude::ZeroCopySend;
+use nalgebra::{Point2, Point3, Rotation2, Rotation3, Vector2, Vector3};
+
+/// The UAV's position as a world point.
+pub fn position(pose: &UavPose) -> Point3<f32> {
+    Point3::new(pose.x, pose.y, pose.z)
+}
+
+/// The UAV's heading as a rotation of the ground plane: body (forward, left) to world (x, y).
+pub fn heading(pose: &UavPose) -> Rotation2<f32> {
+    Rotation2::new(pose.yaw)
+}
+
+/// The pinhole camera of one UAV pose: where it is, how it is turned and its intrinsics. The
+/// simulator's renderer, the memory's projections between views and the stages' image-ground
+/// look-ups all go through it, so they agree to the bit.
+///
+/// The rotation is kept as a matrix (its columns are the camera's axes), not a quaternion:
+/// world-to-camera is then the three dot products of the axes with the offset, in the order
+/// the stages have always computed them.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Camera {
+    /// Camera to world: the columns are the camera's right (image +u), down (image +v) and
+    /// forward (optical axis) in world coordinates.
+    pub rotation: Rotation3<f32>,
+    /// The optical centre, at the UAV's position.
+    pub centre: Point3<f32>,
+    pub intrinsics: CameraIntrinsics,
+}
+
+impl Default for Camera {
+    /// The camera of the default pose and intrinsics (at the origin, looking along +x).
+    fn default() -> Self {
+        Camera::new(&UavPose::default(), &CameraIntrinsics::default())
+    }
+}
+
+impl Camera {
+    /// The camera at `pose` (heading `pose.yaw`), pitched down by `cam.pitch`.
+    pub fn new(pose: &UavPose, cam: &CameraIntrinsics) -> Camera {
+        let (sy, cy) = pose.yaw.sin_cos();
+        let (sp, cp) = cam.pitch.sin_cos();
+        let forward = Vector3::new(cy * cp, sy * cp, -sp);
+        let right = Vector3::new(sy, -cy, 0.0);
+        // down = forward x right: +v points to the ground ahead of the image centre.
+        let down = forward.cross(&right);
+        Camera {
+            rotation: Rotation3::from_basis_unchecked(&[right, down, forward]),
+            centre: position(pose),
+            intrinsics: *cam,
+        }
+    }
+
+    fn axis(&self, i: usize) -> Vector3<f32> {
+        self.rotation.matrix().column(i).into_owned()
+    }
+
+    /// The optical axis in world coordinates (unit length).
+    pub fn forward(&self) -> Vector3<f32> {
+        self.axis(2)
+    }
+
+    /// Image +u in world coordinates (unit length, horizontal).
+    pub fn right(&self) -> Vector3<f32> {
+        self.axis(0)
+    }
+
+    /// Image +v in world coordinates (unit length).
+    pub fn down(&self) -> Vector3<f32> {
+        self.axis(1)
+    }
+
+    /// Normalised image coordinates ((u - cx) / fx, (v - cy) / fy) of pixel (u, v).
+    pub fn normalised(&self, u: f32, v: f32) -> Vector2<f32> {
+        let c = &self.intrinsics;
+        Vector2::new((u - c.cx) / c.fx, (v - c.cy) / c.fy)
+    }
+
+    /// World direction (not unit length) through normalised image coordinates `n`:
+    /// forward + n.x right + n.y down.
+    pub fn direction(&self, n: Vector2<f32>) -> Vector3<f32> {
+        self.forward() + self.right() * n.x + self.down() * n.y
+    }
+
+    /// Unit world direction of the ray through pixel (u, v).
+    pub fn pixel_ray(&self, u: f32, v: f32) -> Vector3<f32> {
+        self.direction(self.normalised(u, v)).normalize()
+    }
+
+    /// Where the ray through pixel (u, v) meets the ground plane z = `ground_z`, if it points
+    /// down.
+    pub fn pixel_to_ground(&self, u: f32, v: f32, ground_z: f32) -> Option<Point3<f32>> {
+        let d = self.pixel_ray(u, v);
+        if d.z >= -1e-6 {
+            return None;
+        }
+        let t = (ground_z - self.centre.z) / d.z;
+        if t <= 0.0 {
+            return None;
+        }
+        Some(self.centre + d * t)
+    }
+
+    /// Camera coordinates (right, down, forward depth) of world point `p`.
+    pub fn world_to_camera(&self, p: &Point3<f32>) -> Vector3<f32> {
+        self.rotation.inverse_transform_vector(&(p - self.centre))
+    }
+
+    /// Pixel of camera-frame point `c` (any depth; the caller checks it is in front).
+    pub fn camera_to_pixel(&self, c: &Vector3<f32>) -> Point2<f32> {
+        let k = &self.intrinsics;
+        Point2::new(k.cx + k.fx * c.x / c.z, k.cy + k.fy * c.y / c.z)
+    }
+
+    /// Pixel of world point `p`, if it is in front of the camera (not checked against the
+    /// image size).
+    pub fn world_to_pixel(&self, p: &Point3<f32>) -> Option<Point2<f32>> {
+        let c = self.world_to_camera(p);
+        (c.z > 1e-3).then(|| self.camera_to_pixel(&c))
+    }
+}
 
 /// The camera's axes in world coordinates: forward (optical axis), right (image +u) and down
 /// (image +v), all unit length and orthogonal; right is horizontal.
 pub fn camera_axes(pose: &UavPose, cam: &CameraIntrinsics) -> ([f32; 3], [f32; 3], [f32; 3]) {
-    let (sy, cy) = pose.yaw.sin_cos();
-    let (sp, cp) = cam.pitch.sin_cos();
-    // Forward (optical axis), right (image +u) and down (image +v) in world coordinates.
-    let forward = [cy * cp, sy * cp, -sp];
-    let right = [sy, -cy, 0.0];
-    // down = forward x right ... chosen so that +v points to the ground ahead of the image centre.
-    let down = [
-        forward[1] * right[2] - forward[2] * right[1],
-        forward[2] * right[0] - forward[0] * right[2],
-        forward[0] * right[1] - forward[1] * right[0],
-    ];
-    (forward, right, down)
+    let c = Camera::new(pose, cam);
+    (c.forward().into(), c.right().into(), c.down().into())
 }
 
 /// World direction of the ray through pixel (u, v).
 pub fn pixel_ray(pose: &UavPose, cam: &CameraIntrinsics, u: f32, v: f32) -> [f32; 3] {
-    let (f, r, d) = camera_axes(pose, cam);
-    let x = (u - cam.cx) / cam.fx;
-    let y = (v - cam.cy) / cam.fy;
-    let dir = [
-        f[0] + x * r[0] + y * d[0],
-        f[1] + x * r[1] + y * d[1],
-        f[2] + x * r[2] + y * d[2],
-    ];
-    let n = (dir[0] * dir[0] + dir[1] * dir[1] + dir[2] * dir[2]).sqrt();
-    [dir[0] / n, dir[1] / n, dir[2] / n]
+    Camera::new(pose, cam).pixel_ray(u, v).into()
 }
 
 /// Where the ray through pixel (u, v) meets the ground plane z = `ground_z`, if it points down.
@@ -56,32 +157,21 @@ pub fn pixel_to_ground(
     v: f32,
     ground_z: f32,
 ) -> Option<(f32, f32)> {
-    let d = pixel_ray(pose, cam, u, v);
-    if d[2] >= -1e-6 {
-        return None;
-    }
-    let t = (ground_z - pose.z) / d[2];
-    if t <= 0.0 {
-        return None;
-    }
-    Some((pose.x + t * d[0], pose.y + t * d[1]))
+    Camera::new(pose, cam)
+        .pixel_to_ground(u, v, ground_z)
+        .map(|p| (p.x, p.y))
 }
 
 /// Camera coordinates (right, down, forward depth) of world point p.
 pub fn world_to_camera(pose: &UavPose, cam: &CameraIntrinsics, p: [f32; 3]) -> [f32; 3] {
-    let (f, r, d) = camera_axes(pose, cam);
-    let q = [p[0] - pose.x, p[1] - pose.y, p[2] - pose.z];
-    let dot = |a: [f32; 3]| a[0] * q[0] + a[1] * q[1] + a[2] * q[2];
-    [dot(r), dot(d), dot(f)]
+    Camera::new(pose, cam).world_to_camera(&p.into()).into()
 }
 
 /// Pixel of world point p, if it is in front of the camera (not checked against the image size).
 pub fn world_to_pixel(pose: &UavPose, cam: &CameraIntrinsics, p: [f32; 3]) -> Option<(f32, f32)> {
-    let c = world_to_camera(pose, cam, p);
-    if c[2] <= 1e-3 {
-        return None;
-    }
-    Some((cam.cx + cam.fx * c[0] / c[2], cam.cy + cam.fy * c[1] / c[2]))
+    Camera::new(pose, cam)
+        .world_to_pixel(&p.into())
+        .map(|q| (q.x, q.y))
 }
 
 /// Grid block (col, row) of pixel (u, v) in a `width` x `height` image, if inside.
@@ -167,13 +257,13 @@ impl FlightAction {
     /// The pose after one step of this action from `pose` (no bounds or collision checks).
     pub fn apply(self, pose: &UavPose, steps: &ActionSteps) -> UavPose {
         let (f, l, u, t) = self.body_motion();
-        let (s, c) = pose.yaw.sin_cos();
-        let h = steps.horizontal_m;
+        // The body-frame move turned into the world by the heading.
+        let step = heading(pose) * Vector2::new(f, l) * steps.horizontal_m;
         let mut yaw = pose.yaw + t * steps.yaw_deg.to_radians();
         yaw = (yaw + std::f32::consts::PI).rem_euclid(std::f32::consts::TAU) - std::f32::consts::PI;
         UavPose {
-            x: pose.x + h * (f * c - l * s),
-            y: pose.y + h * (f * s + l * c),
+            x: pose.x + step.x,
+            y: pose.y + step.y,
             z: pose.z + u * steps.vertical_m,
             yaw,
         }
@@ -241,10 +331,9 @@ pub fn centring_cost(next: &UavPose, cam: &CameraIntrinsics, p: [f32; 3], altitu
 /// The action among the horizontal moves whose world direction is closest to (dx, dy), for
 /// a UAV with heading `yaw`. Used by the rules to follow a planned path.
 pub fn action_towards(yaw: f32, dx: f32, dy: f32) -> FlightAction {
-    let (s, c) = yaw.sin_cos();
-    // Desired direction in the body frame.
-    let fwd = dx * c + dy * s;
-    let left = -dx * s + dy * c;
+    // Desired direction in the body frame (forward, left).
+    let body = Rotation2::new(yaw).inverse_transform_vector(&Vector2::new(dx, dy));
+    let (fwd, left) = (body.x, body.y);
     let mut best = FlightAction::Forward;
     let mut best_dot = f32::MIN;
     for a in FlightAction::ALL.iter().take(NUM_ACTIONS) {
@@ -309,6 +398,37 @@ mod tests {
         assert!(yr < 0.0);
         let (xn, _) = pixel_to_ground(&p, &cam, 240.0, 400.0, 0.0).unwrap();
         assert!(xn < x);
+    }
+
+    #[test]
+    fn the_camera_frame_is_a_proper_rotation_with_a_horizontal_right_axis() {
+        let cam = intrinsics_for(640, 480, 70f32.to_radians(), 55f32.to_radians());
+        let c = Camera::new(&pose(), &cam);
+        let m = c.rotation.matrix();
+        assert!((m.transpose() * m - nalgebra::Matrix3::identity()).norm() < 1e-6);
+        assert!((m.determinant() - 1.0).abs() < 1e-6, "right-handed");
+        assert_eq!(c.right().z, 0.0);
+        // The optical axis is pitched down by the camera's pitch.
+        assert!((c.forward().z + cam.pitch.sin()).abs() < 1e-6);
+        assert_eq!(c.centre, Point3::new(10.0, -5.0, 20.0));
+    }
+
+    #[test]
+    fn a_point_along_a_pixel_ray_projects_back_to_that_pixel() {
+        let cam = intrinsics_for(640, 480, 70f32.to_radians(), 30f32.to_radians());
+        let c = Camera::new(&pose(), &cam);
+        for &(u, v) in &[(320.0, 240.0), (5.0, 470.0), (600.0, 20.0)] {
+            let p = c.centre + c.pixel_ray(u, v) * 37.0;
+            let q = c.world_to_pixel(&p).expect("in front");
+            assert!(
+                (q.x - u).abs() < 1e-2 && (q.y - v).abs() < 1e-2,
+                "{u},{v} -> {q}"
+            );
+            // Depth along the optical axis, not distance along the ray.
+            assert!(c.world_to_camera(&p).z < 37.0);
+        }
+        // Behind the camera: no pixel.
+        assert!(c.world_to_pixel(&(c.centre - c.forward())).is_none());
     }
 
     #[test]
