@@ -9,6 +9,7 @@ pub mod contract;
 pub mod geometry;
 pub mod header;
 pub mod messages;
+pub mod ring;
 pub mod rng;
 pub mod run_section;
 pub mod services;
