@@ -15,6 +15,10 @@ pub mod run_section;
 pub mod services;
 pub mod state;
 
+/// The linear algebra of `geometry` (its `Camera` and poses are nalgebra types), re-exported so
+/// every stage uses the same version.
+pub use nalgebra;
+
 pub use constants::*;
 pub use header::{monotonic_ns, Header, StageId, Trace, TraceStamp};
 pub use messages::*;

@@ -26,9 +26,10 @@
 use crate::config::{ConfigError, MemoryConfig};
 use crate::peaks::peak_cognition;
 use crate::projection::{GeometryError, View};
+use shared_types::ring::Ring;
 use shared_types::{
-    CameraIntrinsics, FusedState, Header, Landmark, PeakSet, SimilarityMap, TrackedPeak, UavPose,
-    GRID, GRID_CELLS, HISTORY, MAX_PEAKS,
+    FusedState, Header, Landmark, PeakSet, SimilarityMap, TrackedPeak, UavPose, GRID, GRID_CELLS,
+    HISTORY, MAX_PEAKS,
 };
 
 /// Tracks the memory follows internally; the `MAX_PEAKS` with the highest cumulative
@@ -117,70 +118,16 @@ struct HistoryEntry {
     frame_id: u64,
 }
 
-const ZERO_POSE: UavPose = UavPose {
-    x: 0.0,
-    y: 0.0,
-    z: 0.0,
-    yaw: 0.0,
-};
-const ZERO_CAMERA: CameraIntrinsics = CameraIntrinsics {
-    fx: 0.0,
-    fy: 0.0,
-    cx: 0.0,
-    cy: 0.0,
-    pitch: 0.0,
-    _reserved: 0.0,
-};
-
 impl HistoryEntry {
-    const EMPTY: HistoryEntry = HistoryEntry {
-        map: [0.0; GRID_CELLS],
-        peaks: PeakSet {
-            n: 0,
-            peaks: [shared_types::Peak {
-                value: 0.0,
-                x: 0.0,
-                y: 0.0,
-            }; MAX_PEAKS],
-        },
-        ground: [[0.0; 2]; MAX_PEAKS],
-        grounded: [false; MAX_PEAKS],
-        view: View {
-            pose: ZERO_POSE,
-            camera: ZERO_CAMERA,
-            width: 0,
-            height: 0,
-        },
-        frame_id: 0,
-    };
-}
-
-/// Preallocated ring of the last `HISTORY` entries; `get(0)` is the newest.
-#[derive(Debug, Clone)]
-struct History {
-    entries: [HistoryEntry; HISTORY],
-    newest: usize,
-    len: usize,
-}
-
-impl History {
-    fn new() -> Self {
-        History {
-            entries: [HistoryEntry::EMPTY; HISTORY],
-            newest: HISTORY - 1,
-            len: 0,
+    fn empty() -> HistoryEntry {
+        HistoryEntry {
+            map: [0.0; GRID_CELLS],
+            peaks: PeakSet::default(),
+            ground: [[0.0; 2]; MAX_PEAKS],
+            grounded: [false; MAX_PEAKS],
+            view: View::default(),
+            frame_id: 0,
         }
-    }
-    fn clear(&mut self) {
-        self.len = 0;
-    }
-    fn get(&self, k: usize) -> Option<&HistoryEntry> {
-        (k < self.len).then(|| &self.entries[(self.newest + HISTORY - k) % HISTORY])
-    }
-    fn push(&mut self, entry: &HistoryEntry) {
-        self.newest = (self.newest + 1) % HISTORY;
-        self.entries[self.newest] = *entry;
-        self.len = (self.len + 1).min(HISTORY);
     }
 }
 
@@ -205,7 +152,8 @@ struct Track {
 #[derive(Debug, Clone)]
 pub struct SequentialMemory {
     cfg: MemoryConfig,
-    history: History,
+    /// The last `HISTORY` entries; `get(0)` is the newest.
+    history: Ring<HistoryEntry>,
     tracks: [Track; TRACK_CAPACITY],
     n_tracks: usize,
     next_track_id: u32,
@@ -227,7 +175,7 @@ impl SequentialMemory {
         cfg.validate()?;
         Ok(SequentialMemory {
             cfg,
-            history: History::new(),
+            history: Ring::new(HISTORY, HistoryEntry::empty()),
             tracks: [Track::default(); TRACK_CAPACITY],
             n_tracks: 0,
             next_track_id: 1,
@@ -235,7 +183,7 @@ impl SequentialMemory {
             last: None,
             history_restarted: false,
             stats: MemoryStats::default(),
-            current: HistoryEntry::EMPTY,
+            current: HistoryEntry::empty(),
             key_grid: [[None; MAX_PEAKS]; HISTORY],
             evidence: [0.0; MAX_PEAKS],
             query_track: [false; MAX_PEAKS],
@@ -253,7 +201,7 @@ impl SequentialMemory {
 
     /// Entries in the history (current included once an update has run).
     pub fn history_len(&self) -> usize {
-        self.history.len
+        self.history.len()
     }
 
     /// The raw peaks (m_t of S_t^raw) of the last fused update and the FPE evidence E_i of
@@ -409,7 +357,7 @@ impl SequentialMemory {
         self.stats.unprojected_peaks += st.unprojected_peaks as u64;
 
         // 2.-4. Attention of the queries over the projected history, fused by real age.
-        let had_history = self.history.len > 0;
+        let had_history = !self.history.is_empty();
         self.fake_peak_elimination(&view, frame);
 
         // 5. Tracks and their cumulative similarity.
@@ -428,12 +376,12 @@ impl SequentialMemory {
         peak_cognition(&out.fused, &self.cfg.peaks, &mut out.peaks);
 
         // The current step joins the memory; publish s_h, p_h, m_h newest first.
-        self.history.push(&self.current);
+        self.history.push(self.current);
         for k in 0..HISTORY {
             match self.history.get(k) {
                 Some(e) => {
                     out.history_maps[k] = e.map;
-                    out.history_poses[k] = e.view.pose;
+                    out.history_poses[k] = *e.view.pose();
                     out.history_peaks[k] = e.peaks;
                 }
                 None => {
@@ -443,7 +391,7 @@ impl SequentialMemory {
                 }
             }
         }
-        out.history_len = self.history.len as u32;
+        out.history_len = self.history.len() as u32;
 
         self.write_tracked(out);
         st.landmark_updated = self.update_landmark(&map.pose, frame);
@@ -471,7 +419,7 @@ impl SequentialMemory {
     fn fake_peak_elimination(&mut self, view: &View, frame: u64) {
         let cfg = &self.cfg;
         let gz = cfg.ground_z;
-        let hist_len = self.history.len;
+        let hist_len = self.history.len();
         // Keys: history peaks projected into the current view.
         for k in 0..HISTORY {
             for j in 0..MAX_PEAKS {

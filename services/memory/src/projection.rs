@@ -1,9 +1,11 @@
 //! One camera view of a map: the UAV pose, the intrinsics and the image size, and the
-//! projections between grid positions (block units), the ground plane and other views, all
-//! through `shared_types::geometry` so the memory agrees with the simulator that renders.
+//! projections between grid positions (block units), the ground plane and other views (the
+//! ego-motion between frames), all through the camera model of `shared_types::geometry`
+//! (`Camera`) so the memory agrees with the simulator that renders.
 
 use crate::config::MemoryConfig;
-use shared_types::geometry::{grid_to_pixel, pixel_to_block, pixel_to_ground, world_to_pixel};
+use shared_types::geometry::{grid_to_pixel, pixel_to_block, Camera};
+use shared_types::nalgebra::Point3;
 use shared_types::{CameraIntrinsics, UavPose, GRID};
 
 /// Why a map's pose or camera cannot be used for projection.
@@ -17,13 +19,15 @@ pub enum GeometryError {
     BadImageSize { width: f32, height: f32 },
 }
 
-/// The geometry of one map.
+/// The geometry of one map (built by [`View::new`], which checks it).
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct View {
-    pub pose: UavPose,
-    pub camera: CameraIntrinsics,
-    pub width: u32,
-    pub height: u32,
+    pose: UavPose,
+    width: u32,
+    height: u32,
+    /// The camera model of `pose` and the intrinsics, built once for every projection of the
+    /// view.
+    model: Camera,
 }
 
 impl View {
@@ -67,32 +71,48 @@ impl View {
         }
         Ok(View {
             pose: *pose,
-            camera: *camera,
             width: w as u32,
             height: h as u32,
+            model: Camera::new(pose, camera),
         })
+    }
+
+    /// The UAV pose of this view.
+    pub fn pose(&self) -> &UavPose {
+        &self.pose
+    }
+
+    /// The camera model of this view.
+    pub fn camera_model(&self) -> &Camera {
+        &self.model
     }
 
     /// Ground point (world x, y on the plane z = `ground_z`) seen at grid position (gx, gy),
     /// or `None` if that ray does not hit the ground.
     pub fn grid_to_ground(&self, gx: f32, gy: f32, ground_z: f32) -> Option<[f32; 2]> {
         let (u, v) = grid_to_pixel(gx, gy, self.width, self.height);
-        pixel_to_ground(&self.pose, &self.camera, u, v, ground_z).map(|(x, y)| [x, y])
+        self.model
+            .pixel_to_ground(u, v, ground_z)
+            .map(|g| [g.x, g.y])
     }
 
     /// Grid position (block units, continuous, possibly outside the image) at which this view
     /// sees ground point `p`, or `None` if it is behind the camera.
     pub fn ground_to_grid(&self, p: [f32; 2], ground_z: f32) -> Option<[f32; 2]> {
-        let (u, v) = world_to_pixel(&self.pose, &self.camera, [p[0], p[1], ground_z])?;
-        let gx = u * GRID as f32 / self.width as f32;
-        let gy = v * GRID as f32 / self.height as f32;
+        let q = self
+            .model
+            .world_to_pixel(&Point3::new(p[0], p[1], ground_z))?;
+        let gx = q.x * GRID as f32 / self.width as f32;
+        let gy = q.y * GRID as f32 / self.height as f32;
         (gx.is_finite() && gy.is_finite()).then_some([gx, gy])
     }
 
     /// Block (col, row) of this view that sees ground point `p`, if it is in the image.
     pub fn ground_to_block(&self, p: [f32; 2], ground_z: f32) -> Option<(usize, usize)> {
-        let (u, v) = world_to_pixel(&self.pose, &self.camera, [p[0], p[1], ground_z])?;
-        pixel_to_block(u, v, self.width, self.height)
+        let q = self
+            .model
+            .world_to_pixel(&Point3::new(p[0], p[1], ground_z))?;
+        pixel_to_block(q.x, q.y, self.width, self.height)
     }
 }
 
