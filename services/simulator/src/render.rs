@@ -4,7 +4,8 @@
 //! loaned shared-memory sample).
 
 use crate::world::Ground;
-use shared_types::geometry::camera_axes;
+use shared_types::geometry::Camera;
+use shared_types::nalgebra::{Point3, Vector3};
 use shared_types::{CameraIntrinsics, UavPose};
 
 /// Surface patterns evaluated at the world position of each pixel.
@@ -403,13 +404,17 @@ fn render_band(view: &View<'_>, band: Band<'_>) -> RenderStats {
         depth,
         mut labels,
     } = band;
-    let (f, r, d) = camera_axes(pose, cam);
+    let camera = Camera::new(pose, cam);
+    let (f, r, d) = (camera.forward(), camera.right(), camera.down());
     let mut stats = RenderStats::default();
     // Ground: each row's rays meet z = 0 at one depth (the right axis is horizontal).
     for v in row0..row0 + rows {
         let local = v - row0;
-        let y = (v as f32 + 0.5 - cam.cy) / cam.fy;
-        let dz = f[2] + y * d[2];
+        // The ray through the row's first pixel centre, forward + y down + x right (summed in
+        // this order); the row's other pixels step along the right axis from it.
+        let n = camera.normalised(0.5, v as f32 + 0.5);
+        let ray = f + d * n.y + r * n.x;
+        let dz = ray.z;
         let row = &mut out[local * stride..local * stride + width * 3];
         let depth_row = &mut depth[local * width..(local + 1) * width];
         let label_row = labels
@@ -429,10 +434,9 @@ fn render_band(view: &View<'_>, band: Band<'_>) -> RenderStats {
             l.fill(LABEL_GROUND);
         }
         let t = -pose.z / dz;
-        let x0 = (0.5 - cam.cx) / cam.fx;
-        let mut gx = pose.x + t * (f[0] + y * d[0] + x0 * r[0]);
-        let mut gy = pose.y + t * (f[1] + y * d[1] + x0 * r[1]);
-        let (sx, sy) = (t * r[0] / cam.fx, t * r[1] / cam.fx);
+        let mut gx = pose.x + t * ray.x;
+        let mut gy = pose.y + t * ray.y;
+        let (sx, sy) = (t * r.x / cam.fx, t * r.y / cam.fx);
         let inv_t = 1.0 / t;
         for (px, dep) in row.chunks_exact_mut(3).zip(depth_row.iter_mut()) {
             px.copy_from_slice(&ground.sample(gx, gy));
@@ -442,14 +446,7 @@ fn render_band(view: &View<'_>, band: Band<'_>) -> RenderStats {
         }
     }
     // Triangles.
-    let to_cam = |p: [f32; 3]| {
-        let q = [p[0] - pose.x, p[1] - pose.y, p[2] - pose.z];
-        [
-            r[0] * q[0] + r[1] * q[1] + r[2] * q[2],
-            d[0] * q[0] + d[1] * q[1] + d[2] * q[2],
-            f[0] * q[0] + f[1] * q[1] + f[2] * q[2],
-        ]
-    };
+    let sun = Vector3::from(sun);
     for (set_index, set) in tris.iter().enumerate() {
         let set_labels = tri_labels.and_then(|l| l.get(set_index)).copied();
         for (tri_index, tri) in set.iter().enumerate() {
@@ -459,22 +456,21 @@ fn render_band(view: &View<'_>, band: Band<'_>) -> RenderStats {
                     .copied()
                     .unwrap_or(LABEL_GROUND)
             });
-            let c = [to_cam(tri.v[0]), to_cam(tri.v[1]), to_cam(tri.v[2])];
-            if c[0][2] < NEAR && c[1][2] < NEAR && c[2][2] < NEAR {
+            let w = tri.v.map(Point3::from);
+            let c = w.map(|p| camera.world_to_camera(&p));
+            if c[0].z < NEAR && c[1].z < NEAR && c[2].z < NEAR {
                 continue;
             }
             // Flat shading from the world normal (two-sided).
-            let e1 = sub(tri.v[1], tri.v[0]);
-            let e2 = sub(tri.v[2], tri.v[0]);
-            let nrm = cross(e1, e2);
-            let len = dot(nrm, nrm).sqrt();
+            let nrm = (w[1] - w[0]).cross(&(w[2] - w[0]));
+            let len = nrm.norm();
             if len < 1e-9 {
                 continue;
             }
-            let lambert = (dot(nrm, sun) / len).abs();
+            let lambert = (nrm.dot(&sun) / len).abs();
             let shade = 0.5 + 0.5 * lambert;
-            let verts = [(c[0], tri.v[0]), (c[1], tri.v[1]), (c[2], tri.v[2])];
-            let mut poly = [([0.0f32; 3], [0.0f32; 3]); 4];
+            let verts = [(c[0], w[0]), (c[1], w[1]), (c[2], w[2])];
+            let mut poly = [(Vector3::zeros(), Point3::origin()); 4];
             let count = clip_near(&verts, &mut poly);
             for k in 1..count.saturating_sub(1) {
                 let v = [poly[0], poly[k], poly[k + 1]];
@@ -486,7 +482,7 @@ fn render_band(view: &View<'_>, band: Band<'_>) -> RenderStats {
                         v,
                         tri,
                         shade,
-                        cam,
+                        &camera,
                         width,
                         stride,
                         band,
@@ -494,7 +490,9 @@ fn render_band(view: &View<'_>, band: Band<'_>) -> RenderStats {
                         depth,
                         Some((id, l)),
                     ),
-                    _ => raster(v, tri, shade, cam, width, stride, band, out, depth, None),
+                    _ => raster(
+                        v, tri, shade, &camera, width, stride, band, out, depth, None,
+                    ),
                 };
                 if drawn > 0 {
                     stats.triangles_drawn += 1;
@@ -513,10 +511,10 @@ fn render_band(view: &View<'_>, band: Band<'_>) -> RenderStats {
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
 fn raster(
-    v: [([f32; 3], [f32; 3]); 3],
+    v: [(Vector3<f32>, Point3<f32>); 3],
     tri: &Tri,
     shade: f32,
-    cam: &CameraIntrinsics,
+    camera: &Camera,
     width: usize,
     stride: usize,
     (row0, rows): (usize, usize),
@@ -524,14 +522,12 @@ fn raster(
     depth: &mut [f32],
     mut labels: Option<(u16, &mut [u16])>,
 ) -> u32 {
-    let proj = |c: [f32; 3]| {
-        (
-            cam.cx + cam.fx * c[0] / c[2],
-            cam.cy + cam.fy * c[1] / c[2],
-            1.0 / c[2],
-        )
+    // Pixel and inverse depth of each vertex.
+    let proj = |c: &Vector3<f32>| {
+        let q = camera.camera_to_pixel(c);
+        (q.x, q.y, 1.0 / c.z)
     };
-    let p = [proj(v[0].0), proj(v[1].0), proj(v[2].0)];
+    let p = [proj(&v[0].0), proj(&v[1].0), proj(&v[2].0)];
     let area = (p[1].0 - p[0].0) * (p[2].1 - p[0].1) - (p[2].0 - p[0].0) * (p[1].1 - p[0].1);
     if area.abs() < 1e-6 || !area.is_finite() {
         return 0;
@@ -689,43 +685,26 @@ fn pattern_colour(pattern: Pattern, base: [u8; 3], w: [f32; 3], shade: f32) -> [
     }
 }
 
-fn sub(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-fn dot(a: [f32; 3], b: [f32; 3]) -> f32 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
-fn cross(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
-    [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ]
-}
-
 /// Clips a triangle (camera coords, world coords) against the near plane; returns the
 /// polygon's vertex count (0, 3 or 4).
-fn clip_near(v: &[([f32; 3], [f32; 3]); 3], out: &mut [([f32; 3], [f32; 3]); 4]) -> usize {
+fn clip_near(
+    v: &[(Vector3<f32>, Point3<f32>); 3],
+    out: &mut [(Vector3<f32>, Point3<f32>); 4],
+) -> usize {
     let mut n = 0;
     for i in 0..3 {
         let a = v[i];
         let b = v[(i + 1) % 3];
-        let (ina, inb) = (a.0[2] >= NEAR, b.0[2] >= NEAR);
+        let (ina, inb) = (a.0.z >= NEAR, b.0.z >= NEAR);
         if ina && n < 4 {
             out[n] = a;
             n += 1;
         }
         if ina != inb {
-            let t = (NEAR - a.0[2]) / (b.0[2] - a.0[2]);
-            let lerp = |p: [f32; 3], q: [f32; 3]| {
-                [
-                    p[0] + t * (q[0] - p[0]),
-                    p[1] + t * (q[1] - p[1]),
-                    p[2] + t * (q[2] - p[2]),
-                ]
-            };
+            let t = (NEAR - a.0.z) / (b.0.z - a.0.z);
             if n < 4 {
-                out[n] = (lerp(a.0, b.0), lerp(a.1, b.1));
+                // p + t (q - p), not nalgebra's lerp (which rounds differently).
+                out[n] = (a.0 + (b.0 - a.0) * t, a.1 + (b.1 - a.1) * t);
                 n += 1;
             }
         }
