@@ -15,6 +15,7 @@
 //! passthrough, EL(EA)) the ranked peaks of m_t stand in, keyed by rank.
 
 use crate::config::AcmConfig;
+use shared_types::ring::Ring;
 use shared_types::{anomaly, FusedState, GRID, MAX_PEAKS};
 
 /// The ACM's classification of one state.
@@ -122,11 +123,8 @@ pub struct AcmFrame {
 #[derive(Debug, Clone)]
 pub struct Acm {
     cfg: AcmConfig,
-    /// Candidates of the last `interference_window_frames` frames (ring).
-    ring: Vec<[Candidate; MAX_PEAKS]>,
-    ring_len: Vec<u8>,
-    head: usize,
-    filled: usize,
+    /// Candidates of the last `interference_window_frames` frames, each with its count.
+    window: Ring<([Candidate; MAX_PEAKS], u8)>,
     /// Running window sums per id: (id, sum, frames present). Sized at construction.
     sums: Vec<(u32, f64, u32)>,
     zero_run_start: Option<u64>,
@@ -172,11 +170,8 @@ impl Acm {
     pub fn new(cfg: AcmConfig) -> Self {
         let n = cfg.interference_window_frames.max(1) as usize;
         Acm {
-            ring: vec![[Candidate::default(); MAX_PEAKS]; n],
-            ring_len: vec![0; n],
+            window: Ring::new(n, ([Candidate::default(); MAX_PEAKS], 0)),
             sums: Vec::with_capacity(n * MAX_PEAKS),
-            head: 0,
-            filled: 0,
             zero_run_start: None,
             nondominant_start: None,
             absent_start: None,
@@ -188,10 +183,8 @@ impl Acm {
 
     /// Forgets everything (new episode).
     pub fn reset(&mut self) {
-        self.ring_len.fill(0);
+        self.window.clear();
         self.sums.clear();
-        self.head = 0;
-        self.filled = 0;
         self.zero_run_start = None;
         self.nondominant_start = None;
         self.absent_start = None;
@@ -369,20 +362,14 @@ impl Acm {
             .map_or(0.0, |c| c.value);
 
         // Slide the window: evict the oldest frame, add this one (sum_t^{t+n} M^i per peak).
-        let window = self.ring.len();
-        if self.filled == window {
-            let old = self.ring[self.head];
-            for c in &old[..self.ring_len[self.head] as usize] {
+        if let Some((old, old_n)) = self.window.push((cands, n as u8)) {
+            for c in &old[..old_n as usize] {
                 self.remove_sum(c.id, c.value);
             }
         }
-        self.ring[self.head] = cands;
-        self.ring_len[self.head] = n as u8;
         for c in &cands[..n] {
             self.add_sum(c.id, c.value);
         }
-        self.head = (self.head + 1) % window;
-        self.filled = (self.filled + 1).min(window);
         let cfg = &self.cfg;
 
         let (mut lead_id, mut lead_sum, mut runner_sum) = (None::<u32>, 0.0f64, 0.0f64);
@@ -398,10 +385,10 @@ impl Acm {
                 runner_sum = runner_sum.max(sum);
             }
         }
-        let frames = self.filled.max(1) as f64;
+        let frames = self.window.len().max(1) as f64;
         out.window_leader_mean = (lead_sum / frames) as f32;
         out.window_runner_up_mean = (runner_sum / frames) as f32;
-        out.window_full = self.filled >= window;
+        out.window_full = self.window.is_full();
         out.window_contested = contested;
         out.window_dominant =
             lead_id.is_some() && dominates(cfg, out.window_leader_mean, out.window_runner_up_mean);

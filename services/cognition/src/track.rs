@@ -1,6 +1,8 @@
 //! Fixed-size records the rules plan from: where the target was seen (its heading for Rule 1)
-//! and where the UAV flew (the way back for Rule 2). No allocation after construction.
+//! and where the UAV flew (the way back for Rule 2), each in a `shared_types::ring::Ring`: no
+//! allocation after construction.
 
+use shared_types::ring::Ring;
 use shared_types::UavPose;
 
 /// Capacity of the target sightings ring.
@@ -20,25 +22,20 @@ pub struct Sighting {
 /// sequential observation data {T(x_t^(i), y_t^(i))}").
 #[derive(Debug, Clone)]
 pub struct TargetTrack {
-    ring: [Sighting; SIGHTINGS],
-    len: usize,
-    head: usize,
+    ring: Ring<Sighting>,
 }
 
 impl Default for TargetTrack {
     fn default() -> Self {
         TargetTrack {
-            ring: [Sighting::default(); SIGHTINGS],
-            len: 0,
-            head: 0,
+            ring: Ring::with_capacity(SIGHTINGS),
         }
     }
 }
 
 impl TargetTrack {
     pub fn reset(&mut self) {
-        self.len = 0;
-        self.head = 0;
+        self.ring.clear();
     }
 
     /// Records a sighting unless it repeats the newest one's frame.
@@ -46,13 +43,11 @@ impl TargetTrack {
         if self.newest().is_some_and(|n| n.frame == s.frame) {
             return;
         }
-        self.ring[self.head] = s;
-        self.head = (self.head + 1) % SIGHTINGS;
-        self.len = (self.len + 1).min(SIGHTINGS);
+        self.ring.push(s);
     }
 
     pub fn newest(&self) -> Option<Sighting> {
-        (self.len > 0).then(|| self.ring[(self.head + SIGHTINGS - 1) % SIGHTINGS])
+        self.ring.newest().copied()
     }
 
     /// Velocity over the sightings within `window` frames of the newest, m/s; `None` with
@@ -60,8 +55,7 @@ impl TargetTrack {
     pub fn velocity(&self, window: u64, fps: f32, min_speed: f32) -> Option<(f32, f32)> {
         let newest = self.newest()?;
         let mut oldest = newest;
-        for k in 1..self.len {
-            let s = self.ring[(self.head + SIGHTINGS - 1 - k) % SIGHTINGS];
+        for &s in self.ring.iter().rev().skip(1) {
             if newest.frame.saturating_sub(s.frame) > window {
                 break;
             }
@@ -88,29 +82,24 @@ pub struct Crumb {
 /// The UAV's recorded path, newest last.
 #[derive(Debug, Clone)]
 pub struct Breadcrumbs {
-    ring: [Crumb; BREADCRUMBS],
-    len: usize,
-    head: usize,
+    ring: Ring<Crumb>,
 }
 
 impl Default for Breadcrumbs {
     fn default() -> Self {
         Breadcrumbs {
-            ring: [Crumb::default(); BREADCRUMBS],
-            len: 0,
-            head: 0,
+            ring: Ring::with_capacity(BREADCRUMBS),
         }
     }
 }
 
 impl Breadcrumbs {
     pub fn reset(&mut self) {
-        self.len = 0;
-        self.head = 0;
+        self.ring.clear();
     }
 
     fn newest(&self) -> Option<Crumb> {
-        (self.len > 0).then(|| self.ring[(self.head + BREADCRUMBS - 1) % BREADCRUMBS])
+        self.ring.newest().copied()
     }
 
     /// Records the pose when it is `spacing` metres from the newest crumb (or the first).
@@ -122,20 +111,20 @@ impl Breadcrumbs {
                 return;
             }
         }
-        self.ring[self.head] = Crumb {
+        self.ring.push(Crumb {
             frame,
             x: pose.x,
             y: pose.y,
             z: pose.z,
-        };
-        self.head = (self.head + 1) % BREADCRUMBS;
-        self.len = (self.len + 1).min(BREADCRUMBS);
+        });
     }
 
     /// Crumbs recorded at or after `since`, newest first (the way back).
     pub fn back_to(&self, since: u64) -> impl Iterator<Item = Crumb> + '_ {
-        (0..self.len)
-            .map(move |k| self.ring[(self.head + BREADCRUMBS - 1 - k) % BREADCRUMBS])
+        self.ring
+            .iter()
+            .rev()
+            .copied()
             .take_while(move |c| c.frame >= since)
     }
 }
