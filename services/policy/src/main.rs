@@ -11,8 +11,8 @@ use cel_policy::tracker::MapTracker;
 use cel_policy::{imposed_action, weights, Controller, Mode, PolicyConfig};
 use cel_stage::{exit_with, CommonArgs, Flow, Stage, StageError, Wake};
 use clap::Parser;
+use shared_types::ring::Ring;
 use shared_types::*;
-use std::collections::VecDeque;
 use std::io::Write;
 
 #[derive(Parser)]
@@ -216,11 +216,12 @@ fn train(
     // Rewards and reference actions of recent frames:
     // (run, episode, frame) -> (r_g + r_l + r_b, the reference controller's action).
     type Key = (u64, u32, u64);
-    let mut recent: VecDeque<(Key, f32, Option<u8>)> = VecDeque::with_capacity(64);
+    let mut recent: Ring<(Key, f32, Option<u8>)> = Ring::with_capacity(64);
     let mut current: Option<(u64, u32)> = None;
     let mut episode_reward = 0.0f32;
     let mut steps = 0u32;
-    let mut history: VecDeque<f32> = VecDeque::with_capacity(1000);
+    // Episode rewards of the last 1000 episodes, for their average.
+    let mut history: Ring<f32> = Ring::with_capacity(1000);
     let mut episodes = 0u32;
     let latest = out_dir.join(LATEST_CHECKPOINT);
     let inputs: [&dyn cel_stage::Wakeable; 2] = [decisions, &truths];
@@ -231,13 +232,10 @@ fn train(
         truths.take_all(|t| {
             let key = (t.header.run_id, t.header.episode, t.header.frame_id);
             let r = t.r_g + t.r_l + t.r_b;
-            if recent.len() == recent.capacity() {
-                recent.pop_front();
-            }
             let reference = u8::try_from(t.reference_action)
                 .ok()
                 .filter(|&a| (a as usize) < NUM_ACTIONS);
-            recent.push_back((key, r, reference));
+            recent.push((key, r, reference));
             if t.episode_status != episode_status::RUNNING {
                 finals.push((key, r, t.episode_status, t.step));
             }
@@ -248,10 +246,7 @@ fn train(
             }
             learner.end_episode(r);
             episode_reward += r;
-            if history.len() == 1000 {
-                history.pop_front();
-            }
-            history.push_back(episode_reward);
+            history.push(episode_reward);
             let avg = history.iter().sum::<f32>() / history.len() as f32;
             let s = learner.stats;
             writeln!(
