@@ -237,6 +237,20 @@ pub struct RuleOneConfig {
     /// Route "watch": once the target is seen again, the watch follows it back down and hands
     /// back within this height above the altitude Rule 1 took over at, metres. Default 1.
     pub watch_return_tolerance_m: f32,
+    /// Route "watch": a target hidden under a chain of touching obstacles (a roofed passage,
+    /// a row of trees) is predicted to walk along the chain at its estimated speed to the far
+    /// end, with neither `watch_horizon_s` nor the lead cap (`rules::CoverPath`). Default
+    /// false.
+    pub watch_follow_cover: bool,
+    /// The chain starts at the obstacle nearest the last sighting if its boundary is within
+    /// this distance of it, metres. Default 3.
+    pub watch_cover_reach_m: f32,
+    /// Two obstacles are links of one chain when their boundaries are at most this far
+    /// apart, metres. Default 1.
+    pub watch_cover_gap_m: f32,
+    /// A link turns at most this far from the previous one, degrees. Default 85: a roofed
+    /// passage of 8 m boxes turns a street corner in one link of up to about 80 degrees.
+    pub watch_cover_turn_deg: f32,
 }
 
 impl Default for RuleOneConfig {
@@ -261,6 +275,10 @@ impl Default for RuleOneConfig {
             watch_lead_max_m: None,
             watch_rearm_s: 0.0,
             watch_return_tolerance_m: 1.0,
+            watch_follow_cover: false,
+            watch_cover_reach_m: 3.0,
+            watch_cover_gap_m: 1.0,
+            watch_cover_turn_deg: 85.0,
         }
     }
 }
@@ -528,6 +546,16 @@ impl CognitionConfig {
         positive("rule_one.safe_height_m", r.safe_height_m)?;
         positive("rule_one.waypoint_reach_m", r.waypoint_reach_m)?;
         positive("rule_one.watch_altitude_m", r.watch_altitude_m)?;
+        non_negative("rule_one.watch_cover_reach_m", r.watch_cover_reach_m)?;
+        non_negative("rule_one.watch_cover_gap_m", r.watch_cover_gap_m)?;
+        check(
+            r.watch_cover_turn_deg.is_finite()
+                && r.watch_cover_turn_deg > 0.0
+                && r.watch_cover_turn_deg < 180.0,
+            "rule_one.watch_cover_turn_deg",
+            r.watch_cover_turn_deg,
+            "must be in (0, 180)",
+        )?;
         positive("rule_one.watch_horizon_s", r.watch_horizon_s)?;
         non_negative("rule_one.watch_rearm_s", r.watch_rearm_s)?;
         positive(

@@ -13,8 +13,10 @@ use shared_types::geometry::{action_towards, centring_cost, ActionSteps};
 use shared_types::{rule, CameraIntrinsics, FlightAction, Landmark, Obstacle, UavPose};
 use std::f32::consts::FRAC_PI_2;
 
+mod cover;
 mod rule_one;
 mod rule_two;
+pub use cover::{CoverPath, CoverSearch, MAX_COVER_POINTS};
 pub use rule_one::plan_rule_one;
 pub use rule_two::plan_rule_two;
 
@@ -153,6 +155,10 @@ pub struct Watch {
     /// The target was seen again (and is being approached).
     pub reacquired: bool,
     pub camera: CameraIntrinsics,
+    /// The chain of obstacles the hidden target walks under, if it was found
+    /// (`rule_one.watch_follow_cover`): the prediction follows it instead of the straight
+    /// heading.
+    pub cover: Option<CoverPath>,
 }
 
 impl Watch {
@@ -161,6 +167,7 @@ impl Watch {
         self.from = at;
         self.velocity = (0.0, 0.0);
         self.hidden_s = 0.0;
+        self.cover = None;
         if !self.reacquired {
             self.reacquired = true;
             self.altitude_m = self.return_altitude_m;
@@ -173,8 +180,16 @@ impl Watch {
     }
 
     /// Where the target should be now: the last sighting moved along its velocity for the
-    /// time hidden (at most `horizon_s`, at most `lead_max_m`).
+    /// time hidden (at most `horizon_s`, at most `lead_max_m`); under a known cover, along the
+    /// cover at its speed to the cover's far end.
     pub fn predicted(&self) -> P2 {
+        if let Some(cover) = &self.cover {
+            // A cover shorter than the straight lead says less than the heading does.
+            if cover.length() > self.lead_max_m {
+                let speed = self.velocity.0.hypot(self.velocity.1);
+                return cover.at(speed * self.hidden_s.max(0.0));
+            }
+        }
         let t = self.hidden_s.min(self.horizon_s).max(0.0);
         let (dx, dy) = (self.velocity.0 * t, self.velocity.1 * t);
         let d = dx.hypot(dy);

@@ -106,11 +106,26 @@ fn plan_watch(ctx: &PlanContext) -> (Plan, Option<Notice>) {
         return_altitude_m: ctx.pose.z,
         reacquired: false,
         camera: ctx.camera,
+        cover: cover_path(ctx, from),
     };
     plan.target_estimate = Some(watch.predicted());
     plan.face_point = plan.target_estimate;
     plan.watch = Some(watch);
     (plan, None)
+}
+
+/// The cover the hidden target walks under, with `rule_one.watch_follow_cover`.
+fn cover_path(ctx: &PlanContext, from: P2) -> Option<CoverPath> {
+    let r1 = &ctx.cfg.rule_one;
+    if !r1.watch_follow_cover {
+        return None;
+    }
+    let search = CoverSearch {
+        reach_m: r1.watch_cover_reach_m,
+        gap_m: r1.watch_cover_gap_m,
+        max_turn: r1.watch_cover_turn_deg.to_radians(),
+    };
+    CoverPath::find(ctx.world?, from, ctx.target_velocity?, &search)
 }
 
 /// The obstacle nearest to `t` (by distance to its boundary), if within `radius` of it.
@@ -291,6 +306,52 @@ mod tests {
         };
         let (plan, _) = plan_rule_one(&ctx);
         plan.watch().expect("a watch").predicted()
+    }
+
+    #[test]
+    fn the_watch_follows_a_known_cover_round_its_corner_and_holds_at_its_far_end() {
+        // A roofed passage east from x = 14, round a corner, north at x = 35.
+        let world = super::super::cover::test_view(&[
+            (14.0, 0.0, 5.0),
+            (22.0, 0.0, 5.0),
+            (30.0, 0.0, 5.0),
+            (35.0, 5.0, 5.0),
+            (35.0, 13.0, 5.0),
+            (35.0, 21.0, 5.0),
+        ]);
+        let mut cfg = CognitionConfig::default();
+        cfg.rule_one.route = RouteChoice::Watch;
+        cfg.rule_one.watch_horizon_s = 8.0;
+        cfg.rule_one.watch_lead_max_m = Some(10.0);
+        let at = |cfg: &CognitionConfig, hidden_s: f32| {
+            let ctx = PlanContext {
+                cfg,
+                pose: UavPose {
+                    x: 0.0,
+                    y: 0.0,
+                    z: 12.0,
+                    yaw: 0.0,
+                },
+                camera: intrinsics_for(480, 480, 50.0, 50.0),
+                world: Some(&world),
+                target_last: Some((10.0, 0.0)),
+                target_velocity: Some((1.2, 0.0)),
+                seconds_since_seen: hidden_s,
+            };
+            let (plan, _) = plan_rule_one(&ctx);
+            plan.watch().expect("a watch").predicted()
+        };
+        // Without the cover: straight on for the 8 s horizon, then held.
+        let p = at(&cfg, 20.0);
+        assert!((p.0 - 19.6).abs() < 1e-3 && p.1.abs() < 1e-3, "{p:?}");
+        cfg.rule_one.watch_follow_cover = true;
+        // 24 m along the cover: 4 m past the box at x = 30 on the link to the corner box.
+        let p = at(&cfg, 20.0);
+        let k = 4.0 / 2f32.sqrt();
+        assert!((p.0 - (30.0 + k)).abs() < 1e-3 && (p.1 - k).abs() < 1e-3, "{p:?}");
+        // Held at the far end (the last box's edge) however long it stays hidden.
+        let p = at(&cfg, 100.0);
+        assert!((p.0 - 35.0).abs() < 1e-3 && (p.1 - 26.0).abs() < 1e-3, "{p:?}");
     }
 
     #[test]
