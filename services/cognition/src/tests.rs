@@ -32,7 +32,7 @@ fn bounds() -> Bounds {
     }
 }
 
-fn world(obstacles: &[Obstacle]) -> WorldMap {
+pub(crate) fn world(obstacles: &[Obstacle]) -> WorldMap {
     let mut m = WorldMap::zeroed();
     m.bounds = bounds();
     m.steps = shared_types::geometry::ActionSteps::default();
@@ -42,7 +42,7 @@ fn world(obstacles: &[Obstacle]) -> WorldMap {
     m
 }
 
-fn building(cx: f32, cy: f32, radius: f32, height: f32) -> Obstacle {
+pub(crate) fn building(cx: f32, cy: f32, radius: f32, height: f32) -> Obstacle {
     Obstacle {
         id: 1,
         kind: shared_types::obstacle_kind::BUILDING,

@@ -115,7 +115,10 @@ impl CoverPath {
             let d = dist(w[0], w[1]);
             if left <= d && d > 0.0 {
                 let k = left / d;
-                return (w[0].0 + (w[1].0 - w[0].0) * k, w[0].1 + (w[1].1 - w[0].1) * k);
+                return (
+                    w[0].0 + (w[1].0 - w[0].0) * k,
+                    w[0].1 + (w[1].1 - w[0].1) * k,
+                );
             }
             left -= d;
         }
@@ -126,39 +129,18 @@ impl CoverPath {
 /// A world of buildings given as (x, y, radius), for tests.
 #[cfg(test)]
 pub(crate) fn test_view(obstacles: &[(f32, f32, f32)]) -> WorldView {
-    tests::view(obstacles)
+    let obstacles: Vec<Obstacle> = obstacles
+        .iter()
+        .map(|&(x, y, r)| crate::tests::building(x, y, r, 5.0))
+        .collect();
+    WorldView::from_map(&crate::tests::world(&obstacles))
+        .expect("valid")
+        .0
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use shared_types::{obstacle_kind, Bounds, Message, WorldMap};
-
-    pub(super) fn view(obstacles: &[(f32, f32, f32)]) -> WorldView {
-        let mut m = WorldMap::boxed_zeroed();
-        m.bounds = Bounds {
-            x_min: -100.0,
-            x_max: 100.0,
-            y_min: -100.0,
-            y_max: 100.0,
-            z_min: 0.0,
-            z_max: 50.0,
-        };
-        m.steps = ActionSteps::default();
-        m.frame_rate_hz = 30.0;
-        m.n_obstacles = obstacles.len() as u32;
-        for (k, &(cx, cy, radius)) in obstacles.iter().enumerate() {
-            m.obstacles[k] = Obstacle {
-                id: k as u32 + 1,
-                kind: obstacle_kind::BUILDING,
-                cx,
-                cy,
-                radius,
-                height: 5.0,
-            };
-        }
-        WorldView::from_map(&m).expect("valid").0
-    }
 
     fn search() -> CoverSearch {
         CoverSearch {
@@ -172,7 +154,7 @@ mod tests {
     fn a_target_under_a_roof_that_turns_the_corner_is_predicted_along_the_roof_to_its_far_end() {
         // A passage of touching boxes east along y = 0, round a corner, then north at x = 33;
         // a lone building beside it that the chain must not take.
-        let w = view(&[
+        let w = test_view(&[
             (4.0, 0.0, 5.0),
             (12.0, 0.0, 5.0),
             (20.0, 0.0, 5.0),
@@ -184,8 +166,14 @@ mod tests {
         ]);
         let p = CoverPath::find(&w, (0.0, 0.0), (1.2, 0.0), &search()).expect("a path");
         let last = *p.points().last().expect("points");
-        assert!((last.0 - 33.0).abs() < 1e-3 && (last.1 - 26.0).abs() < 1e-3, "{p:?}");
-        assert!(p.points().iter().all(|q| q.1 > -10.0), "the lone building is not on it");
+        assert!(
+            (last.0 - 33.0).abs() < 1e-3 && (last.1 - 26.0).abs() < 1e-3,
+            "{p:?}"
+        );
+        assert!(
+            p.points().iter().all(|q| q.1 > -10.0),
+            "the lone building is not on it"
+        );
         let mid = p.at(20.0);
         assert!((mid.0 - 20.0).abs() < 1e-3 && mid.1.abs() < 1e-3, "{mid:?}");
         assert_eq!(p.at(1e6), last, "held at the exit");
@@ -193,9 +181,9 @@ mod tests {
 
     #[test]
     fn no_cover_path_without_an_obstacle_at_the_sighting_or_a_heading() {
-        let w = view(&[(20.0, 0.0, 2.0)]);
+        let w = test_view(&[(20.0, 0.0, 2.0)]);
         assert!(CoverPath::find(&w, (0.0, 0.0), (1.0, 0.0), &search()).is_none());
-        let w = view(&[(1.0, 0.0, 2.0)]);
+        let w = test_view(&[(1.0, 0.0, 2.0)]);
         assert!(CoverPath::find(&w, (0.0, 0.0), (0.0, 0.0), &search()).is_none());
     }
 }

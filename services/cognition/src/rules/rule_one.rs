@@ -290,6 +290,11 @@ mod tests {
 
     /// Where the watch puts a target walking 1.2 m/s along +x, hidden for `hidden_s`.
     fn watched(cfg: &CognitionConfig, hidden_s: f32) -> P2 {
+        watched_in(cfg, None, hidden_s)
+    }
+
+    /// The same in a world with obstacles.
+    fn watched_in(cfg: &CognitionConfig, world: Option<&WorldView>, hidden_s: f32) -> P2 {
         let ctx = PlanContext {
             cfg,
             pose: UavPose {
@@ -299,7 +304,7 @@ mod tests {
                 yaw: 0.0,
             },
             camera: intrinsics_for(480, 480, 50.0, 50.0),
-            world: None,
+            world,
             target_last: Some((10.0, 0.0)),
             target_velocity: Some((1.2, 0.0)),
             seconds_since_seen: hidden_s,
@@ -323,24 +328,7 @@ mod tests {
         cfg.rule_one.route = RouteChoice::Watch;
         cfg.rule_one.watch_horizon_s = 8.0;
         cfg.rule_one.watch_lead_max_m = Some(10.0);
-        let at = |cfg: &CognitionConfig, hidden_s: f32| {
-            let ctx = PlanContext {
-                cfg,
-                pose: UavPose {
-                    x: 0.0,
-                    y: 0.0,
-                    z: 12.0,
-                    yaw: 0.0,
-                },
-                camera: intrinsics_for(480, 480, 50.0, 50.0),
-                world: Some(&world),
-                target_last: Some((10.0, 0.0)),
-                target_velocity: Some((1.2, 0.0)),
-                seconds_since_seen: hidden_s,
-            };
-            let (plan, _) = plan_rule_one(&ctx);
-            plan.watch().expect("a watch").predicted()
-        };
+        let at = |cfg: &CognitionConfig, hidden_s: f32| watched_in(cfg, Some(&world), hidden_s);
         // Without the cover: straight on for the 8 s horizon, then held.
         let p = at(&cfg, 20.0);
         assert!((p.0 - 19.6).abs() < 1e-3 && p.1.abs() < 1e-3, "{p:?}");
@@ -348,10 +336,16 @@ mod tests {
         // 24 m along the cover: 4 m past the box at x = 30 on the link to the corner box.
         let p = at(&cfg, 20.0);
         let k = 4.0 / 2f32.sqrt();
-        assert!((p.0 - (30.0 + k)).abs() < 1e-3 && (p.1 - k).abs() < 1e-3, "{p:?}");
+        assert!(
+            (p.0 - (30.0 + k)).abs() < 1e-3 && (p.1 - k).abs() < 1e-3,
+            "{p:?}"
+        );
         // Held at the far end (the last box's edge) however long it stays hidden.
         let p = at(&cfg, 100.0);
-        assert!((p.0 - 35.0).abs() < 1e-3 && (p.1 - 26.0).abs() < 1e-3, "{p:?}");
+        assert!(
+            (p.0 - 35.0).abs() < 1e-3 && (p.1 - 26.0).abs() < 1e-3,
+            "{p:?}"
+        );
     }
 
     #[test]
