@@ -2005,55 +2005,68 @@ impl Harness<'_> {
                 Ok((ports, obs))
             }
             StageId::Perception => self.drive_perception(watch, synth),
-            StageId::Memory => {
-                let (node, d) = (self.node, &self.opts.domain);
-                let feed: Output<SimilarityMap> =
-                    Output::open(node, d, StageId::Perception).map_err(setup("similarity"))?;
-                let out: Input<FusedState> =
-                    Input::open_standalone(node, d).map_err(setup("fused"))?;
-                self.join_and_relay(
-                    watch,
-                    synth,
-                    &feed,
-                    &out,
-                    |s, m| s.similarity(m),
-                    fused_problem,
-                )
-            }
+            StageId::Memory => self.plain_relay::<SimilarityMap, FusedState>(
+                watch,
+                synth,
+                (StageId::Perception, "similarity", "fused"),
+                |s, m| s.similarity(m),
+                fused_problem,
+            ),
             StageId::Cognition => self.drive_cognition(watch, synth),
-            StageId::Policy => {
-                let (node, d) = (self.node, &self.opts.domain);
-                let feed: Output<Decision> =
-                    Output::open(node, d, StageId::Cognition).map_err(setup("decision"))?;
-                let out: Input<Action> =
-                    Input::open_standalone(node, d).map_err(setup("action"))?;
-                self.join_and_relay(
-                    watch,
-                    synth,
-                    &feed,
-                    &out,
-                    |s, dcs| s.decision(dcs),
-                    action_problem,
-                )
-            }
+            StageId::Policy => self.plain_relay::<Decision, Action>(
+                watch,
+                synth,
+                (StageId::Cognition, "decision", "action"),
+                |s, dcs| s.decision(dcs),
+                action_problem,
+            ),
             StageId::Supervisor => Err(ConformanceError::BadInput(
                 "the supervisor is not a stage".into(),
             )),
         }
     }
 
-    /// A middle stage whose only input is `feed`: the ports check, ready, then the relay.
+    /// A middle stage that needs nothing but its input: `ports` = (who publishes the input,
+    /// the input's service, the output's service).
+    fn plain_relay<I: Message, O: Message>(
+        &self,
+        watch: &mut Watch<'_>,
+        synth: &mut Synth,
+        ports: (StageId, &'static str, &'static str),
+        fill: impl FnMut(&mut Synth, &mut I),
+        validate: impl Fn(&Sent, &O) -> Option<String>,
+    ) -> Result<(Check, Observed), ConformanceError> {
+        let (node, d) = (self.node, &self.opts.domain);
+        let feed: Output<I> = Output::open(node, d, ports.0).map_err(setup(ports.1))?;
+        let out: Input<O> = Input::open_standalone(node, d).map_err(setup(ports.2))?;
+        self.join_and_relay(watch, synth, &feed, &out, no_prime, fill, validate)
+    }
+
+    /// A middle stage fed on `feed`: the ports check, ready, `prime` (what it needs before
+    /// its first input, e.g. the templates; it returns how long to give the candidate to take
+    /// it), then the relay.
+    #[allow(clippy::too_many_arguments)]
     fn join_and_relay<I: Message, O: Message>(
         &self,
         watch: &mut Watch<'_>,
         synth: &mut Synth,
         feed: &Output<I>,
         out: &Input<O>,
+        prime: impl FnOnce(&mut Synth, Header) -> Result<Duration, ConformanceError>,
         fill: impl FnMut(&mut Synth, &mut I),
         validate: impl Fn(&Sent, &O) -> Option<String>,
     ) -> Result<(Check, Observed), ConformanceError> {
         let ports = self.check_ports(watch);
         self.wait_ready(watch)?;
+        let h = Header {
+            run_id: self.run_id,
+            capture_ns: monotonic_ns(),
+            ..Header::default()
+        };
+        let settle = prime(synth, h)?;
+        if !settle.is_zero() {
+            wait_on(watch, &[], settle)?;
+        }
         let obs = drive_relay(
             watch,
             self.opts,
@@ -2081,32 +2094,26 @@ impl Harness<'_> {
             Output::open(node, d, StageId::Simulator).map_err(setup("templates"))?;
         let out: Input<SimilarityMap> =
             Input::open_standalone(node, d).map_err(setup("similarity"))?;
-        let ports = self.check_ports(watch);
-        self.wait_ready(watch)?;
-        let h = Header {
-            run_id: self.run_id,
-            capture_ns: monotonic_ns(),
-            ..Header::default()
+        let templates = |synth: &mut Synth, h: Header| {
+            let side = synth.template_side;
+            tmpl.publish(h, None, |t| {
+                t.generation = 1;
+                synth.sim.templates(t, side);
+            })
+            .map_err(setup("templates"))?;
+            // Templates are taken on their own wake-up; give them a moment.
+            Ok(Duration::from_millis(200))
         };
-        let side = synth.template_side;
-        tmpl.publish(h, None, |t| {
-            t.generation = 1;
-            synth.sim.templates(t, side);
-        })
-        .map_err(setup("templates"))?;
-        // Templates are taken on their own wake-up; give them a moment.
-        wait_on(watch, &[], Duration::from_millis(200))?;
-        let obs = drive_relay(
+        let fill = |s: &mut Synth, f: &mut Frame| s.frame(f);
+        self.join_and_relay(
             watch,
-            self.opts,
-            self.run_id,
             synth,
             &feed,
             &out,
-            |s, f| s.frame(f),
+            templates,
+            fill,
             similarity_problem,
-        )?;
-        Ok((ports, obs))
+        )
     }
 
     /// Cognition: the world map first (given a moment), then the fused states.
@@ -2121,29 +2128,20 @@ impl Harness<'_> {
         let world: Output<WorldMap> =
             Output::open(node, d, StageId::Simulator).map_err(setup("world"))?;
         let out: Input<Decision> = Input::open_standalone(node, d).map_err(setup("decision"))?;
-        let ports = self.check_ports(watch);
-        self.wait_ready(watch)?;
-        let h = Header {
-            run_id: self.run_id,
-            capture_ns: monotonic_ns(),
-            ..Header::default()
+        let map = |synth: &mut Synth, h: Header| {
+            world
+                .publish(h, None, |w| synth.sim.world_map(w))
+                .map_err(setup("world"))?;
+            Ok(Duration::from_millis(100))
         };
-        world
-            .publish(h, None, |w| synth.sim.world_map(w))
-            .map_err(setup("world"))?;
-        wait_on(watch, &[], Duration::from_millis(100))?;
-        let obs = drive_relay(
-            watch,
-            self.opts,
-            self.run_id,
-            synth,
-            &feed,
-            &out,
-            |s, f| s.fused(f),
-            decision_problem,
-        )?;
-        Ok((ports, obs))
+        let fill = |s: &mut Synth, f: &mut FusedState| s.fused(f);
+        self.join_and_relay(watch, synth, &feed, &out, map, fill, decision_problem)
     }
+}
+
+/// A stage that needs nothing before its first input.
+fn no_prime(_: &mut Synth, _: Header) -> Result<Duration, ConformanceError> {
+    Ok(Duration::ZERO)
 }
 
 /// The checks on a simulator candidate (lockstep: each action answered by the next frame).

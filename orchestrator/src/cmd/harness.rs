@@ -99,20 +99,11 @@ pub fn conformance(args: ConformanceArgs) -> ExitCode {
         Ok(o) => o,
         Err(code) => return code,
     };
-    let report = match conformance::run(&opts) {
-        Ok(r) => r,
-        Err(ConformanceError::BadInput(e)) => return bad_input(e),
-        Err(e) => return run_failed(e),
-    };
-    let json = serde_json::to_string_pretty(&report).unwrap_or_default();
-    report_and_exit(
-        &report.render_text(),
-        &json,
-        &opts.work_dir,
-        "conformance",
-        args.json.as_deref(),
-        report.passed,
-    )
+    let report = conformance::run(&opts).map_err(|e| match e {
+        ConformanceError::BadInput(e) => bad_input(e),
+        e => run_failed(e),
+    });
+    finish(report, &opts.work_dir, "conformance", args.json.as_deref())
 }
 
 fn conformance_options(args: &ConformanceArgs) -> Result<ConformanceOptions, ExitCode> {
@@ -153,20 +144,11 @@ pub fn replay(args: ReplayArgs) -> ExitCode {
         Ok(o) => o,
         Err(code) => return code,
     };
-    let report = match replay::run(&opts) {
-        Ok(r) => r,
-        Err(ReplayError::BadInput(e)) => return bad_input(e),
-        Err(e) => return run_failed(e),
-    };
-    let json = serde_json::to_string_pretty(&report).unwrap_or_default();
-    report_and_exit(
-        &report.render_text(),
-        &json,
-        &opts.work_dir,
-        "replay",
-        args.json.as_deref(),
-        report.passed,
-    )
+    let report = replay::run(&opts).map_err(|e| match e {
+        ReplayError::BadInput(e) => bad_input(e),
+        e => run_failed(e),
+    });
+    finish(report, &opts.work_dir, "replay", args.json.as_deref())
 }
 
 fn replay_options(args: &ReplayArgs) -> Result<ReplayOptions, ExitCode> {
@@ -216,24 +198,54 @@ fn replay_options(args: &ReplayArgs) -> Result<ReplayOptions, ExitCode> {
 
 /// Prints a harness's report, writes it as DIR/NAME.txt and .json (and the JSON to `json_path`
 /// too): exit 0 if it passed, 1 if not or if a file could not be written.
-fn report_and_exit(
-    text: &str,
-    json: &str,
+/// What a harness command reports: its text, its verdict, and itself as JSON.
+trait HarnessReport: serde::Serialize {
+    fn render_text(&self) -> String;
+    fn passed(&self) -> bool;
+}
+
+impl HarnessReport for conformance::ConformanceReport {
+    fn render_text(&self) -> String {
+        conformance::ConformanceReport::render_text(self)
+    }
+    fn passed(&self) -> bool {
+        self.passed
+    }
+}
+
+impl HarnessReport for replay::ReplayReport {
+    fn render_text(&self) -> String {
+        replay::ReplayReport::render_text(self)
+    }
+    fn passed(&self) -> bool {
+        self.passed
+    }
+}
+
+/// Prints the report, writes `NAME.json` and `NAME.txt` into `dir` (and `--json`), and gives
+/// the exit code: 0 if it passed and everything was written; an error's own code.
+fn finish<R: HarnessReport>(
+    report: Result<R, ExitCode>,
     dir: &Path,
     name: &str,
     json_path: Option<&Path>,
-    passed: bool,
 ) -> ExitCode {
+    let report = match report {
+        Ok(r) => r,
+        Err(code) => return code,
+    };
+    let json = serde_json::to_string_pretty(&report).unwrap_or_default();
+    let text = report.render_text();
     print!("{text}");
     let written = write_all(
         vec![
-            (dir.join(format!("{name}.json")), json.to_string()),
-            (dir.join(format!("{name}.txt")), text.to_string()),
+            (dir.join(format!("{name}.json")), json.clone()),
+            (dir.join(format!("{name}.txt")), text),
         ],
         json_path,
-        json,
+        &json,
     );
-    if written && passed {
+    if written && report.passed() {
         ExitCode::from(code::OK)
     } else {
         ExitCode::from(code::RUN_FAILED)

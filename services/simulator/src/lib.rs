@@ -16,6 +16,7 @@ pub mod scenario;
 mod scene;
 pub mod sim;
 pub mod truth;
+pub mod wire;
 pub mod world;
 
 pub use scenario::{Scenario, ScenarioError};

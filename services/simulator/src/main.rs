@@ -5,10 +5,11 @@
 //! (`cel_simulator::driver`); this file only wires them to the stage runtime (iceoryx2).
 
 use cel_simulator::driver::{
-    scenario_for, DriverOptions, EpisodeDriver, EpisodeOutput, Progress, SimulatedEpisode,
+    scenario_for, DriverOptions, EpisodeDriver, Progress, SimulatedEpisode,
 };
+use cel_simulator::wire::Wire;
 use cel_simulator::{Scenario, Simulation};
-use cel_stage::{exit_with, CommonArgs, Flow, Output, Stage, StageError, Wake};
+use cel_stage::{exit_with, CommonArgs, Flow, Stage, StageError, Wake};
 use clap::Parser;
 use shared_types::*;
 use std::path::PathBuf;
@@ -203,34 +204,5 @@ fn ended(running: &mut Option<EpisodeDriver<SimulatedEpisode>>, progress: Progre
             episode_status::name(status),
             r.world().sim.step
         );
-    }
-}
-
-/// The driver's messages on the stage's outputs.
-struct Wire<'a> {
-    frames: &'a Output<Frame>,
-    truth: &'a Output<Truth>,
-}
-
-impl EpisodeOutput for Wire<'_> {
-    type Error = StageError;
-
-    fn truth(
-        &mut self,
-        header: Header,
-        write: &mut dyn FnMut(&mut Truth),
-    ) -> Result<(), StageError> {
-        self.truth.publish(header, None, |m| write(m)).map(|_| ())
-    }
-
-    fn frame(
-        &mut self,
-        header: Header,
-        write: &mut dyn FnMut(&mut Frame),
-    ) -> Result<(), StageError> {
-        let capture_ns = Some(header.capture_ns);
-        self.frames
-            .publish(header, capture_ns, |f| write(f))
-            .map(|_| ())
     }
 }

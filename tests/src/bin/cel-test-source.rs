@@ -5,10 +5,9 @@
 //! supervisor; it is never part of a pipeline users run. Its episodes are the simulator's
 //! driver (`cel_simulator::driver`) on a stand-in world.
 
-use cel_simulator::driver::{
-    DriverOptions, EpisodeDriver, EpisodeOutput, EpisodeWorld, OnNoAction, Progress,
-};
-use cel_stage::{exit_with, CommonArgs, Flow, Output, Stage, StageError, Wake};
+use cel_simulator::driver::{DriverOptions, EpisodeDriver, EpisodeWorld, OnNoAction, Progress};
+use cel_simulator::wire::Wire;
+use cel_stage::{exit_with, CommonArgs, Flow, Stage, StageError, Wake};
 use clap::Parser;
 use shared_types::*;
 use std::time::Duration;
@@ -164,33 +163,4 @@ fn run(args: &Args) -> Result<cel_stage::StopReason, StageError> {
         }
         Ok(Flow::Continue)
     })
-}
-
-/// The driver's messages on the stage's outputs.
-struct Wire<'a> {
-    frames: &'a Output<Frame>,
-    truth: &'a Output<Truth>,
-}
-
-impl EpisodeOutput for Wire<'_> {
-    type Error = StageError;
-
-    fn truth(
-        &mut self,
-        header: Header,
-        write: &mut dyn FnMut(&mut Truth),
-    ) -> Result<(), StageError> {
-        self.truth.publish(header, None, |t| write(t)).map(|_| ())
-    }
-
-    fn frame(
-        &mut self,
-        header: Header,
-        write: &mut dyn FnMut(&mut Frame),
-    ) -> Result<(), StageError> {
-        let capture_ns = Some(header.capture_ns);
-        self.frames
-            .publish(header, capture_ns, |f| write(f))
-            .map(|_| ())
-    }
 }
