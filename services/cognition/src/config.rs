@@ -137,6 +137,10 @@ pub struct AcmConfig {
     pub target_gate_growth_mps: f32,
     /// The gate never grows beyond this radius, metres. Default 15.
     pub target_gate_max_m: f32,
+    /// While Rule 1's watch follows a known cover (`rule_one.watch_follow_cover`), the gate is
+    /// centred on the watch's prediction along the cover instead of the straight lead. Default
+    /// false.
+    pub target_gate_follows_cover: bool,
     /// Identity by similarity (an addition to the paper, docs/cognition.md, "What holds the
     /// lead when CEL(Rules) fails"): below `identity_max_altitude_m`, a tracked peak is the
     /// target only if the fused map at its image block (or a neighbour) is at least this.
@@ -172,6 +176,7 @@ impl Default for AcmConfig {
             target_gate_m: 0.0,
             target_gate_growth_mps: 1.5,
             target_gate_max_m: 15.0,
+            target_gate_follows_cover: false,
             identity_min_similarity: 0.0,
             identity_max_altitude_m: 14.0,
             identity_window_frames: 1,
@@ -251,6 +256,9 @@ pub struct RuleOneConfig {
     /// A link turns at most this far from the previous one, degrees. Default 85: a roofed
     /// passage of 8 m boxes turns a street corner in one link of up to about 80 degrees.
     pub watch_cover_turn_deg: f32,
+    /// The cover path goes on this far past the cover's far end along its last link, metres
+    /// (the target walks on once it is out). Default 0.
+    pub watch_cover_beyond_m: f32,
 }
 
 impl Default for RuleOneConfig {
@@ -279,6 +287,7 @@ impl Default for RuleOneConfig {
             watch_cover_reach_m: 3.0,
             watch_cover_gap_m: 1.0,
             watch_cover_turn_deg: 85.0,
+            watch_cover_beyond_m: 0.0,
         }
     }
 }
@@ -548,6 +557,7 @@ impl CognitionConfig {
         positive("rule_one.watch_altitude_m", r.watch_altitude_m)?;
         non_negative("rule_one.watch_cover_reach_m", r.watch_cover_reach_m)?;
         non_negative("rule_one.watch_cover_gap_m", r.watch_cover_gap_m)?;
+        non_negative("rule_one.watch_cover_beyond_m", r.watch_cover_beyond_m)?;
         check(
             r.watch_cover_turn_deg.is_finite()
                 && r.watch_cover_turn_deg > 0.0

@@ -183,12 +183,10 @@ impl Watch {
     /// time hidden (at most `horizon_s`, at most `lead_max_m`); under a known cover, along the
     /// cover at its speed to the cover's far end.
     pub fn predicted(&self) -> P2 {
-        if let Some(cover) = &self.cover {
-            // A cover shorter than the straight lead says less than the heading does.
-            if cover.length() > self.lead_max_m {
-                let speed = self.velocity.0.hypot(self.velocity.1);
-                return cover.at(speed * self.hidden_s.max(0.0));
-            }
+        // A cover shorter than the straight lead says less than the heading does.
+        if let Some(cover) = self.cover.filter(|_| self.follows_cover()) {
+            let speed = self.velocity.0.hypot(self.velocity.1);
+            return cover.at(speed * self.hidden_s.max(0.0));
         }
         let t = self.hidden_s.min(self.horizon_s).max(0.0);
         let (dx, dy) = (self.velocity.0 * t, self.velocity.1 * t);
@@ -199,6 +197,12 @@ impl Watch {
             1.0
         };
         (self.from.0 + dx * k, self.from.1 + dy * k)
+    }
+
+    /// The prediction walks along a known cover (one longer than the straight lead, not yet
+    /// given up for a sighting).
+    pub fn follows_cover(&self) -> bool {
+        self.cover.is_some_and(|c| c.length() > self.lead_max_m)
     }
 
     /// The action after which the predicted point appears closest to the image centre, with

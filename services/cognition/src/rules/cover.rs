@@ -29,6 +29,9 @@ pub struct CoverSearch {
     pub gap_m: f32,
     /// A link turns at most this far from the direction of the previous one, radians.
     pub max_turn: f32,
+    /// The path goes on this far past the exit along the last link, metres: the target
+    /// walks on once it is out.
+    pub beyond_m: f32,
 }
 
 impl CoverPath {
@@ -88,6 +91,10 @@ impl CoverPath {
         // The exit: the last obstacle's far edge along the last link.
         let last = obstacles[at];
         path.push((last.cx + dir.0 * last.radius, last.cy + dir.1 * last.radius));
+        if s.beyond_m > 0.0 {
+            let r = last.radius + s.beyond_m;
+            path.push((last.cx + dir.0 * r, last.cy + dir.1 * r));
+        }
         (path.length() > 1e-3).then_some(path)
     }
 
@@ -147,6 +154,7 @@ mod tests {
             reach_m: 3.0,
             gap_m: 1.0,
             max_turn: 60f32.to_radians(),
+            beyond_m: 0.0,
         }
     }
 
@@ -177,6 +185,16 @@ mod tests {
         let mid = p.at(20.0);
         assert!((mid.0 - 20.0).abs() < 1e-3 && mid.1.abs() < 1e-3, "{mid:?}");
         assert_eq!(p.at(1e6), last, "held at the exit");
+        let on = CoverSearch {
+            beyond_m: 3.0,
+            ..search()
+        };
+        let p = CoverPath::find(&w, (0.0, 0.0), (1.2, 0.0), &on).expect("a path");
+        let end = *p.points().last().expect("points");
+        assert!(
+            (end.0 - 33.0).abs() < 1e-3 && (end.1 - 29.0).abs() < 1e-3,
+            "{end:?}"
+        );
     }
 
     #[test]

@@ -124,6 +124,7 @@ fn cover_path(ctx: &PlanContext, from: P2) -> Option<CoverPath> {
         reach_m: r1.watch_cover_reach_m,
         gap_m: r1.watch_cover_gap_m,
         max_turn: r1.watch_cover_turn_deg.to_radians(),
+        beyond_m: r1.watch_cover_beyond_m,
     };
     CoverPath::find(ctx.world?, from, ctx.target_velocity?, &search)
 }
