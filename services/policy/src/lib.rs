@@ -3,9 +3,11 @@
 
 pub mod dqn;
 pub mod features;
+pub mod model;
 pub mod nbv;
 pub mod qnet;
 pub mod tracker;
+pub mod transformer;
 pub mod weights;
 
 use serde::{Deserialize, Serialize};
@@ -66,8 +68,14 @@ pub struct PolicyConfig {
     pub nbv: nbv::NbvConfig,
     /// Weights file; in train mode the starting point (absent: fresh network).
     pub weights: Option<PathBuf>,
-    /// Hidden layer widths of a fresh network.
+    /// The Q-network's architecture: "mlp" (default: the CEL and EL(EA+SI) policy network) or
+    /// "transformer" (EL(SI)). A weights file names its own; one of another architecture is
+    /// refused.
+    pub architecture: model::Architecture,
+    /// Hidden layer widths of a fresh MLP.
     pub hidden: Vec<usize>,
+    /// The shape of a fresh transformer.
+    pub transformer: transformer::TransformerConfig,
     /// Train mode: where the curve (training.csv), checkpoints and final weights go.
     pub out_dir: Option<PathBuf>,
     /// Train mode: write a checkpoint every this many episodes.
@@ -83,7 +91,9 @@ impl Default for PolicyConfig {
             tracker: tracker::TrackerConfig::default(),
             nbv: nbv::NbvConfig::default(),
             weights: None,
+            architecture: model::Architecture::Mlp,
             hidden: vec![128, 64],
+            transformer: transformer::TransformerConfig::default(),
             out_dir: None,
             checkpoint_every: 20,
             train: dqn::TrainConfig::default(),

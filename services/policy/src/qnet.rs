@@ -45,7 +45,7 @@ pub struct BatchScratch {
 }
 
 /// Deterministic parameter initialisation (He-uniform from a SplitMix64 stream).
-fn init_uniform(seed: &mut u64, n: usize, limit: f32) -> Vec<f32> {
+pub(crate) fn init_uniform(seed: &mut u64, n: usize, limit: f32) -> Vec<f32> {
     (0..n)
         .map(|_| {
             *seed = seed.wrapping_add(0x9E37_79B9_7F4A_7C15);
@@ -219,7 +219,7 @@ impl QNetwork {
 /// Dot product with eight independent partial sums, so the compiler can keep them in SIMD
 /// lanes (a single running sum forces a sequential order on floating-point additions).
 #[inline]
-fn dot(a: &[f32], b: &[f32]) -> f32 {
+pub(crate) fn dot(a: &[f32], b: &[f32]) -> f32 {
     let mut acc = [0.0f32; 8];
     let (ca, ra) = a.as_chunks::<8>();
     let (cb, rb) = b.as_chunks::<8>();
