@@ -3,12 +3,19 @@
 //! network and Double DQN targets, the reward r_t = r_g + r_m + r_l + r_b, and - the COF's point -
 //! only transitions the network decided in normal states enter the replay buffer (a flag
 //! stores every transition instead, to reproduce the divergence of agents without it).
+//!
+//! The learner trains any [`QModel`]: the MLP (`qnet`) or EL(SI)'s transformer. With
+//! `teacher_reward` it is EL(STF)'s student: the teacher's evaluation of each of its own
+//! actions is part of that transition's reward (docs/policy.md, "EL(STF)").
 
 use crate::features::{map_reward, normalise_state, MapRewardWeights};
-use crate::qnet::{Adam, BatchScratch, Gradients, QNetwork, Scratch};
+use crate::model::QModel;
+use crate::qnet::QNetwork;
 use shared_types::rng::SplitMix64;
 use shared_types::state::layout;
-use shared_types::{action_source, mode, Decision, NO_ACTION, NUM_ACTIONS, POLICY_STATE_DIM};
+use shared_types::{
+    action_source, mode, Decision, FlightAction, NO_ACTION, NUM_ACTIONS, POLICY_STATE_DIM,
+};
 
 /// Training hyper-parameters (the `[stage]` section of the policy in train mode).
 #[derive(Debug, Clone, PartialEq, serde::Deserialize, serde::Serialize)]
@@ -46,6 +53,13 @@ pub struct TrainConfig {
     /// lead to (DAgger, Ross et al. 2011, with DQfD's margin loss as the imitation term; not in
     /// the paper). Default false.
     pub label_all_states: bool,
+    /// EL(STF)'s teacher (docs/policy.md, "EL(STF)"; not the CEL agents' training): the
+    /// simulator's reference controller evaluates every action the student (the network)
+    /// chooses itself, and `teacher_reward` times its score is added to that transition's
+    /// reward. The score is the cosine between the body-frame motions of the student's and the
+    /// teacher's actions (1 the same action, 0 an orthogonal one, -1 the opposite). 0 (the
+    /// default): no teacher.
+    pub teacher_reward: f32,
     pub map_reward: MapRewardWeights,
     pub seed: u64,
 }
@@ -69,6 +83,7 @@ impl Default for TrainConfig {
             demo_margin: 0.8,
             demo_weight: 1.0,
             label_all_states: false,
+            teacher_reward: 0.0,
             map_reward: MapRewardWeights::default(),
             seed: 7,
         }
@@ -134,6 +149,26 @@ struct Pending {
     eligible: bool,
     /// The reference action the demonstration loss teaches for this state, or `NO_ACTION`.
     label: u8,
+    /// The teacher's reward for this action (EL(STF); 0 without a teacher).
+    teacher: f32,
+}
+
+/// The teacher's score of the student's action against its own: the cosine between the two
+/// actions' body-frame motions (forward, left, up, turn), in -1..1.
+pub fn teacher_score(student: u8, teacher: u8) -> f32 {
+    match (
+        FlightAction::from_index(student),
+        FlightAction::from_index(teacher),
+    ) {
+        (Some(a), Some(b)) => {
+            let (x, y) = (a.body_motion(), b.body_motion());
+            let dot = x.0 * y.0 + x.1 * y.1 + x.2 * y.2 + x.3 * y.3;
+            let norm =
+                |m: (f32, f32, f32, f32)| (m.0 * m.0 + m.1 * m.1 + m.2 * m.2 + m.3 * m.3).sqrt();
+            dot / (norm(x) * norm(y))
+        }
+        _ => 0.0,
+    }
 }
 
 /// What the learner chose for a decision.
@@ -159,20 +194,26 @@ pub struct LearnerStats {
     pub last_loss: f32,
     /// r_m of the latest state.
     pub last_map_reward: f32,
+    /// The network's own steps (not guided, not imposed) that had a reference action, those
+    /// whose action was the reference one, and the sum of their teacher scores
+    /// ([`teacher_score`], counted whether or not `teacher_reward` rewards them).
+    pub evaluated: u64,
+    pub agreed: u64,
+    pub score_sum: f64,
 }
 
 /// The DQN learner behind the policy stage in train mode.
-pub struct Learner {
+pub struct Learner<N: QModel = QNetwork> {
     pub cfg: TrainConfig,
-    pub online: QNetwork,
-    target: QNetwork,
-    adam: Adam,
+    pub online: N,
+    target: N,
+    adam: N::Optimizer,
     pub replay: Replay,
-    scratch: Scratch,
-    batch_online: BatchScratch,
-    batch_target: BatchScratch,
-    batch_next: BatchScratch,
-    grads: Gradients,
+    scratch: N::Scratch,
+    batch_online: N::Batch,
+    batch_target: N::Batch,
+    batch_next: N::Batch,
+    grads: N::Grads,
     xs: Vec<f32>,
     xs2: Vec<f32>,
     d_out: Vec<f32>,
@@ -182,12 +223,12 @@ pub struct Learner {
     normalised: Box<[f32; POLICY_STATE_DIM]>,
 }
 
-impl Learner {
-    pub fn new(online: QNetwork, cfg: TrainConfig) -> Learner {
+impl<N: QModel> Learner<N> {
+    pub fn new(online: N, cfg: TrainConfig) -> Learner<N> {
         let b = cfg.batch.max(1);
         Learner {
             target: online.clone(),
-            adam: Adam::new(&online, cfg.learning_rate),
+            adam: online.optimizer(cfg.learning_rate),
             replay: Replay::new(cfg.replay_capacity),
             scratch: online.scratch(),
             batch_online: online.batch_scratch(b),
@@ -228,8 +269,14 @@ impl Learner {
         if p.eligible || self.cfg.store_all {
             let zeros = [0.0f32; POLICY_STATE_DIM];
             let s2 = next.map(|n| &n[..]).unwrap_or(&zeros[..]);
-            self.replay
-                .push(&p.state[..], p.action, reward, s2, done, p.label);
+            self.replay.push(
+                &p.state[..],
+                p.action,
+                reward + p.teacher,
+                s2,
+                done,
+                p.label,
+            );
             self.stats.stored += 1;
         } else {
             self.stats.withheld += 1;
@@ -286,11 +333,23 @@ impl Learner {
             Some(r) if self.cfg.label_all_states && choice.source == action_source::POLICY => r,
             _ => NO_ACTION,
         };
+        // The teacher evaluates the student's own actions (not the guide's, not a rule's).
+        let teacher = match reference {
+            Some(r) if choice.source == action_source::POLICY && !choice.guided => {
+                let score = teacher_score(choice.action, r);
+                self.stats.evaluated += 1;
+                self.stats.agreed += u64::from(choice.action == r);
+                self.stats.score_sum += score as f64;
+                self.cfg.teacher_reward * score
+            }
+            _ => 0.0,
+        };
         self.pending = Some(Pending {
             state: next,
             action: choice.action,
             eligible: d.mode == mode::NORMAL && choice.source == action_source::POLICY,
             label,
+            teacher,
         });
         choice
     }
@@ -401,7 +460,7 @@ impl Learner {
         }
         self.online
             .backward(&self.d_out, &mut self.batch_online, &mut self.grads);
-        self.adam.step(&mut self.online, &self.grads);
+        self.online.optimizer_step(&mut self.adam, &self.grads);
         self.stats.gradient_steps += 1;
         if self
             .stats
@@ -626,6 +685,143 @@ mod tests {
             s[..100].fill(sign);
             let (best, _) = argmax(l.online.forward(&s, &mut scratch));
             assert_eq!(best, want, "state {sign}");
+        }
+    }
+    #[test]
+    fn the_teacher_scores_an_action_by_how_close_its_move_is_to_its_own() {
+        use FlightAction as A;
+        let score = |a: A, b: A| teacher_score(a.index(), b.index());
+        assert_eq!(score(A::Left, A::Left), 1.0);
+        assert_eq!(score(A::Left, A::Right), -1.0);
+        assert_eq!(score(A::Forward, A::Left), 0.0);
+        assert_eq!(score(A::RotateLeft, A::Up), 0.0);
+        assert!((score(A::Forward, A::UpLeft) - std::f32::consts::FRAC_1_SQRT_2).abs() < 1e-6);
+        assert_eq!(teacher_score(A::Left.index(), NO_ACTION), 0.0);
+    }
+
+    #[test]
+    fn the_teachers_evaluation_of_the_students_own_action_is_part_of_its_reward() {
+        let net = QNetwork::new(&[POLICY_STATE_DIM, 8, NUM_ACTIONS], 1);
+        let mut l = Learner::new(
+            net,
+            TrainConfig {
+                teacher_reward: 0.5,
+                learn_start: 1_000_000,
+                ..TrainConfig::default()
+            },
+        );
+        let reference = FlightAction::Forward.index();
+        let mut taken = Vec::new();
+        for _ in 0..30 {
+            taken.push(
+                l.step(&decision(mode::NORMAL, NO_ACTION), 0.1, Some(reference))
+                    .action,
+            );
+        }
+        // A frame without a reference: no evaluation.
+        taken.push(l.step(&decision(mode::NORMAL, NO_ACTION), 0.1, None).action);
+        l.end_episode(0.1);
+        assert_eq!(l.replay.len(), 31);
+        for (i, &a) in taken.iter().enumerate() {
+            let teacher = if i < 30 {
+                0.5 * teacher_score(a, reference)
+            } else {
+                0.0
+            };
+            assert!(
+                (l.replay.r[i] - (0.1 + teacher)).abs() < 1e-6,
+                "step {i}: action {a}, reward {}",
+                l.replay.r[i]
+            );
+            assert_eq!(l.replay.label[i], NO_ACTION, "the teacher labels nothing");
+        }
+        assert_eq!(l.stats.evaluated, 30);
+        assert_eq!(
+            l.stats.agreed,
+            taken[..30].iter().filter(|&&a| a == reference).count() as u64
+        );
+        assert!(taken.iter().any(|&a| a != reference), "epsilon 1 explores");
+    }
+
+    #[test]
+    fn the_teachers_evaluation_alone_makes_its_action_the_students_greedy_one() {
+        // Two kinds of state with different teacher actions, no environment reward: the
+        // student explores (epsilon 1) and learns from the teacher's scores only.
+        let net = QNetwork::new(&[POLICY_STATE_DIM, 16, NUM_ACTIONS], 4);
+        let mut l = Learner::new(
+            net,
+            TrainConfig {
+                teacher_reward: 1.0,
+                gamma: 0.0,
+                learn_start: 64,
+                learning_rate: 1e-3,
+                epsilon_decay_steps: 1_000_000,
+                map_reward: MapRewardWeights {
+                    contrast: 0.0,
+                    pseudo: 0.0,
+                },
+                ..TrainConfig::default()
+            },
+        );
+        let kinds = [
+            (1.0f32, FlightAction::Left),
+            (-1.0, FlightAction::RotateRight),
+        ];
+        let mut d = decision(mode::NORMAL, NO_ACTION);
+        for k in 0..3000 {
+            let (sign, teacher) = kinds[k % 2];
+            d.policy_state[..100].fill(sign);
+            l.step(&d, 0.0, Some(teacher.index()));
+            l.learn_if_due();
+        }
+        let mut scratch = l.online.scratch();
+        let mut input = Box::new([0.0f32; POLICY_STATE_DIM]);
+        for (sign, teacher) in kinds {
+            d.policy_state[..100].fill(sign);
+            normalise_state(&d.policy_state, &mut input);
+            let (best, _) = argmax(l.online.forward(&input[..], &mut scratch));
+            assert_eq!(best as u8, teacher.index(), "state {sign}");
+        }
+    }
+
+    #[test]
+    fn the_transformer_trains_in_the_same_learner() {
+        use crate::transformer::{TransformerConfig, TransformerQ};
+        let cfg = TransformerConfig {
+            d_model: 16,
+            heads: 2,
+            blocks: 1,
+            ff: 16,
+            head_hidden: 16,
+        };
+        let net = TransformerQ::new(&cfg, NUM_ACTIONS, 2).unwrap();
+        let mut l = Learner::new(
+            net,
+            TrainConfig {
+                learn_start: 32,
+                learning_rate: 1e-3,
+                gamma: 0.0,
+                ..TrainConfig::default()
+            },
+        );
+        let mut s = vec![0.0f32; POLICY_STATE_DIM];
+        for k in 0..64 {
+            let sign = if k % 2 == 0 { 1.0 } else { -1.0 };
+            s[..100].fill(sign);
+            let label = if k % 2 == 0 { 2 } else { 9 };
+            l.replay.push(&s, (k % 3) as u8, sign, &s, true, label);
+        }
+        let first = l.train_step().unwrap();
+        let mut last = first;
+        for _ in 0..300 {
+            last = l.train_step().unwrap();
+        }
+        assert!(last < first * 0.5, "loss {first} -> {last}");
+        let mut scratch = l.online.scratch();
+        for (sign, want) in [(1.0f32, 2usize), (-1.0, 9)] {
+            s[..100].fill(sign);
+            let (best, _) = argmax(l.online.forward(&s, &mut scratch));
+            assert_eq!(best, want, "state {sign}: the margin's label is greedy");
         }
     }
 }
