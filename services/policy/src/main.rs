@@ -5,9 +5,11 @@
 
 use cel_policy::dqn::{argmax, Learner};
 use cel_policy::features::normalise_state;
+use cel_policy::model::{Architecture, QModel};
 use cel_policy::nbv::NextBestView;
 use cel_policy::qnet::QNetwork;
 use cel_policy::tracker::MapTracker;
+use cel_policy::transformer::TransformerQ;
 use cel_policy::{imposed_action, weights, Controller, Mode, PolicyConfig};
 use cel_stage::{exit_with, CommonArgs, Flow, Stage, StageError, Wake};
 use clap::Parser;
@@ -67,16 +69,31 @@ fn run(args: &Args) -> Result<cel_stage::StopReason, StageError> {
             cfg.weights = Some(latest);
         }
     }
-    let net = match &cfg.weights {
-        Some(path) => {
-            weights::load(path, POLICY_STATE_DIM).map_err(|e| StageError::Usage(e.to_string()))?
-        }
-        None if cfg.mode == Mode::Train => {
+    match cfg.architecture {
+        Architecture::Mlp => serve(&stage, &cfg, |cfg| {
             let mut widths = vec![POLICY_STATE_DIM];
             widths.extend(&cfg.hidden);
             widths.push(NUM_ACTIONS);
-            QNetwork::new(&widths, cfg.train.seed)
-        }
+            Ok(QNetwork::new(&widths, cfg.train.seed))
+        }),
+        Architecture::Transformer => serve(&stage, &cfg, |cfg| {
+            TransformerQ::new(&cfg.transformer, NUM_ACTIONS, cfg.train.seed)
+                .map_err(StageError::Usage)
+        }),
+    }
+}
+
+/// The network stage with a Q-network of architecture `N`: from the weights file (which must
+/// name `N`'s architecture), or fresh (`fresh`) in train mode without one.
+fn serve<N: QModel>(
+    stage: &Stage,
+    cfg: &PolicyConfig,
+    fresh: impl FnOnce(&PolicyConfig) -> Result<N, StageError>,
+) -> Result<cel_stage::StopReason, StageError> {
+    let net: N = match &cfg.weights {
+        Some(path) => weights::load::<N>(path, POLICY_STATE_DIM)
+            .map_err(|e| StageError::Usage(e.to_string()))?,
+        None if cfg.mode == Mode::Train => fresh(cfg)?,
         None => {
             return Err(StageError::Usage(
                 "no weights: set `weights = \"...\"` in the policy's [stages.policy.config]".into(),
@@ -90,8 +107,8 @@ fn run(args: &Args) -> Result<cel_stage::StopReason, StageError> {
         )));
     }
     cel_stage::info!(
-        "network {:?} ({} parameters), mode {:?}",
-        net.widths(),
+        "network {} ({} parameters), mode {:?}",
+        net.describe(),
         net.parameter_count(),
         cfg.mode
     );
@@ -124,7 +141,7 @@ fn run(args: &Args) -> Result<cel_stage::StopReason, StageError> {
                 Ok(Flow::Continue)
             })
         }
-        Mode::Train => train(&stage, &cfg, net, &decisions, &actions),
+        Mode::Train => train(stage, cfg, net, &decisions, &actions),
     }
 }
 
@@ -183,10 +200,10 @@ fn run_learning_free(
     })
 }
 
-fn train(
+fn train<N: QModel>(
     stage: &Stage,
     cfg: &PolicyConfig,
-    net: QNetwork,
+    net: N,
     decisions: &cel_stage::Input<Decision>,
     actions: &cel_stage::Output<Action>,
 ) -> Result<cel_stage::StopReason, StageError> {
@@ -208,7 +225,7 @@ fn train(
         source: e,
     };
     if fresh {
-        writeln!(csv, "episode,steps,episode_reward,avg_reward_1000,epsilon,loss,replay,stored,withheld,gradient_steps,env_steps,status,guide,guided")
+        writeln!(csv, "episode,steps,episode_reward,avg_reward_1000,epsilon,loss,replay,stored,withheld,gradient_steps,env_steps,status,guide,guided,agreement,teacher_score")
             .map_err(csv_error)?;
     }
     let truths = stage.observer_input::<Truth>()?;
@@ -222,6 +239,9 @@ fn train(
     let mut steps = 0u32;
     let mut history: VecDeque<f32> = VecDeque::with_capacity(1000);
     let mut episodes = 0u32;
+    // The learner's counters when the episode began (agreement with the reference action
+    // and the teacher's mean score, per episode).
+    let mut at_start = learner.stats;
     let latest = out_dir.join(LATEST_CHECKPOINT);
     let inputs: [&dyn cel_stage::Wakeable; 2] = [decisions, &truths];
     let result = stage.run(&inputs, None, |wake| {
@@ -254,11 +274,14 @@ fn train(
             history.push_back(episode_reward);
             let avg = history.iter().sum::<f32>() / history.len() as f32;
             let s = learner.stats;
+            let evaluated = (s.evaluated - at_start.evaluated).max(1) as f64;
+            let agreement = (s.agreed - at_start.agreed) as f64 / evaluated;
+            let teacher_score = (s.score_sum - at_start.score_sum) / evaluated;
             writeln!(
                 csv,
                 concat!(
                     "{},{},{:.4},{:.4},{:.4},{:.5},",
-                    "{},{},{},{},{},{},{:.4},{}"
+                    "{},{},{},{},{},{},{:.4},{},{:.4},{:.4}"
                 ),
                 ep,
                 step,
@@ -273,7 +296,9 @@ fn train(
                 s.env_steps,
                 episode_status::name(status),
                 learner.guide(),
-                s.guided
+                s.guided,
+                agreement,
+                teacher_score
             )
             .and_then(|()| csv.flush())
             .map_err(csv_error)?;
@@ -293,6 +318,7 @@ fn train(
                 stage.note_run(h.run_id);
                 if current != Some((h.run_id, h.episode)) {
                     learner.reset_episode();
+                    at_start = learner.stats;
                     current = Some((h.run_id, h.episode));
                     episode_reward = 0.0;
                     steps = 0;
