@@ -5,8 +5,9 @@
 //! stores every transition instead, to reproduce the divergence of agents without it).
 //!
 //! The learner trains any [`QModel`]: the MLP (`qnet`) or EL(SI)'s transformer. With
-//! `teacher_reward` it is EL(STF)'s student: the teacher's evaluation of each of its own
-//! actions is part of that transition's reward (docs/policy.md, "EL(STF)").
+//! `teacher_reward` and `teacher_distill` it is EL(STF)'s student: a teacher evaluates the
+//! student's own predictions, and the student learns from that evaluation (docs/policy.md,
+//! "EL(STF)").
 
 use crate::features::{map_reward, normalise_state, MapRewardWeights};
 use crate::model::QModel;
@@ -58,8 +59,14 @@ pub struct TrainConfig {
     /// chooses itself, and `teacher_reward` times its score is added to that transition's
     /// reward. The score is the cosine between the body-frame motions of the student's and the
     /// teacher's actions (1 the same action, 0 an orthogonal one, -1 the opposite). 0 (the
-    /// default): no teacher.
+    /// default): no teacher reward.
     pub teacher_reward: f32,
+    /// EL(STF)'s distillation: on every stored state where the student chose its own action,
+    /// the teacher's scores of all 12 actions, as the distribution softmax(score /
+    /// `teacher_temperature`), are the target of the student's softmax(Q(s, .)): the loss adds
+    /// `teacher_distill` times the cross-entropy. 0 (the default): none.
+    pub teacher_distill: f32,
+    pub teacher_temperature: f32,
     pub map_reward: MapRewardWeights,
     pub seed: u64,
 }
@@ -84,6 +91,8 @@ impl Default for TrainConfig {
             demo_weight: 1.0,
             label_all_states: false,
             teacher_reward: 0.0,
+            teacher_distill: 0.0,
+            teacher_temperature: 0.25,
             map_reward: MapRewardWeights::default(),
             seed: 7,
         }
@@ -103,6 +112,9 @@ pub struct Replay {
     /// The reference controller's action for the state, when the demonstration loss applies
     /// to it (guided steps, or every step with `label_all_states`); `NO_ACTION` otherwise.
     label: Vec<u8>,
+    /// The teacher's action for the state when the student chose its own action there (EL(STF)'s
+    /// distillation target); `NO_ACTION` otherwise.
+    teacher: Vec<u8>,
 }
 
 impl Replay {
@@ -118,6 +130,7 @@ impl Replay {
             r: vec![0.0; capacity],
             done: vec![false; capacity],
             label: vec![NO_ACTION; capacity],
+            teacher: vec![NO_ACTION; capacity],
         }
     }
 
@@ -129,7 +142,23 @@ impl Replay {
     }
 
     pub fn push(&mut self, s: &[f32], a: u8, r: f32, s2: &[f32], done: bool, label: u8) {
+        self.push_taught(s, a, r, s2, done, label, NO_ACTION)
+    }
+
+    /// [`Replay::push`] with the teacher's action for the state.
+    #[allow(clippy::too_many_arguments)]
+    pub fn push_taught(
+        &mut self,
+        s: &[f32],
+        a: u8,
+        r: f32,
+        s2: &[f32],
+        done: bool,
+        label: u8,
+        teacher: u8,
+    ) {
         let i = self.next;
+        self.teacher[i] = teacher;
         self.s[i * POLICY_STATE_DIM..(i + 1) * POLICY_STATE_DIM].copy_from_slice(s);
         self.s2[i * POLICY_STATE_DIM..(i + 1) * POLICY_STATE_DIM].copy_from_slice(s2);
         self.a[i] = a;
@@ -151,6 +180,8 @@ struct Pending {
     label: u8,
     /// The teacher's reward for this action (EL(STF); 0 without a teacher).
     teacher: f32,
+    /// The teacher's action when the student chose its own here, or `NO_ACTION`.
+    teacher_action: u8,
 }
 
 /// The teacher's score of the student's action against its own: the cosine between the two
@@ -221,6 +252,21 @@ pub struct Learner<N: QModel = QNetwork> {
     rng: SplitMix64,
     pub stats: LearnerStats,
     normalised: Box<[f32; POLICY_STATE_DIM]>,
+    /// EL(STF): the teacher's distribution over the actions for each of its own actions.
+    teacher_dist: [[f32; NUM_ACTIONS]; NUM_ACTIONS],
+}
+
+/// The teacher's distribution over the student's actions when its own action is `teacher`:
+/// softmax of the scores ([`teacher_score`]) at `temperature`.
+pub fn teacher_distribution(teacher: u8, temperature: f32) -> [f32; NUM_ACTIONS] {
+    let t = temperature.max(1e-3);
+    let mut p = [0.0f32; NUM_ACTIONS];
+    for (a, v) in p.iter_mut().enumerate() {
+        *v = (teacher_score(a as u8, teacher) / t).exp();
+    }
+    let sum: f32 = p.iter().sum();
+    p.iter_mut().for_each(|v| *v /= sum);
+    p
 }
 
 impl<N: QModel> Learner<N> {
@@ -242,6 +288,9 @@ impl<N: QModel> Learner<N> {
             rng: SplitMix64::salted(cfg.seed, 0xA076_1D64_78BD_642F),
             stats: LearnerStats::default(),
             normalised: Box::new([0.0; POLICY_STATE_DIM]),
+            teacher_dist: std::array::from_fn(|t| {
+                teacher_distribution(t as u8, cfg.teacher_temperature)
+            }),
             online,
             cfg,
         }
@@ -269,13 +318,14 @@ impl<N: QModel> Learner<N> {
         if p.eligible || self.cfg.store_all {
             let zeros = [0.0f32; POLICY_STATE_DIM];
             let s2 = next.map(|n| &n[..]).unwrap_or(&zeros[..]);
-            self.replay.push(
+            self.replay.push_taught(
                 &p.state[..],
                 p.action,
                 reward + p.teacher,
                 s2,
                 done,
                 p.label,
+                p.teacher_action,
             );
             self.stats.stored += 1;
         } else {
@@ -334,15 +384,15 @@ impl<N: QModel> Learner<N> {
             _ => NO_ACTION,
         };
         // The teacher evaluates the student's own actions (not the guide's, not a rule's).
-        let teacher = match reference {
+        let (teacher, teacher_action) = match reference {
             Some(r) if choice.source == action_source::POLICY && !choice.guided => {
                 let score = teacher_score(choice.action, r);
                 self.stats.evaluated += 1;
                 self.stats.agreed += u64::from(choice.action == r);
                 self.stats.score_sum += score as f64;
-                self.cfg.teacher_reward * score
+                (self.cfg.teacher_reward * score, r)
             }
-            _ => 0.0,
+            _ => (0.0, NO_ACTION),
         };
         self.pending = Some(Pending {
             state: next,
@@ -350,6 +400,7 @@ impl<N: QModel> Learner<N> {
             eligible: d.mode == mode::NORMAL && choice.source == action_source::POLICY,
             label,
             teacher,
+            teacher_action,
         });
         choice
     }
@@ -455,6 +506,25 @@ impl<N: QModel> Learner<N> {
                     let g = self.cfg.demo_weight / b as f32;
                     self.d_out[o + rival] += g;
                     self.d_out[o + label] -= g;
+                }
+            }
+            let teacher = self.replay.teacher[i] as usize;
+            if teacher < NUM_ACTIONS && self.cfg.teacher_distill > 0.0 {
+                // EL(STF): cross-entropy of the student's softmax(Q) against the teacher's
+                // evaluation of every action; its gradient w.r.t. Q is p_student - p_teacher.
+                let row_q = &q[o..o + NUM_ACTIONS];
+                let max = row_q.iter().fold(f32::MIN, |m, &v| m.max(v));
+                let mut ps = [0.0f32; NUM_ACTIONS];
+                for (p, &v) in ps.iter_mut().zip(row_q) {
+                    *p = (v - max).exp();
+                }
+                let sum: f32 = ps.iter().sum();
+                let pt = &self.teacher_dist[teacher];
+                let w = self.cfg.teacher_distill;
+                for k in 0..NUM_ACTIONS {
+                    ps[k] /= sum;
+                    loss -= w * pt[k] * ps[k].max(1e-12).ln();
+                    self.d_out[o + k] += w * (ps[k] - pt[k]) / b as f32;
                 }
             }
         }
@@ -733,7 +803,12 @@ mod tests {
                 "step {i}: action {a}, reward {}",
                 l.replay.r[i]
             );
-            assert_eq!(l.replay.label[i], NO_ACTION, "the teacher labels nothing");
+            assert_eq!(
+                l.replay.label[i], NO_ACTION,
+                "the margin's label is not set"
+            );
+            let want = if i < 30 { reference } else { NO_ACTION };
+            assert_eq!(l.replay.teacher[i], want, "step {i}: the teacher's action");
         }
         assert_eq!(l.stats.evaluated, 30);
         assert_eq!(
@@ -744,14 +819,32 @@ mod tests {
     }
 
     #[test]
+    fn the_teachers_distribution_peaks_at_its_own_action_and_shuns_the_opposite() {
+        let p = teacher_distribution(FlightAction::Forward.index(), 0.25);
+        assert!((p.iter().sum::<f32>() - 1.0).abs() < 1e-5);
+        let (best, _) = argmax(&p);
+        assert_eq!(best as u8, FlightAction::Forward.index());
+        assert!(p[FlightAction::UpLeft as usize] > p[FlightAction::Left as usize]);
+        assert!(p[FlightAction::Back as usize] < p[FlightAction::Left as usize]);
+    }
+
+    #[test]
     fn the_teachers_evaluation_alone_makes_its_action_the_students_greedy_one() {
         // Two kinds of state with different teacher actions, no environment reward: the
-        // student explores (epsilon 1) and learns from the teacher's scores only.
+        // student explores (epsilon 1) and learns from the teacher's evaluation only, as a
+        // reward (TD) or as a distribution to match (distillation).
+        for (teacher_reward, teacher_distill) in [(1.0, 0.0), (0.0, 1.0)] {
+            the_teacher_alone_teaches(teacher_reward, teacher_distill);
+        }
+    }
+
+    fn the_teacher_alone_teaches(teacher_reward: f32, teacher_distill: f32) {
         let net = QNetwork::new(&[POLICY_STATE_DIM, 16, NUM_ACTIONS], 4);
         let mut l = Learner::new(
             net,
             TrainConfig {
-                teacher_reward: 1.0,
+                teacher_reward,
+                teacher_distill,
                 gamma: 0.0,
                 learn_start: 64,
                 learning_rate: 1e-3,
@@ -780,7 +873,11 @@ mod tests {
             d.policy_state[..100].fill(sign);
             normalise_state(&d.policy_state, &mut input);
             let (best, _) = argmax(l.online.forward(&input[..], &mut scratch));
-            assert_eq!(best as u8, teacher.index(), "state {sign}");
+            assert_eq!(
+                best as u8,
+                teacher.index(),
+                "state {sign}, reward {teacher_reward}, distillation {teacher_distill}"
+            );
         }
     }
 
