@@ -407,15 +407,17 @@ pub fn grid(
     out
 }
 
-/// The agents of `--paper` when no `--pipeline` is given: the paper's seven built so far
-/// (tracker-rules, our reference tracker, is not one of them; EL(SI) and EL(STF) are not built).
-pub const PAPER_PIPELINES: [&str; 7] = [
+/// The agents of `--paper` when no `--pipeline` is given: the paper's eight and our CEL(no
+/// rules) ablation (tracker-rules, our reference tracker, is not one of them).
+pub const PAPER_PIPELINES: [&str; 9] = [
     "orchestrator/pipelines/cel-rules.toml",
     "orchestrator/pipelines/cel-rule1.toml",
     "orchestrator/pipelines/cel-rule2.toml",
     "orchestrator/pipelines/cel-no-rules.toml",
     "orchestrator/pipelines/el-ea-si.toml",
     "orchestrator/pipelines/el-ea.toml",
+    "orchestrator/pipelines/el-si.toml",
+    "orchestrator/pipelines/el-stf.toml",
     "orchestrator/pipelines/nbv.toml",
 ];
 
@@ -1145,7 +1147,7 @@ mod tests {
         assert_eq!(also(15), ["distractors.near_route=4"]);
         assert!(also(0).is_empty() && also(3).is_empty() && also(18).is_empty());
         assert!(!PAPER_PIPELINES.iter().any(|p| p.contains("tracker")));
-        assert_eq!(PAPER_PIPELINES.len(), 7);
+        assert_eq!(PAPER_PIPELINES.len(), 9);
         // Every point is a valid scenario with its sweep value.
         let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
         for p in paper_plan(&root.join("scenarios")) {
