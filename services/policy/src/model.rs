@@ -80,8 +80,9 @@ pub trait QModel: Clone {
     /// Parameters a network of this shape has, or why the shape is not one of this
     /// architecture's.
     fn parameter_count_of(shape: &[u32]) -> Result<usize, String>;
-    /// The network of a checked shape with these parameters (in file order).
-    fn from_parts(shape: &[u32], params: Vec<f32>) -> Self;
+    /// The network of a checked shape with these parameters (in file order), or why the
+    /// shape is not one of this architecture's.
+    fn from_parts(shape: &[u32], params: Vec<f32>) -> Result<Self, String>;
 }
 
 impl QModel for crate::qnet::QNetwork {
@@ -149,7 +150,7 @@ impl QModel for crate::qnet::QNetwork {
             .map(|w| (w[0] as usize + 1) * w[1] as usize)
             .sum())
     }
-    fn from_parts(widths: &[u32], params: Vec<f32>) -> Self {
+    fn from_parts(widths: &[u32], params: Vec<f32>) -> Result<Self, String> {
         let mut floats = params.into_iter();
         let layers = widths
             .windows(2)
@@ -163,7 +164,7 @@ impl QModel for crate::qnet::QNetwork {
                 }
             })
             .collect();
-        crate::qnet::QNetwork { layers }
+        Ok(crate::qnet::QNetwork { layers })
     }
 }
 

@@ -972,9 +972,16 @@ impl QModel for TransformerQ {
     fn parameter_count_of(shape: &[u32]) -> Result<usize, String> {
         Ok(Offsets::new(&Shape::from_words(shape)?).total)
     }
-    fn from_parts(shape: &[u32], params: Vec<f32>) -> Self {
-        let shape = Shape::from_words(shape).expect("a checked transformer shape");
-        TransformerQ::with_params(shape, params)
+    fn from_parts(shape: &[u32], params: Vec<f32>) -> Result<Self, String> {
+        let shape = Shape::from_words(shape)?;
+        let expected = Offsets::new(&shape).total;
+        if params.len() != expected {
+            return Err(format!(
+                "{} parameters for a transformer of {expected}",
+                params.len()
+            ));
+        }
+        Ok(TransformerQ::with_params(shape, params))
     }
 }
 

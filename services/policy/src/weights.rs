@@ -258,7 +258,9 @@ pub fn from_bytes<N: QModel>(path: &str, b: &[u8], state_dim: usize) -> Result<N
             found: b.len(),
         });
     }
-    let stored = u64::from_le_bytes(b[head..head + 8].try_into().expect("8 bytes"));
+    let mut stored_bytes = [0u8; 8];
+    stored_bytes.copy_from_slice(&b[head..head + 8]);
+    let stored = u64::from_le_bytes(stored_bytes);
     let params = &b[head + 8..];
     let computed = fnv1a(params);
     if stored != computed {
@@ -272,7 +274,11 @@ pub fn from_bytes<N: QModel>(path: &str, b: &[u8], state_dim: usize) -> Result<N
         .chunks_exact(4)
         .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
         .collect();
-    Ok(N::from_parts(&h.shape, floats))
+    N::from_parts(&h.shape, floats).map_err(|why| WeightsError::Shape {
+        path,
+        widths: h.shape,
+        why,
+    })
 }
 
 /// Reads a weights file of architecture `N`.
