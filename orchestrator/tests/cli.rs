@@ -391,14 +391,14 @@ fn eval_paper_dry_run_prints_the_whole_plan_and_runs_nothing() {
         "{}",
         String::from_utf8_lossy(&o.stderr)
     );
-    // Seven agents x 19 columns, 10 runs of 10 episodes each.
+    // Nine agents x 19 columns, 10 runs of 10 episodes each.
     assert!(
-        text.contains("133 cells, 133 to run: 13300 episodes (10 runs of 10 per cell)"),
+        text.contains("171 cells, 171 to run: 17100 episodes (10 runs of 10 per cell)"),
         "{text}"
     );
     assert!(
         text.contains(
-            "[1/133] CEL(Rules) on test-1 max_steps=1000: 10 x 10 episodes, seeds 1..100"
+            "[1/171] CEL(Rules) on test-1 max_steps=1000: 10 x 10 episodes, seeds 1..100"
         ),
         "{text}"
     );
@@ -407,7 +407,15 @@ fn eval_paper_dry_run_prints_the_whole_plan_and_runs_nothing() {
         "{text}"
     );
     assert!(
-        text.contains("[133/133] NBV on test-5 occlusion_ratio=0.7"),
+        text.contains("[115/171] EL(SI) on test-1 max_steps=1000"),
+        "{text}"
+    );
+    assert!(
+        text.contains("[134/171] EL(STF) on test-1 max_steps=1000"),
+        "{text}"
+    );
+    assert!(
+        text.contains("[171/171] NBV on test-5 occlusion_ratio=0.7"),
         "{text}"
     );
     assert!(!text.contains("tracker"), "{text}");

@@ -49,8 +49,8 @@ pub struct EvalArgs {
     /// 1000,2000,3000 (Fig. 5a-b), test-2 at occlusion_ratio 0.4-0.7 (Fig. 5c-d), test-3 at
     /// 1, 2, 4, 6, 8, 10 distractors (Fig. 5e-f), test-4 at 2, 6, 10 distractors (Table 1),
     /// test-5 at occlusion_ratio 0.5, 0.6, 0.7 (Table 2): 19 columns (the distractors near
-    /// the route follow the count: N on test-3, min(4, N) on test-4); with the seven agents,
-    /// --runs 10 and --episodes 10, 13,300 episodes (hours; see --dry-run).
+    /// the route follow the count: N on test-3, min(4, N) on test-4); with the nine agents,
+    /// --runs 10 and --episodes 10, 17,100 episodes (hours; see --dry-run).
     #[arg(long)]
     paper: bool,
     /// Print the plan (every cell, its seeds, what --resume keeps) and the episodes it costs;
