@@ -3,12 +3,20 @@
 //! network and Double DQN targets, the reward r_t = r_g + r_m + r_l + r_b, and - the COF's point -
 //! only transitions the network decided in normal states enter the replay buffer (a flag
 //! stores every transition instead, to reproduce the divergence of agents without it).
+//!
+//! The learner trains any [`QModel`]: the MLP (`qnet`) or EL(SI)'s transformer. With
+//! `teacher_reward` and `teacher_distill` it is EL(STF)'s student: a teacher evaluates the
+//! student's own predictions, and the student learns from that evaluation (docs/policy.md,
+//! "EL(STF)").
 
 use crate::features::{map_reward, normalise_state, MapRewardWeights};
-use crate::qnet::{Adam, BatchScratch, Gradients, QNetwork, Scratch};
+use crate::model::QModel;
+use crate::qnet::QNetwork;
 use shared_types::rng::SplitMix64;
 use shared_types::state::layout;
-use shared_types::{action_source, mode, Decision, NO_ACTION, NUM_ACTIONS, POLICY_STATE_DIM};
+use shared_types::{
+    action_source, mode, Decision, FlightAction, NO_ACTION, NUM_ACTIONS, POLICY_STATE_DIM,
+};
 
 /// Training hyper-parameters (the `[stage]` section of the policy in train mode).
 #[derive(Debug, Clone, PartialEq, serde::Deserialize, serde::Serialize)]
@@ -46,6 +54,19 @@ pub struct TrainConfig {
     /// lead to (DAgger, Ross et al. 2011, with DQfD's margin loss as the imitation term; not in
     /// the paper). Default false.
     pub label_all_states: bool,
+    /// EL(STF)'s teacher (docs/policy.md, "EL(STF)"; not the CEL agents' training): the
+    /// simulator's reference controller evaluates every action the student (the network)
+    /// chooses itself, and `teacher_reward` times its score is added to that transition's
+    /// reward. The score is the cosine between the body-frame motions of the student's and the
+    /// teacher's actions (1 the same action, 0 an orthogonal one, -1 the opposite). 0 (the
+    /// default): no teacher reward.
+    pub teacher_reward: f32,
+    /// EL(STF)'s distillation: on every stored state where the student chose its own action,
+    /// the teacher's scores of all 12 actions, as the distribution softmax(score /
+    /// `teacher_temperature`), are the target of the student's softmax(Q(s, .)): the loss adds
+    /// `teacher_distill` times the cross-entropy. 0 (the default): none.
+    pub teacher_distill: f32,
+    pub teacher_temperature: f32,
     pub map_reward: MapRewardWeights,
     pub seed: u64,
 }
@@ -69,6 +90,9 @@ impl Default for TrainConfig {
             demo_margin: 0.8,
             demo_weight: 1.0,
             label_all_states: false,
+            teacher_reward: 0.0,
+            teacher_distill: 0.0,
+            teacher_temperature: 0.25,
             map_reward: MapRewardWeights::default(),
             seed: 7,
         }
@@ -88,6 +112,9 @@ pub struct Replay {
     /// The reference controller's action for the state, when the demonstration loss applies
     /// to it (guided steps, or every step with `label_all_states`); `NO_ACTION` otherwise.
     label: Vec<u8>,
+    /// The teacher's action for the state when the student chose its own action there (EL(STF)'s
+    /// distillation target); `NO_ACTION` otherwise.
+    teacher: Vec<u8>,
 }
 
 impl Replay {
@@ -103,6 +130,7 @@ impl Replay {
             r: vec![0.0; capacity],
             done: vec![false; capacity],
             label: vec![NO_ACTION; capacity],
+            teacher: vec![NO_ACTION; capacity],
         }
     }
 
@@ -114,7 +142,23 @@ impl Replay {
     }
 
     pub fn push(&mut self, s: &[f32], a: u8, r: f32, s2: &[f32], done: bool, label: u8) {
+        self.push_taught(s, a, r, s2, done, label, NO_ACTION)
+    }
+
+    /// [`Replay::push`] with the teacher's action for the state.
+    #[allow(clippy::too_many_arguments)]
+    pub fn push_taught(
+        &mut self,
+        s: &[f32],
+        a: u8,
+        r: f32,
+        s2: &[f32],
+        done: bool,
+        label: u8,
+        teacher: u8,
+    ) {
         let i = self.next;
+        self.teacher[i] = teacher;
         self.s[i * POLICY_STATE_DIM..(i + 1) * POLICY_STATE_DIM].copy_from_slice(s);
         self.s2[i * POLICY_STATE_DIM..(i + 1) * POLICY_STATE_DIM].copy_from_slice(s2);
         self.a[i] = a;
@@ -134,6 +178,28 @@ struct Pending {
     eligible: bool,
     /// The reference action the demonstration loss teaches for this state, or `NO_ACTION`.
     label: u8,
+    /// The teacher's reward for this action (EL(STF); 0 without a teacher).
+    teacher: f32,
+    /// The teacher's action when the student chose its own here, or `NO_ACTION`.
+    teacher_action: u8,
+}
+
+/// The teacher's score of the student's action against its own: the cosine between the two
+/// actions' body-frame motions (forward, left, up, turn), in -1..1.
+pub fn teacher_score(student: u8, teacher: u8) -> f32 {
+    match (
+        FlightAction::from_index(student),
+        FlightAction::from_index(teacher),
+    ) {
+        (Some(a), Some(b)) => {
+            let (x, y) = (a.body_motion(), b.body_motion());
+            let dot = x.0 * y.0 + x.1 * y.1 + x.2 * y.2 + x.3 * y.3;
+            let norm =
+                |m: (f32, f32, f32, f32)| (m.0 * m.0 + m.1 * m.1 + m.2 * m.2 + m.3 * m.3).sqrt();
+            dot / (norm(x) * norm(y))
+        }
+        _ => 0.0,
+    }
 }
 
 /// What the learner chose for a decision.
@@ -159,20 +225,26 @@ pub struct LearnerStats {
     pub last_loss: f32,
     /// r_m of the latest state.
     pub last_map_reward: f32,
+    /// The network's own steps (not guided, not imposed) that had a reference action, those
+    /// whose action was the reference one, and the sum of their teacher scores
+    /// ([`teacher_score`], counted whether or not `teacher_reward` rewards them).
+    pub evaluated: u64,
+    pub agreed: u64,
+    pub score_sum: f64,
 }
 
 /// The DQN learner behind the policy stage in train mode.
-pub struct Learner {
+pub struct Learner<N: QModel = QNetwork> {
     pub cfg: TrainConfig,
-    pub online: QNetwork,
-    target: QNetwork,
-    adam: Adam,
+    pub online: N,
+    target: N,
+    adam: N::Optimizer,
     pub replay: Replay,
-    scratch: Scratch,
-    batch_online: BatchScratch,
-    batch_target: BatchScratch,
-    batch_next: BatchScratch,
-    grads: Gradients,
+    scratch: N::Scratch,
+    batch_online: N::Batch,
+    batch_target: N::Batch,
+    batch_next: N::Batch,
+    grads: N::Grads,
     xs: Vec<f32>,
     xs2: Vec<f32>,
     d_out: Vec<f32>,
@@ -180,14 +252,29 @@ pub struct Learner {
     rng: SplitMix64,
     pub stats: LearnerStats,
     normalised: Box<[f32; POLICY_STATE_DIM]>,
+    /// EL(STF): the teacher's distribution over the actions for each of its own actions.
+    teacher_dist: [[f32; NUM_ACTIONS]; NUM_ACTIONS],
 }
 
-impl Learner {
-    pub fn new(online: QNetwork, cfg: TrainConfig) -> Learner {
+/// The teacher's distribution over the student's actions when its own action is `teacher`:
+/// softmax of the scores ([`teacher_score`]) at `temperature`.
+pub fn teacher_distribution(teacher: u8, temperature: f32) -> [f32; NUM_ACTIONS] {
+    let t = temperature.max(1e-3);
+    let mut p = [0.0f32; NUM_ACTIONS];
+    for (a, v) in p.iter_mut().enumerate() {
+        *v = (teacher_score(a as u8, teacher) / t).exp();
+    }
+    let sum: f32 = p.iter().sum();
+    p.iter_mut().for_each(|v| *v /= sum);
+    p
+}
+
+impl<N: QModel> Learner<N> {
+    pub fn new(online: N, cfg: TrainConfig) -> Learner<N> {
         let b = cfg.batch.max(1);
         Learner {
             target: online.clone(),
-            adam: Adam::new(&online, cfg.learning_rate),
+            adam: online.optimizer(cfg.learning_rate),
             replay: Replay::new(cfg.replay_capacity),
             scratch: online.scratch(),
             batch_online: online.batch_scratch(b),
@@ -201,6 +288,9 @@ impl Learner {
             rng: SplitMix64::salted(cfg.seed, 0xA076_1D64_78BD_642F),
             stats: LearnerStats::default(),
             normalised: Box::new([0.0; POLICY_STATE_DIM]),
+            teacher_dist: std::array::from_fn(|t| {
+                teacher_distribution(t as u8, cfg.teacher_temperature)
+            }),
             online,
             cfg,
         }
@@ -228,8 +318,15 @@ impl Learner {
         if p.eligible || self.cfg.store_all {
             let zeros = [0.0f32; POLICY_STATE_DIM];
             let s2 = next.map(|n| &n[..]).unwrap_or(&zeros[..]);
-            self.replay
-                .push(&p.state[..], p.action, reward, s2, done, p.label);
+            self.replay.push_taught(
+                &p.state[..],
+                p.action,
+                reward + p.teacher,
+                s2,
+                done,
+                p.label,
+                p.teacher_action,
+            );
             self.stats.stored += 1;
         } else {
             self.stats.withheld += 1;
@@ -286,11 +383,24 @@ impl Learner {
             Some(r) if self.cfg.label_all_states && choice.source == action_source::POLICY => r,
             _ => NO_ACTION,
         };
+        // The teacher evaluates the student's own actions (not the guide's, not a rule's).
+        let (teacher, teacher_action) = match reference {
+            Some(r) if choice.source == action_source::POLICY && !choice.guided => {
+                let score = teacher_score(choice.action, r);
+                self.stats.evaluated += 1;
+                self.stats.agreed += u64::from(choice.action == r);
+                self.stats.score_sum += score as f64;
+                (self.cfg.teacher_reward * score, r)
+            }
+            _ => (0.0, NO_ACTION),
+        };
         self.pending = Some(Pending {
             state: next,
             action: choice.action,
             eligible: d.mode == mode::NORMAL && choice.source == action_source::POLICY,
             label,
+            teacher,
+            teacher_action,
         });
         choice
     }
@@ -398,10 +508,29 @@ impl Learner {
                     self.d_out[o + label] -= g;
                 }
             }
+            let teacher = self.replay.teacher[i] as usize;
+            if teacher < NUM_ACTIONS && self.cfg.teacher_distill > 0.0 {
+                // EL(STF): cross-entropy of the student's softmax(Q) against the teacher's
+                // evaluation of every action; its gradient w.r.t. Q is p_student - p_teacher.
+                let row_q = &q[o..o + NUM_ACTIONS];
+                let max = row_q.iter().fold(f32::MIN, |m, &v| m.max(v));
+                let mut ps = [0.0f32; NUM_ACTIONS];
+                for (p, &v) in ps.iter_mut().zip(row_q) {
+                    *p = (v - max).exp();
+                }
+                let sum: f32 = ps.iter().sum();
+                let pt = &self.teacher_dist[teacher];
+                let w = self.cfg.teacher_distill;
+                for k in 0..NUM_ACTIONS {
+                    ps[k] /= sum;
+                    loss -= w * pt[k] * ps[k].max(1e-12).ln();
+                    self.d_out[o + k] += w * (ps[k] - pt[k]) / b as f32;
+                }
+            }
         }
         self.online
             .backward(&self.d_out, &mut self.batch_online, &mut self.grads);
-        self.adam.step(&mut self.online, &self.grads);
+        self.online.optimizer_step(&mut self.adam, &self.grads);
         self.stats.gradient_steps += 1;
         if self
             .stats
@@ -626,6 +755,170 @@ mod tests {
             s[..100].fill(sign);
             let (best, _) = argmax(l.online.forward(&s, &mut scratch));
             assert_eq!(best, want, "state {sign}");
+        }
+    }
+    #[test]
+    fn the_teacher_scores_an_action_by_how_close_its_move_is_to_its_own() {
+        use FlightAction as A;
+        let score = |a: A, b: A| teacher_score(a.index(), b.index());
+        assert_eq!(score(A::Left, A::Left), 1.0);
+        assert_eq!(score(A::Left, A::Right), -1.0);
+        assert_eq!(score(A::Forward, A::Left), 0.0);
+        assert_eq!(score(A::RotateLeft, A::Up), 0.0);
+        assert!((score(A::Forward, A::UpLeft) - std::f32::consts::FRAC_1_SQRT_2).abs() < 1e-6);
+        assert_eq!(teacher_score(A::Left.index(), NO_ACTION), 0.0);
+    }
+
+    #[test]
+    fn the_teachers_evaluation_of_the_students_own_action_is_part_of_its_reward() {
+        let net = QNetwork::new(&[POLICY_STATE_DIM, 8, NUM_ACTIONS], 1);
+        let mut l = Learner::new(
+            net,
+            TrainConfig {
+                teacher_reward: 0.5,
+                learn_start: 1_000_000,
+                ..TrainConfig::default()
+            },
+        );
+        let reference = FlightAction::Forward.index();
+        let mut taken = Vec::new();
+        for _ in 0..30 {
+            taken.push(
+                l.step(&decision(mode::NORMAL, NO_ACTION), 0.1, Some(reference))
+                    .action,
+            );
+        }
+        // A frame without a reference: no evaluation.
+        taken.push(l.step(&decision(mode::NORMAL, NO_ACTION), 0.1, None).action);
+        l.end_episode(0.1);
+        assert_eq!(l.replay.len(), 31);
+        for (i, &a) in taken.iter().enumerate() {
+            let teacher = if i < 30 {
+                0.5 * teacher_score(a, reference)
+            } else {
+                0.0
+            };
+            assert!(
+                (l.replay.r[i] - (0.1 + teacher)).abs() < 1e-6,
+                "step {i}: action {a}, reward {}",
+                l.replay.r[i]
+            );
+            assert_eq!(
+                l.replay.label[i], NO_ACTION,
+                "the margin's label is not set"
+            );
+            let want = if i < 30 { reference } else { NO_ACTION };
+            assert_eq!(l.replay.teacher[i], want, "step {i}: the teacher's action");
+        }
+        assert_eq!(l.stats.evaluated, 30);
+        assert_eq!(
+            l.stats.agreed,
+            taken[..30].iter().filter(|&&a| a == reference).count() as u64
+        );
+        assert!(taken.iter().any(|&a| a != reference), "epsilon 1 explores");
+    }
+
+    #[test]
+    fn the_teachers_distribution_peaks_at_its_own_action_and_shuns_the_opposite() {
+        let p = teacher_distribution(FlightAction::Forward.index(), 0.25);
+        assert!((p.iter().sum::<f32>() - 1.0).abs() < 1e-5);
+        let (best, _) = argmax(&p);
+        assert_eq!(best as u8, FlightAction::Forward.index());
+        assert!(p[FlightAction::UpLeft as usize] > p[FlightAction::Left as usize]);
+        assert!(p[FlightAction::Back as usize] < p[FlightAction::Left as usize]);
+    }
+
+    #[test]
+    fn the_teachers_evaluation_alone_makes_its_action_the_students_greedy_one() {
+        // Two kinds of state with different teacher actions, no environment reward: the
+        // student explores (epsilon 1) and learns from the teacher's evaluation only, as a
+        // reward (TD) or as a distribution to match (distillation).
+        for (teacher_reward, teacher_distill) in [(1.0, 0.0), (0.0, 1.0)] {
+            the_teacher_alone_teaches(teacher_reward, teacher_distill);
+        }
+    }
+
+    fn the_teacher_alone_teaches(teacher_reward: f32, teacher_distill: f32) {
+        let net = QNetwork::new(&[POLICY_STATE_DIM, 16, NUM_ACTIONS], 4);
+        let mut l = Learner::new(
+            net,
+            TrainConfig {
+                teacher_reward,
+                teacher_distill,
+                gamma: 0.0,
+                learn_start: 64,
+                learning_rate: 1e-3,
+                epsilon_decay_steps: 1_000_000,
+                map_reward: MapRewardWeights {
+                    contrast: 0.0,
+                    pseudo: 0.0,
+                },
+                ..TrainConfig::default()
+            },
+        );
+        let kinds = [
+            (1.0f32, FlightAction::Left),
+            (-1.0, FlightAction::RotateRight),
+        ];
+        let mut d = decision(mode::NORMAL, NO_ACTION);
+        for k in 0..3000 {
+            let (sign, teacher) = kinds[k % 2];
+            d.policy_state[..100].fill(sign);
+            l.step(&d, 0.0, Some(teacher.index()));
+            l.learn_if_due();
+        }
+        let mut scratch = l.online.scratch();
+        let mut input = Box::new([0.0f32; POLICY_STATE_DIM]);
+        for (sign, teacher) in kinds {
+            d.policy_state[..100].fill(sign);
+            normalise_state(&d.policy_state, &mut input);
+            let (best, _) = argmax(l.online.forward(&input[..], &mut scratch));
+            assert_eq!(
+                best as u8,
+                teacher.index(),
+                "state {sign}, reward {teacher_reward}, distillation {teacher_distill}"
+            );
+        }
+    }
+
+    #[test]
+    fn the_transformer_trains_in_the_same_learner() {
+        use crate::transformer::{TransformerConfig, TransformerQ};
+        let cfg = TransformerConfig {
+            d_model: 16,
+            heads: 2,
+            blocks: 1,
+            ff: 16,
+            head_hidden: 16,
+        };
+        let net = TransformerQ::new(&cfg, NUM_ACTIONS, 2).unwrap();
+        let mut l = Learner::new(
+            net,
+            TrainConfig {
+                learn_start: 32,
+                learning_rate: 1e-3,
+                gamma: 0.0,
+                ..TrainConfig::default()
+            },
+        );
+        let mut s = vec![0.0f32; POLICY_STATE_DIM];
+        for k in 0..64 {
+            let sign = if k % 2 == 0 { 1.0 } else { -1.0 };
+            s[..100].fill(sign);
+            let label = if k % 2 == 0 { 2 } else { 9 };
+            l.replay.push(&s, (k % 3) as u8, sign, &s, true, label);
+        }
+        let first = l.train_step().unwrap();
+        let mut last = first;
+        for _ in 0..300 {
+            last = l.train_step().unwrap();
+        }
+        assert!(last < first * 0.5, "loss {first} -> {last}");
+        let mut scratch = l.online.scratch();
+        for (sign, want) in [(1.0f32, 2usize), (-1.0, 9)] {
+            s[..100].fill(sign);
+            let (best, _) = argmax(l.online.forward(&s, &mut scratch));
+            assert_eq!(best, want, "state {sign}: the margin's label is greedy");
         }
     }
 }
