@@ -137,10 +137,6 @@ pub struct AcmConfig {
     pub target_gate_growth_mps: f32,
     /// The gate never grows beyond this radius, metres. Default 15.
     pub target_gate_max_m: f32,
-    /// While Rule 1's watch follows a known cover (`rule_one.watch_follow_cover`), the gate is
-    /// centred on the watch's prediction along the cover instead of the straight lead. Default
-    /// false.
-    pub target_gate_follows_cover: bool,
     /// Identity by similarity (an addition to the paper, docs/cognition.md, "What holds the
     /// lead when CEL(Rules) fails"): below `identity_max_altitude_m`, a tracked peak is the
     /// target only if the fused map at its image block (or a neighbour) is at least this.
@@ -176,7 +172,6 @@ impl Default for AcmConfig {
             target_gate_m: 0.0,
             target_gate_growth_mps: 1.5,
             target_gate_max_m: 15.0,
-            target_gate_follows_cover: false,
             identity_min_similarity: 0.0,
             identity_max_altitude_m: 14.0,
             identity_window_frames: 1,

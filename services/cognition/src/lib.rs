@@ -489,9 +489,8 @@ impl Cognition {
     }
 
     /// The target gate for `frame` (`AcmConfig::target_gate_m`): around the last confident
-    /// position moved along the target's velocity (at most `rule_one.target_lead_max_m`), or
-    /// with `acm.target_gate_follows_cover` around the watch's prediction along a known cover,
-    /// its radius widening with the time since. `None` with the gate off or before the first
+    /// position moved along the target's velocity (at most `rule_one.target_lead_max_m`), its
+    /// radius widening with the time since. `None` with the gate off or before the first
     /// confident sighting of the episode.
     fn target_gate(&self, frame: u64) -> Option<acm::TargetGate> {
         let a = &self.cfg.acm;
@@ -509,16 +508,9 @@ impl Cognition {
             dx *= cap / lead;
             dy *= cap / lead;
         }
-        let (mut x, mut y) = (c.x + dx, c.y + dy);
-        if a.target_gate_follows_cover {
-            let watch = self.handler.as_ref().and_then(|h| h.plan.watch());
-            if let Some(w) = watch.filter(|w| w.follows_cover()) {
-                (x, y) = w.predicted();
-            }
-        }
         Some(acm::TargetGate {
-            x,
-            y,
+            x: c.x + dx,
+            y: c.y + dy,
             radius: (a.target_gate_m + a.target_gate_growth_mps * dt).min(a.target_gate_max_m),
         })
     }
