@@ -4,7 +4,7 @@
 //! so a single hop is about half of it; the one-way hop latencies of the 5-process loop come
 //! from the trace (see docs/benchmarks.md and the `cel-bench-loop` harness).
 
-use cel_stage::{Input, Output, Wakeable};
+use cel_stage::{Input, Output};
 use criterion::{criterion_group, criterion_main, Criterion};
 use iceoryx2::prelude::*;
 use shared_types::*;
@@ -29,9 +29,7 @@ fn spawn_peer(domain: &Domain, mode: &str) -> Peer {
 
 fn wait_reply<T: Message>(input: &Input<T>) -> bool {
     for _ in 0..1000 {
-        let _ = input
-            .listener()
-            .timed_wait(|_| {}, Duration::from_millis(10));
+        let _ = input.timed_wait(Duration::from_millis(10));
         if let Ok(Some(_)) = input.take_latest() {
             return true;
         }

@@ -8,7 +8,7 @@
 //! `#[repr(C)]` message (only the used part of a frame's pixels), so the ratio is the least
 //! that zero-copy buys over a socket; a real serialiser (serde, protobuf) costs more.
 
-use cel_stage::{Input, Output, Wakeable};
+use cel_stage::{Input, Output};
 use iceoryx2::prelude::*;
 use shared_types::*;
 use std::io::{Read, Write};
@@ -202,16 +202,12 @@ fn iceoryx_in(
         let wait = || -> Option<(Trace, u64)> {
             for _ in 0..200 {
                 if payload == HopPayload::Map {
-                    let _ = fused_in
-                        .listener()
-                        .timed_wait(|_| {}, Duration::from_millis(10));
+                    let _ = fused_in.timed_wait(Duration::from_millis(10));
                     if let Ok(Some(f)) = fused_in.take_latest() {
                         return Some((f.header.trace, f.recv_ns));
                     }
                 } else {
-                    let _ = maps_in
-                        .listener()
-                        .timed_wait(|_| {}, Duration::from_millis(10));
+                    let _ = maps_in.timed_wait(Duration::from_millis(10));
                     if let Ok(Some(m)) = maps_in.take_latest() {
                         return Some((m.header.trace, m.recv_ns));
                     }

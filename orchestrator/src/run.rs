@@ -498,6 +498,8 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
                 .collect()
         }),
         wait: None,
+        transport: Some(opts.domain.transport().to_string()),
+        connect_timeout_ms: None,
     };
     let subs = vec![
         ("scenario".to_string(), scenario.display().to_string()),

@@ -13,6 +13,7 @@ pub mod rng;
 pub mod run_section;
 pub mod services;
 pub mod state;
+pub mod transport;
 
 pub use constants::*;
 pub use header::{monotonic_ns, Header, StageId, Trace, TraceStamp};
@@ -22,6 +23,7 @@ pub use services::{
     open_event, open_publish_subscribe, Domain, DomainError, Message, Qos, ServiceError,
     ALL_SERVICES,
 };
+pub use transport::Transport;
 
 #[cfg(test)]
 mod tests {

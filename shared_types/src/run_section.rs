@@ -37,6 +37,14 @@ pub struct RunSection {
     /// docs/benchmarks.md, "Wait strategies").
     #[serde(skip_serializing_if = "Option::is_none")]
     pub wait: Option<String>,
+    /// How the data services are carried: `iceoryx2` (the default) or `uds` (the stage runtime
+    /// reads it; docs/benchmarks.md, "The whole pipeline over sockets").
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub transport: Option<String>,
+    /// With `uds`: how long a stage's inputs may take to connect to their publishers' sockets
+    /// (and a lost publisher to come back) before the stage gives up, ms (default 10000).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub connect_timeout_ms: Option<u64>,
 }
 
 #[cfg(test)]
@@ -54,6 +62,8 @@ mod tests {
             pipeline: Some("CEL(Rules)".into()),
             pipeline_dir: Some("/p".into()),
             wait: Some("spin:1000".into()),
+            transport: Some("uds".into()),
+            connect_timeout_ms: Some(500),
         };
         let json = serde_json::to_string(&run).expect("serialise");
         assert_eq!(

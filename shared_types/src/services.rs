@@ -196,9 +196,11 @@ pub const ALL_SERVICES: [&str; 10] = [
 ];
 
 /// A domain: the isolation unit. Its services live under `cel/<domain>/` and its iceoryx2
-/// files carry the prefix `cel_<domain>_`, so two domains on one machine never meet.
+/// files carry the prefix `cel_<domain>_`, so two domains on one machine never meet. It also
+/// says how the data plane is reached ([`crate::transport`]): iceoryx2, unless it was built
+/// with another transport.
 #[derive(Debug, Clone, PartialEq, Eq, Hash)]
-pub struct Domain(String);
+pub struct Domain(String, pub(crate) crate::transport::Transport);
 
 /// Why a domain name is not acceptable.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
@@ -226,7 +228,10 @@ impl Domain {
         if !name.chars().all(|c| c.is_ascii_alphanumeric() || c == '-') {
             return Err(DomainError::BadCharacter(name.to_string()));
         }
-        Ok(Domain(name.to_string()))
+        Ok(Domain(
+            name.to_string(),
+            crate::transport::Transport::Iceoryx2,
+        ))
     }
 
     pub fn as_str(&self) -> &str {

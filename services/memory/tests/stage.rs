@@ -3,7 +3,7 @@
 
 use cel_memory::synthetic::{generate, SceneConfig};
 use cel_stage::log::Level;
-use cel_stage::{CommonArgs, Input, Output, Stage, Wakeable};
+use cel_stage::{CommonArgs, Input, Output, Stage};
 use shared_types::{monotonic_ns, FusedState, SimilarityMap, StageId, HISTORY};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -25,9 +25,7 @@ fn reply(
 ) -> Option<Box<FusedState>> {
     let end = Instant::now() + timeout;
     while Instant::now() < end {
-        let _ = input
-            .listener()
-            .timed_wait(|_| {}, Duration::from_millis(20));
+        let _ = input.timed_wait(Duration::from_millis(20));
         while let Ok(Some(f)) = input.take_latest() {
             if f.header.frame_id == frame_id && f.header.episode == episode {
                 return Some(Box::new(*f));

@@ -11,6 +11,7 @@
 pub mod log;
 pub mod testing;
 pub mod toml_location;
+pub mod uds;
 pub mod wait;
 
 pub use wait::WaitStrategy;
@@ -24,9 +25,9 @@ use iceoryx2::sample::Sample;
 use iceoryx2::waitset::{WaitSet, WaitSetAttachmentId, WaitSetRunResult};
 use shared_types::{
     monotonic_ns, open_event, open_publish_subscribe, stage_state, Domain, Header, Heartbeat,
-    Message, ServiceError, StageId, TraceStamp,
+    Message, ServiceError, StageId, TraceStamp, Transport,
 };
-use std::cell::Cell;
+use std::cell::{Cell, RefCell};
 use std::path::PathBuf;
 use std::rc::Rc;
 use std::time::Duration;
@@ -72,6 +73,12 @@ pub enum StageError {
     Receive { service: String, detail: String },
     #[error("wait set: {0}")]
     WaitSet(String),
+    /// The copying transport ([`uds`]): a socket that cannot be bound, connected or read.
+    #[error("socket {path}: {detail}")]
+    Socket { path: String, detail: String },
+    /// The copying transport: the peer on the socket carries another message type.
+    #[error("socket {path}: {detail}")]
+    SocketContract { path: String, detail: String },
     #[error("{path}: {detail}")]
     Config { path: String, detail: String },
     /// A stage's own configuration or inputs cannot be used (a bad scenario, missing weights);
@@ -92,7 +99,8 @@ impl StageError {
     pub fn exit_code(&self) -> i32 {
         match self {
             StageError::Service(ServiceError::TypeMismatch { .. })
-            | StageError::Service(ServiceError::QosMismatch { .. }) => exit_code::CONTRACT,
+            | StageError::Service(ServiceError::QosMismatch { .. })
+            | StageError::SocketContract { .. } => exit_code::CONTRACT,
             StageError::Domain(_) | StageError::Config { .. } | StageError::Usage(_) => {
                 exit_code::USAGE
             }
@@ -134,6 +142,10 @@ pub struct Stage {
     /// How [`Stage::run`] waits for inputs: the configuration's `[run] wait` (the pipeline
     /// file's `wait`, or `cel run/bench --wait`); default block.
     wait: WaitStrategy,
+    /// The stage's inputs on the copying transport: connected before it reports ready.
+    links: RefCell<Vec<Rc<dyn uds::Link>>>,
+    /// How long they may take to connect (`[run] connect_timeout_ms`).
+    connect_timeout: Duration,
 }
 
 /// What woke the handler.
@@ -183,6 +195,17 @@ impl Stage {
                     detail: format!("[run] wait: {e}"),
                 })?,
         };
+        let transport = match &run.transport {
+            None => Transport::Iceoryx2,
+            Some(text) => text.parse::<Transport>().map_err(|e| StageError::Config {
+                path: config_path_text(config_path.as_ref()),
+                detail: format!("[run] {e}"),
+            })?,
+        };
+        let domain = domain.with_transport(transport);
+        let connect_timeout = run
+            .connect_timeout_ms
+            .map_or(uds::DEFAULT_CONNECT_TIMEOUT, Duration::from_millis);
         let iox_config = domain.iceoryx_config()?;
         let node_name: NodeName = name.try_into().map_err(|e| StageError::Node {
             name: name.to_string(),
@@ -212,6 +235,8 @@ impl Stage {
             counters,
             run,
             wait,
+            links: RefCell::new(Vec::new()),
+            connect_timeout,
         };
         stage.send_heartbeat(stage_state::STARTING)?;
         Ok(stage)
@@ -254,23 +279,67 @@ impl Stage {
 
     /// Opens a latest-wins input on `T`'s service.
     pub fn input<T: Message>(&self) -> Result<Input<T>, StageError> {
-        Input::open(
-            &self.node,
-            &self.domain,
-            self.counters.clone(),
-            T::QOS.subscriber_buffer,
-        )
+        self.stage_input(T::QOS.subscriber_buffer)
     }
 
     /// Opens an input with the deepest buffer the service allows, for observers (recorders,
     /// monitors) that should see every sample rather than the latest.
     pub fn observer_input<T: Message>(&self) -> Result<Input<T>, StageError> {
-        Input::open(
+        self.stage_input(T::QOS.subscriber_max_buffer)
+    }
+
+    /// The data transport the stage's domain uses (`[run] transport`).
+    pub fn transport(&self) -> Transport {
+        self.domain.transport()
+    }
+
+    fn stage_input<T: Message>(&self, buffer: usize) -> Result<Input<T>, StageError> {
+        let input = Input::open(
             &self.node,
             &self.domain,
             self.counters.clone(),
-            T::QOS.subscriber_max_buffer,
-        )
+            buffer,
+            0,
+            self.connect_timeout,
+        )?;
+        if let InPort::Uds(sub) = &input.port {
+            self.links
+                .borrow_mut()
+                .push(sub.clone() as Rc<dyn uds::Link>);
+        }
+        Ok(input)
+    }
+
+    /// Connects the stage's socket inputs before it reports ready (every publisher listens
+    /// from its start, so none waits for another), honouring SIGTERM and SIGINT meanwhile.
+    /// `Some(reason)`: a signal came first.
+    fn connect_inputs(
+        &self,
+        waitset: &WaitSet<ipc::Service>,
+    ) -> Result<Option<StopReason>, StageError> {
+        loop {
+            let mut all = true;
+            for link in self.links.borrow().iter() {
+                if !link.try_connect()? {
+                    all = false;
+                    link.check()?;
+                }
+            }
+            if all {
+                return Ok(None);
+            }
+            match waitset.wait_and_process_once_with_timeout(
+                |_| CallbackProgression::Continue,
+                Duration::from_millis(5),
+            ) {
+                Ok(WaitSetRunResult::TerminationRequest) => {
+                    return Ok(Some(StopReason::Terminated))
+                }
+                Ok(WaitSetRunResult::Interrupt) => return Ok(Some(StopReason::Interrupted)),
+                Ok(_) => {}
+                Err(e) => return Err(StageError::WaitSet(format!("{e:?}"))),
+            }
+        }
     }
 
     /// Opens an output on `T`'s service that stamps this stage into the trace.
@@ -344,19 +413,47 @@ impl Stage {
             ),
             None => None,
         };
+        if !self.links.borrow().is_empty() {
+            if let Some(reason) = self.connect_inputs(&waitset)? {
+                let _ = self.send_heartbeat(stage_state::STOPPING);
+                return Ok(reason);
+            }
+        }
         self.send_heartbeat(stage_state::READY)?;
-        crate::info!("ready in domain '{}'", self.domain);
+        if self.domain.transport() == Transport::Iceoryx2 {
+            crate::info!("ready in domain '{}'", self.domain);
+        } else {
+            crate::info!(
+                "ready in domain '{}' (data services over {}, {})",
+                self.domain,
+                self.domain.transport(),
+                self.domain.socket_dir().display()
+            );
+        }
 
         let mut stop = false;
         let mut fatal: Option<StageError> = None;
         // One wake-up handled: the handler's verdict, its error counted (fatal for a service).
         let mut dispatch = |wake: Wake| -> bool {
+            // A socket input that failed, or lost its publisher for too long, ends the stage.
+            if wake == Wake::Tick {
+                if let Some(e) = self.links.borrow().iter().find_map(|l| l.check().err()) {
+                    fatal = Some(e);
+                    stop = true;
+                    return stop;
+                }
+            }
             match handler(wake) {
                 Ok(Flow::Continue) => {}
                 Ok(Flow::Stop) => stop = true,
                 Err(e) => {
                     Counters::add(&self.counters.errors, 1);
-                    if matches!(e, StageError::Service(_)) {
+                    if matches!(
+                        e,
+                        StageError::Service(_)
+                            | StageError::Socket { .. }
+                            | StageError::SocketContract { .. }
+                    ) {
                         fatal = Some(e);
                         stop = true;
                     } else {
@@ -532,13 +629,19 @@ fn load_config(path: &std::path::Path) -> Result<toml::Table, StageError> {
     })
 }
 
+/// What a wait set can attach: an iceoryx2 listener, or a socket input's descriptor.
+pub trait WaitAttachment: SynchronousMultiplexing + core::fmt::Debug {}
+impl<T: SynchronousMultiplexing + core::fmt::Debug> WaitAttachment for T {}
+
 /// Something whose events wake a stage.
 pub trait Wakeable {
-    fn listener(&self) -> &Listener<ipc::Service>;
-    /// Consumes pending wake-up events so the wait set does not fire again for them.
-    fn drain_events(&self) {
-        let _ = self.listener().try_wait(|_| {});
-    }
+    /// What a wait set attaches to be woken by this input: its iceoryx2 listener, or (over
+    /// the copying transport) a descriptor that is readable while its socket holds bytes, and
+    /// every 5 ms while it reconnects.
+    fn listener(&self) -> &dyn WaitAttachment;
+    /// Consumes pending wake-up events so the wait set does not fire again for them (over
+    /// sockets: reads the socket's bytes into the input's buffer).
+    fn drain_events(&self);
     /// Whether a sample is waiting, read from shared memory without a system call (the spin
     /// wait strategy polls this). Default: never, so such an input only wakes by its event.
     fn has_samples(&self) -> bool {
@@ -548,19 +651,26 @@ pub trait Wakeable {
 
 /// A received sample and when this stage took it.
 pub struct Received<T: Message> {
-    sample: Sample<ipc::Service, T, ()>,
+    held: Held<T>,
     /// CLOCK_MONOTONIC ns when the sample was taken.
     pub recv_ns: u64,
+}
+
+/// Where a received message lives: in iceoryx2's shared memory, or (copied) in this process.
+enum Held<T: Message> {
+    Sample(Sample<ipc::Service, T, ()>),
+    Owned(uds::Owned<T>),
 }
 
 impl<T: Message> Received<T> {
     /// The sample's bytes as the contract lays them out, padding included (for recording).
     pub fn bytes(&self) -> &[u8] {
-        let payload: &T = self.sample.payload();
+        let payload: &T = self;
         // SAFETY: the payload lives in iceoryx2's data segment, whose bytes are always
-        // initialised (zero-filled by the kernel, then only overwritten by whole samples), so
+        // initialised (zero-filled by the kernel, then only overwritten by whole samples), or
+        // in a box that was allocated zeroed and then only overwritten with received bytes; so
         // all `size_of::<T>()` bytes behind it, padding included, may be read as `u8`; the
-        // slice borrows `self`, so the sample outlives it.
+        // slice borrows `self`, so the message outlives it.
         unsafe {
             core::slice::from_raw_parts(
                 (payload as *const T).cast::<u8>(),
@@ -573,28 +683,45 @@ impl<T: Message> Received<T> {
 impl<T: Message> core::ops::Deref for Received<T> {
     type Target = T;
     fn deref(&self) -> &T {
-        self.sample.payload()
+        match &self.held {
+            Held::Sample(sample) => sample.payload(),
+            Held::Owned(owned) => owned,
+        }
     }
 }
 
 /// A latest-wins subscription with its wake-up listener.
 pub struct Input<T: Message> {
     service: String,
-    subscriber: Subscriber<ipc::Service, T, ()>,
-    listener: Listener<ipc::Service>,
+    port: InPort<T>,
     counters: Rc<Counters>,
     received: Cell<u64>,
     skipped: Cell<u64>,
 }
 
+/// How an input receives: from iceoryx2, or from its publisher's socket ([`uds`]).
+// One per port, never in bulk: boxing the common iceoryx2 ports would only add a pointer hop.
+#[allow(clippy::large_enum_variant)]
+enum InPort<T: Message> {
+    Iceoryx {
+        subscriber: Subscriber<ipc::Service, T, ()>,
+        listener: Listener<ipc::Service>,
+    },
+    Uds(Rc<uds::Subscriber<T>>),
+}
+
 impl<T: Message> Input<T> {
-    /// Opens an input outside a [`Stage`] (the supervisor's own ports).
+    /// Opens an input outside a [`Stage`] (the supervisor's own ports). Over the copying
+    /// transport it is an observer: its publisher skips a message it has no room for rather
+    /// than wait for it.
     pub fn open_standalone(node: &Node<ipc::Service>, domain: &Domain) -> Result<Self, StageError> {
         Self::open(
             node,
             domain,
             Rc::new(Counters::default()),
             T::QOS.subscriber_max_buffer,
+            uds::FLAG_OBSERVER,
+            uds::DEFAULT_CONNECT_TIMEOUT,
         )
     }
 
@@ -603,90 +730,167 @@ impl<T: Message> Input<T> {
         domain: &Domain,
         counters: Rc<Counters>,
         buffer: usize,
+        uds_flags: u16,
+        connect_timeout: Duration,
     ) -> Result<Self, StageError> {
         let service = domain.service_name(T::SERVICE);
-        let ps = open_publish_subscribe::<T>(node, domain)?;
-        let ev = open_event::<T>(node, domain)?;
-        let subscriber = ps
-            .subscriber_builder()
-            .buffer_size(buffer)
-            .create()
-            .map_err(|e| StageError::Port {
-                port: "subscriber",
-                service: service.clone(),
-                detail: format!("{e:?}"),
-            })?;
-        let listener = ev
-            .listener_builder()
-            .create()
-            .map_err(|e| StageError::Port {
-                port: "listener",
-                service: service.clone(),
-                detail: format!("{e:?}"),
-            })?;
+        let port = match domain.transport_of::<T>() {
+            Transport::Uds => InPort::Uds(Rc::new(uds::Subscriber::new(
+                domain.socket_path(T::SERVICE),
+                buffer,
+                uds_flags,
+                connect_timeout,
+            )?)),
+            Transport::Iceoryx2 => {
+                let ps = open_publish_subscribe::<T>(node, domain)?;
+                let ev = open_event::<T>(node, domain)?;
+                let subscriber = ps
+                    .subscriber_builder()
+                    .buffer_size(buffer)
+                    .create()
+                    .map_err(|e| StageError::Port {
+                        port: "subscriber",
+                        service: service.clone(),
+                        detail: format!("{e:?}"),
+                    })?;
+                let listener = ev
+                    .listener_builder()
+                    .create()
+                    .map_err(|e| StageError::Port {
+                        port: "listener",
+                        service: service.clone(),
+                        detail: format!("{e:?}"),
+                    })?;
+                InPort::Iceoryx {
+                    subscriber,
+                    listener,
+                }
+            }
+        };
         Ok(Input {
             service,
-            subscriber,
-            listener,
+            port,
             counters,
             received: Cell::new(0),
             skipped: Cell::new(0),
         })
     }
 
+    /// Asks for the messages' headers only, for an observer that reads nothing else (the
+    /// supervisor's frames): over the copying transport the publisher then sends the header
+    /// alone, and the rest of each message this input hands out is zero. Over iceoryx2 the
+    /// whole message is there anyway (nothing is copied). Call it right after opening.
+    pub fn headers_only(self) -> Self {
+        if let InPort::Uds(sub) = &self.port {
+            sub.set_headers_only();
+        }
+        self
+    }
+
+    /// The transport this input receives over.
+    pub fn transport(&self) -> Transport {
+        match self.port {
+            InPort::Iceoryx { .. } => Transport::Iceoryx2,
+            InPort::Uds(_) => Transport::Uds,
+        }
+    }
+
+    /// Waits up to `timeout` for news on this input (for loops that wait on one input without
+    /// a wait set; the samples are then taken with [`Self::take_latest`] or [`Self::take_all`]).
+    pub fn timed_wait(&self, timeout: Duration) -> Result<(), StageError> {
+        match &self.port {
+            InPort::Iceoryx { listener, .. } => listener
+                .timed_wait(|_| {}, timeout)
+                .map(|_| ())
+                .map_err(|e| StageError::Receive {
+                    service: self.service.clone(),
+                    detail: format!("{e:?}"),
+                }),
+            InPort::Uds(sub) => sub.wait(timeout),
+        }
+    }
+
+    fn counted(&self, held: Held<T>, latest: bool) -> Received<T> {
+        Counters::add(&self.received, 1);
+        let r = Received {
+            held,
+            recv_ns: monotonic_ns(),
+        };
+        if latest {
+            Counters::add(&self.counters.processed, 1);
+            self.counters.last_frame_id.set(r.header().frame_id);
+        }
+        r
+    }
+
+    fn skip(&self) {
+        Counters::add(&self.skipped, 1);
+        Counters::add(&self.counters.skipped, 1);
+    }
+
     /// The newest sample waiting, if any; older ones are released and counted as skipped.
     pub fn take_latest(&self) -> Result<Option<Received<T>>, StageError> {
-        let mut latest: Option<Sample<ipc::Service, T, ()>> = None;
-        loop {
-            match self.subscriber.receive() {
-                Ok(Some(sample)) => {
-                    if latest.replace(sample).is_some() {
-                        Counters::add(&self.skipped, 1);
-                        Counters::add(&self.counters.skipped, 1);
+        let latest = match &self.port {
+            InPort::Iceoryx { subscriber, .. } => {
+                let mut latest: Option<Sample<ipc::Service, T, ()>> = None;
+                loop {
+                    match subscriber.receive() {
+                        Ok(Some(sample)) => {
+                            if latest.replace(sample).is_some() {
+                                self.skip();
+                            }
+                        }
+                        Ok(None) => break,
+                        Err(e) => {
+                            return Err(StageError::Receive {
+                                service: self.service.clone(),
+                                detail: format!("{e:?}"),
+                            })
+                        }
                     }
                 }
-                Ok(None) => break,
-                Err(e) => {
-                    return Err(StageError::Receive {
-                        service: self.service.clone(),
-                        detail: format!("{e:?}"),
-                    })
+                latest.map(Held::Sample)
+            }
+            InPort::Uds(sub) => {
+                sub.pump()?;
+                let mut latest = None;
+                while let Some(m) = sub.pop() {
+                    if latest.replace(m).is_some() {
+                        self.skip();
+                    }
                 }
+                latest.map(Held::Owned)
             }
-        }
-        Ok(latest.map(|sample| {
-            Counters::add(&self.received, 1);
-            Counters::add(&self.counters.processed, 1);
-            self.counters
-                .last_frame_id
-                .set(sample.payload().header().frame_id);
-            Received {
-                sample,
-                recv_ns: monotonic_ns(),
-            }
-        }))
+        };
+        Ok(latest.map(|held| self.counted(held, true)))
     }
 
     /// Every sample waiting, oldest first (for inputs where nothing may be skipped).
     pub fn take_all(&self, mut f: impl FnMut(Received<T>)) -> Result<usize, StageError> {
         let mut n = 0;
-        loop {
-            match self.subscriber.receive() {
-                Ok(Some(sample)) => {
+        match &self.port {
+            InPort::Iceoryx { subscriber, .. } => loop {
+                match subscriber.receive() {
+                    Ok(Some(sample)) => {
+                        n += 1;
+                        f(self.counted(Held::Sample(sample), false));
+                    }
+                    Ok(None) => return Ok(n),
+                    Err(e) => {
+                        return Err(StageError::Receive {
+                            service: self.service.clone(),
+                            detail: format!("{e:?}"),
+                        })
+                    }
+                }
+            },
+            InPort::Uds(sub) => {
+                sub.pump()?;
+                while let Some(m) = sub.pop() {
                     n += 1;
-                    Counters::add(&self.received, 1);
-                    f(Received {
-                        sample,
-                        recv_ns: monotonic_ns(),
-                    });
+                    f(self.counted(Held::Owned(m), false));
                 }
-                Ok(None) => return Ok(n),
-                Err(e) => {
-                    return Err(StageError::Receive {
-                        service: self.service.clone(),
-                        detail: format!("{e:?}"),
-                    })
-                }
+                Ok(n)
             }
         }
     }
@@ -702,11 +906,30 @@ impl<T: Message> Input<T> {
 }
 
 impl<T: Message> Wakeable for Input<T> {
-    fn listener(&self) -> &Listener<ipc::Service> {
-        &self.listener
+    fn listener(&self) -> &dyn WaitAttachment {
+        match &self.port {
+            InPort::Iceoryx { listener, .. } => listener,
+            InPort::Uds(sub) => sub.wait_fd(),
+        }
     }
+    fn drain_events(&self) {
+        match &self.port {
+            InPort::Iceoryx { listener, .. } => {
+                let _ = listener.try_wait(|_| {});
+            }
+            // An error stays with the subscriber: the next take returns it.
+            InPort::Uds(sub) => {
+                let _ = sub.pump();
+            }
+        }
+    }
+    /// Over iceoryx2: read from shared memory without a system call. Over a socket: the
+    /// buffer, or one `recv` with `MSG_PEEK`.
     fn has_samples(&self) -> bool {
-        self.subscriber.has_samples().unwrap_or(false)
+        match &self.port {
+            InPort::Iceoryx { subscriber, .. } => subscriber.has_samples().unwrap_or(false),
+            InPort::Uds(sub) => sub.has_samples(),
+        }
     }
 }
 
@@ -714,9 +937,23 @@ impl<T: Message> Wakeable for Input<T> {
 pub struct Output<T: Message> {
     service: String,
     stage: StageId,
-    publisher: Publisher<ipc::Service, T, ()>,
-    notifier: Notifier<ipc::Service>,
+    port: OutPort<T>,
     sent: Cell<u64>,
+}
+
+/// How an output sends: through iceoryx2, or over a socket ([`uds`]) from a message built in
+/// this process.
+#[allow(clippy::large_enum_variant)]
+enum OutPort<T: Message> {
+    Iceoryx {
+        publisher: Publisher<ipc::Service, T, ()>,
+        notifier: Notifier<ipc::Service>,
+    },
+    Uds {
+        publisher: uds::Publisher<T>,
+        /// The message being written (the stage writes it here, then it is copied out).
+        scratch: RefCell<Box<T>>,
+    },
 }
 
 impl<T: Message> Output<T> {
@@ -727,31 +964,50 @@ impl<T: Message> Output<T> {
         stage: StageId,
     ) -> Result<Self, StageError> {
         let service = domain.service_name(T::SERVICE);
-        let ps = open_publish_subscribe::<T>(node, domain)?;
-        let ev = open_event::<T>(node, domain)?;
-        let publisher = ps
-            .publisher_builder()
-            .create()
-            .map_err(|e| StageError::Port {
-                port: "publisher",
-                service: service.clone(),
-                detail: format!("{e:?}"),
-            })?;
-        let notifier = ev
-            .notifier_builder()
-            .create()
-            .map_err(|e| StageError::Port {
-                port: "notifier",
-                service: service.clone(),
-                detail: format!("{e:?}"),
-            })?;
+        let port = match domain.transport_of::<T>() {
+            Transport::Uds => OutPort::Uds {
+                publisher: uds::Publisher::bind(domain.socket_path(T::SERVICE))?,
+                scratch: RefCell::new(T::boxed_zeroed()),
+            },
+            Transport::Iceoryx2 => {
+                let ps = open_publish_subscribe::<T>(node, domain)?;
+                let ev = open_event::<T>(node, domain)?;
+                let publisher = ps
+                    .publisher_builder()
+                    .create()
+                    .map_err(|e| StageError::Port {
+                        port: "publisher",
+                        service: service.clone(),
+                        detail: format!("{e:?}"),
+                    })?;
+                let notifier = ev
+                    .notifier_builder()
+                    .create()
+                    .map_err(|e| StageError::Port {
+                        port: "notifier",
+                        service: service.clone(),
+                        detail: format!("{e:?}"),
+                    })?;
+                OutPort::Iceoryx {
+                    publisher,
+                    notifier,
+                }
+            }
+        };
         Ok(Output {
             service,
             stage,
-            publisher,
-            notifier,
+            port,
             sent: Cell::new(0),
         })
+    }
+
+    /// The transport this output sends over.
+    pub fn transport(&self) -> Transport {
+        match self.port {
+            OutPort::Iceoryx { .. } => Transport::Iceoryx2,
+            OutPort::Uds { .. } => Transport::Uds,
+        }
     }
 
     /// Connects subscribers that came since the last send and hands them the service's
@@ -760,12 +1016,37 @@ impl<T: Message> Output<T> {
     /// would wait for the next episode; a publisher of such a message calls this on its tick.
     pub fn update_connections(&self) -> Result<(), StageError> {
         use iceoryx2::port::update_connections::UpdateConnections;
-        self.publisher
-            .update_connections()
-            .map_err(|e| StageError::Send {
-                service: self.service.clone(),
-                detail: format!("update connections: {e:?}"),
-            })
+        match &self.port {
+            OutPort::Iceoryx { publisher, .. } => {
+                publisher
+                    .update_connections()
+                    .map_err(|e| StageError::Send {
+                        service: self.service.clone(),
+                        detail: format!("update connections: {e:?}"),
+                    })
+            }
+            OutPort::Uds { publisher, .. } => {
+                publisher.accept_new();
+                Ok(())
+            }
+        }
+    }
+
+    /// Sets `header` and appends this stage's trace stamp (when `recv_ns` is given); returns
+    /// the send time stamped.
+    fn stamp(&self, message: &mut T, header: Header, recv_ns: Option<u64>) -> u64 {
+        let send_ns = monotonic_ns();
+        let h = message.header_mut();
+        *h = header;
+        if let Some(recv_ns) = recv_ns {
+            h.trace.push(TraceStamp {
+                stage: self.stage as u32,
+                _reserved: 0,
+                recv_ns,
+                send_ns,
+            });
+        }
+        send_ns
     }
 
     /// Loans a sample, lets `write` fill it in place, sets `header`, appends this stage's trace
@@ -774,13 +1055,34 @@ impl<T: Message> Output<T> {
     ///
     /// `write` sees a zero-filled message for small types ([`Message::ZERO_ON_LOAN`]); for the
     /// image types it sees the slot's previous contents and must set every field it sends.
+    /// Over the copying transport the slot is this output's own message, serialised and
+    /// written to every subscriber's socket after the stamp (so the hop includes the copies).
     pub fn publish(
         &self,
         header: Header,
         recv_ns: Option<u64>,
         write: impl FnOnce(&mut T),
     ) -> Result<u64, StageError> {
-        let mut sample = self.publisher.loan_uninit().map_err(|e| StageError::Send {
+        let (publisher, notifier) = match &self.port {
+            OutPort::Iceoryx {
+                publisher,
+                notifier,
+            } => (publisher, notifier),
+            OutPort::Uds { publisher, scratch } => {
+                let mut message = scratch.borrow_mut();
+                if T::ZERO_ON_LOAN {
+                    // SAFETY: the box holds one whole `T`, and all-zero bytes are a valid `T`
+                    // (the `Message` contract).
+                    unsafe { core::ptr::write_bytes(&mut **message as *mut T, 0, 1) };
+                }
+                write(&mut message);
+                let send_ns = self.stamp(&mut message, header, recv_ns);
+                publisher.send(&message);
+                self.sent.set(self.sent.get() + 1);
+                return Ok(send_ns);
+            }
+        };
+        let mut sample = publisher.loan_uninit().map_err(|e| StageError::Send {
             service: self.service.clone(),
             detail: format!("loan: {e:?}"),
         })?;
@@ -797,17 +1099,7 @@ impl<T: Message> Output<T> {
             &mut *ptr
         };
         write(message);
-        let send_ns = monotonic_ns();
-        let h = message.header_mut();
-        *h = header;
-        if let Some(recv_ns) = recv_ns {
-            h.trace.push(TraceStamp {
-                stage: self.stage as u32,
-                _reserved: 0,
-                recv_ns,
-                send_ns,
-            });
-        }
+        let send_ns = self.stamp(message, header, recv_ns);
         // SAFETY: the payload was initialised above (see the comment on `message`).
         let sample = unsafe { sample.assume_init() };
         sample.send().map_err(|e| StageError::Send {
@@ -815,7 +1107,7 @@ impl<T: Message> Output<T> {
             detail: format!("{e:?}"),
         })?;
         self.sent.set(self.sent.get() + 1);
-        self.notifier.notify().map_err(|e| StageError::Send {
+        notifier.notify().map_err(|e| StageError::Send {
             service: self.service.clone(),
             detail: format!("notify: {e:?}"),
         })?;
