@@ -234,6 +234,9 @@ pub struct BenchReport {
     /// How the stages waited for their inputs (`block`, `spin:US`, or per stage).
     #[serde(default)]
     pub wait: String,
+    /// How the data services travelled (`iceoryx2` or `uds`, `cel bench --transport`).
+    #[serde(default)]
+    pub transport: String,
 }
 
 /// The stages' wait strategies in a few words: one strategy if all share it, else per stage.
@@ -308,6 +311,16 @@ impl BenchReport {
             e2e_histogram: s.e2e_histogram.clone(),
             run_dir: s.run_dir.clone(),
             wait: String::new(),
+            transport: String::new(),
+        }
+    }
+
+    /// The data transport; reports written before `--transport` existed used iceoryx2.
+    pub fn transport_label(&self) -> &str {
+        if self.transport.is_empty() {
+            "iceoryx2"
+        } else {
+            &self.transport
         }
     }
 
@@ -326,10 +339,11 @@ impl BenchReport {
         let mut out = String::new();
         let _ = writeln!(
             out,
-            "# cel bench: {} on {}, realtime 30 fps, {} frames, wait {}, CPUs {}, quota {}\n",
+            "# cel bench: {} on {}, realtime 30 fps, {} frames, transport {}, wait {}, CPUs {}, quota {}\n",
             self.pipeline,
             self.scenario,
             self.frames,
+            self.transport_label(),
             self.wait_label(),
             self.cpus
                 .as_ref()
@@ -449,9 +463,11 @@ pub fn render_comparison(a: &BenchReport, b: &BenchReport, an: &str, bn: &str) -
     let mut out = String::new();
     let _ = writeln!(
         out,
-        "A: {an} (wait {}, {} frames); B: {bn} (wait {}, {} frames)\n",
+        "A: {an} (transport {}, wait {}, {} frames); B: {bn} (transport {}, wait {}, {} frames)\n",
+        a.transport_label(),
         a.wait_label(),
         a.frames,
+        b.transport_label(),
         b.wait_label(),
         b.frames
     );
@@ -507,6 +523,11 @@ pub fn render_comparison(a: &BenchReport, b: &BenchReport, an: &str, bn: &str) -
                 ha.p50_us,
                 hb.p50_us,
             );
+            row(
+                &format!("{} -> {} p99 (us)", ha.from, ha.to),
+                ha.p99_us,
+                hb.p99_us,
+            );
         }
     }
     out
@@ -531,6 +552,54 @@ mod tests {
             pin_to_cpus(&[100_000], "100000"),
             Err(BenchError::NoSuchCpu { .. })
         ));
+    }
+
+    #[test]
+    fn a_report_names_its_transport_and_the_comparison_shows_both() {
+        let mut a = BenchReport {
+            pipeline: "CEL(Rules)".into(),
+            scenario: "test-1".into(),
+            cpus: None,
+            cpu_quota_percent: None,
+            frames: 900,
+            e2e_ms: E2e::default(),
+            deadline_misses: 0,
+            deadline_miss_percent: 0.0,
+            drops: 0,
+            stages: Vec::new(),
+            transport_us: vec![HopLine {
+                from: "simulator".into(),
+                to: "perception".into(),
+                p50_us: 50.0,
+                p99_us: 100.0,
+            }],
+            transport_share_of_e2e_p50: 0.0,
+            cpu_percent: Vec::new(),
+            e2e_histogram_bin_ms: 0.25,
+            e2e_histogram: Vec::new(),
+            run_dir: String::new(),
+            wait: String::new(),
+            transport: String::new(),
+        };
+        // A report from before --transport existed: iceoryx2.
+        let mut json = serde_json::to_value(&a).unwrap();
+        json.as_object_mut().unwrap().remove("transport");
+        let old: BenchReport = serde_json::from_value(json).unwrap();
+        assert_eq!(old.transport_label(), "iceoryx2");
+        let mut b = a.clone();
+        b.transport = "uds".into();
+        b.transport_us[0].p50_us = 400.0;
+        a.transport = "iceoryx2".into();
+        assert!(b.render_markdown().contains("transport uds"));
+        let text = render_comparison(&a, &b, "a.json", "b.json");
+        assert!(
+            text.contains("transport iceoryx2") && text.contains("transport uds"),
+            "{text}"
+        );
+        assert!(
+            text.contains("| simulator -> perception p50 (us) | 50.000 | 400.000 | 8.00 |"),
+            "{text}"
+        );
     }
 
     #[test]

@@ -1,4 +1,5 @@
-//! Leaving /dev/shm and /tmp/iceoryx2 as we found them.
+//! Leaving /dev/shm and /tmp/iceoryx2 (and the socket directory of `--transport uds`) as we
+//! found them.
 //!
 //! iceoryx2 removes a node's resources when the node is dropped, and a new node cleans up dead
 //! ones; but a SIGKILLed process leaves its files until someone removes them, and even a clean
@@ -59,6 +60,22 @@ pub fn remove_domain_files(domain: &Domain, config: &Config) -> usize {
     let prefix = domain.file_prefix();
     let mut removed = remove_prefixed(Path::new(SHM_DIR), &prefix, false);
     removed += remove_prefixed(&iceoryx_root(config), &prefix, true);
+    removed + remove_socket_dir(domain)
+}
+
+/// Removes the domain's socket directory (`cel run --transport uds`) with the sockets that
+/// publishers killed before their exit left in it.
+fn remove_socket_dir(domain: &Domain) -> usize {
+    let dir = domain.socket_dir();
+    let mut removed = 0;
+    for entry in std::fs::read_dir(&dir).into_iter().flatten().flatten() {
+        if std::fs::remove_file(entry.path()).is_ok() {
+            removed += 1;
+        }
+    }
+    if std::fs::remove_dir(&dir).is_ok() {
+        removed += 1;
+    }
     removed
 }
 
@@ -96,6 +113,18 @@ pub fn domain_files(domain: &Domain, config: &Config) -> Vec<PathBuf> {
     let mut found = Vec::new();
     collect_prefixed(Path::new(SHM_DIR), &prefix, false, &mut found);
     collect_prefixed(&iceoryx_root(config), &prefix, true, &mut found);
+    // The socket directory of the copying transport, and whatever it still holds.
+    let sockets = domain.socket_dir();
+    if sockets.exists() {
+        found.extend(
+            std::fs::read_dir(&sockets)
+                .into_iter()
+                .flatten()
+                .flatten()
+                .map(|e| e.path()),
+        );
+        found.push(sockets);
+    }
     found
 }
 

@@ -317,6 +317,11 @@ struct BenchArgs {
     /// input's expected arrival to US after it; docs/benchmarks.md, "Wait strategies").
     #[arg(long, value_name = "block|spin:US")]
     wait: Option<cel_stage::WaitStrategy>,
+    /// How the data services travel: `iceoryx2` (zero-copy shared memory) or `uds` (Unix
+    /// domain sockets, every message copied: the baseline; docs/benchmarks.md, "The whole
+    /// pipeline over sockets").
+    #[arg(long, default_value = "iceoryx2", value_name = "iceoryx2|uds")]
+    transport: shared_types::Transport,
 }
 
 #[derive(clap::Args)]
@@ -489,6 +494,10 @@ struct RunArgs {
     /// `spin:US` (docs/benchmarks.md, "Wait strategies"; pays off in realtime only).
     #[arg(long, value_name = "block|spin:US")]
     wait: Option<cel_stage::WaitStrategy>,
+    /// How the data services travel: `iceoryx2` (zero-copy) or `uds` (Unix domain sockets with
+    /// copies; the same trajectory in lockstep; docs/benchmarks.md).
+    #[arg(long, default_value = "iceoryx2", value_name = "iceoryx2|uds")]
+    transport: shared_types::Transport,
 }
 
 fn main() -> ExitCode {
@@ -629,7 +638,7 @@ fn cmd_run(args: RunArgs) -> ExitCode {
         return bad_input("--episodes must be at least 1");
     }
     let domain = match choose_domain(args.domain.as_deref(), "run") {
-        Ok(d) => d,
+        Ok(d) => d.with_transport(args.transport),
         Err(code) => return code,
     };
     let run_dir = args
@@ -787,7 +796,7 @@ fn cmd_bench(args: BenchArgs) -> ExitCode {
         Err(e) => return bad_input(e),
     };
     let domain = match choose_domain(args.domain.as_deref(), "bench") {
-        Ok(d) => d,
+        Ok(d) => d.with_transport(args.transport),
         Err(code) => return code,
     };
     let run_dir = args.out.clone().unwrap_or_else(|| default_run_dir("bench"));
@@ -841,6 +850,7 @@ fn cmd_bench(args: BenchArgs) -> ExitCode {
     };
     let mut report = BenchReport::from_summary(&summary, cpus, args.cpu_quota);
     report.wait = wait;
+    report.transport = args.transport.to_string();
     let json = serde_json::to_string_pretty(&report).unwrap_or_default();
     let md = report.render_markdown();
     let failed = !write_all(

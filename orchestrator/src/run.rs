@@ -119,6 +119,7 @@ impl RecorderProcess {
             }
         }
         cmd.arg("--ready-file").arg(&ready_file);
+        cmd.arg("--transport").arg(domain.transport().name());
         cmd.arg("--domain")
             .arg(domain.as_str())
             .arg("--out")
@@ -469,7 +470,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
     let fused: Input<FusedState> = observe(&node, &opts.domain)?;
     let actions: Input<Action> = observe(&node, &opts.domain)?;
     // Frames: only their headers are read, and each sample is released at once.
-    let frames: Input<Frame> = observe(&node, &opts.domain)?;
+    let frames: Input<Frame> = observe(&node, &opts.domain)?.headers_only();
     let mut switch_log = crate::switches::SwitchLog::default();
 
     let scenario = opts

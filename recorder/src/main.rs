@@ -20,6 +20,10 @@ struct Args {
     /// The domain of the pipeline to record (as `cel status` lists it).
     #[arg(long)]
     domain: String,
+    /// How the pipeline carries its data services (`cel run --transport`): `iceoryx2` or
+    /// `uds` (the recorder then connects to their sockets as an observer).
+    #[arg(long, default_value = "iceoryx2", value_name = "iceoryx2|uds")]
+    transport: Transport,
     /// The MCAP file to write.
     #[arg(long)]
     out: PathBuf,
@@ -77,7 +81,9 @@ fn check(args: &Args) -> Result<(Domain, Vec<Attachment>), String> {
     if args.every == 0 {
         return Err("--every must be at least 1".into());
     }
-    let domain = Domain::new(&args.domain).map_err(|e| format!("--domain: {e}"))?;
+    let domain = Domain::new(&args.domain)
+        .map_err(|e| format!("--domain: {e}"))?
+        .with_transport(args.transport);
     let mut attachments = Vec::new();
     for a in &args.attach {
         let (name, path) = a
