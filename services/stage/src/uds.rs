@@ -255,6 +255,8 @@ fn bind(path: &Path) -> Result<UnixListener, StageError> {
 struct Peer {
     stream: UnixStream,
     flags: u16,
+    /// The socket's send buffer as the kernel set it (it doubles what is asked).
+    sndbuf: usize,
 }
 
 /// A connection whose hello has not fully come yet.
@@ -348,9 +350,11 @@ impl<T: Message> Publisher<T> {
             }
             match check_hello::<T>(&p.hello) {
                 Ok(flags) => {
+                    let sndbuf = get_sndbuf(p.stream.as_raw_fd()).unwrap_or(self.sndbuf);
                     let peer = Peer {
                         stream: p.stream,
                         flags,
+                        sndbuf,
                     };
                     // Stage subscribers before observers.
                     if flags & FLAG_OBSERVER == 0 {
@@ -387,6 +391,16 @@ impl<T: Message> Publisher<T> {
             };
             let prefix = (body.len() as u32).to_le_bytes();
             let observer = p.flags & FLAG_OBSERVER != 0;
+            // An observer whose socket still holds unread bytes and has no room for the whole
+            // message is skipped before a byte is written: a partial write would have to be
+            // finished, waiting on it. One whose socket is empty is written to even if the
+            // message is larger than its buffer (where the kernel caps `SO_SNDBUF` below two
+            // frames): it is reading, and finishing the write waits at most for one copy.
+            if observer && !has_room(p.stream.as_raw_fd(), p.sndbuf, prefix.len() + body.len()) {
+                self.skipped_for_observers
+                    .set(self.skipped_for_observers.get() + 1);
+                return true;
+            }
             match send_message(p.stream.as_raw_fd(), &prefix, body, observer) {
                 Ok(true) => true,
                 Ok(false) => {
@@ -426,6 +440,44 @@ impl<T: Message> Drop for Publisher<T> {
             );
         }
     }
+}
+
+/// Slack for the kernel's per-buffer bookkeeping when judging an observer's room.
+const ROOM_MARGIN: usize = 64 * 1024;
+
+/// Whether a socket with send buffer `sndbuf` can take `len` more bytes without blocking:
+/// yes if it holds nothing unread (or its fill cannot be read), else if they fit with
+/// [`ROOM_MARGIN`] to spare.
+fn has_room(fd: RawFd, sndbuf: usize, len: usize) -> bool {
+    match queued(fd) {
+        None | Some(0) => true,
+        Some(q) => q + len + ROOM_MARGIN <= sndbuf,
+    }
+}
+
+/// Bytes the socket holds unsent (`ioctl(TIOCOUTQ)`, for a Unix socket its send allocation).
+fn queued(fd: RawFd) -> Option<usize> {
+    let mut n: libc::c_int = 0;
+    // SAFETY: TIOCOUTQ writes one c_int into `n`.
+    let r = unsafe { libc::ioctl(fd, libc::TIOCOUTQ, &mut n as *mut libc::c_int) };
+    (r == 0 && n >= 0).then_some(n as usize)
+}
+
+/// The socket's send buffer size (`SO_SNDBUF`).
+fn get_sndbuf(fd: RawFd) -> Option<usize> {
+    let mut v: libc::c_int = 0;
+    let mut len = core::mem::size_of::<libc::c_int>() as libc::socklen_t;
+    // SAFETY: getsockopt writes at most `len` bytes into `v` and the length into `len`.
+    let r = unsafe {
+        libc::getsockopt(
+            fd,
+            libc::SOL_SOCKET,
+            libc::SO_SNDBUF,
+            (&mut v as *mut libc::c_int).cast(),
+            &mut len,
+        )
+    };
+    (r == 0 && v > 0).then_some(v as usize)
 }
 
 fn set_sndbuf(fd: RawFd, bytes: usize) {
@@ -1090,6 +1142,58 @@ mod tests {
         pump_until(&s, 2);
         let ids: Vec<u64> = std::iter::from_fn(|| s.pop().map(|m| m.header.frame_id)).collect();
         assert_eq!(ids, [1, 2]);
+    }
+
+    #[test]
+    fn a_stage_subscriber_that_reads_nothing_is_dropped_in_time_and_an_observer_never_waits() {
+        let path = scratch("hung");
+        let p = Publisher::<Frame>::bind(path.clone()).expect("bind");
+        let stage = Subscriber::<Frame>::new(path.clone(), 2, 0, DEFAULT_CONNECT_TIMEOUT).unwrap();
+        let watcher =
+            Subscriber::<Frame>::new(path.clone(), 2, FLAG_OBSERVER, DEFAULT_CONNECT_TIMEOUT)
+                .unwrap();
+        assert!(stage.try_connect().unwrap() && watcher.try_connect().unwrap());
+        // 480x480 frames where the kernel lets a socket buffer two of them (this machine's
+        // wmem_max is 4 MiB); 160x120 where it caps the buffer lower (a stock 416 KiB), where
+        // a 691 KB frame to an empty observer socket is written and waited for by design.
+        let cap = {
+            let (a, _b) = UnixStream::pair().expect("a socket pair");
+            set_sndbuf(a.as_raw_fd(), p.sndbuf);
+            get_sndbuf(a.as_raw_fd()).unwrap_or(0)
+        };
+        let mut f = Frame::boxed_zeroed();
+        (f.width, f.height, f.stride) = (480, 480, 1440);
+        if cap < 2 * wire_len(&*f) + ROOM_MARGIN {
+            (f.width, f.height, f.stride) = (160, 120, 480);
+        }
+        // Neither reads: the stage subscriber holds the publisher up to WRITE_TIMEOUT once
+        // its buffer is full, then it is dropped.
+        let t0 = Instant::now();
+        p.send(&f);
+        assert_eq!(p.subscribers(), 2);
+        while p.subscribers() == 2 {
+            assert!(t0.elapsed() < Duration::from_secs(5), "never dropped");
+            p.send(&f);
+        }
+        let took = t0.elapsed();
+        assert!(
+            took >= WRITE_TIMEOUT && took < WRITE_TIMEOUT * 4,
+            "dropped after {took:?}"
+        );
+        // The observer stays, and sending past its full buffer skips it without waiting.
+        let t1 = Instant::now();
+        for _ in 0..20 {
+            p.send(&f);
+        }
+        assert!(
+            t1.elapsed() < Duration::from_millis(100),
+            "{:?}",
+            t1.elapsed()
+        );
+        assert_eq!(p.subscribers(), 1);
+        assert!(p.skipped_for_observers.get() >= 20);
+        drop(stage);
+        pump_until(&watcher, 1);
     }
 
     #[test]
