@@ -14,7 +14,7 @@
 
 use crate::metrics::{percentiles, Percentiles};
 use crate::pipeline::{resolve_command, Pipeline, RestartPolicy, StageSpec};
-use crate::supervisor::Supervisor;
+use crate::supervisor::{ExitRecord, Supervisor};
 use cel_simulator::oracle::oracle_action;
 use cel_simulator::{Scenario, Simulation};
 use cel_stage::{Input, Output, Wakeable};
@@ -766,23 +766,7 @@ fn drive_relay<I: Message, O: Message>(
     let mut obs = Observed::default();
     let timeout = answer_timeout(opts);
     let total = opts.frames + BURST;
-    let take = |obs: &mut Observed, answers: &Input<O>| -> usize {
-        answers.drain_events();
-        let mut n = 0;
-        let _ = answers.take_all(|o| {
-            n += 1;
-            let sent = obs
-                .sent
-                .iter()
-                .find(|s| s.header.frame_id == o.header().frame_id);
-            obs.answers.push(Answer {
-                header: *o.header(),
-                recv_ns: o.recv_ns,
-                problem: sent.and_then(|s| validate(s, &o)),
-            });
-        });
-        n
-    };
+    let take = |obs: &mut Observed, answers: &Input<O>| take_answers(obs, answers, &validate);
     for k in 0..total {
         let burst = k >= opts.frames;
         synth.advance();
@@ -821,10 +805,47 @@ fn drive_relay<I: Message, O: Message>(
         }
     }
     // The burst's answers (the newest at least), then nothing more for a short while.
-    let last = total - 1;
-    let until = Instant::now() + timeout.max(Duration::from_secs(2));
+    let wait = timeout.max(Duration::from_secs(2));
+    take_burst_answers(watch, &mut obs, answers, total - 1, wait, &validate)?;
+    Ok(obs)
+}
+
+/// Takes the answers that came, each with what is wrong with it; how many.
+fn take_answers<O: Message>(
+    obs: &mut Observed,
+    answers: &Input<O>,
+    validate: &impl Fn(&Sent, &O) -> Option<String>,
+) -> usize {
+    answers.drain_events();
+    let mut n = 0;
+    let _ = answers.take_all(|o| {
+        n += 1;
+        let sent = obs
+            .sent
+            .iter()
+            .find(|s| s.header.frame_id == o.header().frame_id);
+        obs.answers.push(Answer {
+            header: *o.header(),
+            recv_ns: o.recv_ns,
+            problem: sent.and_then(|s| validate(s, &o)),
+        });
+    });
+    n
+}
+
+/// After the burst: its answers up to frame `last` (within `wait`), then 100 ms more for any
+/// that come late.
+fn take_burst_answers<O: Message>(
+    watch: &mut Watch<'_>,
+    obs: &mut Observed,
+    answers: &Input<O>,
+    last: u64,
+    wait: Duration,
+    validate: &impl Fn(&Sent, &O) -> Option<String>,
+) -> Result<(), ConformanceError> {
+    let until = Instant::now() + wait;
     while Instant::now() < until && !watch.ended {
-        take(&mut obs, answers);
+        take_answers(obs, answers, validate);
         if obs.answers.iter().any(|a| a.header.frame_id >= last) {
             break;
         }
@@ -841,14 +862,44 @@ fn drive_relay<I: Message, O: Message>(
             &[answers as &dyn Wakeable],
             Duration::from_millis(20),
         )?;
-        take(&mut obs, answers);
+        take_answers(obs, answers, validate);
     }
-    Ok(obs)
+    Ok(())
 }
 
 /// How long the harness waits for one answer before it sends the next input.
 fn answer_timeout(opts: &ConformanceOptions) -> Duration {
     (opts.budget * 10).clamp(Duration::from_millis(500), Duration::from_secs(5))
+}
+
+/// Problems of a simulator candidate, by check.
+#[derive(Default)]
+struct Problems(BTreeMap<&'static str, Vec<String>>);
+
+impl Problems {
+    fn note(&mut self, check: &'static str, p: String) {
+        self.0.entry(check).or_default().push(p);
+    }
+}
+
+/// One frame as it came: its header, receive time and what is wrong with its image.
+type FrameSeen = (Header, u64, Option<String>);
+
+/// The harness's ports on a simulator candidate, and what they saw so far.
+struct SimDriver<'a> {
+    opts: &'a ConformanceOptions,
+    run_id: u64,
+    control: Output<Control>,
+    actions: Output<Action>,
+    frames: Input<Frame>,
+    truths: Input<Truth>,
+    templates: Input<Templates>,
+    worlds: Input<WorldMap>,
+    problems: Problems,
+    /// The episode's final status, once a truth said it ended.
+    ended: Option<u32>,
+    got_templates: bool,
+    got_world: bool,
 }
 
 /// Drives a simulator candidate: `control` starts a lockstep episode; every frame is answered
@@ -859,102 +910,22 @@ fn drive_simulator(
     run_id: u64,
     node: &Node<ipc::Service>,
 ) -> Result<Observed, ConformanceError> {
-    let d = &opts.domain;
-    let control: Output<Control> =
-        Output::open(node, d, StageId::Supervisor).map_err(setup("control"))?;
-    let actions: Output<Action> =
-        Output::open(node, d, StageId::Policy).map_err(setup("action"))?;
-    let frames: Input<Frame> = Input::open_standalone(node, d).map_err(setup("frame"))?;
-    let truths: Input<Truth> = Input::open_standalone(node, d).map_err(setup("truth"))?;
-    let templates: Input<Templates> =
-        Input::open_standalone(node, d).map_err(setup("templates"))?;
-    let worlds: Input<WorldMap> = Input::open_standalone(node, d).map_err(setup("world"))?;
+    let mut sim = SimDriver::open(opts, run_id, node)?;
     let mut obs = Observed::default();
-    let mut problems: BTreeMap<&'static str, Vec<String>> = BTreeMap::new();
-    let mut note = |check: &'static str, p: String| problems.entry(check).or_default().push(p);
-    let header = Header {
-        run_id,
-        episode: 0,
-        capture_ns: monotonic_ns(),
-        ..Header::default()
-    };
     let total = opts.frames + 1;
-    control
-        .publish(header, None, |c| {
-            c.command = command::START_EPISODE;
-            c.time_mode = time_mode::LOCKSTEP;
-            c.seed = opts.seed;
-            c.max_steps = (total + 10) as u32;
-            c.lockstep_timeout_ms = 5000;
-        })
-        .map_err(setup("control"))?;
+    sim.start_episode(total)?;
     let timeout = answer_timeout(opts).max(Duration::from_secs(2));
     let mut last_action: Option<(Header, u64)> = None;
     let mut step_before: Option<u32> = None;
-    let mut ended: Option<u32> = None;
-    let mut got_templates = false;
-    let mut got_world = false;
-    'frames: for k in 0..total {
-        // Wait for frame k and its truth.
-        let until = Instant::now() + timeout;
-        let mut frame: Option<(Header, u64, Option<String>)> = None;
-        let mut truth_seen: Option<Truth> = None;
-        loop {
-            frames.drain_events();
-            truths.drain_events();
-            let _ = frames.take_all(|f| {
-                let problem = match f.rgb() {
-                    Err(e) => Some(format!("frame {}: {e}", f.header.frame_id)),
-                    Ok(px) if px.iter().step_by(997).all(|&b| b == 0) => {
-                        Some(format!("frame {}: an all-black image", f.header.frame_id))
-                    }
-                    Ok(_) => None,
-                };
-                frame = Some((f.header, f.recv_ns, problem));
-            });
-            let _ = truths.take_all(|t| {
-                if t.episode_status != episode_status::RUNNING {
-                    ended = Some(t.episode_status);
-                }
-                truth_seen = Some(*t);
-            });
-            templates.drain_events();
-            let _ = templates.take_all(|t| {
-                got_templates = true;
-                if t.header.run_id != run_id || t.count == 0 {
-                    note(
-                        "payload",
-                        format!(
-                            "templates: run id {} count {} (want run {run_id}, at least one image)",
-                            t.header.run_id, t.count
-                        ),
-                    );
-                }
-            });
-            worlds.drain_events();
-            let _ = worlds.take_all(|w| {
-                got_world = true;
-                if w.header.run_id != run_id {
-                    note("payload", format!("world: run id {}", w.header.run_id));
-                }
-            });
-            if frame.is_some() && truth_seen.is_some() || ended.is_some() || watch.ended {
-                break;
-            }
-            let left = until.saturating_duration_since(Instant::now());
-            if left.is_zero() {
-                break;
-            }
-            let ls: [&dyn Wakeable; 2] = [&frames, &truths];
-            wait_on(watch, &ls, left)?;
-        }
-        if let Some(status) = ended {
+    for k in 0..total {
+        let (frame, truth_seen) = sim.await_frame(watch, timeout)?;
+        if let Some(status) = sim.ended {
             // The last action was answered by the episode's final truth: an end, not a fault.
             obs.note = Some(format!(
                 "; the episode ended after {k} frames ({})",
                 episode_status::name(status)
             ));
-            break 'frames;
+            break;
         }
         let Some((fh, recv_ns, problem)) = frame else {
             obs.stopped = Some(format!("no frame {k} within {} ms", timeout.as_millis()));
@@ -975,8 +946,142 @@ fn drive_simulator(
                 camera: CameraIntrinsics::default(),
             });
         }
+        sim.check_frame(&fh);
+        match truth_seen {
+            None => sim
+                .problems
+                .note("answers", format!("frame {}: no truth", fh.frame_id)),
+            Some(t) => sim.check_truth(&fh, &t, last_action, &mut step_before),
+        }
+        if k + 1 == total {
+            break;
+        }
+        last_action = Some(sim.send_action(fh, k)?);
+        if watch.ended {
+            obs.stopped = Some("the candidate ended during the run".into());
+            break;
+        }
+    }
+    obs.extra = sim.finish();
+    Ok(obs)
+}
+
+impl<'a> SimDriver<'a> {
+    fn open(
+        opts: &'a ConformanceOptions,
+        run_id: u64,
+        node: &Node<ipc::Service>,
+    ) -> Result<SimDriver<'a>, ConformanceError> {
+        let d = &opts.domain;
+        Ok(SimDriver {
+            opts,
+            run_id,
+            control: Output::open(node, d, StageId::Supervisor).map_err(setup("control"))?,
+            actions: Output::open(node, d, StageId::Policy).map_err(setup("action"))?,
+            frames: Input::open_standalone(node, d).map_err(setup("frame"))?,
+            truths: Input::open_standalone(node, d).map_err(setup("truth"))?,
+            templates: Input::open_standalone(node, d).map_err(setup("templates"))?,
+            worlds: Input::open_standalone(node, d).map_err(setup("world"))?,
+            problems: Problems::default(),
+            ended: None,
+            got_templates: false,
+            got_world: false,
+        })
+    }
+
+    /// A lockstep episode of a few more steps than `total` frames.
+    fn start_episode(&self, total: u64) -> Result<(), ConformanceError> {
+        let header = Header {
+            run_id: self.run_id,
+            episode: 0,
+            capture_ns: monotonic_ns(),
+            ..Header::default()
+        };
+        self.control
+            .publish(header, None, |c| {
+                c.command = command::START_EPISODE;
+                c.time_mode = time_mode::LOCKSTEP;
+                c.seed = self.opts.seed;
+                c.max_steps = (total + 10) as u32;
+                c.lockstep_timeout_ms = 5000;
+            })
+            .map_err(setup("control"))?;
+        Ok(())
+    }
+
+    /// Waits up to `timeout` for the next frame and its truth (or the episode's end, or the
+    /// candidate's); takes the templates and world maps that come meanwhile.
+    fn await_frame(
+        &mut self,
+        watch: &mut Watch<'_>,
+        timeout: Duration,
+    ) -> Result<(Option<FrameSeen>, Option<Truth>), ConformanceError> {
+        let until = Instant::now() + timeout;
+        let mut frame: Option<FrameSeen> = None;
+        let mut truth_seen: Option<Truth> = None;
+        loop {
+            self.frames.drain_events();
+            self.truths.drain_events();
+            let _ = self.frames.take_all(|f| {
+                let problem = match f.rgb() {
+                    Err(e) => Some(format!("frame {}: {e}", f.header.frame_id)),
+                    Ok(px) if px.iter().step_by(997).all(|&b| b == 0) => {
+                        Some(format!("frame {}: an all-black image", f.header.frame_id))
+                    }
+                    Ok(_) => None,
+                };
+                frame = Some((f.header, f.recv_ns, problem));
+            });
+            let _ = self.truths.take_all(|t| {
+                if t.episode_status != episode_status::RUNNING {
+                    self.ended = Some(t.episode_status);
+                }
+                truth_seen = Some(*t);
+            });
+            self.take_templates_and_worlds();
+            if frame.is_some() && truth_seen.is_some() || self.ended.is_some() || watch.ended {
+                break;
+            }
+            let left = until.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                break;
+            }
+            let ls: [&dyn Wakeable; 2] = [&self.frames, &self.truths];
+            wait_on(watch, &ls, left)?;
+        }
+        Ok((frame, truth_seen))
+    }
+
+    fn take_templates_and_worlds(&mut self) {
+        let run_id = self.run_id;
+        self.templates.drain_events();
+        let _ = self.templates.take_all(|t| {
+            self.got_templates = true;
+            if t.header.run_id != run_id || t.count == 0 {
+                self.problems.note(
+                    "payload",
+                    format!(
+                        "templates: run id {} count {} (want run {run_id}, at least one image)",
+                        t.header.run_id, t.count
+                    ),
+                );
+            }
+        });
+        self.worlds.drain_events();
+        let _ = self.worlds.take_all(|w| {
+            self.got_world = true;
+            if w.header.run_id != run_id {
+                self.problems
+                    .note("payload", format!("world: run id {}", w.header.run_id));
+            }
+        });
+    }
+
+    /// The frame's header (run, episode) and trace (exactly the simulator's stamp).
+    fn check_frame(&mut self, fh: &Header) {
+        let run_id = self.run_id;
         if fh.run_id != run_id || fh.episode != 0 {
-            note(
+            self.problems.note(
                 "header",
                 format!(
                     "frame {}: run id {} episode {} (control said run {run_id} episode 0)",
@@ -989,7 +1094,7 @@ fn drive_simulator(
             || st[0].stage != StageId::Simulator as u32
             || st[0].recv_ns > st[0].send_ns
         {
-            note(
+            self.problems.note(
                 "trace",
                 format!(
                     "frame {}: the trace must hold exactly the simulator's stamp, it holds {:?}",
@@ -998,51 +1103,59 @@ fn drive_simulator(
                 ),
             );
         }
-        match truth_seen {
-            None => note("answers", format!("frame {}: no truth", fh.frame_id)),
-            Some(t) => {
-                if t.header.frame_id != fh.frame_id || t.header.capture_ns != fh.capture_ns {
-                    note(
-                        "header",
-                        format!(
-                            "truth for frame {} carries frame id {} / another capture time",
-                            fh.frame_id, t.header.frame_id
-                        ),
-                    );
-                }
-                if let Some((ah, _)) = last_action {
-                    let a = &t.last_action;
-                    if a.frame_id != ah.frame_id || a.outcome != action_outcome::APPLIED {
-                        note(
-                            "answers",
-                            format!(
-                                "truth of frame {}: last action frame {} outcome {} (want frame {}, applied)",
-                                fh.frame_id, a.frame_id, a.outcome, ah.frame_id
-                            ),
-                        );
-                    }
-                    if a.trace != ah.trace {
-                        note(
-                            "trace",
-                            format!(
-                                "truth of frame {}: last_action.trace is not the action's trace",
-                                fh.frame_id
-                            ),
-                        );
-                    }
-                }
-                if let Some(prev) = step_before {
-                    if t.step != prev + 1 {
-                        note("payload", format!("truth step {} after {prev}", t.step));
-                    }
-                }
-                step_before = Some(t.step);
+    }
+
+    /// The frame's truth: the same frame, the last action applied with its trace, the steps
+    /// counted one by one.
+    fn check_truth(
+        &mut self,
+        fh: &Header,
+        t: &Truth,
+        last_action: Option<(Header, u64)>,
+        step_before: &mut Option<u32>,
+    ) {
+        if t.header.frame_id != fh.frame_id || t.header.capture_ns != fh.capture_ns {
+            self.problems.note(
+                "header",
+                format!(
+                    "truth for frame {} carries frame id {} / another capture time",
+                    fh.frame_id, t.header.frame_id
+                ),
+            );
+        }
+        if let Some((ah, _)) = last_action {
+            let a = &t.last_action;
+            if a.frame_id != ah.frame_id || a.outcome != action_outcome::APPLIED {
+                self.problems.note(
+                    "answers",
+                    format!(
+                        "truth of frame {}: last action frame {} outcome {} (want frame {}, applied)",
+                        fh.frame_id, a.frame_id, a.outcome, ah.frame_id
+                    ),
+                );
+            }
+            if a.trace != ah.trace {
+                self.problems.note(
+                    "trace",
+                    format!(
+                        "truth of frame {}: last_action.trace is not the action's trace",
+                        fh.frame_id
+                    ),
+                );
             }
         }
-        if k + 1 == total {
-            break;
+        if let Some(prev) = *step_before {
+            if t.step != prev + 1 {
+                self.problems
+                    .note("payload", format!("truth step {} after {prev}", t.step));
+            }
         }
-        // Answer with an action carrying a full trace (perception to policy).
+        *step_before = Some(t.step);
+    }
+
+    /// Answers frame `fh` (the `k`-th) with an action carrying a full trace (perception to
+    /// policy): its header and send time.
+    fn send_action(&self, fh: Header, k: u64) -> Result<(Header, u64), ConformanceError> {
         let mut ah = fh;
         let base = monotonic_ns();
         for (i, s) in StageId::PIPELINE.iter().skip(1).enumerate() {
@@ -1053,37 +1166,41 @@ fn drive_simulator(
                 send_ns: base + 1000 * i as u64 + 500,
             });
         }
-        let index = if k % 2 == 0 {
+        let index = if k.is_multiple_of(2) {
             FlightAction::RotateLeft.index()
         } else {
             FlightAction::RotateRight.index()
         };
-        let send_ns = actions
+        let send_ns = self
+            .actions
             .publish(ah, None, |a| {
                 a.action = index;
                 a.source = action_source::POLICY;
             })
             .map_err(setup("action"))?;
-        last_action = Some((ah, send_ns));
-        if watch.ended {
-            obs.stopped = Some("the candidate ended during the run".into());
-            break;
+        Ok((ah, send_ns))
+    }
+
+    /// Ends the episode; the problems by check, with the templates and world map if none came.
+    fn finish(mut self) -> BTreeMap<&'static str, Vec<String>> {
+        let stop = Header {
+            run_id: self.run_id,
+            episode: 0,
+            ..Header::default()
+        };
+        let _ = self
+            .control
+            .publish(stop, None, |c| c.command = command::STOP_EPISODE);
+        if !self.got_templates {
+            self.problems
+                .note("answers", "no templates for the episode".into());
         }
+        if !self.got_world {
+            self.problems
+                .note("answers", "no world map for the episode".into());
+        }
+        self.problems.0
     }
-    let stop = Header {
-        run_id,
-        episode: 0,
-        ..Header::default()
-    };
-    let _ = control.publish(stop, None, |c| c.command = command::STOP_EPISODE);
-    if !got_templates {
-        note("answers", "no templates for the episode".into());
-    }
-    if !got_world {
-        note("answers", "no world map for the episode".into());
-    }
-    obs.extra = problems;
-    Ok(obs)
 }
 
 fn first_few(v: &[String]) -> String {
@@ -1124,13 +1241,82 @@ fn judge_relay(
     obs: &Observed,
     budget: Duration,
 ) -> (Vec<Check>, Vec<u64>, Vec<u64>) {
-    let mut answers_p = Vec::new();
+    let mut answers_p = answer_problems(obs);
     let mut header_p = Vec::new();
     let mut trace_p = Vec::new();
-    let mut order_p = Vec::new();
     let mut payload_p = Vec::new();
     let mut latency = Vec::new();
     let mut own = Vec::new();
+    for a in &obs.answers {
+        let Some(s) = obs
+            .sent
+            .iter()
+            .find(|s| s.header.frame_id == a.header.frame_id)
+        else {
+            continue;
+        };
+        let (h, i) = (&a.header, &s.header);
+        if h.run_id != i.run_id
+            || h.episode != i.episode
+            || h.flags != i.flags
+            || h.capture_ns != i.capture_ns
+        {
+            header_p.push(format!(
+                "frame {}: run id/episode/flags/capture time differ from its input's",
+                h.frame_id
+            ));
+        }
+        match own_stamp_time(stage, a, s) {
+            Ok(t) => own.push(t),
+            Err(p) => trace_p.push(p),
+        }
+        if let Some(p) = &a.problem {
+            payload_p.push(p.clone());
+        }
+        if !s.burst {
+            latency.push(a.recv_ns.saturating_sub(s.send_ns));
+        }
+    }
+    let order_p = order_problems(obs);
+    if let Some(why) = &obs.stopped {
+        answers_p.push(why.clone());
+    }
+    let answered = obs.sent.iter().filter(|s| !s.burst).count();
+    let checks = vec![
+        check(
+            "answers",
+            &answers_p,
+            format!("each of {answered} inputs answered once, with its frame id"),
+        ),
+        check(
+            "header",
+            &header_p,
+            "every answer carries its input's run id, episode, flags, frame id and capture time",
+        ),
+        check(
+            "trace",
+            &trace_p,
+            format!(
+                "the input's stamps kept, one {} stamp appended, its times in order",
+                stage.name()
+            ),
+        ),
+        check(
+            "order",
+            &order_p,
+            format!(
+                "answers in frame order; after {BURST} inputs back to back the newest is answered"
+            ),
+        ),
+        latency_check(&latency, budget),
+        check("payload", &payload_p, payload_ok(stage)),
+    ];
+    (checks, latency, own)
+}
+
+/// Answers with frame ids no input had, inputs without an answer, frames answered twice.
+fn answer_problems(obs: &Observed) -> Vec<String> {
+    let mut answers_p = Vec::new();
     let mut by_id: BTreeMap<u64, usize> = BTreeMap::new();
     for a in &obs.answers {
         *by_id.entry(a.header.frame_id).or_default() += 1;
@@ -1170,67 +1356,54 @@ fn judge_relay(
     if !dup.is_empty() {
         answers_p.push(format!("frames answered more than once: {dup:?}"));
     }
-    for a in &obs.answers {
-        let Some(s) = obs
-            .sent
-            .iter()
-            .find(|s| s.header.frame_id == a.header.frame_id)
-        else {
-            continue;
-        };
-        let (h, i) = (&a.header, &s.header);
-        if h.run_id != i.run_id
-            || h.episode != i.episode
-            || h.flags != i.flags
-            || h.capture_ns != i.capture_ns
-        {
-            header_p.push(format!(
-                "frame {}: run id/episode/flags/capture time differ from its input's",
-                h.frame_id
-            ));
-        }
-        let (got, want) = (h.trace.stamps(), i.trace.stamps());
-        if got.len() < want.len() || got[..want.len()] != *want {
-            trace_p.push(format!(
-                "frame {}: the input's {} stamps are not kept in front",
-                h.frame_id,
-                want.len()
-            ));
-        } else if got.len() != want.len() + 1 {
-            trace_p.push(format!(
-                "frame {}: {} stamps added (want exactly one, its own)",
-                h.frame_id,
-                got.len() - want.len()
-            ));
-        } else {
-            let own_stamp = got[want.len()];
-            if own_stamp.stage != stage as u32 {
-                trace_p.push(format!(
-                    "frame {}: its stamp names stage {} (want {} = {})",
-                    h.frame_id,
-                    own_stamp.stage,
-                    stage as u32,
-                    stage.name()
-                ));
-            } else if own_stamp.recv_ns < s.send_ns
-                || own_stamp.send_ns < own_stamp.recv_ns
-                || own_stamp.send_ns > a.recv_ns
-            {
-                trace_p.push(format!(
-                    "frame {}: stamp times out of order (input sent {}, stamp {}..{}, answer taken {}; CLOCK_MONOTONIC ns)",
-                    h.frame_id, s.send_ns, own_stamp.recv_ns, own_stamp.send_ns, a.recv_ns
-                ));
-            } else {
-                own.push(own_stamp.send_ns - own_stamp.recv_ns);
-            }
-        }
-        if let Some(p) = &a.problem {
-            payload_p.push(p.clone());
-        }
-        if !s.burst {
-            latency.push(a.recv_ns.saturating_sub(s.send_ns));
-        }
+    answers_p
+}
+
+/// The answer's trace: the input's stamps in front, then exactly one of `stage`'s own, its
+/// times between the input's sending and the answer's taking. Its processing time, or what is
+/// wrong.
+fn own_stamp_time(stage: StageId, a: &Answer, s: &Sent) -> Result<u64, String> {
+    let h = &a.header;
+    let (got, want) = (h.trace.stamps(), s.header.trace.stamps());
+    if got.len() < want.len() || got[..want.len()] != *want {
+        return Err(format!(
+            "frame {}: the input's {} stamps are not kept in front",
+            h.frame_id,
+            want.len()
+        ));
     }
+    if got.len() != want.len() + 1 {
+        return Err(format!(
+            "frame {}: {} stamps added (want exactly one, its own)",
+            h.frame_id,
+            got.len() - want.len()
+        ));
+    }
+    let own_stamp = got[want.len()];
+    if own_stamp.stage != stage as u32 {
+        Err(format!(
+            "frame {}: its stamp names stage {} (want {} = {})",
+            h.frame_id,
+            own_stamp.stage,
+            stage as u32,
+            stage.name()
+        ))
+    } else if own_stamp.recv_ns < s.send_ns
+        || own_stamp.send_ns < own_stamp.recv_ns
+        || own_stamp.send_ns > a.recv_ns
+    {
+        Err(format!(
+            "frame {}: stamp times out of order (input sent {}, stamp {}..{}, answer taken {}; CLOCK_MONOTONIC ns)",
+            h.frame_id, s.send_ns, own_stamp.recv_ns, own_stamp.send_ns, a.recv_ns
+        ))
+    } else {
+        Ok(own_stamp.send_ns - own_stamp.recv_ns)
+    }
+}
+
+/// Answers out of frame order, and the newest input of the burst unanswered (latest wins).
+fn order_problems(obs: &Observed) -> Vec<String> {
+    let mut order_p = Vec::new();
     for w in obs.answers.windows(2) {
         if w[1].header.frame_id <= w[0].header.frame_id {
             order_p.push(format!(
@@ -1247,40 +1420,7 @@ fn judge_relay(
             ));
         }
     }
-    if let Some(why) = &obs.stopped {
-        answers_p.push(why.clone());
-    }
-    let answered = obs.sent.iter().filter(|s| !s.burst).count();
-    let checks = vec![
-        check(
-            "answers",
-            &answers_p,
-            format!("each of {answered} inputs answered once, with its frame id"),
-        ),
-        check(
-            "header",
-            &header_p,
-            "every answer carries its input's run id, episode, flags, frame id and capture time",
-        ),
-        check(
-            "trace",
-            &trace_p,
-            format!(
-                "the input's stamps kept, one {} stamp appended, its times in order",
-                stage.name()
-            ),
-        ),
-        check(
-            "order",
-            &order_p,
-            format!(
-                "answers in frame order; after {BURST} inputs back to back the newest is answered"
-            ),
-        ),
-        latency_check(&latency, budget),
-        check("payload", &payload_p, payload_ok(stage)),
-    ];
-    (checks, latency, own)
+    order_p
 }
 
 fn payload_ok(stage: StageId) -> &'static str {
@@ -1400,22 +1540,12 @@ fn judge_heartbeats(stage: StageId, pid: Option<u32>, beats: &[Beat], watched: D
     )
 }
 
-/// Runs the candidate alone against the harness and checks it.
-pub fn run(opts: &ConformanceOptions) -> Result<ConformanceReport, ConformanceError> {
-    let scenario = Scenario::load(&opts.scenario, &[])
-        .map_err(|e| ConformanceError::BadInput(e.to_string()))?;
-    if opts.frames == 0 {
-        return Err(ConformanceError::BadInput(
-            "--frames must be at least 1".into(),
-        ));
-    }
-    let config = opts
-        .domain
-        .iceoryx_config()
-        .map_err(setup("iceoryx2 config"))?;
-    crate::cleanup::require_fresh(&opts.domain, &config, "conformance")
-        .map_err(ConformanceError::BadInput)?;
-    let run_id = monotonic_ns() ^ ((std::process::id() as u64) << 40);
+/// The candidate's `[run]` section (a lockstep run) and its configuration's `${...}`
+/// placeholders.
+fn candidate_settings(
+    opts: &ConformanceOptions,
+    run_id: u64,
+) -> (shared_types::RunSection, Vec<(String, String)>) {
     let scenario_path = opts
         .scenario
         .canonicalize()
@@ -1434,6 +1564,58 @@ pub fn run(opts: &ConformanceOptions) -> Result<ConformanceReport, ConformanceEr
         ("run_dir".to_string(), opts.work_dir.display().to_string()),
         ("domain".to_string(), opts.domain.to_string()),
     ];
+    (run_section, subs)
+}
+
+/// The `sigterm` check: how the candidate ended when it was stopped (`already`: it had ended
+/// before; `exit`: its last exit; `in_grace`: nothing had to be killed after `grace`).
+fn sigterm_check(
+    already: Option<ExitRecord>,
+    exit: Option<ExitRecord>,
+    in_grace: bool,
+    grace: Duration,
+) -> Check {
+    match (already, exit) {
+        (Some(e), _) => Check {
+            name: "sigterm",
+            status: Status::Skipped,
+            detail: format!("it had ended before SIGTERM: {}", e.described()),
+        },
+        (None, Some(e)) if e.code == Some(0) && in_grace => Check {
+            name: "sigterm",
+            status: Status::Pass,
+            detail: "exit 0 on SIGTERM".into(),
+        },
+        (None, Some(e)) => Check {
+            name: "sigterm",
+            status: Status::Fail,
+            detail: format!(
+                "on SIGTERM: {} (want exit 0 within {} ms)",
+                e.reason,
+                grace.as_millis()
+            ),
+        },
+        (None, None) => skipped("sigterm", "no exit recorded"),
+    }
+}
+
+/// Runs the candidate alone against the harness and checks it.
+pub fn run(opts: &ConformanceOptions) -> Result<ConformanceReport, ConformanceError> {
+    let scenario = Scenario::load(&opts.scenario, &[])
+        .map_err(|e| ConformanceError::BadInput(e.to_string()))?;
+    if opts.frames == 0 {
+        return Err(ConformanceError::BadInput(
+            "--frames must be at least 1".into(),
+        ));
+    }
+    let config = opts
+        .domain
+        .iceoryx_config()
+        .map_err(setup("iceoryx2 config"))?;
+    crate::cleanup::require_fresh(&opts.domain, &config, "conformance")
+        .map_err(ConformanceError::BadInput)?;
+    let run_id = monotonic_ns() ^ ((std::process::id() as u64) << 40);
+    let (run_section, subs) = candidate_settings(opts, run_id);
 
     let node = NodeBuilder::new()
         .name(
@@ -1473,29 +1655,12 @@ pub fn run(opts: &ConformanceOptions) -> Result<ConformanceReport, ConformanceEr
     crate::cleanup::clean_domain(&opts.domain, &config);
 
     let (mut checks, mut report) = result?;
-    let sigterm = match (already, exit) {
-        (Some(e), _) => Check {
-            name: "sigterm",
-            status: Status::Skipped,
-            detail: format!("it had ended before SIGTERM: {}", e.described()),
-        },
-        (None, Some(e)) if e.code == Some(0) && killed.is_empty() => Check {
-            name: "sigterm",
-            status: Status::Pass,
-            detail: "exit 0 on SIGTERM".into(),
-        },
-        (None, Some(e)) => Check {
-            name: "sigterm",
-            status: Status::Fail,
-            detail: format!(
-                "on SIGTERM: {} (want exit 0 within {} ms)",
-                e.reason,
-                opts.stop_grace.as_millis()
-            ),
-        },
-        (None, None) => skipped("sigterm", "no exit recorded"),
-    };
-    checks.push(sigterm);
+    checks.push(sigterm_check(
+        already,
+        exit,
+        killed.is_empty(),
+        opts.stop_grace,
+    ));
     report.pid = pid;
     report.log = log;
     report.passed = checks.iter().all(|c| c.status == Status::Pass);
@@ -1505,6 +1670,31 @@ pub fn run(opts: &ConformanceOptions) -> Result<ConformanceReport, ConformanceEr
 
 type Checked = (Vec<Check>, ConformanceReport);
 
+/// The functional checks, skipped when the harness cannot join the candidate.
+const FUNCTIONAL_CHECKS: [&str; 8] = [
+    "ports",
+    "heartbeat",
+    "answers",
+    "header",
+    "trace",
+    "order",
+    "latency",
+    "payload",
+];
+
+/// What the steps of a check share: the options, the harness's node, the run, when the
+/// candidate started and the stage's input and output services.
+struct Harness<'a> {
+    opts: &'a ConformanceOptions,
+    node: &'a Node<ipc::Service>,
+    run_id: u64,
+    started: Instant,
+    ins: &'static [&'static str],
+    outs: &'static [&'static str],
+}
+
+/// The candidate's checks but `sigterm`: its services against the contract, then (if the
+/// harness can join them) its ports, heartbeat and answers to the inputs it is driven with.
 fn check_candidate(
     opts: &ConformanceOptions,
     config: &iceoryx2::config::Config,
@@ -1514,12 +1704,64 @@ fn check_candidate(
     scenario: &Scenario,
     started: Instant,
 ) -> Result<Checked, ConformanceError> {
-    let stage = opts.stage;
-    let (ins, outs) = stage_services(stage);
+    let (ins, outs) = stage_services(opts.stage);
+    let h = Harness {
+        opts,
+        node,
+        run_id,
+        started,
+        ins,
+        outs,
+    };
+    let mut report = new_report(opts);
+    let mut checks = Vec::new();
+    // 1. Discovery: wait until the candidate has created all its services (or ended).
     let mut expected: Vec<&'static str> = ins.iter().chain(outs.iter()).copied().collect();
     expected.push(Heartbeat::SERVICE);
-    let mut report = ConformanceReport {
-        stage: stage.name().to_string(),
+    let (found, ended) = h.discover(config, sup, &expected)?;
+    if !h.contract_checks(&expected, &found, ended.as_ref(), &mut checks) {
+        return Ok((checks, report));
+    }
+    // 2. The harness joins: heartbeats first, then the stage's neighbours.
+    let heartbeats: Input<Heartbeat> =
+        Input::open_standalone(node, &opts.domain).map_err(setup("heartbeat"))?;
+    let mut watch = Watch {
+        sup,
+        heartbeats: &heartbeats,
+        beats: Vec::new(),
+        ended: false,
+    };
+    let mut synth = Synth::new(scenario, opts.seed, opts.template_side);
+    let (ports, obs) = h.drive(&mut watch, &mut synth)?;
+    // Watch the heartbeats long enough for the gap check.
+    while started.elapsed() < MIN_WATCH && !watch.ended {
+        wait_on(&mut watch, &[], Duration::from_millis(50))?;
+    }
+    let watched = started.elapsed();
+    let pid = watch.sup.stages.first().and_then(|s| s.pid);
+    checks.push(ports);
+    checks.push(judge_heartbeats(opts.stage, pid, &watch.beats, watched));
+    let (mut judged, latency, own) = if opts.stage == StageId::Simulator {
+        judge_simulator(&obs, opts.budget)
+    } else {
+        judge_relay(opts.stage, &obs, opts.budget)
+    };
+    checks.append(&mut judged);
+    report.inputs_sent = obs.sent.iter().filter(|s| !s.burst).count() as u64;
+    report.burst = obs.sent.iter().filter(|s| s.burst).count() as u64;
+    report.answers = obs.answers.len() as u64;
+    report.latency_ms = percentiles(&latency, 1e6);
+    report.stage_time_ms = percentiles(&own, 1e6);
+    let mine: Vec<&Beat> = watch.beats.iter().filter(|b| Some(b.pid) == pid).collect();
+    report.heartbeats = mine.len() as u64;
+    report.skipped_reported = mine.last().map_or(0, |b| b.skipped);
+    Ok((checks, report))
+}
+
+/// The report before any check.
+fn new_report(opts: &ConformanceOptions) -> ConformanceReport {
+    ConformanceReport {
+        stage: opts.stage.name().to_string(),
         command: opts.spec.command_text.clone(),
         domain: opts.domain.to_string(),
         log: String::new(),
@@ -1534,113 +1776,183 @@ fn check_candidate(
         skipped_reported: 0,
         checks: Vec::new(),
         passed: false,
-    };
-    let mut checks = Vec::new();
+    }
+}
 
-    // 1. Discovery: wait until the candidate has created all its services (or ended).
-    let mut found;
-    let mut ended = None;
-    loop {
-        found = list_services(config, &opts.domain)?;
-        let complete = expected.iter().all(|s| {
-            found
-                .get(*s)
-                .is_some_and(|f| f.pubsub.is_some() && f.event.is_some())
-        });
-        let _ = sup.poll();
-        if let Some(e) = sup.stages.first().and_then(|s| s.exits.last()) {
-            ended = Some(e.clone());
-        }
-        if complete || ended.is_some() || started.elapsed() > opts.startup_timeout {
-            break;
-        }
-        std::thread::sleep(Duration::from_millis(25));
+/// A payload that is out of the contract: a negative or non-finite value, pose or camera not
+/// copied from the frame.
+fn similarity_problem(sent: &Sent, m: &SimilarityMap) -> Option<String> {
+    if m.values.iter().any(|v| !v.is_finite() || *v < 0.0) {
+        Some(format!(
+            "frame {}: a map value is negative or not finite",
+            m.header.frame_id
+        ))
+    } else if m.pose != sent.pose || m.camera != sent.camera {
+        Some(format!(
+            "frame {}: pose or camera not copied from the frame",
+            m.header.frame_id
+        ))
+    } else {
+        None
     }
-    let cmp = compare_with_contract(&expected, &found, &opts.domain);
-    let names: Vec<String> = expected.iter().map(|s| s.to_string()).collect();
-    let mut missing = cmp.missing.clone();
-    if let Some(e) = &ended {
-        missing.insert(
-            0,
-            format!(
-                "the candidate ended {:.1} s after its start: {}{}",
-                started.elapsed().as_secs_f64(),
-                e.reason,
-                if e.last_log_line.is_empty() {
-                    String::new()
-                } else {
-                    format!(": {}", e.last_log_line)
-                }
-            ),
-        );
-    } else if !missing.is_empty() {
-        missing.insert(
-            0,
-            format!("not opened within {} s", opts.startup_timeout.as_secs_f64()),
-        );
+}
+
+/// A payload that is out of the contract: a non-finite value, the pose not copied, a history
+/// or peaks out of bounds.
+fn fused_problem(sent: &Sent, f: &FusedState) -> Option<String> {
+    let finite = f.raw.iter().chain(f.fused.iter()).all(|v| v.is_finite());
+    if !finite {
+        Some(format!(
+            "frame {}: a map value is not finite",
+            f.header.frame_id
+        ))
+    } else if f.pose != sent.pose {
+        Some(format!("frame {}: pose not copied", f.header.frame_id))
+    } else if f.history_len as usize > HISTORY
+        || f.peaks.n as usize > MAX_PEAKS
+        || f.n_tracked as usize > MAX_PEAKS
+    {
+        Some(format!(
+            "frame {}: history_len {} / peaks {} / tracked {} out of bounds",
+            f.header.frame_id, f.history_len, f.peaks.n, f.n_tracked
+        ))
+    } else {
+        None
     }
-    checks.push(check(
-        "services",
-        &missing,
-        format!("opens {} (each with its event service)", names.join(", ")),
-    ));
-    checks.push(check(
-        "types",
-        &cmp.types,
-        "every payload type name, size and alignment as in the contract",
-    ));
-    checks.push(check(
-        "qos",
-        &cmp.qos,
-        "buffer, history, port, node and borrow limits and safe overflow as in the contract",
-    ));
-    let functional = [
-        "ports",
-        "heartbeat",
-        "answers",
-        "header",
-        "trace",
-        "order",
-        "latency",
-        "payload",
-    ];
-    if ended.is_some() || !cmp.types.is_empty() || !cmp.qos.is_empty() {
-        let why = if ended.is_some() {
-            "the candidate had ended"
-        } else {
-            "its services differ from the contract: the harness cannot join them"
-        };
-        for name in functional {
-            checks.push(skipped(name, why));
+}
+
+/// A payload that is out of the contract: the pose not copied, a rule action out of range, a
+/// policy state too long or not finite.
+fn decision_problem(sent: &Sent, dcs: &Decision) -> Option<String> {
+    let n = dcs.policy_state_len as usize;
+    if dcs.pose != sent.pose {
+        Some(format!("frame {}: pose not copied", dcs.header.frame_id))
+    } else if dcs.rule_action as usize >= NUM_ACTIONS && dcs.rule_action != NO_ACTION {
+        Some(format!(
+            "frame {}: rule action {}",
+            dcs.header.frame_id, dcs.rule_action
+        ))
+    } else if n > POLICY_STATE_DIM || dcs.policy_state[..n].iter().any(|v| !v.is_finite()) {
+        Some(format!(
+            "frame {}: policy state length {n} or a value not finite",
+            dcs.header.frame_id
+        ))
+    } else {
+        None
+    }
+}
+
+/// A payload that is out of the contract: an action index out of range.
+fn action_problem(_: &Sent, a: &Action) -> Option<String> {
+    (a.action as usize >= NUM_ACTIONS && a.action != NO_ACTION)
+        .then(|| format!("frame {}: action index {}", a.header.frame_id, a.action))
+}
+
+impl Harness<'_> {
+    /// Waits until the candidate has created every `expected` service (or ended, or the
+    /// startup timeout passed): the services found, and how it ended if it did.
+    fn discover(
+        &self,
+        config: &iceoryx2::config::Config,
+        sup: &mut Supervisor,
+        expected: &[&'static str],
+    ) -> Result<(BTreeMap<String, Found>, Option<ExitRecord>), ConformanceError> {
+        let opts = self.opts;
+        let mut ended = None;
+        loop {
+            let found = list_services(config, &opts.domain)?;
+            let complete = expected.iter().all(|s| {
+                found
+                    .get(*s)
+                    .is_some_and(|f| f.pubsub.is_some() && f.event.is_some())
+            });
+            let _ = sup.poll();
+            if let Some(e) = sup.stages.first().and_then(|s| s.exits.last()) {
+                ended = Some(e.clone());
+            }
+            if complete || ended.is_some() || self.started.elapsed() > opts.startup_timeout {
+                return Ok((found, ended));
+            }
+            std::thread::sleep(Duration::from_millis(25));
         }
-        return Ok((checks, report));
     }
 
-    // 2. The harness joins: heartbeats first, then the stage's neighbours.
-    let heartbeats: Input<Heartbeat> =
-        Input::open_standalone(node, &opts.domain).map_err(setup("heartbeat"))?;
-    let mut watch = Watch {
-        sup,
-        heartbeats: &heartbeats,
-        beats: Vec::new(),
-        ended: false,
-    };
-    let mut synth = Synth::new(scenario, opts.seed, opts.template_side);
-    let budget = opts.budget;
-    let d = &opts.domain;
-    // The driver opens its ports, checks the candidate's, then drives.
-    let ports_then = |watch: &mut Watch<'_>| -> Check {
-        // Give the candidate's ports a moment (they exist once its services do, normally).
+    /// The `services`, `types` and `qos` checks; whether the harness can join the candidate
+    /// (if not, the functional checks are pushed as skipped).
+    fn contract_checks(
+        &self,
+        expected: &[&'static str],
+        found: &BTreeMap<String, Found>,
+        ended: Option<&ExitRecord>,
+        checks: &mut Vec<Check>,
+    ) -> bool {
+        let opts = self.opts;
+        let cmp = compare_with_contract(expected, found, &opts.domain);
+        let names: Vec<String> = expected.iter().map(|s| s.to_string()).collect();
+        let mut missing = cmp.missing.clone();
+        if let Some(e) = ended {
+            missing.insert(
+                0,
+                format!(
+                    "the candidate ended {:.1} s after its start: {}{}",
+                    self.started.elapsed().as_secs_f64(),
+                    e.reason,
+                    if e.last_log_line.is_empty() {
+                        String::new()
+                    } else {
+                        format!(": {}", e.last_log_line)
+                    }
+                ),
+            );
+        } else if !missing.is_empty() {
+            missing.insert(
+                0,
+                format!("not opened within {} s", opts.startup_timeout.as_secs_f64()),
+            );
+        }
+        checks.push(check(
+            "services",
+            &missing,
+            format!("opens {} (each with its event service)", names.join(", ")),
+        ));
+        checks.push(check(
+            "types",
+            &cmp.types,
+            "every payload type name, size and alignment as in the contract",
+        ));
+        checks.push(check(
+            "qos",
+            &cmp.qos,
+            "buffer, history, port, node and borrow limits and safe overflow as in the contract",
+        ));
+        if ended.is_some() || !cmp.types.is_empty() || !cmp.qos.is_empty() {
+            let why = if ended.is_some() {
+                "the candidate had ended"
+            } else {
+                "its services differ from the contract: the harness cannot join them"
+            };
+            for name in FUNCTIONAL_CHECKS {
+                checks.push(skipped(name, why));
+            }
+            return false;
+        }
+        true
+    }
+
+    /// The `ports` check: a subscriber on every input, a publisher on every output and on the
+    /// heartbeat (given a moment: they exist once its services do, normally).
+    fn check_ports(&self, watch: &mut Watch<'_>) -> Check {
+        let (node, d) = (self.node, &self.opts.domain);
         let until = Instant::now() + Duration::from_secs(2);
         loop {
             let mut p = Vec::new();
-            for s in ins {
+            for s in self.ins {
                 match counts_by_name(node, d, s) {
                     Some((_, subs)) if subs >= 1 => {}
                     _ => p.push(format!("no subscriber on {}", d.service_name(s))),
                 }
             }
-            for s in outs.iter().chain([&Heartbeat::SERVICE]) {
+            for s in self.outs.iter().chain([&Heartbeat::SERVICE]) {
                 match counts_by_name(node, d, s) {
                     Some((pubs, _)) if pubs >= 1 => {}
                     _ => p.push(format!("no publisher on {}", d.service_name(s))),
@@ -1652,19 +1964,22 @@ fn check_candidate(
                     &p,
                     format!(
                         "subscribes {}, publishes {} and heartbeat",
-                        ins.join(", "),
-                        outs.join(", ")
+                        self.ins.join(", "),
+                        self.outs.join(", ")
                     ),
                 );
             }
             watch.take_heartbeats();
             std::thread::sleep(Duration::from_millis(20));
         }
-    };
-    // Wait for ready (or the startup timeout) before the first input.
-    let wait_ready = |watch: &mut Watch<'_>| -> Result<(), ConformanceError> {
+    }
+
+    /// Waits for the candidate's ready heartbeat (or the startup timeout) before the first
+    /// input.
+    fn wait_ready(&self, watch: &mut Watch<'_>) -> Result<(), ConformanceError> {
+        let (opts, stage) = (self.opts, self.opts.stage);
         let pid = watch.sup.stages.first().and_then(|s| s.pid);
-        while started.elapsed() < opts.startup_timeout && !watch.ended {
+        while self.started.elapsed() < opts.startup_timeout && !watch.ended {
             if watch.beats.iter().any(|b| {
                 Some(b.pid) == pid && b.stage == stage as u32 && b.state == stage_state::READY
             }) {
@@ -1673,200 +1988,162 @@ fn check_candidate(
             wait_on(watch, &[], Duration::from_millis(50))?;
         }
         Ok(())
-    };
-    let (ports, obs) = match stage {
-        StageId::Simulator => {
-            let ports = ports_then(&mut watch);
-            wait_ready(&mut watch)?;
-            (ports, drive_simulator(&mut watch, opts, run_id, node)?)
-        }
-        StageId::Perception => {
-            let feed: Output<Frame> =
-                Output::open(node, d, StageId::Simulator).map_err(setup("frame"))?;
-            let tmpl: Output<Templates> =
-                Output::open(node, d, StageId::Simulator).map_err(setup("templates"))?;
-            let out: Input<SimilarityMap> =
-                Input::open_standalone(node, d).map_err(setup("similarity"))?;
-            let ports = ports_then(&mut watch);
-            wait_ready(&mut watch)?;
-            let h = Header {
-                run_id,
-                capture_ns: monotonic_ns(),
-                ..Header::default()
-            };
-            let side = synth.template_side;
-            tmpl.publish(h, None, |t| {
-                t.generation = 1;
-                synth.sim.templates(t, side);
-            })
-            .map_err(setup("templates"))?;
-            // Templates are taken on their own wake-up; give them a moment.
-            wait_on(&mut watch, &[], Duration::from_millis(200))?;
-            let obs = drive_relay(
-                &mut watch,
-                opts,
-                run_id,
-                &mut synth,
-                &feed,
-                &out,
-                |s, f| s.frame(f),
-                |sent, m: &SimilarityMap| {
-                    if m.values.iter().any(|v| !v.is_finite() || *v < 0.0) {
-                        Some(format!(
-                            "frame {}: a map value is negative or not finite",
-                            m.header.frame_id
-                        ))
-                    } else if m.pose != sent.pose || m.camera != sent.camera {
-                        Some(format!(
-                            "frame {}: pose or camera not copied from the frame",
-                            m.header.frame_id
-                        ))
-                    } else {
-                        None
-                    }
-                },
-            )?;
-            (ports, obs)
-        }
-        StageId::Memory => {
-            let feed: Output<SimilarityMap> =
-                Output::open(node, d, StageId::Perception).map_err(setup("similarity"))?;
-            let out: Input<FusedState> = Input::open_standalone(node, d).map_err(setup("fused"))?;
-            let ports = ports_then(&mut watch);
-            wait_ready(&mut watch)?;
-            let obs = drive_relay(
-                &mut watch,
-                opts,
-                run_id,
-                &mut synth,
-                &feed,
-                &out,
-                |s, m| s.similarity(m),
-                |sent, f: &FusedState| {
-                    let finite = f.raw.iter().chain(f.fused.iter()).all(|v| v.is_finite());
-                    if !finite {
-                        Some(format!(
-                            "frame {}: a map value is not finite",
-                            f.header.frame_id
-                        ))
-                    } else if f.pose != sent.pose {
-                        Some(format!("frame {}: pose not copied", f.header.frame_id))
-                    } else if f.history_len as usize > HISTORY
-                        || f.peaks.n as usize > MAX_PEAKS
-                        || f.n_tracked as usize > MAX_PEAKS
-                    {
-                        Some(format!(
-                            "frame {}: history_len {} / peaks {} / tracked {} out of bounds",
-                            f.header.frame_id, f.history_len, f.peaks.n, f.n_tracked
-                        ))
-                    } else {
-                        None
-                    }
-                },
-            )?;
-            (ports, obs)
-        }
-        StageId::Cognition => {
-            let feed: Output<FusedState> =
-                Output::open(node, d, StageId::Memory).map_err(setup("fused"))?;
-            let world: Output<WorldMap> =
-                Output::open(node, d, StageId::Simulator).map_err(setup("world"))?;
-            let out: Input<Decision> =
-                Input::open_standalone(node, d).map_err(setup("decision"))?;
-            let ports = ports_then(&mut watch);
-            wait_ready(&mut watch)?;
-            let h = Header {
-                run_id,
-                capture_ns: monotonic_ns(),
-                ..Header::default()
-            };
-            world
-                .publish(h, None, |w| synth.sim.world_map(w))
-                .map_err(setup("world"))?;
-            wait_on(&mut watch, &[], Duration::from_millis(100))?;
-            let obs = drive_relay(
-                &mut watch,
-                opts,
-                run_id,
-                &mut synth,
-                &feed,
-                &out,
-                |s, f| s.fused(f),
-                |sent, dcs: &Decision| {
-                    let n = dcs.policy_state_len as usize;
-                    if dcs.pose != sent.pose {
-                        Some(format!("frame {}: pose not copied", dcs.header.frame_id))
-                    } else if dcs.rule_action as usize >= NUM_ACTIONS
-                        && dcs.rule_action != NO_ACTION
-                    {
-                        Some(format!(
-                            "frame {}: rule action {}",
-                            dcs.header.frame_id, dcs.rule_action
-                        ))
-                    } else if n > POLICY_STATE_DIM
-                        || dcs.policy_state[..n].iter().any(|v| !v.is_finite())
-                    {
-                        Some(format!(
-                            "frame {}: policy state length {n} or a value not finite",
-                            dcs.header.frame_id
-                        ))
-                    } else {
-                        None
-                    }
-                },
-            )?;
-            (ports, obs)
-        }
-        StageId::Policy => {
-            let feed: Output<Decision> =
-                Output::open(node, d, StageId::Cognition).map_err(setup("decision"))?;
-            let out: Input<Action> = Input::open_standalone(node, d).map_err(setup("action"))?;
-            let ports = ports_then(&mut watch);
-            wait_ready(&mut watch)?;
-            let obs = drive_relay(
-                &mut watch,
-                opts,
-                run_id,
-                &mut synth,
-                &feed,
-                &out,
-                |s, dcs| s.decision(dcs),
-                |_, a: &Action| {
-                    (a.action as usize >= NUM_ACTIONS && a.action != NO_ACTION)
-                        .then(|| format!("frame {}: action index {}", a.header.frame_id, a.action))
-                },
-            )?;
-            (ports, obs)
-        }
-        StageId::Supervisor => {
-            return Err(ConformanceError::BadInput(
-                "the supervisor is not a stage".into(),
-            ))
-        }
-    };
-    // Watch the heartbeats long enough for the gap check.
-    while started.elapsed() < MIN_WATCH && !watch.ended {
-        wait_on(&mut watch, &[], Duration::from_millis(50))?;
     }
-    let watched = started.elapsed();
-    let pid = watch.sup.stages.first().and_then(|s| s.pid);
-    checks.push(ports);
-    checks.push(judge_heartbeats(stage, pid, &watch.beats, watched));
-    let (mut judged, latency, own) = if stage == StageId::Simulator {
-        judge_simulator(&obs, budget)
-    } else {
-        judge_relay(stage, &obs, budget)
-    };
-    checks.append(&mut judged);
-    report.inputs_sent = obs.sent.iter().filter(|s| !s.burst).count() as u64;
-    report.burst = obs.sent.iter().filter(|s| s.burst).count() as u64;
-    report.answers = obs.answers.len() as u64;
-    report.latency_ms = percentiles(&latency, 1e6);
-    report.stage_time_ms = percentiles(&own, 1e6);
-    let mine: Vec<&Beat> = watch.beats.iter().filter(|b| Some(b.pid) == pid).collect();
-    report.heartbeats = mine.len() as u64;
-    report.skipped_reported = mine.last().map_or(0, |b| b.skipped);
-    Ok((checks, report))
+
+    /// The driver of the stage: it opens its ports, checks the candidate's, waits for it to
+    /// be ready, then drives it. The `ports` check and what was observed.
+    fn drive(
+        &self,
+        watch: &mut Watch<'_>,
+        synth: &mut Synth,
+    ) -> Result<(Check, Observed), ConformanceError> {
+        match self.opts.stage {
+            StageId::Simulator => {
+                let ports = self.check_ports(watch);
+                self.wait_ready(watch)?;
+                let obs = drive_simulator(watch, self.opts, self.run_id, self.node)?;
+                Ok((ports, obs))
+            }
+            StageId::Perception => self.drive_perception(watch, synth),
+            StageId::Memory => {
+                let (node, d) = (self.node, &self.opts.domain);
+                let feed: Output<SimilarityMap> =
+                    Output::open(node, d, StageId::Perception).map_err(setup("similarity"))?;
+                let out: Input<FusedState> =
+                    Input::open_standalone(node, d).map_err(setup("fused"))?;
+                self.join_and_relay(
+                    watch,
+                    synth,
+                    &feed,
+                    &out,
+                    |s, m| s.similarity(m),
+                    fused_problem,
+                )
+            }
+            StageId::Cognition => self.drive_cognition(watch, synth),
+            StageId::Policy => {
+                let (node, d) = (self.node, &self.opts.domain);
+                let feed: Output<Decision> =
+                    Output::open(node, d, StageId::Cognition).map_err(setup("decision"))?;
+                let out: Input<Action> =
+                    Input::open_standalone(node, d).map_err(setup("action"))?;
+                self.join_and_relay(
+                    watch,
+                    synth,
+                    &feed,
+                    &out,
+                    |s, dcs| s.decision(dcs),
+                    action_problem,
+                )
+            }
+            StageId::Supervisor => Err(ConformanceError::BadInput(
+                "the supervisor is not a stage".into(),
+            )),
+        }
+    }
+
+    /// A middle stage whose only input is `feed`: the ports check, ready, then the relay.
+    fn join_and_relay<I: Message, O: Message>(
+        &self,
+        watch: &mut Watch<'_>,
+        synth: &mut Synth,
+        feed: &Output<I>,
+        out: &Input<O>,
+        fill: impl FnMut(&mut Synth, &mut I),
+        validate: impl Fn(&Sent, &O) -> Option<String>,
+    ) -> Result<(Check, Observed), ConformanceError> {
+        let ports = self.check_ports(watch);
+        self.wait_ready(watch)?;
+        let obs = drive_relay(
+            watch,
+            self.opts,
+            self.run_id,
+            synth,
+            feed,
+            out,
+            fill,
+            validate,
+        )?;
+        Ok((ports, obs))
+    }
+
+    /// Perception: the templates first (taken on their own wake-up, given a moment), then the
+    /// frames.
+    fn drive_perception(
+        &self,
+        watch: &mut Watch<'_>,
+        synth: &mut Synth,
+    ) -> Result<(Check, Observed), ConformanceError> {
+        let (node, d) = (self.node, &self.opts.domain);
+        let feed: Output<Frame> =
+            Output::open(node, d, StageId::Simulator).map_err(setup("frame"))?;
+        let tmpl: Output<Templates> =
+            Output::open(node, d, StageId::Simulator).map_err(setup("templates"))?;
+        let out: Input<SimilarityMap> =
+            Input::open_standalone(node, d).map_err(setup("similarity"))?;
+        let ports = self.check_ports(watch);
+        self.wait_ready(watch)?;
+        let h = Header {
+            run_id: self.run_id,
+            capture_ns: monotonic_ns(),
+            ..Header::default()
+        };
+        let side = synth.template_side;
+        tmpl.publish(h, None, |t| {
+            t.generation = 1;
+            synth.sim.templates(t, side);
+        })
+        .map_err(setup("templates"))?;
+        // Templates are taken on their own wake-up; give them a moment.
+        wait_on(watch, &[], Duration::from_millis(200))?;
+        let obs = drive_relay(
+            watch,
+            self.opts,
+            self.run_id,
+            synth,
+            &feed,
+            &out,
+            |s, f| s.frame(f),
+            similarity_problem,
+        )?;
+        Ok((ports, obs))
+    }
+
+    /// Cognition: the world map first (given a moment), then the fused states.
+    fn drive_cognition(
+        &self,
+        watch: &mut Watch<'_>,
+        synth: &mut Synth,
+    ) -> Result<(Check, Observed), ConformanceError> {
+        let (node, d) = (self.node, &self.opts.domain);
+        let feed: Output<FusedState> =
+            Output::open(node, d, StageId::Memory).map_err(setup("fused"))?;
+        let world: Output<WorldMap> =
+            Output::open(node, d, StageId::Simulator).map_err(setup("world"))?;
+        let out: Input<Decision> = Input::open_standalone(node, d).map_err(setup("decision"))?;
+        let ports = self.check_ports(watch);
+        self.wait_ready(watch)?;
+        let h = Header {
+            run_id: self.run_id,
+            capture_ns: monotonic_ns(),
+            ..Header::default()
+        };
+        world
+            .publish(h, None, |w| synth.sim.world_map(w))
+            .map_err(setup("world"))?;
+        wait_on(watch, &[], Duration::from_millis(100))?;
+        let obs = drive_relay(
+            watch,
+            self.opts,
+            self.run_id,
+            synth,
+            &feed,
+            &out,
+            |s, f| s.fused(f),
+            decision_problem,
+        )?;
+        Ok((ports, obs))
+    }
 }
 
 /// The checks on a simulator candidate (lockstep: each action answered by the next frame).

@@ -9,11 +9,16 @@ pub mod contract;
 pub mod geometry;
 pub mod header;
 pub mod messages;
+pub mod ring;
 pub mod rng;
 pub mod run_section;
 pub mod services;
 pub mod state;
 pub mod transport;
+
+/// The linear algebra of `geometry` (its `Camera` and poses are nalgebra types), re-exported so
+/// every stage uses the same version.
+pub use nalgebra;
 
 pub use constants::*;
 pub use header::{monotonic_ns, Header, StageId, Trace, TraceStamp};

@@ -15,6 +15,7 @@
 //! passthrough, EL(EA)) the ranked peaks of m_t stand in, keyed by rank.
 
 use crate::config::AcmConfig;
+use shared_types::ring::Ring;
 use shared_types::{anomaly, FusedState, GRID, MAX_PEAKS};
 
 /// The ACM's classification of one state.
@@ -122,11 +123,8 @@ pub struct AcmFrame {
 #[derive(Debug, Clone)]
 pub struct Acm {
     cfg: AcmConfig,
-    /// Candidates of the last `interference_window_frames` frames (ring).
-    ring: Vec<[Candidate; MAX_PEAKS]>,
-    ring_len: Vec<u8>,
-    head: usize,
-    filled: usize,
+    /// Candidates of the last `interference_window_frames` frames, each with its count.
+    window: Ring<([Candidate; MAX_PEAKS], u8)>,
     /// Running window sums per id: (id, sum, frames present). Sized at construction.
     sums: Vec<(u32, f64, u32)>,
     zero_run_start: Option<u64>,
@@ -136,7 +134,13 @@ pub struct Acm {
     /// inside the gate.
     identity_reject_start: Option<u64>,
     locked: Option<u32>,
+    /// Track ids seen beside the confidently tracked target this episode (at most
+    /// `MAX_DISTRACTORS`; `AcmConfig::distractor_separation_m`).
+    distractors: Vec<u32>,
 }
+
+/// How many known distractor ids an episode remembers; later ones are not added.
+const MAX_DISTRACTORS: usize = 64;
 
 /// The fused map's largest value at the image block where the ground point `world` appears,
 /// and its eight neighbours; `None` when the point is outside the image.
@@ -172,31 +176,33 @@ impl Acm {
     pub fn new(cfg: AcmConfig) -> Self {
         let n = cfg.interference_window_frames.max(1) as usize;
         Acm {
-            ring: vec![[Candidate::default(); MAX_PEAKS]; n],
-            ring_len: vec![0; n],
+            window: Ring::new(n, ([Candidate::default(); MAX_PEAKS], 0)),
             sums: Vec::with_capacity(n * MAX_PEAKS),
-            head: 0,
-            filled: 0,
             zero_run_start: None,
             nondominant_start: None,
             absent_start: None,
             identity_reject_start: None,
             locked: None,
+            distractors: Vec::with_capacity(MAX_DISTRACTORS),
             cfg,
         }
     }
 
     /// Forgets everything (new episode).
     pub fn reset(&mut self) {
-        self.ring_len.fill(0);
+        self.window.clear();
         self.sums.clear();
-        self.head = 0;
-        self.filled = 0;
         self.zero_run_start = None;
         self.nondominant_start = None;
         self.absent_start = None;
         self.identity_reject_start = None;
         self.locked = None;
+        self.distractors.clear();
+    }
+
+    /// Track ids this episode has seen beside the confidently tracked target.
+    pub fn known_distractors(&self) -> &[u32] {
+        &self.distractors
     }
 
     /// The id of the peak that last dominated the window, if any in this episode.
@@ -332,9 +338,19 @@ impl Acm {
         let looks_like_target = |i: usize| {
             identity.is_none_or(|min| fused_near(f, worlds[i]).is_some_and(|v| v >= min))
         };
+        // Known distractors (tracked peaks only): never the target. A memory whose history
+        // restarted numbers its tracks anew, so the ids it had are forgotten.
+        if f.history_restarted != 0 {
+            self.distractors.clear();
+        }
+        let distractors = &self.distractors;
         let pick = |identity_checked: bool| match gate {
             Some(g) => (0..n)
-                .filter(|&i| g.holds(worlds[i]) && (!identity_checked || looks_like_target(i)))
+                .filter(|&i| {
+                    g.holds(worlds[i])
+                        && !distractors.contains(&cands[i].id)
+                        && (!identity_checked || looks_like_target(i))
+                })
                 .max_by(|&i, &j| cands[i].value.total_cmp(&cands[j].value)),
             None => top.filter(|&t| !identity_checked || looks_like_target(t)),
         };
@@ -363,26 +379,40 @@ impl Acm {
         out.target_leads = top.is_some() && target.map(|t| cands[t].id) == top.map(|t| cands[t].id);
         // Candidates are already above min_peak_cumulative.
         out.instant_dominant = top.is_some_and(|t| dominates(cfg, cands[t].value, second));
+        // The target confidently tracked (inside the gate, leading, dominating the frame):
+        // every other track far enough from it is something else.
+        if let Some(t) = target.filter(|_| {
+            cfg.distractor_separation_m > 0.0
+                && gate.is_some()
+                && out.target_leads
+                && out.instant_dominant
+        }) {
+            let (tx, ty) = worlds[t];
+            for i in (0..n).filter(|&i| i != t) {
+                let far = (worlds[i].0 - tx).hypot(worlds[i].1 - ty) >= cfg.distractor_separation_m;
+                let id = cands[i].id;
+                if far
+                    && !self.distractors.contains(&id)
+                    && self.distractors.len() < MAX_DISTRACTORS
+                {
+                    self.distractors.push(id);
+                }
+            }
+        }
         out.locked_cumulative = self
             .locked
             .and_then(|id| cands[..n].iter().find(|c| c.id == id))
             .map_or(0.0, |c| c.value);
 
         // Slide the window: evict the oldest frame, add this one (sum_t^{t+n} M^i per peak).
-        let window = self.ring.len();
-        if self.filled == window {
-            let old = self.ring[self.head];
-            for c in &old[..self.ring_len[self.head] as usize] {
+        if let Some((old, old_n)) = self.window.push((cands, n as u8)) {
+            for c in &old[..old_n as usize] {
                 self.remove_sum(c.id, c.value);
             }
         }
-        self.ring[self.head] = cands;
-        self.ring_len[self.head] = n as u8;
         for c in &cands[..n] {
             self.add_sum(c.id, c.value);
         }
-        self.head = (self.head + 1) % window;
-        self.filled = (self.filled + 1).min(window);
         let cfg = &self.cfg;
 
         let (mut lead_id, mut lead_sum, mut runner_sum) = (None::<u32>, 0.0f64, 0.0f64);
@@ -398,10 +428,10 @@ impl Acm {
                 runner_sum = runner_sum.max(sum);
             }
         }
-        let frames = self.filled.max(1) as f64;
+        let frames = self.window.len().max(1) as f64;
         out.window_leader_mean = (lead_sum / frames) as f32;
         out.window_runner_up_mean = (runner_sum / frames) as f32;
-        out.window_full = self.filled >= window;
+        out.window_full = self.window.is_full();
         out.window_contested = contested;
         out.window_dominant =
             lead_id.is_some() && dominates(cfg, out.window_leader_mean, out.window_runner_up_mean);
