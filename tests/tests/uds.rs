@@ -1,6 +1,7 @@
 //! The copying baseline (`--transport uds`): the product pipeline with its data services over
 //! Unix domain sockets flies the same lockstep trajectory as over iceoryx2, leaves no socket
-//! behind, and a stage whose publisher never comes says which socket it waited for.
+//! behind, `cel bench` over it reports the transport and its five hops, and a stage whose
+//! publisher never comes says which socket it waited for.
 
 use cel_integration_tests::*;
 use std::time::Duration;
@@ -114,4 +115,84 @@ fn a_stage_whose_publisher_never_comes_names_the_socket_and_exits_with_the_runti
         "the error names the socket it waited for: {stderr}"
     );
     assert_clean(&domain);
+}
+
+#[test]
+fn cel_bench_over_sockets_reports_its_transport_and_five_hops_and_compares_with_iceoryx2() {
+    let scratch = Scratch::new("uds-bench");
+    let pipeline = workspace().join("orchestrator/pipelines/cel-rules.toml");
+    let scenario = workspace().join("scenarios/test-1.toml");
+    let bench = |transport: &str| {
+        let domain = unique_domain(&format!("uds-bench-{transport}"));
+        let json = scratch.path(&format!("{transport}.json"));
+        let args: Vec<String> = [
+            "bench",
+            "--pipeline",
+            pipeline.to_str().unwrap(),
+            "--scenario",
+            scenario.to_str().unwrap(),
+            "--frames",
+            "60",
+            "--transport",
+            transport,
+            "--domain",
+            &domain,
+            "--out",
+            scratch
+                .path(&format!("bench-{transport}"))
+                .to_str()
+                .unwrap(),
+            "--json",
+            json.to_str().unwrap(),
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+        let tag = format!("bench-{transport}");
+        let (status, stdout, stderr) = run_cel(&args, &scratch, &tag, Duration::from_secs(120));
+        assert!(
+            status.success(),
+            "cel bench --transport {transport} failed: {status}\n{stdout}\n{stderr}"
+        );
+        assert_clean(&domain);
+        assert!(
+            !shared_types::Domain::new(&domain)
+                .unwrap()
+                .socket_dir()
+                .exists(),
+            "the socket directory is left behind"
+        );
+        assert!(
+            stdout.contains(&format!("transport {transport}")),
+            "{stdout}"
+        );
+        let report = read_json(&json);
+        (json, report)
+    };
+    let (a, ra) = bench("iceoryx2");
+    let (b, rb) = bench("uds");
+    for (r, t) in [(&ra, "iceoryx2"), (&rb, "uds")] {
+        assert_eq!(r["transport"], t, "{r:#}");
+        assert_eq!(r["transport_us"].as_array().unwrap().len(), 5, "{r:#}");
+        assert!(r["frames"].as_u64().unwrap() >= 60, "{r:#}");
+    }
+    let args: Vec<String> = [
+        "bench",
+        "--compare",
+        a.to_str().unwrap(),
+        b.to_str().unwrap(),
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    let (status, stdout, stderr) = run_cel(&args, &scratch, "compare", Duration::from_secs(30));
+    assert!(status.success(), "{stdout}\n{stderr}");
+    assert!(
+        stdout.contains("transport iceoryx2") && stdout.contains("transport uds"),
+        "{stdout}"
+    );
+    assert!(
+        stdout.contains("simulator -> perception p99 (us)"),
+        "{stdout}"
+    );
 }
