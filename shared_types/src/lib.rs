@@ -14,6 +14,7 @@ pub mod rng;
 pub mod run_section;
 pub mod services;
 pub mod state;
+pub mod transport;
 
 /// The linear algebra of `geometry` (its `Camera` and poses are nalgebra types), re-exported so
 /// every stage uses the same version.
@@ -27,6 +28,7 @@ pub use services::{
     open_event, open_publish_subscribe, Domain, DomainError, Message, Qos, ServiceError,
     ALL_SERVICES,
 };
+pub use transport::Transport;
 
 #[cfg(test)]
 mod tests {

@@ -52,6 +52,11 @@ pub struct BenchArgs {
     /// input's expected arrival to US after it; docs/benchmarks.md, "Wait strategies").
     #[arg(long, value_name = "block|spin:US")]
     wait: Option<cel_stage::WaitStrategy>,
+    /// How the data services travel: `iceoryx2` (zero-copy shared memory) or `uds` (Unix
+    /// domain sockets, every message copied: the baseline; docs/benchmarks.md, "The whole
+    /// pipeline over sockets").
+    #[arg(long, default_value = "iceoryx2", value_name = "iceoryx2|uds")]
+    transport: shared_types::Transport,
 }
 
 /// `cel bench`.
@@ -126,7 +131,7 @@ fn bench_run(args: &BenchArgs) -> Result<ExitCode, ExitCode> {
         .map(bench::QuotaGroup::join)
         .transpose()
         .map_err(bad_input)?;
-    let domain = choose_domain(args.domain.as_deref(), "bench")?;
+    let domain = choose_domain(args.domain.as_deref(), "bench")?.with_transport(args.transport);
     let run_dir = args.out.clone().unwrap_or_else(|| default_run_dir("bench"));
     let wait = bench::describe_wait(&pipeline);
     let opts = RunOptions {
@@ -164,6 +169,7 @@ fn bench_run(args: &BenchArgs) -> Result<ExitCode, ExitCode> {
     let summary = result.map_err(run_failed)?;
     let mut report = BenchReport::from_summary(&summary, cpus, args.cpu_quota);
     report.wait = wait;
+    report.transport = args.transport.to_string();
     if !write_report(&report, &summary, &run_dir, args) {
         return Ok(ExitCode::from(code::RUN_FAILED));
     }

@@ -87,6 +87,10 @@ pub struct RunArgs {
     /// `spin:US` (docs/benchmarks.md, "Wait strategies"; pays off in realtime only).
     #[arg(long, value_name = "block|spin:US")]
     wait: Option<cel_stage::WaitStrategy>,
+    /// How the data services travel: `iceoryx2` (zero-copy) or `uds` (Unix domain sockets with
+    /// copies; the same trajectory in lockstep; docs/benchmarks.md).
+    #[arg(long, default_value = "iceoryx2", value_name = "iceoryx2|uds")]
+    transport: shared_types::Transport,
 }
 
 /// `cel run`.
@@ -130,7 +134,7 @@ fn options(args: &RunArgs) -> Result<RunOptions, ExitCode> {
     if args.episodes == 0 {
         return Err(bad_input("--episodes must be at least 1"));
     }
-    let domain = choose_domain(args.domain.as_deref(), "run")?;
+    let domain = choose_domain(args.domain.as_deref(), "run")?.with_transport(args.transport);
     let run_dir = args
         .out
         .clone()

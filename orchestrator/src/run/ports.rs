@@ -68,7 +68,8 @@ impl Ports {
         let similarity = observe(&node, domain)?;
         let fused = observe(&node, domain)?;
         let actions = observe(&node, domain)?;
-        let frames = observe(&node, domain)?;
+        // Frames: only their headers are read (over sockets only the header is sent).
+        let frames = observe(&node, domain)?.headers_only();
         Ok(Ports {
             decisions,
             similarity,

@@ -49,6 +49,7 @@ impl RecorderProcess {
             }
         }
         cmd.arg("--ready-file").arg(&ready_file);
+        cmd.arg("--transport").arg(domain.transport().name());
         cmd.arg("--domain")
             .arg(domain.as_str())
             .arg("--out")

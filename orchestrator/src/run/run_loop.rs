@@ -97,6 +97,8 @@ fn stage_settings(opts: &RunOptions, run_id: u64) -> (RunSection, Vec<(String, S
                 .collect()
         }),
         wait: None,
+        transport: Some(opts.domain.transport().to_string()),
+        connect_timeout_ms: None,
     };
     let subs = vec![
         ("scenario".to_string(), scenario.display().to_string()),
