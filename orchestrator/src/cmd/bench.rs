@@ -2,7 +2,7 @@
 
 use super::{
     bad_input, choose_domain, code, default_run_dir, load_pipeline, run_failed, summary_exit_code,
-    write_all,
+    write_run_report,
 };
 use crate::bench::{self, BenchReport};
 use crate::run::{run, RecordSpec, RunOptions, TimeMode};
@@ -185,21 +185,14 @@ fn write_report(
     args: &BenchArgs,
 ) -> bool {
     let json = serde_json::to_string_pretty(report).unwrap_or_default();
-    let md = report.render_markdown();
-    let written = write_all(
-        vec![
-            (run_dir.join("bench.json"), json.clone()),
-            (run_dir.join("bench.md"), md.clone()),
-            (run_dir.join("bench-histogram.svg"), report.histogram_svg()),
-            (
-                run_dir.join("summary.json"),
-                serde_json::to_string_pretty(summary).unwrap_or_default(),
-            ),
-        ],
+    let written = write_run_report(
+        run_dir,
+        "bench",
+        (json, report.render_markdown()),
+        vec![(run_dir.join("bench-histogram.svg"), report.histogram_svg())],
+        summary,
         args.json.as_deref(),
-        &json,
     );
-    print!("{md}");
     println!(
         "\nreport: {} (and bench.json, bench-histogram.svg)",
         run_dir.join("bench.md").display()

@@ -3,7 +3,7 @@
 
 use super::{
     bad_input, check_scenarios_and_episodes, choose_domain, code, default_run_dir, load_pipeline,
-    run_failed, write_all,
+    run_failed, write_run_report,
 };
 use crate::chaos::{self, ChaosPlan, ChaosReport, FaultSignal};
 use crate::pipeline::Pipeline;
@@ -203,19 +203,12 @@ fn write_report(
     args: &ChaosArgs,
 ) -> bool {
     let json = serde_json::to_string_pretty(report).unwrap_or_default();
-    let md = report.render_markdown();
-    let written = write_all(
-        vec![
-            (run_dir.join("chaos.json"), json.clone()),
-            (run_dir.join("chaos.md"), md.clone()),
-            (
-                run_dir.join("summary.json"),
-                serde_json::to_string_pretty(summary).unwrap_or_default(),
-            ),
-        ],
+    write_run_report(
+        run_dir,
+        "chaos",
+        (json, report.render_markdown()),
+        Vec::new(),
+        summary,
         args.json.as_deref(),
-        &json,
-    );
-    print!("{md}");
-    written
+    )
 }

@@ -68,6 +68,31 @@ fn summary_exit_code(summary: &RunSummary) -> ExitCode {
 
 /// Writes every (path, text), and `json` to `json_path` if given; each failure is reported.
 /// Returns whether all were written.
+/// A realtime run's report (bench, chaos): prints its markdown and writes `NAME.json`,
+/// `NAME.md`, the `extra` files, the run's summary.json and `--json`; whether every file was
+/// written.
+fn write_run_report(
+    run_dir: &Path,
+    name: &str,
+    (json, md): (String, String),
+    extra: Vec<(PathBuf, String)>,
+    summary: &RunSummary,
+    json_path: Option<&Path>,
+) -> bool {
+    let mut files = vec![
+        (run_dir.join(format!("{name}.json")), json.clone()),
+        (run_dir.join(format!("{name}.md")), md.clone()),
+    ];
+    files.extend(extra);
+    files.push((
+        run_dir.join("summary.json"),
+        serde_json::to_string_pretty(summary).unwrap_or_default(),
+    ));
+    let written = write_all(files, json_path, &json);
+    print!("{md}");
+    written
+}
+
 fn write_all(files: Vec<(PathBuf, String)>, json_path: Option<&Path>, json: &str) -> bool {
     let mut ok = true;
     for (path, text) in files

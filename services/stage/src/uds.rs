@@ -518,22 +518,24 @@ pub trait Link {
 
 /// A received message in a pooled box; the box goes back to its subscriber's pool on drop.
 pub struct Owned<T: Message> {
-    boxed: Option<Box<T>>,
+    /// Taken out only in `drop`, which gives it back to the pool.
+    boxed: core::mem::ManuallyDrop<Box<T>>,
     pool: Rc<RefCell<Vec<Box<T>>>>,
 }
 
 impl<T: Message> core::ops::Deref for Owned<T> {
     type Target = T;
     fn deref(&self) -> &T {
-        self.boxed
-            .as_deref()
-            .expect("an Owned holds its box until dropped")
+        &self.boxed
     }
 }
 
 impl<T: Message> Drop for Owned<T> {
     fn drop(&mut self) {
-        if let Some(b) = self.boxed.take() {
+        // SAFETY: `boxed` is never used again after this (the value is being dropped), and
+        // this is the only place it is taken.
+        let b = unsafe { core::mem::ManuallyDrop::take(&mut self.boxed) };
+        {
             let mut pool = self.pool.borrow_mut();
             if pool.len() < 4 {
                 pool.push(b);
@@ -829,10 +831,9 @@ impl<T: Message> Subscriber<T> {
             } else if rx.prefix_got < 4 {
                 &mut rx.prefix[rx.prefix_got..]
             } else {
-                let body = rx
-                    .body
-                    .as_mut()
-                    .expect("a body is set once the prefix is read");
+                let Some(body) = rx.body.as_mut() else {
+                    return Err(socket_error(&self.path, "no buffer for the message body"));
+                };
                 &mut bytes_of_mut(&mut **body)[rx.body_got..rx.body_len]
             };
             let n = match recv(fd, target, libc::MSG_DONTWAIT) {
@@ -871,7 +872,9 @@ impl<T: Message> Subscriber<T> {
             } else {
                 rx.body_got += n;
                 if rx.body_got == rx.body_len {
-                    let body = rx.body.take().expect("the body being read");
+                    let Some(body) = rx.body.take() else {
+                        return Err(socket_error(&self.path, "no buffer for the message body"));
+                    };
                     rx.prefix_got = 0;
                     let mut q = self.queue.borrow_mut();
                     if q.len() == self.capacity {
@@ -896,7 +899,7 @@ impl<T: Message> Subscriber<T> {
     /// The oldest buffered message, in a box that returns to the pool.
     pub fn pop(&self) -> Option<Owned<T>> {
         self.queue.borrow_mut().pop_front().map(|b| Owned {
-            boxed: Some(b),
+            boxed: core::mem::ManuallyDrop::new(b),
             pool: self.pool.clone(),
         })
     }
