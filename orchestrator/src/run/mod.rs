@@ -207,8 +207,24 @@ pub struct RunControl {
 /// Why a run could not be carried out.
 #[derive(Debug, thiserror::Error)]
 pub enum RunError {
-    #[error("{0}")]
-    Setup(String),
+    /// A file or process the run needs (the recorder's log, the recorder itself).
+    #[error("{what}: {source}")]
+    Io {
+        what: String,
+        #[source]
+        source: std::io::Error,
+    },
+    /// A service of the contract could not be opened or created: a type or QoS mismatch
+    /// stays one.
+    #[error(transparent)]
+    Service(#[from] shared_types::ServiceError),
+    /// The supervisor's node or wait set could not be made.
+    #[error("{what}: {source}")]
+    Iceoryx2 {
+        what: &'static str,
+        #[source]
+        source: cel_stage::Iceoryx2Error,
+    },
     /// The supervisor's own port on a service could not be opened: a contract mismatch
     /// (another type or QoS on the service) keeps its typed source.
     #[error("the supervisor's port on '{service}': {source}")]
@@ -237,10 +253,7 @@ pub fn run(opts: &RunOptions) -> Result<RunSummary, RunError> {
             d.domain, d.dead_nodes, d.files
         );
     }
-    let config = opts
-        .domain
-        .iceoryx_config()
-        .map_err(ports::setup("iceoryx2 config"))?;
+    let config = opts.domain.iceoryx_config()?;
     let run_id = new_run_id();
     let run_started = Instant::now();
     let ports = ports::Ports::open(&config, &opts.domain)?;

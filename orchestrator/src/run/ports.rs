@@ -14,8 +14,14 @@ use std::time::Duration;
 /// within this (docs/faults.md).
 const SUPERVISOR_TICK: Duration = Duration::from_millis(20);
 
-pub(super) fn setup<E: std::fmt::Display>(what: &str) -> impl Fn(E) -> RunError + '_ {
-    move |e| RunError::Setup(format!("{what}: {e}"))
+/// An iceoryx2 error of the supervisor's own setup, kept with its type.
+fn iceoryx2<E: std::error::Error + Send + Sync + 'static>(
+    what: &'static str,
+) -> impl Fn(E) -> RunError + Copy {
+    move |e| RunError::Iceoryx2 {
+        what,
+        source: Box::new(e),
+    }
 }
 
 fn port(service: &'static str) -> impl Fn(cel_stage::StageError) -> RunError {
@@ -54,11 +60,11 @@ impl Ports {
             .name(
                 &"cel-supervisor"
                     .try_into()
-                    .map_err(|e| RunError::Setup(format!("{e:?}")))?,
+                    .map_err(iceoryx2("the supervisor's node name"))?,
             )
             .config(config)
             .create::<ipc::Service>()
-            .map_err(|e| RunError::Setup(format!("cannot create the supervisor node: {e:?}")))?;
+            .map_err(iceoryx2("cannot create the supervisor node"))?;
         let services = open_all_services(&node, domain)?;
         let control: Output<Control> =
             Output::open(&node, domain, StageId::Supervisor).map_err(port(Control::SERVICE))?;
@@ -169,9 +175,8 @@ fn open_all_services(
         domain: &Domain,
         out: &mut Vec<Box<dyn std::any::Any>>,
     ) -> Result<(), RunError> {
-        let ps = open_publish_subscribe::<T>(node, domain)
-            .map_err(|e| RunError::Setup(e.to_string()))?;
-        let ev = open_event::<T>(node, domain).map_err(|e| RunError::Setup(e.to_string()))?;
+        let ps = open_publish_subscribe::<T>(node, domain)?;
+        let ev = open_event::<T>(node, domain)?;
         out.push(Box::new(ps));
         out.push(Box::new(ev));
         Ok(())
@@ -212,7 +217,7 @@ pub(super) struct Wakeups<'w, 'p> {
 pub(super) fn new_waitset() -> Result<WaitSet<ipc::Service>, RunError> {
     WaitSetBuilder::new()
         .create::<ipc::Service>()
-        .map_err(|e| RunError::Setup(format!("wait set: {e:?}")))
+        .map_err(iceoryx2("wait set"))
 }
 
 impl<'w, 'p> Wakeups<'w, 'p> {
@@ -220,7 +225,7 @@ impl<'w, 'p> Wakeups<'w, 'p> {
         waitset: &'w WaitSet<ipc::Service>,
         ports: &'p Ports,
     ) -> Result<Wakeups<'w, 'p>, RunError> {
-        let failed = |e| RunError::Setup(format!("wait set: {e:?}"));
+        let failed = iceoryx2("wait set");
         Ok(Wakeups {
             waitset,
             truth: waitset

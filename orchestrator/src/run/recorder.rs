@@ -34,8 +34,13 @@ impl RecorderProcess {
         let stats = run_dir.join("recording.json");
         let ready_file = run_dir.join("recorder.ready");
         let _ = std::fs::remove_file(&ready_file);
-        let log = std::fs::File::create(run_dir.join("logs").join("recorder.log"))
-            .map_err(|e| RunError::Setup(format!("recorder log: {e}")))?;
+        let log =
+            std::fs::File::create(run_dir.join("logs").join("recorder.log")).map_err(|source| {
+                RunError::Io {
+                    what: "recorder log".into(),
+                    source,
+                }
+            })?;
         let mut cmd = std::process::Command::new(&program);
         if spec.contract {
             cmd.arg("--contract");
@@ -64,9 +69,10 @@ impl RecorderProcess {
             .stdout(std::process::Stdio::null())
             .stderr(std::process::Stdio::from(log));
         crate::supervisor::die_with_supervisor(&mut cmd);
-        let child = cmd
-            .spawn()
-            .map_err(|e| RunError::Setup(format!("cannot start {}: {e}", program.display())))?;
+        let child = cmd.spawn().map_err(|source| RunError::Io {
+            what: format!("cannot start {}", program.display()),
+            source,
+        })?;
         Ok(RecorderProcess {
             child,
             stats,

@@ -52,6 +52,10 @@ pub struct CommonArgs {
     pub heartbeat_ms: u64,
 }
 
+/// An error of iceoryx2 (node, port, wait set, loan, send, receive), kept with its type: a
+/// caller can downcast it, and the chain prints it.
+pub type Iceoryx2Error = Box<dyn std::error::Error + Send + Sync + 'static>;
+
 /// Why a stage could not start or run.
 #[derive(Debug, thiserror::Error)]
 pub enum StageError {
@@ -59,20 +63,38 @@ pub enum StageError {
     Domain(#[from] shared_types::DomainError),
     #[error(transparent)]
     Service(#[from] ServiceError),
-    #[error("cannot create iceoryx2 node '{name}': {detail}")]
-    Node { name: String, detail: String },
-    #[error("cannot create a {port} on service '{service}': {detail}")]
+    #[error("cannot create iceoryx2 node '{name}': {source}")]
+    Node {
+        name: String,
+        #[source]
+        source: Iceoryx2Error,
+    },
+    #[error("cannot create a {port} on service '{service}': {source}")]
     Port {
         port: &'static str,
         service: String,
-        detail: String,
+        #[source]
+        source: Iceoryx2Error,
     },
+    /// `step`: what failed (loan, send, notify, update connections).
+    #[error("cannot send on '{service}': {step}: {source}")]
+    Send {
+        service: String,
+        step: &'static str,
+        #[source]
+        source: Iceoryx2Error,
+    },
+    /// A recorded sample that is not a whole message of the service's type (`cel replay`).
     #[error("cannot send on '{service}': {detail}")]
-    Send { service: String, detail: String },
-    #[error("cannot receive on '{service}': {detail}")]
-    Receive { service: String, detail: String },
+    Recorded { service: String, detail: String },
+    #[error("cannot receive on '{service}': {source}")]
+    Receive {
+        service: String,
+        #[source]
+        source: Iceoryx2Error,
+    },
     #[error("wait set: {0}")]
-    WaitSet(String),
+    WaitSet(#[source] Iceoryx2Error),
     /// The copying transport ([`uds`]): a socket that cannot be bound, connected or read.
     #[error("socket {path}: {detail}")]
     Socket { path: String, detail: String },
@@ -209,7 +231,7 @@ impl Stage {
         let iox_config = domain.iceoryx_config()?;
         let node_name: NodeName = name.try_into().map_err(|e| StageError::Node {
             name: name.to_string(),
-            detail: format!("{e:?}"),
+            source: Box::new(e),
         })?;
         let node = NodeBuilder::new()
             .name(&node_name)
@@ -217,7 +239,7 @@ impl Stage {
             .create::<ipc::Service>()
             .map_err(|e| StageError::Node {
                 name: name.to_string(),
-                detail: format!("{e:?}"),
+                source: Box::new(e),
             })?;
         let counters = Rc::new(Counters::default());
         let heartbeat = Output::open(&node, &domain, id)?;
@@ -337,7 +359,7 @@ impl Stage {
                 }
                 Ok(WaitSetRunResult::Interrupt) => return Ok(Some(StopReason::Interrupted)),
                 Ok(_) => {}
-                Err(e) => return Err(StageError::WaitSet(format!("{e:?}"))),
+                Err(e) => return Err(StageError::WaitSet(Box::new(e))),
             }
         }
     }
@@ -393,23 +415,23 @@ impl Stage {
     {
         let waitset = WaitSetBuilder::new()
             .create::<ipc::Service>()
-            .map_err(|e| StageError::WaitSet(format!("{e:?}")))?;
+            .map_err(|e| StageError::WaitSet(Box::new(e)))?;
         let mut guards = Vec::with_capacity(inputs.len());
         for input in inputs {
             guards.push(
                 waitset
                     .attach_notification(input.listener())
-                    .map_err(|e| StageError::WaitSet(format!("{e:?}")))?,
+                    .map_err(|e| StageError::WaitSet(Box::new(e)))?,
             );
         }
         let tick = waitset
             .attach_interval(self.heartbeat_period)
-            .map_err(|e| StageError::WaitSet(format!("{e:?}")))?;
+            .map_err(|e| StageError::WaitSet(Box::new(e)))?;
         let timer_guard = match timer {
             Some(period) => Some(
                 waitset
                     .attach_interval(period)
-                    .map_err(|e| StageError::WaitSet(format!("{e:?}")))?,
+                    .map_err(|e| StageError::WaitSet(Box::new(e)))?,
             ),
             None => None,
         };
@@ -503,7 +525,7 @@ impl Stage {
             Ok(WaitSetRunResult::TerminationRequest) => Ok(StopReason::Terminated),
             Ok(WaitSetRunResult::Interrupt) => Ok(StopReason::Interrupted),
             Ok(_) => Ok(StopReason::Requested),
-            Err(e) => Err(StageError::WaitSet(format!("{e:?}"))),
+            Err(e) => Err(StageError::WaitSet(Box::new(e))),
         }
     }
 }
@@ -751,7 +773,7 @@ impl<T: Message> Input<T> {
                     .map_err(|e| StageError::Port {
                         port: "subscriber",
                         service: service.clone(),
-                        detail: format!("{e:?}"),
+                        source: Box::new(e),
                     })?;
                 let listener = ev
                     .listener_builder()
@@ -759,7 +781,7 @@ impl<T: Message> Input<T> {
                     .map_err(|e| StageError::Port {
                         port: "listener",
                         service: service.clone(),
-                        detail: format!("{e:?}"),
+                        source: Box::new(e),
                     })?;
                 InPort::Iceoryx {
                     subscriber,
@@ -804,7 +826,7 @@ impl<T: Message> Input<T> {
                 .map(|_| ())
                 .map_err(|e| StageError::Receive {
                     service: self.service.clone(),
-                    detail: format!("{e:?}"),
+                    source: Box::new(e),
                 }),
             InPort::Uds(sub) => sub.wait(timeout),
         }
@@ -844,7 +866,7 @@ impl<T: Message> Input<T> {
                         Err(e) => {
                             return Err(StageError::Receive {
                                 service: self.service.clone(),
-                                detail: format!("{e:?}"),
+                                source: Box::new(e),
                             })
                         }
                     }
@@ -879,7 +901,7 @@ impl<T: Message> Input<T> {
                     Err(e) => {
                         return Err(StageError::Receive {
                             service: self.service.clone(),
-                            detail: format!("{e:?}"),
+                            source: Box::new(e),
                         })
                     }
                 }
@@ -978,7 +1000,7 @@ impl<T: Message> Output<T> {
                     .map_err(|e| StageError::Port {
                         port: "publisher",
                         service: service.clone(),
-                        detail: format!("{e:?}"),
+                        source: Box::new(e),
                     })?;
                 let notifier = ev
                     .notifier_builder()
@@ -986,7 +1008,7 @@ impl<T: Message> Output<T> {
                     .map_err(|e| StageError::Port {
                         port: "notifier",
                         service: service.clone(),
-                        detail: format!("{e:?}"),
+                        source: Box::new(e),
                     })?;
                 OutPort::Iceoryx {
                     publisher,
@@ -1022,7 +1044,8 @@ impl<T: Message> Output<T> {
                     .update_connections()
                     .map_err(|e| StageError::Send {
                         service: self.service.clone(),
-                        detail: format!("update connections: {e:?}"),
+                        step: "update connections",
+                        source: Box::new(e),
                     })
             }
             OutPort::Uds { publisher, .. } => {
@@ -1084,7 +1107,8 @@ impl<T: Message> Output<T> {
         };
         let mut sample = publisher.loan_uninit().map_err(|e| StageError::Send {
             service: self.service.clone(),
-            detail: format!("loan: {e:?}"),
+            step: "loan",
+            source: Box::new(e),
         })?;
         let ptr = sample.payload_mut().as_mut_ptr();
         // SAFETY: `ptr` points to a loaned, properly aligned slot of `size_of::<T>()` bytes in
@@ -1104,12 +1128,14 @@ impl<T: Message> Output<T> {
         let sample = unsafe { sample.assume_init() };
         sample.send().map_err(|e| StageError::Send {
             service: self.service.clone(),
-            detail: format!("{e:?}"),
+            step: "send",
+            source: Box::new(e),
         })?;
         self.sent.set(self.sent.get() + 1);
         notifier.notify().map_err(|e| StageError::Send {
             service: self.service.clone(),
-            detail: format!("notify: {e:?}"),
+            step: "notify",
+            source: Box::new(e),
         })?;
         Ok(send_ns)
     }
@@ -1118,7 +1144,7 @@ impl<T: Message> Output<T> {
     /// `T` (its `size_of` bytes); header and trace are the recorded ones.
     pub fn publish_bytes(&self, bytes: &[u8]) -> Result<u64, StageError> {
         if bytes.len() != core::mem::size_of::<T>() {
-            return Err(StageError::Send {
+            return Err(StageError::Recorded {
                 service: self.service.clone(),
                 detail: format!(
                     "a recorded sample of {} bytes, the contract's {} has {}",
