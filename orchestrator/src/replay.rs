@@ -31,9 +31,33 @@ pub enum ReplayError {
     /// Bad input: the file, the stage, the command (exit 2).
     #[error("{0}")]
     BadInput(String),
-    /// The harness failed (iceoryx2, spawning, the candidate never came up).
+    /// The harness failed (spawning, the candidate never came up, a recording that does not
+    /// fit).
     #[error("{0}")]
     Setup(String),
+    /// The harness's own port on a service: a type or QoS mismatch keeps its typed source.
+    #[error("{service}: {source}")]
+    Port {
+        service: String,
+        #[source]
+        source: Box<cel_stage::StageError>,
+    },
+    /// The harness's node or wait set.
+    #[error("{what}: {source}")]
+    Iceoryx2 {
+        what: &'static str,
+        #[source]
+        source: cel_stage::Iceoryx2Error,
+    },
+}
+
+fn iceoryx2<E: std::error::Error + Send + Sync + 'static>(
+    what: &'static str,
+) -> impl Fn(E) -> ReplayError + Copy {
+    move |e| ReplayError::Iceoryx2 {
+        what,
+        source: Box::new(e),
+    }
 }
 
 fn setup<E: std::fmt::Display>(what: &'static str) -> impl Fn(E) -> ReplayError {
@@ -532,11 +556,16 @@ fn open_ports(
     ) -> Result<Option<Output<T>>, ReplayError> {
         Output::open(node, d, as_stage)
             .map(Some)
-            .map_err(|e| ReplayError::Setup(format!("{}: {e}", T::SERVICE)))
+            .map_err(|e| ReplayError::Port {
+                service: T::SERVICE.to_string(),
+                source: Box::new(e),
+            })
     }
     fn answer<T: Message>(node: &Node<ipc::Service>, d: &Domain) -> Result<Input<T>, ReplayError> {
-        Input::open_standalone(node, d)
-            .map_err(|e| ReplayError::Setup(format!("{}: {e}", T::SERVICE)))
+        Input::open_standalone(node, d).map_err(|e| ReplayError::Port {
+            service: T::SERVICE.to_string(),
+            source: Box::new(e),
+        })
     }
     Ok(match stage {
         StageId::Memory => Box::new(Ports::<FusedState> {
@@ -648,14 +677,10 @@ pub fn run(opts: &ReplayOptions) -> Result<ReplayReport, ReplayError> {
     crate::cleanup::require_fresh(&opts.domain, &config, "replay")
         .map_err(ReplayError::BadInput)?;
     let node = NodeBuilder::new()
-        .name(
-            &"cel-replay"
-                .try_into()
-                .map_err(|e| ReplayError::Setup(format!("node name: {e:?}")))?,
-        )
+        .name(&"cel-replay".try_into().map_err(iceoryx2("node name"))?)
         .config(&config)
         .create::<ipc::Service>()
-        .map_err(|e| ReplayError::Setup(format!("cannot create the harness node: {e:?}")))?;
+        .map_err(iceoryx2("cannot create the harness node"))?;
     let mut sup = candidate_supervisor(opts, &spec, &run_section)?;
     let mut report = ReplayReport {
         recording: opts.recording.display().to_string(),
@@ -735,10 +760,10 @@ fn feed(
     wait_ready(sup, &heartbeats, opts)?;
     let waitset = WaitSetBuilder::new()
         .create::<ipc::Service>()
-        .map_err(|e| ReplayError::Setup(format!("wait set: {e:?}")))?;
+        .map_err(iceoryx2("wait set"))?;
     let _guard = waitset
         .attach_notification(ports.answer_listener().listener())
-        .map_err(|e| ReplayError::Setup(format!("wait set: {e:?}")))?;
+        .map_err(iceoryx2("wait set"))?;
     let started = Instant::now();
     let mut got = Vec::new();
     for sample in rec
