@@ -277,20 +277,57 @@ impl Adam {
             1.0
         };
         self.t += 1;
-        let bc1 = 1.0 - self.beta1.powi(self.t as i32);
-        let bc2 = 1.0 - self.beta2.powi(self.t as i32);
-        let (b1, b2, lr, eps) = (self.beta1, self.beta2, self.lr, self.eps);
-        let upd = |p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32]| {
-            for i in 0..p.len() {
-                let gi = g[i] * scale;
-                m[i] = b1 * m[i] + (1.0 - b1) * gi;
-                v[i] = b2 * v[i] + (1.0 - b2) * gi * gi;
-                p[i] -= lr * (m[i] / bc1) / ((v[i] / bc2).sqrt() + eps);
-            }
-        };
-        for (k, layer) in net.layers.iter_mut().enumerate() {
-            upd(&mut layer.w, &g.w[k], &mut self.m.w[k], &mut self.v.w[k]);
-            upd(&mut layer.b, &g.b[k], &mut self.m.b[k], &mut self.v.b[k]);
+        let k = AdamStep::new((self.lr, self.beta1, self.beta2, self.eps), self.t, scale);
+        for (i, layer) in net.layers.iter_mut().enumerate() {
+            k.apply(&mut layer.w, &g.w[i], &mut self.m.w[i], &mut self.v.w[i]);
+            k.apply(&mut layer.b, &g.b[i], &mut self.m.b[i], &mut self.v.b[i]);
+        }
+    }
+}
+
+/// One Adam update's constants: the gradient's clipping scale and the bias corrections of
+/// step `t`. Both networks' optimisers (`Adam`, `transformer::FlatAdam`) update through it.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct AdamStep {
+    scale: f32,
+    bc1: f32,
+    bc2: f32,
+    b1: f32,
+    b2: f32,
+    lr: f32,
+    eps: f32,
+}
+
+impl AdamStep {
+    /// `(lr, beta1, beta2, eps)` at step `t` (counted from 1), the gradient scaled by `scale`.
+    pub(crate) fn new((lr, b1, b2, eps): (f32, f32, f32, f32), t: u64, scale: f32) -> AdamStep {
+        AdamStep {
+            scale,
+            bc1: 1.0 - b1.powi(t as i32),
+            bc2: 1.0 - b2.powi(t as i32),
+            b1,
+            b2,
+            lr,
+            eps,
+        }
+    }
+
+    /// Updates the parameters `p` and the moments `m`, `v` from the gradient `g`.
+    pub(crate) fn apply(&self, p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32]) {
+        let AdamStep {
+            scale,
+            bc1,
+            bc2,
+            b1,
+            b2,
+            lr,
+            eps,
+        } = *self;
+        for i in 0..p.len() {
+            let gi = g[i] * scale;
+            m[i] = b1 * m[i] + (1.0 - b1) * gi;
+            v[i] = b2 * v[i] + (1.0 - b2) * gi * gi;
+            p[i] -= lr * (m[i] / bc1) / ((v[i] / bc2).sqrt() + eps);
         }
     }
 }

@@ -896,20 +896,8 @@ impl FlatAdam {
             1.0
         };
         self.t += 1;
-        let bc1 = 1.0 - self.beta1.powi(self.t as i32);
-        let bc2 = 1.0 - self.beta2.powi(self.t as i32);
-        let (b1, b2, lr, eps) = (self.beta1, self.beta2, self.lr, self.eps);
-        for (((p, &gi), m), v) in params
-            .iter_mut()
-            .zip(g)
-            .zip(self.m.iter_mut())
-            .zip(self.v.iter_mut())
-        {
-            let gi = gi * scale;
-            *m = b1 * *m + (1.0 - b1) * gi;
-            *v = b2 * *v + (1.0 - b2) * gi * gi;
-            *p -= lr * (*m / bc1) / ((*v / bc2).sqrt() + eps);
-        }
+        crate::qnet::AdamStep::new((self.lr, self.beta1, self.beta2, self.eps), self.t, scale)
+            .apply(params, g, &mut self.m, &mut self.v);
     }
 }
 

@@ -45,22 +45,8 @@ fn weights_of_another_architecture_stop_the_stage_with_exit_2_naming_both() {
         )
         .unwrap();
         let domain = format!("arch{i}x{}", std::process::id());
-        let o = std::process::Command::new(env!("CARGO_BIN_EXE_cel-policy"))
-            .args(["--domain", &domain, "--config"])
-            .arg(&cfg)
-            .output()
-            .expect("the stage binary runs");
-        // A stage that exits early still leaves iceoryx2's management files.
-        let prefix = format!("cel_{domain}_");
-        for entry in std::fs::read_dir("/dev/shm")
-            .into_iter()
-            .flatten()
-            .flatten()
-        {
-            if entry.file_name().to_string_lossy().starts_with(&prefix) {
-                let _ = std::fs::remove_file(entry.path());
-            }
-        }
+        let binary = std::path::Path::new(env!("CARGO_BIN_EXE_cel-policy"));
+        let o = cel_stage::testing::run_with_config(binary, &domain, &cfg);
         let stderr = String::from_utf8_lossy(&o.stderr);
         assert_eq!(o.status.code(), Some(2), "stderr: {stderr}");
         assert!(

@@ -21,13 +21,25 @@ pub fn check_stage_binary(binary: &Path, name: &str) {
     let cfg = dir.join("c.toml");
     std::fs::write(&cfg, "[stage]\nno_such_key = 1\n").expect("config file");
     let domain = format!("badcfg-{name}-{}", std::process::id());
+    let o = run_with_config(binary, &domain, &cfg);
+    let _ = std::fs::remove_dir_all(&dir);
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{name} stderr: {stderr}");
+    assert!(
+        stderr.contains("no_such_key"),
+        "{name} does not name the key: {stderr}"
+    );
+}
+
+/// Runs a stage binary once in `domain` with the configuration file `cfg` and returns what it
+/// did; removes what it left of the domain in /dev/shm (a stage that exits early still leaves
+/// iceoryx2's management files).
+pub fn run_with_config(binary: &Path, domain: &str, cfg: &Path) -> std::process::Output {
     let o = Command::new(binary)
-        .args(["--domain", &domain, "--config"])
-        .arg(&cfg)
+        .args(["--domain", domain, "--config"])
+        .arg(cfg)
         .output()
         .expect("the stage binary runs");
-    let _ = std::fs::remove_dir_all(&dir);
-    // A stage that exits early still leaves iceoryx2's global management file.
     let prefix = format!("cel_{domain}_");
     for entry in std::fs::read_dir("/dev/shm")
         .into_iter()
@@ -38,10 +50,5 @@ pub fn check_stage_binary(binary: &Path, name: &str) {
             let _ = std::fs::remove_file(entry.path());
         }
     }
-    let stderr = String::from_utf8_lossy(&o.stderr);
-    assert_eq!(o.status.code(), Some(2), "{name} stderr: {stderr}");
-    assert!(
-        stderr.contains("no_such_key"),
-        "{name} does not name the key: {stderr}"
-    );
+    o
 }
