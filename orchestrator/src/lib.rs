@@ -8,6 +8,7 @@ pub mod cleanup;
 pub mod cmd;
 pub mod conformance;
 pub mod eval;
+pub mod harness_error;
 pub mod lost;
 pub mod metrics;
 pub mod pipeline;

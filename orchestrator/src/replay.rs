@@ -15,6 +15,7 @@
 //! frame, recorded as an image every n-th frame, and the simulator's the supervisor's control
 //! with the actions: they are refused with that reason.
 
+use crate::harness_error::{iceoryx2, port, HarnessError};
 use crate::pipeline::{resolve_command, RestartPolicy, StageSpec};
 use crate::supervisor::Supervisor;
 use cel_stage::{Input, Output, Wakeable};
@@ -31,37 +32,33 @@ pub enum ReplayError {
     /// Bad input: the file, the stage, the command (exit 2).
     #[error("{0}")]
     BadInput(String),
-    /// The harness failed (spawning, the candidate never came up, a recording that does not
-    /// fit).
+    /// The harness could not go on, with no error underneath: the candidate never came up, a
+    /// recording that does not fit.
     #[error("{0}")]
     Setup(String),
-    /// The harness's own port on a service: a type or QoS mismatch keeps its typed source.
-    #[error("{service}: {source}")]
-    Port {
-        service: String,
+    /// The harness's iceoryx2 configuration, node, wait set or ports, or the candidate's
+    /// process.
+    #[error(transparent)]
+    Harness(#[from] HarnessError),
+    /// A recorded sample could not be sent to the candidate on `service`.
+    #[error("sending {service}: {source}")]
+    Send {
+        service: &'static str,
         #[source]
-        source: Box<cel_stage::StageError>,
-    },
-    /// The harness's node or wait set.
-    #[error("{what}: {source}")]
-    Iceoryx2 {
-        what: &'static str,
-        #[source]
-        source: cel_stage::Iceoryx2Error,
+        source: cel_stage::StageError,
     },
 }
 
-fn iceoryx2<E: std::error::Error + Send + Sync + 'static>(
-    what: &'static str,
-) -> impl Fn(E) -> ReplayError + Copy {
-    move |e| ReplayError::Iceoryx2 {
-        what,
-        source: Box::new(e),
-    }
-}
-
-fn setup<E: std::fmt::Display>(what: &'static str) -> impl Fn(E) -> ReplayError {
-    move |e| ReplayError::Setup(format!("{what}: {e}"))
+/// `bytes` sent as a message of `T` on the harness's port, if it has one.
+fn publish<T: Message>(port: Option<&Output<T>>, bytes: &[u8]) -> Option<Result<(), ReplayError>> {
+    port.map(|o| {
+        o.publish_bytes(bytes)
+            .map(drop)
+            .map_err(|source| ReplayError::Send {
+                service: T::SERVICE,
+                source,
+            })
+    })
 }
 
 /// What to replay and how.
@@ -502,7 +499,7 @@ fn recorded_config(
 
 /// The typed ports of one replay.
 trait Feed {
-    fn send(&self, service: &str, bytes: &[u8]) -> Result<(), String>;
+    fn send(&self, service: &str, bytes: &[u8]) -> Result<(), ReplayError>;
     /// Every answer waiting: (episode, frame id, bytes).
     fn answers(&self, out: &mut Vec<(u32, u64, Vec<u8>)>);
     fn answer_listener(&self) -> &dyn Wakeable;
@@ -517,21 +514,19 @@ struct Ports<A: Message> {
 }
 
 impl<A: Message> Feed for Ports<A> {
-    fn send(&self, service: &str, bytes: &[u8]) -> Result<(), String> {
-        let r = match service {
-            s if s == SimilarityMap::SERVICE => {
-                self.similarity.as_ref().map(|o| o.publish_bytes(bytes))
-            }
-            s if s == FusedState::SERVICE => self.fused.as_ref().map(|o| o.publish_bytes(bytes)),
-            s if s == WorldMap::SERVICE => self.world.as_ref().map(|o| o.publish_bytes(bytes)),
-            s if s == Decision::SERVICE => self.decision.as_ref().map(|o| o.publish_bytes(bytes)),
+    fn send(&self, service: &str, bytes: &[u8]) -> Result<(), ReplayError> {
+        let sent = match service {
+            s if s == SimilarityMap::SERVICE => publish(self.similarity.as_ref(), bytes),
+            s if s == FusedState::SERVICE => publish(self.fused.as_ref(), bytes),
+            s if s == WorldMap::SERVICE => publish(self.world.as_ref(), bytes),
+            s if s == Decision::SERVICE => publish(self.decision.as_ref(), bytes),
             _ => None,
         };
-        match r {
-            Some(Ok(_)) => Ok(()),
-            Some(Err(e)) => Err(e.to_string()),
-            None => Err(format!("no port for {service}")),
-        }
+        sent.unwrap_or_else(|| {
+            Err(ReplayError::Setup(format!(
+                "sending {service}: no port for {service}"
+            )))
+        })
     }
     fn answers(&self, out: &mut Vec<(u32, u64, Vec<u8>)>) {
         self.answer.drain_events();
@@ -554,18 +549,12 @@ fn open_ports(
         d: &Domain,
         as_stage: StageId,
     ) -> Result<Option<Output<T>>, ReplayError> {
-        Output::open(node, d, as_stage)
-            .map(Some)
-            .map_err(|e| ReplayError::Port {
-                service: T::SERVICE.to_string(),
-                source: Box::new(e),
-            })
+        Ok(Some(
+            Output::open(node, d, as_stage).map_err(port(T::SERVICE))?,
+        ))
     }
     fn answer<T: Message>(node: &Node<ipc::Service>, d: &Domain) -> Result<Input<T>, ReplayError> {
-        Input::open_standalone(node, d).map_err(|e| ReplayError::Port {
-            service: T::SERVICE.to_string(),
-            source: Box::new(e),
-        })
+        Ok(Input::open_standalone(node, d).map_err(port(T::SERVICE))?)
     }
     Ok(match stage {
         StageId::Memory => Box::new(Ports::<FusedState> {
@@ -670,10 +659,7 @@ pub fn run(opts: &ReplayOptions) -> Result<ReplayReport, ReplayError> {
         set_dotted(&mut stage_config, key, value.clone());
     }
     let spec = candidate_spec(opts, stage_config)?;
-    let config = opts
-        .domain
-        .iceoryx_config()
-        .map_err(setup("iceoryx2 config"))?;
+    let config = opts.domain.iceoryx_config().map_err(HarnessError::Config)?;
     crate::cleanup::require_fresh(&opts.domain, &config, "replay")
         .map_err(ReplayError::BadInput)?;
     let node = NodeBuilder::new()
@@ -737,7 +723,7 @@ fn candidate_supervisor(
         run_section,
         subs,
     )
-    .map_err(setup("candidate"))?;
+    .map_err(HarnessError::Spawn)?;
     sup.startup_timeout = Duration::from_secs(86_400);
     Ok(sup)
 }
@@ -755,8 +741,8 @@ fn feed(
     // Our ports first, so the candidate's inputs are connected when it comes up.
     let ports = open_ports(opts.stage, node, &opts.domain)?;
     let heartbeats: Input<Heartbeat> =
-        Input::open_standalone(node, &opts.domain).map_err(setup("heartbeat"))?;
-    sup.spawn_all().map_err(setup("candidate"))?;
+        Input::open_standalone(node, &opts.domain).map_err(port(Heartbeat::SERVICE))?;
+    sup.spawn_all().map_err(HarnessError::Spawn)?;
     wait_ready(sup, &heartbeats, opts)?;
     let waitset = WaitSetBuilder::new()
         .create::<ipc::Service>()
@@ -787,9 +773,7 @@ fn feed(
         } else {
             None
         };
-        ports
-            .send(&sample.service, &sample.bytes)
-            .map_err(|e| ReplayError::Setup(format!("sending {}: {e}", sample.service)))?;
+        ports.send(&sample.service, &sample.bytes)?;
         report.inputs_sent += 1;
         let Some(expected) = expected else {
             // A state input (cognition's world): read on the candidate's next wake-up,
@@ -990,6 +974,7 @@ fn wait_ready(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::harness_error::source_as;
 
     #[test]
     fn the_fused_state_is_compared_leaf_by_leaf_without_its_trace() {
@@ -1035,5 +1020,41 @@ mod tests {
             let why = replay_services(s).expect_err("refused");
             assert!(why.contains("memory, cognition or policy"), "{why}");
         }
+    }
+
+    #[test]
+    fn a_candidate_that_cannot_be_started_keeps_the_io_error_under_the_spawn_error() {
+        let spawn = crate::supervisor::SpawnError::Spawn {
+            role: "memory",
+            program: "/nowhere/cel-memory".into(),
+            source: std::io::Error::new(std::io::ErrorKind::NotFound, "no such file"),
+        };
+        let e = ReplayError::from(HarnessError::Spawn(spawn));
+        let text = e.to_string();
+        assert!(
+            text.starts_with("candidate: cannot start memory (/nowhere/cel-memory)"),
+            "{text}"
+        );
+        let spawn = source_as::<crate::supervisor::SpawnError>(&e).expect("the SpawnError");
+        let io = source_as::<std::io::Error>(spawn).expect("the io::Error under it");
+        assert_eq!(io.kind(), std::io::ErrorKind::NotFound);
+    }
+
+    #[test]
+    fn a_sample_that_cannot_be_sent_names_the_service_and_keeps_the_stage_error() {
+        let recorded = cel_stage::StageError::Recorded {
+            service: "cel/unit/fused".into(),
+            detail: "a recorded sample of 3 bytes".into(),
+        };
+        let e = ReplayError::Send {
+            service: "fused",
+            source: recorded,
+        };
+        assert!(
+            e.to_string().starts_with("sending fused: cannot send on"),
+            "{e}"
+        );
+        let source = source_as::<cel_stage::StageError>(&e).expect("the StageError");
+        assert!(matches!(source, cel_stage::StageError::Recorded { .. }));
     }
 }
