@@ -12,6 +12,7 @@
 //! `services`, `types`, `qos`, `ports`, `heartbeat`, `answers`, `header`, `trace`, `order`,
 //! `latency`, `payload`, `sigterm`.
 
+use crate::harness_error::{iceoryx2, port, HarnessError};
 use crate::metrics::{percentiles, Percentiles};
 use crate::pipeline::{resolve_command, Pipeline, RestartPolicy, StageSpec};
 use crate::supervisor::{ExitRecord, Supervisor};
@@ -40,17 +41,22 @@ pub enum ConformanceError {
     /// Bad input: unknown stage, command not found, unreadable scenario, ... (exit 2).
     #[error("{0}")]
     BadInput(String),
-    /// The harness itself failed (iceoryx2, files, spawning).
-    #[error("{0}")]
-    Setup(String),
+    /// The harness's iceoryx2 configuration, node, wait set, service list or ports, or the
+    /// candidate's process.
+    #[error(transparent)]
+    Harness(#[from] HarnessError),
+    /// The harness could not send on its port on a service.
+    #[error("{service}: {source}")]
+    Send {
+        service: &'static str,
+        #[source]
+        source: cel_stage::StageError,
+    },
 }
 
-fn setup<E: std::fmt::Display>(what: &'static str) -> impl Fn(E) -> ConformanceError {
-    move |e| ConformanceError::Setup(format!("{what}: {e}"))
-}
-
-fn setup_dbg<E: std::fmt::Debug>(what: &'static str) -> impl Fn(E) -> ConformanceError {
-    move |e| ConformanceError::Setup(format!("{what}: {e:?}"))
+/// For `map_err`: the harness could not send on `service`.
+fn send(service: &'static str) -> impl Fn(cel_stage::StageError) -> ConformanceError {
+    move |source| ConformanceError::Send { service, source }
 }
 
 /// What to check and how.
@@ -373,7 +379,7 @@ fn list_services(
         }
         CallbackProgression::Continue
     })
-    .map_err(setup_dbg("cannot list services"))?;
+    .map_err(iceoryx2("cannot list services"))?;
     Ok(found)
 }
 
@@ -562,17 +568,17 @@ fn wait_on(
 ) -> Result<(), ConformanceError> {
     let ws = WaitSetBuilder::new()
         .create::<ipc::Service>()
-        .map_err(setup_dbg("wait set"))?;
+        .map_err(iceoryx2("wait set"))?;
     let mut guards = Vec::new();
     for l in listeners {
         guards.push(
             ws.attach_notification(l.listener())
-                .map_err(setup_dbg("wait set"))?,
+                .map_err(iceoryx2("wait set"))?,
         );
     }
     let g_hb = ws
         .attach_notification(watch.heartbeats.listener())
-        .map_err(setup_dbg("wait set"))?;
+        .map_err(iceoryx2("wait set"))?;
     let _ = ws.wait_and_process_once_with_timeout(|_| CallbackProgression::Stop, timeout);
     drop(g_hb);
     drop(guards);
@@ -976,12 +982,12 @@ impl<'a> SimDriver<'a> {
         Ok(SimDriver {
             opts,
             run_id,
-            control: Output::open(node, d, StageId::Supervisor).map_err(setup("control"))?,
-            actions: Output::open(node, d, StageId::Policy).map_err(setup("action"))?,
-            frames: Input::open_standalone(node, d).map_err(setup("frame"))?,
-            truths: Input::open_standalone(node, d).map_err(setup("truth"))?,
-            templates: Input::open_standalone(node, d).map_err(setup("templates"))?,
-            worlds: Input::open_standalone(node, d).map_err(setup("world"))?,
+            control: Output::open(node, d, StageId::Supervisor).map_err(port("control"))?,
+            actions: Output::open(node, d, StageId::Policy).map_err(port("action"))?,
+            frames: Input::open_standalone(node, d).map_err(port("frame"))?,
+            truths: Input::open_standalone(node, d).map_err(port("truth"))?,
+            templates: Input::open_standalone(node, d).map_err(port("templates"))?,
+            worlds: Input::open_standalone(node, d).map_err(port("world"))?,
             problems: Problems::default(),
             ended: None,
             got_templates: false,
@@ -1005,7 +1011,7 @@ impl<'a> SimDriver<'a> {
                 c.max_steps = (total + 10) as u32;
                 c.lockstep_timeout_ms = 5000;
             })
-            .map_err(setup("control"))?;
+            .map_err(send("control"))?;
         Ok(())
     }
 
@@ -1177,7 +1183,7 @@ impl<'a> SimDriver<'a> {
                 a.action = index;
                 a.source = action_source::POLICY;
             })
-            .map_err(setup("action"))?;
+            .map_err(send("action"))?;
         Ok((ah, send_ns))
     }
 
@@ -1608,10 +1614,7 @@ pub fn run(opts: &ConformanceOptions) -> Result<ConformanceReport, ConformanceEr
             "--frames must be at least 1".into(),
         ));
     }
-    let config = opts
-        .domain
-        .iceoryx_config()
-        .map_err(setup("iceoryx2 config"))?;
+    let config = opts.domain.iceoryx_config().map_err(HarnessError::Config)?;
     crate::cleanup::require_fresh(&opts.domain, &config, "conformance")
         .map_err(ConformanceError::BadInput)?;
     let run_id = monotonic_ns() ^ ((std::process::id() as u64) << 40);
@@ -1621,11 +1624,11 @@ pub fn run(opts: &ConformanceOptions) -> Result<ConformanceReport, ConformanceEr
         .name(
             &"cel-conformance"
                 .try_into()
-                .map_err(setup_dbg("node name"))?,
+                .map_err(iceoryx2("node name"))?,
         )
         .config(&config)
         .create::<ipc::Service>()
-        .map_err(setup_dbg("cannot create the harness node"))?;
+        .map_err(iceoryx2("cannot create the harness node"))?;
     let mut sup = Supervisor::new(
         std::slice::from_ref(&opts.spec),
         opts.domain.as_str(),
@@ -1634,9 +1637,9 @@ pub fn run(opts: &ConformanceOptions) -> Result<ConformanceReport, ConformanceEr
         &run_section,
         subs,
     )
-    .map_err(setup("candidate"))?;
+    .map_err(HarnessError::Spawn)?;
     sup.startup_timeout = Duration::from_secs(86_400);
-    sup.spawn_all().map_err(setup("candidate"))?;
+    sup.spawn_all().map_err(HarnessError::Spawn)?;
     let pid = sup.stages.first().and_then(|s| s.pid);
     let log = sup
         .stages
@@ -1724,7 +1727,7 @@ fn check_candidate(
     }
     // 2. The harness joins: heartbeats first, then the stage's neighbours.
     let heartbeats: Input<Heartbeat> =
-        Input::open_standalone(node, &opts.domain).map_err(setup("heartbeat"))?;
+        Input::open_standalone(node, &opts.domain).map_err(port("heartbeat"))?;
     let mut watch = Watch {
         sup,
         heartbeats: &heartbeats,
@@ -2037,8 +2040,8 @@ impl Harness<'_> {
         validate: impl Fn(&Sent, &O) -> Option<String>,
     ) -> Result<(Check, Observed), ConformanceError> {
         let (node, d) = (self.node, &self.opts.domain);
-        let feed: Output<I> = Output::open(node, d, ports.0).map_err(setup(ports.1))?;
-        let out: Input<O> = Input::open_standalone(node, d).map_err(setup(ports.2))?;
+        let feed: Output<I> = Output::open(node, d, ports.0).map_err(port(ports.1))?;
+        let out: Input<O> = Input::open_standalone(node, d).map_err(port(ports.2))?;
         self.join_and_relay(watch, synth, &feed, &out, no_prime, fill, validate)
     }
 
@@ -2089,18 +2092,18 @@ impl Harness<'_> {
     ) -> Result<(Check, Observed), ConformanceError> {
         let (node, d) = (self.node, &self.opts.domain);
         let feed: Output<Frame> =
-            Output::open(node, d, StageId::Simulator).map_err(setup("frame"))?;
+            Output::open(node, d, StageId::Simulator).map_err(port("frame"))?;
         let tmpl: Output<Templates> =
-            Output::open(node, d, StageId::Simulator).map_err(setup("templates"))?;
+            Output::open(node, d, StageId::Simulator).map_err(port("templates"))?;
         let out: Input<SimilarityMap> =
-            Input::open_standalone(node, d).map_err(setup("similarity"))?;
+            Input::open_standalone(node, d).map_err(port("similarity"))?;
         let templates = |synth: &mut Synth, h: Header| {
             let side = synth.template_side;
             tmpl.publish(h, None, |t| {
                 t.generation = 1;
                 synth.sim.templates(t, side);
             })
-            .map_err(setup("templates"))?;
+            .map_err(send("templates"))?;
             // Templates are taken on their own wake-up; give them a moment.
             Ok(Duration::from_millis(200))
         };
@@ -2124,14 +2127,14 @@ impl Harness<'_> {
     ) -> Result<(Check, Observed), ConformanceError> {
         let (node, d) = (self.node, &self.opts.domain);
         let feed: Output<FusedState> =
-            Output::open(node, d, StageId::Memory).map_err(setup("fused"))?;
+            Output::open(node, d, StageId::Memory).map_err(port("fused"))?;
         let world: Output<WorldMap> =
-            Output::open(node, d, StageId::Simulator).map_err(setup("world"))?;
-        let out: Input<Decision> = Input::open_standalone(node, d).map_err(setup("decision"))?;
+            Output::open(node, d, StageId::Simulator).map_err(port("world"))?;
+        let out: Input<Decision> = Input::open_standalone(node, d).map_err(port("decision"))?;
         let map = |synth: &mut Synth, h: Header| {
             world
                 .publish(h, None, |w| synth.sim.world_map(w))
-                .map_err(setup("world"))?;
+                .map_err(send("world"))?;
             Ok(Duration::from_millis(100))
         };
         let fill = |s: &mut Synth, f: &mut FusedState| s.fused(f);
@@ -2210,6 +2213,7 @@ fn judge_simulator(obs: &Observed, budget: Duration) -> (Vec<Check>, Vec<u64>, V
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::harness_error::source_as;
 
     fn header(frame_id: u64, stages: &[StageId]) -> Header {
         let mut h = Header {
@@ -2407,5 +2411,33 @@ mod tests {
                 "cel/unit/fused (event)".to_string()
             ]
         );
+    }
+
+    #[test]
+    fn a_send_that_fails_names_the_service_and_keeps_the_stage_error() {
+        let failed = cel_stage::StageError::Send {
+            service: "cel/unit/action".into(),
+            step: "loan",
+            source: "out of slots".into(),
+        };
+        let e = send("action")(failed);
+        let text = e.to_string();
+        assert!(
+            text.starts_with("action: cannot send on 'cel/unit/action': loan"),
+            "{text}"
+        );
+        let source = source_as::<cel_stage::StageError>(&e).expect("the StageError");
+        assert!(matches!(
+            source,
+            cel_stage::StageError::Send { step: "loan", .. }
+        ));
+    }
+
+    #[test]
+    fn an_iceoryx2_error_of_the_harness_shows_through_with_its_source() {
+        let bad = FileName::new(b"no/slash").expect_err("a file name has no '/'");
+        let e = ConformanceError::from(iceoryx2("cannot list services")(bad));
+        assert!(e.to_string().starts_with("cannot list services: "), "{e}");
+        assert!(source_as::<SemanticStringError>(&e).is_some());
     }
 }
