@@ -4,13 +4,13 @@
 //! beside a running pipeline. SIGTERM or SIGINT finish the file (summary and footer); after a
 //! SIGKILL the file reads back up to its last flush (every second).
 
-use cel_recorder::{RecordOptions, Recorder};
-use cel_stage::{Input, Wakeable};
+use cel_recorder::{RecordError, RecordOptions, Recorder};
+use cel_stage::{Input, StageError, Wakeable};
 use clap::Parser;
 use iceoryx2::prelude::*;
 use iceoryx2::waitset::WaitSetRunResult;
 use shared_types::*;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
@@ -50,13 +50,73 @@ struct Args {
     ready_file: Option<PathBuf>,
 }
 
+/// Why the recorder could not start or finish its file; each says what failed and where.
+#[derive(Debug, thiserror::Error)]
+enum RecorderError {
+    /// A bad argument, said with its flag (exit 2).
+    #[error("{0}")]
+    Usage(String),
+    /// `--domain` is not a domain name (exit 2).
+    #[error("--domain: {0}")]
+    Domain(#[source] shared_types::DomainError),
+    /// A file to attach that cannot be read (exit 2).
+    #[error("--attach {arg}: {path}: {source}")]
+    Attach {
+        arg: String,
+        path: String,
+        #[source]
+        source: std::io::Error,
+    },
+    /// The domain's iceoryx2 configuration could not be built.
+    #[error("iceoryx2 config: {0}")]
+    Config(#[source] shared_types::ServiceError),
+    /// The recorder's node or wait set, as the stage library reports them.
+    #[error(transparent)]
+    Stage(#[from] StageError),
+    /// The recorder's subscriber on a service could not be opened.
+    #[error("{service}: {source}")]
+    Subscribe {
+        service: &'static str,
+        #[source]
+        source: StageError,
+    },
+    /// A file the recorder writes: the recording, the ready file, the summary.
+    #[error("{}: {source}", path.display())]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    /// The recording could not be written.
+    #[error(transparent)]
+    Record(#[from] RecordError),
+}
+
+impl RecorderError {
+    /// Bad input exits 2 (and leaves no file), anything else 1.
+    fn exit_code(&self) -> u8 {
+        match self {
+            RecorderError::Usage(_) | RecorderError::Domain(_) | RecorderError::Attach { .. } => 2,
+            _ => 1,
+        }
+    }
+
+    /// The file at `path` could not be created or written.
+    fn io(path: &Path, source: std::io::Error) -> Self {
+        RecorderError::Io {
+            path: path.to_path_buf(),
+            source,
+        }
+    }
+}
+
 /// After `written` (its Foxglove message), `m`'s bytes on its raw contract channel when `raw`.
 fn also_raw<T: Message, W: std::io::Write + std::io::Seek>(
     rec: &mut Recorder<W>,
     m: &cel_stage::Received<T>,
     raw: bool,
-    written: Result<(), cel_recorder::RecordError>,
-) -> Result<(), cel_recorder::RecordError> {
+    written: Result<(), RecordError>,
+) -> Result<(), RecordError> {
     written?;
     if raw {
         rec.contract(T::SERVICE, T::contract_type_name(), m.header(), m.bytes())?;
@@ -64,9 +124,15 @@ fn also_raw<T: Message, W: std::io::Write + std::io::Seek>(
     Ok(())
 }
 
-/// The recorder's subscriber on `T`'s service; an error is prefixed by the contract's name.
-fn subscribe<T: Message>(node: &Node<ipc::Service>, domain: &Domain) -> Result<Input<T>, String> {
-    Input::open_standalone(node, domain).map_err(|e| format!("{}: {e}", T::SERVICE))
+/// The recorder's subscriber on `T`'s service; an error names the contract's service.
+fn subscribe<T: Message>(
+    node: &Node<ipc::Service>,
+    domain: &Domain,
+) -> Result<Input<T>, RecorderError> {
+    Input::open_standalone(node, domain).map_err(|source| RecorderError::Subscribe {
+        service: T::SERVICE,
+        source,
+    })
 }
 
 /// A file to carry in the recording: its name, media type and bytes.
@@ -77,19 +143,23 @@ struct Attachment {
 }
 
 /// The arguments checked before anything is created: bad input exits 2 and leaves no file.
-fn check(args: &Args) -> Result<(Domain, Vec<Attachment>), String> {
+fn check(args: &Args) -> Result<(Domain, Vec<Attachment>), RecorderError> {
     if args.every == 0 {
-        return Err("--every must be at least 1".into());
+        return Err(RecorderError::Usage("--every must be at least 1".into()));
     }
     let domain = Domain::new(&args.domain)
-        .map_err(|e| format!("--domain: {e}"))?
+        .map_err(RecorderError::Domain)?
         .with_transport(args.transport);
     let mut attachments = Vec::new();
     for a in &args.attach {
         let (name, path) = a
             .split_once('=')
-            .ok_or_else(|| format!("--attach {a}: want NAME=PATH"))?;
-        let data = std::fs::read(path).map_err(|e| format!("--attach {a}: {path}: {e}"))?;
+            .ok_or_else(|| RecorderError::Usage(format!("--attach {a}: want NAME=PATH")))?;
+        let data = std::fs::read(path).map_err(|source| RecorderError::Attach {
+            arg: a.clone(),
+            path: path.to_string(),
+            source,
+        })?;
         let media = if path.ends_with(".toml") {
             "application/toml"
         } else {
@@ -106,28 +176,18 @@ fn check(args: &Args) -> Result<(Domain, Vec<Attachment>), String> {
 
 fn main() -> ExitCode {
     let args = Args::parse();
-    let (domain, attachments) = match check(&args) {
-        Ok(checked) => checked,
-        Err(e) => {
-            eprintln!("cel-recorder: {e}");
-            return ExitCode::from(2);
-        }
-    };
-    match run(&args, &domain, &attachments) {
+    match check(&args).and_then(|(domain, attachments)| run(&args, &domain, &attachments)) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("cel-recorder: {e}");
-            ExitCode::from(1)
+            ExitCode::from(e.exit_code())
         }
     }
 }
 
-fn run(args: &Args, domain: &Domain, attachments: &[Attachment]) -> Result<(), String> {
-    let config = domain
-        .iceoryx_config()
-        .map_err(|e| format!("iceoryx2 config: {e}"))?;
-    let file =
-        std::fs::File::create(&args.out).map_err(|e| format!("{}: {e}", args.out.display()))?;
+fn run(args: &Args, domain: &Domain, attachments: &[Attachment]) -> Result<(), RecorderError> {
+    let config = domain.iceoryx_config().map_err(RecorderError::Config)?;
+    let file = std::fs::File::create(&args.out).map_err(|e| RecorderError::io(&args.out, e))?;
     let mut rec = Recorder::new(
         std::io::BufWriter::with_capacity(1 << 20, file),
         RecordOptions {
@@ -135,13 +195,20 @@ fn run(args: &Args, domain: &Domain, attachments: &[Attachment]) -> Result<(), S
             image_cap_bytes: args.cap_mb.saturating_mul(1024 * 1024),
             ..RecordOptions::default()
         },
-    )
-    .map_err(|e| e.to_string())?;
+    )?;
+    let node_error = |e: cel_stage::Iceoryx2Error| StageError::Node {
+        name: "cel-recorder".into(),
+        source: e,
+    };
     let node = NodeBuilder::new()
-        .name(&"cel-recorder".try_into().map_err(|e| format!("{e:?}"))?)
+        .name(
+            &"cel-recorder"
+                .try_into()
+                .map_err(|e| node_error(Box::new(e)))?,
+        )
         .config(&config)
         .create::<ipc::Service>()
-        .map_err(|e| format!("cannot create the recorder's node: {e:?}"))?;
+        .map_err(|e| node_error(Box::new(e)))?;
     let frames: Input<Frame> = subscribe(&node, domain)?;
     let similarity: Input<SimilarityMap> = subscribe(&node, domain)?;
     let fused: Input<FusedState> = subscribe(&node, domain)?;
@@ -151,47 +218,46 @@ fn run(args: &Args, domain: &Domain, attachments: &[Attachment]) -> Result<(), S
     let world: Input<WorldMap> = subscribe(&node, domain)?;
     let heartbeats: Input<Heartbeat> = subscribe(&node, domain)?;
     for a in attachments {
-        rec.attach(&a.name, a.media, &a.data)
-            .map_err(|e| e.to_string())?;
+        rec.attach(&a.name, a.media, &a.data)?;
     }
     if let Some(path) = &args.ready_file {
-        std::fs::write(path, b"ready\n").map_err(|e| format!("{}: {e}", path.display()))?;
+        std::fs::write(path, b"ready\n").map_err(|e| RecorderError::io(path, e))?;
     }
     let raw = args.contract;
 
     let waitset = WaitSetBuilder::new()
         .create::<ipc::Service>()
-        .map_err(|e| format!("wait set: {e:?}"))?;
+        .map_err(|e| StageError::WaitSet(Box::new(e)))?;
     let wake_on: [&dyn Wakeable; 2] = [&frames, &truth];
     let mut guards = Vec::new();
     for w in wake_on {
         guards.push(
             waitset
                 .attach_notification(w.listener())
-                .map_err(|e| format!("wait set: {e:?}"))?,
+                .map_err(|e| StageError::WaitSet(Box::new(e)))?,
         );
     }
     // The small channels and the heartbeats are read on every wake-up and at least this often.
     let tick = waitset
         .attach_interval(Duration::from_millis(20))
-        .map_err(|e| format!("wait set: {e:?}"))?;
+        .map_err(|e| StageError::WaitSet(Box::new(e)))?;
     let mut last_flush = Instant::now();
     // The stages' lifecycle as their heartbeats show it: (stage) -> (pid, state).
     let mut seen: std::collections::BTreeMap<u32, (u32, u32, u64)> = Default::default();
-    let mut error: Option<String> = None;
+    let mut error: Option<RecorderError> = None;
     loop {
         let result = waitset.wait_and_process_once(|_| CallbackProgression::Continue);
         match result {
             Ok(WaitSetRunResult::TerminationRequest) | Ok(WaitSetRunResult::Interrupt) => break,
             Ok(_) => {}
             Err(e) => {
-                error = Some(format!("wait set: {e:?}"));
+                error = Some(StageError::WaitSet(Box::new(e)).into());
                 break;
             }
         }
-        let mut fail = |r: Result<(), cel_recorder::RecordError>| {
+        let mut fail = |r: Result<(), RecordError>| {
             if let Err(e) = r {
-                error.get_or_insert(e.to_string());
+                error.get_or_insert(e.into());
             }
         };
         for w in [
@@ -255,7 +321,7 @@ fn run(args: &Args, domain: &Domain, attachments: &[Attachment]) -> Result<(), S
         }
         if last_flush.elapsed() >= Duration::from_secs(1) {
             if let Err(e) = rec.flush() {
-                error = Some(e.to_string());
+                error = Some(e.into());
                 break;
             }
             last_flush = Instant::now();
@@ -263,7 +329,7 @@ fn run(args: &Args, domain: &Domain, attachments: &[Attachment]) -> Result<(), S
     }
     drop(tick);
     drop(guards);
-    let stats = rec.finish().map_err(|e| e.to_string())?;
+    let stats = rec.finish()?;
     if let Some(path) = &args.stats {
         let json = format!(
             "{{\"messages\": {}, \"bytes\": {}, \"images\": {}, \"images_skipped\": {}, \"images_capped\": {}, \"dropped\": {}}}\n",
@@ -274,10 +340,86 @@ fn run(args: &Args, domain: &Domain, attachments: &[Attachment]) -> Result<(), S
             stats.images_capped,
             stats.dropped
         );
-        std::fs::write(path, json).map_err(|e| format!("{}: {e}", path.display()))?;
+        std::fs::write(path, json).map_err(|e| RecorderError::io(path, e))?;
     }
     match error {
         Some(e) => Err(e),
         None => Ok(()),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::error::Error as _;
+    use std::io::ErrorKind;
+
+    /// A path in a directory that does not exist.
+    fn nowhere(file: &str) -> PathBuf {
+        std::env::temp_dir()
+            .join(format!("cel-recorder-unit-{}", std::process::id()))
+            .join("missing")
+            .join(file)
+    }
+
+    fn args(extra: &[&str]) -> Args {
+        let out = nowhere("r.mcap");
+        let mut argv = vec!["cel-recorder", "--domain", "cel-recorder-unit", "--out"];
+        argv.push(out.to_str().expect("a UTF-8 temp dir"));
+        argv.extend_from_slice(extra);
+        Args::try_parse_from(argv).expect("the arguments parse")
+    }
+
+    #[test]
+    fn an_attachment_that_cannot_be_read_names_flag_and_path_keeps_the_io_error_and_exits_2() {
+        let missing = nowhere("x.toml");
+        let arg = format!("config/x.toml={}", missing.display());
+        let e = check(&args(&["--attach", &arg])).err().expect("refused");
+        assert_eq!(e.exit_code(), 2);
+        let text = e.to_string();
+        assert!(
+            text.starts_with(&format!("--attach {arg}: {}: ", missing.display())),
+            "{text}"
+        );
+        let io = e.source().and_then(|s| s.downcast_ref::<std::io::Error>());
+        assert_eq!(io.map(std::io::Error::kind), Some(ErrorKind::NotFound));
+    }
+
+    #[test]
+    fn a_domain_that_is_no_name_keeps_the_domain_error_and_exits_2() {
+        let mut bad = args(&[]);
+        bad.domain = "bad_domain".into();
+        let e = check(&bad).err().expect("refused");
+        assert_eq!(e.exit_code(), 2);
+        assert!(e.to_string().starts_with("--domain: "), "{e}");
+        let source = e.source().and_then(|s| s.downcast_ref::<DomainError>());
+        assert!(matches!(source, Some(DomainError::BadCharacter(_))), "{e}");
+    }
+
+    #[test]
+    fn a_recording_that_cannot_be_created_names_its_path_keeps_the_io_error_and_exits_1() {
+        let a = args(&[]);
+        let (domain, attachments) = check(&a).expect("good arguments");
+        let e = run(&a, &domain, &attachments).expect_err("its directory does not exist");
+        assert_eq!(e.exit_code(), 1);
+        let text = e.to_string();
+        assert!(
+            text.starts_with(&format!("{}: ", a.out.display())),
+            "{text}"
+        );
+        let io = e.source().and_then(|s| s.downcast_ref::<std::io::Error>());
+        assert_eq!(io.map(std::io::Error::kind), Some(ErrorKind::NotFound));
+    }
+
+    #[test]
+    fn a_wait_set_error_still_says_wait_set_keeps_the_iceoryx2_error_and_exits_1() {
+        let iceoryx2 = FileName::new(b"no/slash").expect_err("a file name has no '/'");
+        let e = RecorderError::from(StageError::WaitSet(Box::new(iceoryx2)));
+        assert_eq!(e.exit_code(), 1);
+        assert!(e.to_string().starts_with("wait set: "), "{e}");
+        let source = e
+            .source()
+            .and_then(|s| s.downcast_ref::<SemanticStringError>());
+        assert!(source.is_some(), "{e}");
     }
 }
