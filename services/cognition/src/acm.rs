@@ -137,10 +137,34 @@ pub struct Acm {
     /// Track ids seen beside the confidently tracked target this episode (at most
     /// `MAX_DISTRACTORS`; `AcmConfig::distractor_separation_m`).
     distractors: Vec<u32>,
+    /// Running identity means per track id (`AcmConfig::identity_mean_frames`).
+    identity_means: Vec<IdentityMean>,
 }
 
 /// How many known distractor ids an episode remembers; later ones are not added.
 const MAX_DISTRACTORS: usize = 64;
+
+/// How many tracks keep a running identity mean; the stalest is replaced past it.
+const MAX_IDENTITY_MEANS: usize = 32;
+
+/// A track's running mean of the fused map at its block, below the identity altitude: the
+/// plain mean of its first N frames, then an exponential mean with horizon N.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct IdentityMean {
+    id: u32,
+    mean: f32,
+    frames: u32,
+    last_frame: u64,
+}
+
+impl IdentityMean {
+    fn update(&mut self, value: f32, horizon: u32, frame: u64) {
+        self.frames = self.frames.saturating_add(1);
+        let n = self.frames.min(horizon.max(1)) as f32;
+        self.mean += (value - self.mean) / n;
+        self.last_frame = frame;
+    }
+}
 
 /// The fused map's largest value at the image block where the ground point `world` appears,
 /// and its eight neighbours; `None` when the point is outside the image.
@@ -184,6 +208,7 @@ impl Acm {
             identity_reject_start: None,
             locked: None,
             distractors: Vec::with_capacity(MAX_DISTRACTORS),
+            identity_means: Vec::with_capacity(MAX_IDENTITY_MEANS),
             cfg,
         }
     }
@@ -198,6 +223,43 @@ impl Acm {
         self.identity_reject_start = None;
         self.locked = None;
         self.distractors.clear();
+        self.identity_means.clear();
+    }
+
+    /// Folds this frame's value at each tracked candidate's block into its running mean
+    /// (`AcmConfig::identity_mean_frames`); a track gone for longer than the horizon starts
+    /// afresh.
+    fn update_identity_means(
+        &mut self,
+        f: &FusedState,
+        cands: &[Candidate],
+        worlds: &[(f32, f32)],
+        frame: u64,
+    ) {
+        let horizon = self.cfg.identity_mean_frames;
+        let means = &mut self.identity_means;
+        means.retain(|m| frame.saturating_sub(m.last_frame) <= horizon as u64);
+        for (c, &w) in cands.iter().zip(worlds) {
+            let Some(value) = fused_near(f, w) else {
+                continue;
+            };
+            match means.iter_mut().find(|m| m.id == c.id) {
+                Some(m) => m.update(value, horizon, frame),
+                None => {
+                    let fresh = IdentityMean {
+                        id: c.id,
+                        mean: value,
+                        frames: 1,
+                        last_frame: frame,
+                    };
+                    if means.len() < MAX_IDENTITY_MEANS {
+                        means.push(fresh);
+                    } else if let Some(stalest) = means.iter_mut().min_by_key(|m| m.last_frame) {
+                        *stalest = fresh;
+                    }
+                }
+            }
+        }
     }
 
     /// Track ids this episode has seen beside the confidently tracked target.
@@ -335,8 +397,23 @@ impl Acm {
             && n_tracked > 0
             && f.pose.z < cfg.identity_max_altitude_m)
             .then_some(cfg.identity_min_similarity);
+        let running_mean = identity.is_some() && cfg.identity_mean_frames > 0;
+        if running_mean {
+            self.update_identity_means(f, &cands[..n], &worlds[..n], frame_id);
+        } else {
+            self.identity_means.clear();
+        }
+        let cfg = &self.cfg;
+        let means = &self.identity_means;
         let looks_like_target = |i: usize| {
-            identity.is_none_or(|min| fused_near(f, worlds[i]).is_some_and(|v| v >= min))
+            identity.is_none_or(|min| {
+                let value = if running_mean {
+                    means.iter().find(|m| m.id == cands[i].id).map(|m| m.mean)
+                } else {
+                    fused_near(f, worlds[i])
+                };
+                value.is_some_and(|v| v >= min)
+            })
         };
         // Known distractors (tracked peaks only): never the target. A memory whose history
         // restarted numbers its tracks anew, so the ids it had are forgotten.
@@ -539,6 +616,40 @@ mod tests {
             .collect();
         // Two low frames pass, a high one resets the run, then the third low in a row fails.
         assert_eq!(targets, [true, true, true, true, true, false, false]);
+    }
+
+    #[test]
+    fn with_a_running_mean_a_flickering_look_alike_fails_identity_and_the_targets_dips_do_not() {
+        let cfg = AcmConfig {
+            identity_min_similarity: 0.93,
+            identity_mean_frames: 4,
+            ..AcmConfig::default()
+        };
+        let run = |values: &[f32], altitude: f32| -> Vec<bool> {
+            let mut acm = Acm::new(cfg.clone());
+            values
+                .iter()
+                .enumerate()
+                .map(|(k, &v)| {
+                    let (f, at) = frame_with_peak(v, altitude);
+                    let gate = TargetGate {
+                        x: at.0,
+                        y: at.1,
+                        radius: 3.0,
+                    };
+                    acm.observe_gated(&f, k as u64, Some(gate)).target.is_some()
+                })
+                .collect()
+        };
+        // A look-alike flickering around the level: one frame above it is not enough.
+        assert_eq!(
+            run(&[0.95, 0.88, 0.94, 0.87, 0.94, 0.88], 12.0),
+            [true, false, false, false, false, false]
+        );
+        // The target's own dips below the level leave its mean above it.
+        assert_eq!(run(&[0.97, 0.98, 0.89, 0.97, 0.90, 0.98], 12.0), [true; 6]);
+        // Above the identity altitude there is no check, and no mean is kept.
+        assert_eq!(run(&[0.80, 0.80, 0.80], 20.0), [true; 3]);
     }
 
     #[test]

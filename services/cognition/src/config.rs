@@ -149,6 +149,13 @@ pub struct AcmConfig {
     /// The identity check rejects a peak only after it failed it this many frames in a row
     /// (a moment's dip of the target's own block is not a look-alike). Default 1: at once.
     pub identity_window_frames: u32,
+    /// With a value N > 0 the identity check compares, instead of the frame's own value, a
+    /// track's running mean over its last N frames below `identity_max_altitude_m` (the mean
+    /// of what it showed so far while it is younger): a peak that flickers around the level
+    /// (a look-alike at 0.85-0.93) fails it, the target's own dips (p5 0.89, p50 0.97) do
+    /// not. The means are forgotten whenever the UAV is above the altitude. Default 0: the
+    /// frame's value.
+    pub identity_mean_frames: u32,
     /// Known distractors (an addition to the paper, docs/cognition.md, "Known distractors"):
     /// while the target is confidently tracked inside the gate, every other tracked peak at
     /// least this far from it, metres, is remembered for the episode as a distractor and is
@@ -175,6 +182,7 @@ impl Default for AcmConfig {
             identity_min_similarity: 0.0,
             identity_max_altitude_m: 14.0,
             identity_window_frames: 1,
+            identity_mean_frames: 0,
             distractor_separation_m: 0.0,
         }
     }
