@@ -63,6 +63,13 @@ pub struct DriverOptions {
     pub no_action: OnNoAction,
     /// Whether stopping an episode publishes a last truth with `episode_status::ABORTED`.
     pub truth_on_stop: bool,
+    /// Realtime: the frame clock does not end a frame captured less than this long ago, ns.
+    /// Frames are captured on the clock's ticks, a period apart, except an episode's first,
+    /// captured when the start command arrives, anywhere in the clock's period: without it
+    /// the first tick could come a moment after that capture and count a deadline miss the
+    /// pipeline never had the time to avoid (one per episode in `cel bench`,
+    /// docs/benchmarks.md).
+    pub min_frame_ns: u64,
 }
 
 impl DriverOptions {
@@ -70,6 +77,7 @@ impl DriverOptions {
     pub const SIMULATOR: DriverOptions = DriverOptions {
         no_action: OnNoAction::Hold,
         truth_on_stop: true,
+        min_frame_ns: shared_types::FRAME_PERIOD_NS / 2,
     };
 }
 
@@ -191,7 +199,9 @@ impl<W: EpisodeWorld> EpisodeDriver<W> {
     /// The frame clock (30 fps): in realtime, ends the step with the action taken for the
     /// frame, or holds and counts a deadline miss.
     pub fn on_frame_clock<O: EpisodeOutput>(&mut self, out: &mut O) -> Result<Progress, O::Error> {
-        if self.mode != time_mode::REALTIME {
+        if self.mode != time_mode::REALTIME
+            || monotonic_ns().saturating_sub(self.header.capture_ns) < self.options.min_frame_ns
+        {
             return Ok(Progress::Idle);
         }
         let (verdict, outcome) = self
@@ -434,6 +444,7 @@ mod tests {
         let options = DriverOptions {
             no_action,
             truth_on_stop: false,
+            min_frame_ns: 0,
         };
         let mut d = EpisodeDriver::new(world, &start(mode), options);
         let mut log = Log::default();
@@ -489,6 +500,24 @@ mod tests {
         assert_eq!(d.on_frame_clock(&mut log), Ok(end));
         assert_eq!(d.world().applied, vec![FlightAction::from_index(2), None]);
         assert_eq!(log.truths.last().map(|t| (t.2, t.3)), Some((1, 1)));
+    }
+
+    #[test]
+    fn realtime_the_clock_gives_a_frame_captured_off_its_phase_the_minimum_time_first() {
+        let (mut d, mut log) = driver(time_mode::REALTIME, OnNoAction::Hold);
+        d.options.min_frame_ns = 20_000_000;
+        // The episode's first frame was captured just now: a tick at once does not end it.
+        assert_eq!(d.on_frame_clock(&mut log), Ok(Progress::Idle));
+        assert_eq!(log.truths.len(), 1);
+        assert_eq!(
+            d.on_action(&answer(&d, 3), 0, &mut log),
+            Ok(Progress::Taken)
+        );
+        std::thread::sleep(std::time::Duration::from_millis(21));
+        // Past the minimum the tick applies the action taken, and no miss is counted.
+        assert_eq!(d.on_frame_clock(&mut log), Ok(Progress::Next));
+        assert_eq!(d.world().applied, vec![FlightAction::from_index(3)]);
+        assert_eq!(log.truths.last().map(|t| t.2), Some(0));
     }
 
     #[test]

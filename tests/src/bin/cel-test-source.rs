@@ -84,6 +84,8 @@ impl EpisodeWorld for StandIn {
 const OPTIONS: DriverOptions = DriverOptions {
     no_action: OnNoAction::Reject,
     truth_on_stop: false,
+    // The clock ends any frame: the tests that drive this source time their frames themselves.
+    min_frame_ns: 0,
 };
 
 fn main() {
