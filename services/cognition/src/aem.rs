@@ -52,10 +52,14 @@ impl Cognition {
         let seen =
             a.class == AnomalyClass::Normal && !a.map_zero && a.instant_dominant && a.target_leads;
         // Rule 1's watch hands back only once it has brought the UAV back down to the altitude
-        // it took over at, following the target it sees again (docs/cognition.md).
+        // it took over at, following the target it sees again (docs/cognition.md). Rule 2's
+        // watch follows the gate's peak through the interference too: telling it apart from
+        // the look-alikes is the gate's job, not the class's.
+        let follows_through_interference = h.rule == RuleId::Two;
         let watch_done = match h.plan.watch_mut() {
             Some(w) => {
-                if a.class == AnomalyClass::Normal && !a.map_zero {
+                if (a.class == AnomalyClass::Normal || follows_through_interference) && !a.map_zero
+                {
                     if let Some(at) = a.target.and_then(|l| l.world) {
                         w.sighted(at);
                     }
@@ -79,7 +83,8 @@ impl Cognition {
         match h.rule {
             RuleId::One => {
                 let out_of_time = in_rule >= e.rule_one_max_frames as u64;
-                let interference = a.class == AnomalyClass::IntenseInterference;
+                let interference =
+                    e.escalate_on_interference && a.class == AnomalyClass::IntenseInterference;
                 let can_escalate = e.escalate
                     && !h.switched
                     && self.cfg.rules.has_rule_two()

@@ -295,10 +295,34 @@ impl Default for RuleOneConfig {
     }
 }
 
+/// How Rule 2 reacquires the target.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RuleTwoRoute {
+    /// The paper's Rule 2: back along the recorded path to the landmark, face where the target
+    /// stood and search there.
+    #[default]
+    Retrace,
+    /// Stay with the target's estimate instead of flying back: keep the strongest peak inside
+    /// the target gate (or, with none, the last confident sighting moved along its heading) at
+    /// the image centre, from `rule_two.watch_climb_m` above the altitude the rule took over
+    /// at, until that peak dominates again (docs/cognition.md, "Rule 2: watch").
+    Watch,
+}
+
 /// Rule 2: intense interference (paper, Methods, "Predefined expert rules in the RRM").
 #[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct RuleTwoConfig {
+    /// "retrace" (the paper's, default) or "watch".
+    pub route: RuleTwoRoute,
+    /// Rule 2 takes over when the ACM recognises interference in a normal state. With false it
+    /// acts only when Rule 1 escalates to it (`aem.escalate`), and interference in a normal
+    /// state is left to the policy, as without Rule 2. Default true.
+    pub on_interference: bool,
+    /// Route "watch": climb this far above the altitude Rule 2 took over at while the target
+    /// is not told apart, metres. Default 0.
+    pub watch_climb_m: f32,
     /// The UAV's own path is recorded as a breadcrumb whenever it moved this far, metres.
     /// Default 1.
     pub breadcrumb_spacing_m: f32,
@@ -315,6 +339,9 @@ pub struct RuleTwoConfig {
 impl Default for RuleTwoConfig {
     fn default() -> Self {
         RuleTwoConfig {
+            route: RuleTwoRoute::Retrace,
+            on_interference: true,
+            watch_climb_m: 0.0,
             breadcrumb_spacing_m: 1.0,
             shortcut: true,
             search_sweep_step_deg: 30.0,
@@ -344,6 +371,9 @@ pub struct AemConfig {
     /// Rule 1 escalates to Rule 2 (back to the landmark) when its budget runs out or the map
     /// shows interference, if Rule 2 is in the rule set. Default true.
     pub escalate: bool,
+    /// With `escalate`, interference seen while Rule 1 acts hands over to Rule 2 too (not
+    /// only Rule 1's budget running out). Default true.
+    pub escalate_on_interference: bool,
     /// After giving up, the policy flies for at least this many frames before a rule may
     /// take over again. Default 300 (10 s).
     pub cooldown_frames: u32,
@@ -358,6 +388,7 @@ impl Default for AemConfig {
             rule_two_max_frames: 450,
             give_up_frames: 900,
             escalate: true,
+            escalate_on_interference: true,
             cooldown_frames: 300,
         }
     }
@@ -578,6 +609,7 @@ impl CognitionConfig {
         let t = &self.rule_two;
         positive("rule_two.breadcrumb_spacing_m", t.breadcrumb_spacing_m)?;
         positive("rule_two.search_sweep_step_deg", t.search_sweep_step_deg)?;
+        non_negative("rule_two.watch_climb_m", t.watch_climb_m)?;
         check(
             t.search_sweep_max_deg.is_finite()
                 && t.search_sweep_max_deg >= t.search_sweep_step_deg

@@ -213,7 +213,11 @@ impl Cognition {
     fn rule_for(&self, class: AnomalyClass) -> Option<RuleId> {
         match class {
             AnomalyClass::ProlongedOcclusion if self.cfg.rules.has_rule_one() => Some(RuleId::One),
-            AnomalyClass::IntenseInterference if self.cfg.rules.has_rule_two() => Some(RuleId::Two),
+            AnomalyClass::IntenseInterference
+                if self.cfg.rules.has_rule_two() && self.cfg.rule_two.on_interference =>
+            {
+                Some(RuleId::Two)
+            }
             _ => None,
         }
     }
@@ -372,7 +376,12 @@ impl Cognition {
                     self.cof.end(frame, false, 0.0);
                 }
                 Verdict::Switch(to) => {
-                    let (plan, notice) = self.make_plan(to, fused, frame, landmark);
+                    let (mut plan, notice) = self.make_plan(to, fused, frame, landmark);
+                    // A watch handed on from the other rule's watch brings the UAV back down to
+                    // where the anomaly was first handled, not to where the switch happened.
+                    if let (Some(old), Some(new)) = (handler.plan.watch(), plan.watch_mut()) {
+                        new.return_altitude_m = old.return_altitude_m;
+                    }
                     stats.transition = Transition::Switched {
                         from: handler.rule,
                         to,

@@ -1400,3 +1400,143 @@ fn with_the_gate_only_the_target_reappearing_near_its_prediction_ends_rule_one()
     }
     assert!(recovered, "the target inside the gate ended rule 1");
 }
+
+/// Rule 2's watch (`rule_two.route = "watch"`): in interference it stays with the peak the
+/// target gate holds, walking on, instead of flying back to the landmark, and hands back once
+/// that peak dominates again.
+#[test]
+fn rule_two_watch_keeps_the_gated_peak_centred_instead_of_flying_back() {
+    let mut cfg = test_config(RuleSet::Both);
+    cfg.acm.target_gate_m = 3.0;
+    cfg.rule_two.route = crate::config::RuleTwoRoute::Watch;
+    let window = cfg.acm.interference_window_frames as usize;
+    let mut scene = Scene::new(cfg, Some(world(&[])), start_pose());
+    let mut target = (15.0f32, 10.0f32);
+    for _ in 0..20 {
+        scene.see_target(target, 0.8);
+        scene.fused.pose.y += 0.5;
+        scene.step();
+        assert_eq!(scene.out.mode, mode::NORMAL);
+    }
+    let landmark_uav = scene.fused.landmark.uav;
+    // A look-alike 15 m away takes the lead; the target walks on, slowly, inside its gate.
+    let distractor = (30.0, -5.0);
+    let mut entered = false;
+    for _ in 0..3 * window {
+        scene.set_peaks(&[(1, 0.5, target), (2, 0.55, distractor)]);
+        scene.fused.pose.x += 0.6; // the policy drifts towards the look-alike
+        if scene.step().transition == Transition::Entered(RuleId::Two) {
+            entered = true;
+            break;
+        }
+    }
+    assert!(entered, "interference recognised");
+    let plan = scene.cog.plan().expect("a plan");
+    assert_eq!((plan.rule, plan.route), (RuleId::Two, Route::Watch));
+    for _ in 0..150 {
+        target.0 += 0.02;
+        scene.set_peaks(&[(1, 0.5, target), (2, 0.55, distractor)]);
+        scene.step();
+        assert_eq!(scene.out.rule, rule::RULE_TWO);
+    }
+    let p = scene.pose();
+    let centre =
+        shared_types::geometry::pixel_to_ground(&p, &scene.fused.camera, 240.0, 240.0, 0.0)
+            .expect("the image centre sees the ground");
+    let off = (centre.0 - target.0).hypot(centre.1 - target.1);
+    assert!(off < 1.5, "the gated peak is {off} m from the image centre");
+    let back = (p.x - landmark_uav.x).hypot(p.y - landmark_uav.y);
+    assert!(
+        back > 3.0,
+        "flew back to the landmark's pose ({back} m from it)"
+    );
+    assert!(
+        (p.z - start_pose().z).abs() < 0.2,
+        "no climb by default: {}",
+        p.z
+    );
+    // The target dominates again: back to the policy within a window.
+    let recovered = (0..window).any(|_| {
+        scene.set_peaks(&[(1, 0.7, target)]);
+        scene.step().transition == Transition::Recovered
+    });
+    assert!(recovered, "not handed back");
+    assert_eq!(scene.out.mode, mode::NORMAL);
+}
+
+/// Interference beside the target at (10, 0) for 40 frames: the transitions.
+fn interference_for_40_frames(scene: &mut Scene) -> Vec<Transition> {
+    (0..40)
+        .map(|_| {
+            scene.set_peaks(&[(1, 0.5, (10.0, 0.0)), (2, 0.55, (14.0, 3.0))]);
+            scene.step().transition
+        })
+        .collect()
+}
+
+/// CEL(Rules) with Rule 1 in force after the target went under cover for the window.
+fn rule_one_in_force(adjust: impl Fn(&mut CognitionConfig)) -> Scene {
+    let mut cfg = test_config(RuleSet::Both);
+    adjust(&mut cfg);
+    let window = cfg.acm.occlusion_window_frames as usize;
+    let mut scene = Scene::new(
+        cfg,
+        Some(world(&[building(20.0, 0.0, 5.0, 15.0)])),
+        start_pose(),
+    );
+    track(&mut scene, (10.0, 0.0), 20);
+    for _ in 0..window + 5 {
+        scene.occlude();
+        scene.step();
+    }
+    assert_eq!(scene.out.rule, rule::RULE_ONE);
+    scene
+}
+
+#[test]
+fn without_rule_two_on_interference_only_rule_ones_escalation_hands_interference_to_it() {
+    let off = |c: &mut CognitionConfig| c.rule_two.on_interference = false;
+    // In a normal state interference is recognised and left to the policy, as without Rule 2.
+    let mut cfg = test_config(RuleSet::Both);
+    off(&mut cfg);
+    let mut scene = Scene::new(cfg, Some(world(&[])), start_pose());
+    track(&mut scene, (10.0, 0.0), 20);
+    let mut seen = false;
+    for _ in 0..40 {
+        scene.set_peaks(&[(1, 0.5, (10.0, 0.0)), (2, 0.55, (14.0, 3.0))]);
+        scene.step();
+        assert_eq!((scene.out.mode, scene.out.rule), (mode::NORMAL, rule::NONE));
+        seen |= scene.out.anomaly == anomaly::INTENSE_INTERFERENCE;
+    }
+    assert!(seen, "interference recognised");
+    // While Rule 1 acts, the same interference still escalates to Rule 2.
+    let mut scene = rule_one_in_force(off);
+    let switched = Transition::Switched {
+        from: RuleId::One,
+        to: RuleId::Two,
+    };
+    assert!(interference_for_40_frames(&mut scene).contains(&switched));
+    assert_eq!(scene.out.rule, rule::RULE_TWO);
+}
+
+#[test]
+fn without_escalation_on_interference_rule_one_keeps_acting_through_it() {
+    let mut scene = rule_one_in_force(|c| c.aem.escalate_on_interference = false);
+    let transitions = interference_for_40_frames(&mut scene);
+    assert!(
+        transitions.iter().all(|t| matches!(t, Transition::None)),
+        "{transitions:?}"
+    );
+    assert_eq!(scene.out.rule, rule::RULE_ONE);
+    // By default the same frames hand over to Rule 2.
+    let mut scene = rule_one_in_force(|_| {});
+    assert!(interference_for_40_frames(&mut scene)
+        .iter()
+        .any(|t| matches!(
+            t,
+            Transition::Switched {
+                from: RuleId::One,
+                to: RuleId::Two
+            }
+        )));
+}

@@ -1,7 +1,9 @@
 //! Rule 2 (intense interference; paper, Methods, "Predefined expert rules in the RRM"): back to
-//! the landmark along the recorded path (docs/cognition.md, "Rule 2").
+//! the landmark along the recorded path, or, with route "watch", stay with the target's
+//! estimate (docs/cognition.md, "Rule 2").
 
 use super::*;
+use crate::config::RuleTwoRoute;
 
 /// Rule 2 (intense interference): back along the recorded history to the landmark L, where
 /// the target was last seen with confidence, at the altitude it was seen from; face where it
@@ -14,6 +16,11 @@ pub fn plan_rule_two(
 ) -> (Plan, Option<Notice>) {
     let cfg = ctx.cfg;
     let s = &cfg.safety;
+    if cfg.rule_two.route == RuleTwoRoute::Watch {
+        if let Some(plan) = plan_watch(ctx) {
+            return (plan, None);
+        }
+    }
     let Some(l) = landmark else {
         let mut plan = Plan::new(RuleId::Two, Route::InPlace);
         plan.target_estimate = ctx.target_last;
@@ -73,4 +80,39 @@ pub fn plan_rule_two(
         }
     }
     (plan, None)
+}
+
+/// Rule 2, route "watch": where the look-alikes are, the target is the peak the target gate
+/// holds (docs/cognition.md, "The target gate"), so instead of flying back to the landmark
+/// while the target walks on, keep the gate's peak (each frame the AEM hands its position to
+/// the watch; with none, the last confident sighting moved along its heading) at the image
+/// centre until it dominates again. `None` without a target estimate.
+fn plan_watch(ctx: &PlanContext) -> Option<Plan> {
+    let cfg = ctx.cfg;
+    let r1 = &cfg.rule_one;
+    let from = ctx.target_last?;
+    let ceiling = ctx.world.map_or(f32::INFINITY, |w| w.ceiling(&cfg.safety));
+    let climb = (ctx.pose.z + cfg.rule_two.watch_climb_m)
+        .min(ceiling)
+        .max(ctx.pose.z);
+    let mut plan = Plan::new(RuleId::Two, Route::Watch);
+    let watch = Watch {
+        from,
+        velocity: ctx.target_velocity.unwrap_or((0.0, 0.0)),
+        hidden_s: ctx.seconds_since_seen.max(0.0),
+        frame_s: 1.0 / cfg.frame_rate_hz,
+        horizon_s: r1.watch_horizon_s,
+        lead_max_m: r1.watch_lead_max_m.unwrap_or(r1.target_lead_max_m),
+        altitude_m: climb,
+        climb_altitude_m: climb,
+        rearm_s: r1.watch_rearm_s,
+        return_altitude_m: ctx.pose.z,
+        reacquired: false,
+        camera: ctx.camera,
+        cover: None,
+    };
+    plan.target_estimate = Some(watch.predicted());
+    plan.face_point = plan.target_estimate;
+    plan.watch = Some(watch);
+    Some(plan)
 }
