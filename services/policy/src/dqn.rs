@@ -570,16 +570,18 @@ mod tests {
         d
     }
 
-    fn learner(store_all: bool) -> Learner {
+    /// A learner on a small network (8 hidden units, seed 1) with the given training settings.
+    fn small_learner(cfg: TrainConfig) -> Learner {
         let net = QNetwork::new(&[POLICY_STATE_DIM, 8, NUM_ACTIONS], 1);
-        Learner::new(
-            net,
-            TrainConfig {
-                store_all,
-                learn_start: 1_000_000,
-                ..TrainConfig::default()
-            },
-        )
+        Learner::new(net, cfg)
+    }
+
+    fn learner(store_all: bool) -> Learner {
+        small_learner(TrainConfig {
+            store_all,
+            learn_start: 1_000_000,
+            ..TrainConfig::default()
+        })
     }
 
     #[test]
@@ -633,18 +635,20 @@ mod tests {
         assert!((l.epsilon() - 0.05).abs() < 1e-6);
     }
 
+    /// Learning from the first 32 stored transitions, with no bootstrap.
+    fn fixed_buffer_config() -> TrainConfig {
+        TrainConfig {
+            learn_start: 32,
+            learning_rate: 1e-3,
+            gamma: 0.0,
+            ..TrainConfig::default()
+        }
+    }
+
     /// A small learner that learns from the first 32 stored transitions, with no bootstrap.
     fn fixed_buffer_learner(seed: u64) -> Learner {
         let net = QNetwork::new(&[POLICY_STATE_DIM, 16, NUM_ACTIONS], seed);
-        Learner::new(
-            net,
-            TrainConfig {
-                learn_start: 32,
-                learning_rate: 1e-3,
-                gamma: 0.0,
-                ..TrainConfig::default()
-            },
-        )
+        Learner::new(net, fixed_buffer_config())
     }
 
     #[test]
@@ -674,16 +678,12 @@ mod tests {
 
     #[test]
     fn guided_steps_take_the_reference_action_and_are_marked_as_demonstrations() {
-        let net = QNetwork::new(&[POLICY_STATE_DIM, 8, NUM_ACTIONS], 1);
-        let mut l = Learner::new(
-            net,
-            TrainConfig {
-                guide_start: 1.0,
-                guide_decay_steps: 1_000_000,
-                learn_start: 1_000_000,
-                ..TrainConfig::default()
-            },
-        );
+        let mut l = small_learner(TrainConfig {
+            guide_start: 1.0,
+            guide_decay_steps: 1_000_000,
+            learn_start: 1_000_000,
+            ..TrainConfig::default()
+        });
         for _ in 0..20 {
             let c = l.step(&decision(mode::NORMAL, NO_ACTION), 0.0, Some(7));
             assert!(c.guided && !c.explored);
@@ -707,16 +707,12 @@ mod tests {
     #[test]
     fn with_label_all_states_the_agents_own_steps_carry_the_reference_action_too() {
         for label_all_states in [false, true] {
-            let net = QNetwork::new(&[POLICY_STATE_DIM, 8, NUM_ACTIONS], 1);
-            let mut l = Learner::new(
-                net,
-                TrainConfig {
-                    guide_start: 0.0,
-                    label_all_states,
-                    learn_start: 1_000_000,
-                    ..TrainConfig::default()
-                },
-            );
+            let mut l = small_learner(TrainConfig {
+                guide_start: 0.0,
+                label_all_states,
+                learn_start: 1_000_000,
+                ..TrainConfig::default()
+            });
             for _ in 0..10 {
                 let c = l.step(&decision(mode::NORMAL, NO_ACTION), 0.0, Some(3));
                 assert!(!c.guided);
@@ -771,15 +767,11 @@ mod tests {
 
     #[test]
     fn the_teachers_evaluation_of_the_students_own_action_is_part_of_its_reward() {
-        let net = QNetwork::new(&[POLICY_STATE_DIM, 8, NUM_ACTIONS], 1);
-        let mut l = Learner::new(
-            net,
-            TrainConfig {
-                teacher_reward: 0.5,
-                learn_start: 1_000_000,
-                ..TrainConfig::default()
-            },
-        );
+        let mut l = small_learner(TrainConfig {
+            teacher_reward: 0.5,
+            learn_start: 1_000_000,
+            ..TrainConfig::default()
+        });
         let reference = FlightAction::Forward.index();
         let mut taken = Vec::new();
         for _ in 0..30 {
@@ -892,15 +884,7 @@ mod tests {
             head_hidden: 16,
         };
         let net = TransformerQ::new(&cfg, NUM_ACTIONS, 2).unwrap();
-        let mut l = Learner::new(
-            net,
-            TrainConfig {
-                learn_start: 32,
-                learning_rate: 1e-3,
-                gamma: 0.0,
-                ..TrainConfig::default()
-            },
-        );
+        let mut l = Learner::new(net, fixed_buffer_config());
         let mut s = vec![0.0f32; POLICY_STATE_DIM];
         for k in 0..64 {
             let sign = if k % 2 == 0 { 1.0 } else { -1.0 };
