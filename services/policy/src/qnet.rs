@@ -235,15 +235,49 @@ pub(crate) fn dot(a: &[f32], b: &[f32]) -> f32 {
     sum
 }
 
-/// Adam (Kingma & Ba) with gradient-norm clipping.
+/// Adam's settings (Kingma & Ba) with gradient-norm clipping, and the number of updates
+/// made. Both networks' optimisers (`Adam`, `transformer::FlatAdam`) count their steps in it.
 #[derive(Debug, Clone)]
-pub struct Adam {
+pub struct AdamSettings {
     pub lr: f32,
     pub beta1: f32,
     pub beta2: f32,
     pub eps: f32,
     pub clip_norm: f32,
     pub t: u64,
+}
+
+impl AdamSettings {
+    /// Learning rate `lr`, beta1 0.9, beta2 0.999, eps 1e-8, gradients clipped to norm 10;
+    /// no update made yet.
+    pub fn new(lr: f32) -> AdamSettings {
+        AdamSettings {
+            lr,
+            beta1: 0.9,
+            beta2: 0.999,
+            eps: 1e-8,
+            clip_norm: 10.0,
+            t: 0,
+        }
+    }
+
+    /// Counts one more update and returns its constants for a gradient of norm `norm`
+    /// (scaled down to `clip_norm` when it is longer).
+    pub(crate) fn next_step(&mut self, norm: f32) -> AdamStep {
+        let scale = if norm > self.clip_norm {
+            self.clip_norm / norm
+        } else {
+            1.0
+        };
+        self.t += 1;
+        AdamStep::new((self.lr, self.beta1, self.beta2, self.eps), self.t, scale)
+    }
+}
+
+/// Adam (Kingma & Ba) with gradient-norm clipping.
+#[derive(Debug, Clone)]
+pub struct Adam {
+    pub settings: AdamSettings,
     pub m: Gradients,
     pub v: Gradients,
 }
@@ -251,12 +285,7 @@ pub struct Adam {
 impl Adam {
     pub fn new(net: &QNetwork, lr: f32) -> Adam {
         Adam {
-            lr,
-            beta1: 0.9,
-            beta2: 0.999,
-            eps: 1e-8,
-            clip_norm: 10.0,
-            t: 0,
+            settings: AdamSettings::new(lr),
             m: net.zero_gradients(),
             v: net.zero_gradients(),
         }
@@ -271,13 +300,7 @@ impl Adam {
                 .map(|x| x * x)
                 .sum::<f32>()
                 .sqrt();
-        let scale = if norm > self.clip_norm {
-            self.clip_norm / norm
-        } else {
-            1.0
-        };
-        self.t += 1;
-        let k = AdamStep::new((self.lr, self.beta1, self.beta2, self.eps), self.t, scale);
+        let k = self.settings.next_step(norm);
         for (i, layer) in net.layers.iter_mut().enumerate() {
             k.apply(&mut layer.w, &g.w[i], &mut self.m.w[i], &mut self.v.w[i]);
             k.apply(&mut layer.b, &g.b[i], &mut self.m.b[i], &mut self.v.b[i]);

@@ -20,7 +20,7 @@
 //! copy and the weights file see a single slice.
 
 use crate::model::{Architecture, QModel};
-use crate::qnet::{dot, init_uniform};
+use crate::qnet::{dot, init_uniform, AdamSettings};
 use serde::{Deserialize, Serialize};
 use shared_types::state::layout;
 use shared_types::{GRID_CELLS, HISTORY, PEAK_STATE_DIM, POLICY_STATE_DIM};
@@ -864,12 +864,7 @@ impl TransformerQ {
 /// update as `qnet::Adam`.
 #[derive(Debug, Clone)]
 pub struct FlatAdam {
-    pub lr: f32,
-    pub beta1: f32,
-    pub beta2: f32,
-    pub eps: f32,
-    pub clip_norm: f32,
-    pub t: u64,
+    pub settings: AdamSettings,
     pub m: Vec<f32>,
     pub v: Vec<f32>,
 }
@@ -877,26 +872,17 @@ pub struct FlatAdam {
 impl FlatAdam {
     pub fn new(n: usize, lr: f32) -> FlatAdam {
         FlatAdam {
-            lr,
-            beta1: 0.9,
-            beta2: 0.999,
-            eps: 1e-8,
-            clip_norm: 10.0,
-            t: 0,
+            settings: AdamSettings::new(lr),
             m: vec![0.0; n],
             v: vec![0.0; n],
         }
     }
 
+    /// One update of `params` with the gradient `g`.
     pub fn step(&mut self, params: &mut [f32], g: &[f32]) {
         let norm = g.iter().map(|x| x * x).sum::<f32>().sqrt();
-        let scale = if norm > self.clip_norm {
-            self.clip_norm / norm
-        } else {
-            1.0
-        };
-        self.t += 1;
-        crate::qnet::AdamStep::new((self.lr, self.beta1, self.beta2, self.eps), self.t, scale)
+        self.settings
+            .next_step(norm)
             .apply(params, g, &mut self.m, &mut self.v);
     }
 }
