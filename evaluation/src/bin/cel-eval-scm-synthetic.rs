@@ -5,23 +5,10 @@
 //!
 //!     cargo run --release -p cel-evaluation --bin cel-eval-scm-synthetic [-- SEEDS]
 
-use cel_memory::synthetic::{add_blob, generate, SceneConfig, SyntheticFrame};
-use cel_memory::{
-    evaluate_sequence, EvalConfig, MemoryConfig, SequenceMetrics, SequentialMemory, View,
-};
+use cel_memory::synthetic::{add_transient, generate, without_motion, SceneConfig, SyntheticFrame};
+use cel_memory::{evaluate_sequence, EvalConfig, MemoryConfig, SequenceMetrics, SequentialMemory};
 use clap::Parser;
 use shared_types::{FusedState, Message};
-
-/// Fast UAV motion: the target crosses blocks every frame or two.
-fn fast(seed: u64) -> SceneConfig {
-    SceneConfig {
-        follow_wobble_m: 6.0,
-        wobble_period_frames: 8.0,
-        yaw_period_frames: 10.0,
-        yaw_swing_deg: 15.0,
-        ..SceneConfig::interference(seed)
-    }
-}
 
 /// A third of the interference's distractors.
 fn moderate(seed: u64) -> SceneConfig {
@@ -44,27 +31,6 @@ fn image_speed(frames: &[SyntheticFrame]) -> f32 {
     sum / n.max(1) as f32
 }
 
-/// The same frames with the poses withheld (every map claims the first frame's pose), and the
-/// target's ground position re-derived for that pose: the memory cannot compensate motion.
-fn without_motion(
-    frames: &[SyntheticFrame],
-) -> Vec<(shared_types::SimilarityMap, Option<[f32; 2]>)> {
-    let mem = MemoryConfig::default();
-    let pose = frames[0].map.pose;
-    frames
-        .iter()
-        .map(|f| {
-            let mut map = f.map;
-            map.pose = pose;
-            let target = View::new(&pose, &map.camera, &mem)
-                .ok()
-                .zip(f.target_grid)
-                .and_then(|(v, g)| v.grid_to_ground(g[0], g[1], 0.0));
-            (map, target)
-        })
-        .collect()
-}
-
 fn run(
     name: &str,
     scene: fn(u64) -> SceneConfig,
@@ -79,7 +45,7 @@ fn run(
         let frames = generate(&scene(seed));
         speed += image_speed(&frames) / seeds as f32;
         let m = if static_poses {
-            let f = without_motion(&frames);
+            let f = without_motion(&frames, &mem);
             evaluate_sequence(&mem, &eval, f.iter().map(|(m, t)| (m, *t)))?
         } else {
             evaluate_sequence(&mem, &eval, frames.iter().map(|f| (&f.map, Some(f.target))))?
@@ -107,24 +73,7 @@ fn fig_6a(noise: f32) -> Result<(), Box<dyn std::error::Error>> {
         ..SceneConfig::clean(3)
     });
     let at = 20;
-    let tg = frames[at].target_grid.ok_or("target out of view")?;
-    let g = [
-        if tg[0] < 7.5 {
-            tg[0] + 5.0
-        } else {
-            tg[0] - 5.0
-        },
-        tg[1],
-    ];
-    let view = View::new(&frames[at].map.pose, &frames[at].map.camera, &cfg)?;
-    let world = view
-        .grid_to_ground(g[0], g[1], 0.0)
-        .ok_or("off the ground")?;
-    for f in frames.iter_mut().skip(at).take(2) {
-        let v = View::new(&f.map.pose, &f.map.camera, &cfg)?;
-        let gg = v.ground_to_grid(world, 0.0).ok_or("behind")?;
-        add_blob(&mut f.map.values, gg, 0.95, 0.6);
-    }
+    let world = add_transient(&mut frames, at, &cfg)?;
     let near = |out: &FusedState, p: [f32; 2]| {
         out.tracked[..out.n_tracked as usize]
             .iter()
@@ -192,10 +141,15 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         false,
     )?;
     run("interference", SceneConfig::interference, seeds, false)?;
-    run("interference, fast UAV motion", fast, seeds, false)?;
+    run(
+        "interference, fast UAV motion",
+        SceneConfig::fast_motion,
+        seeds,
+        false,
+    )?;
     run(
         "interference, fast motion, poses withheld (ablation)",
-        fast,
+        SceneConfig::fast_motion,
         seeds,
         true,
     )?;

@@ -8,7 +8,7 @@
 //! noise, and values below a perception-like floor are zeroed. Deterministic for a given seed.
 
 use crate::config::MemoryConfig;
-use crate::projection::View;
+use crate::projection::{GeometryError, View};
 use shared_types::geometry::intrinsics_for;
 use shared_types::{Header, Message, SimilarityMap, UavPose, GRID, GRID_CELLS};
 
@@ -95,6 +95,18 @@ impl SceneConfig {
             ..Self::clean(seed)
         }
     }
+
+    /// Interference with fast UAV motion: the target crosses a block or more per frame in the
+    /// image.
+    pub fn fast_motion(seed: u64) -> Self {
+        SceneConfig {
+            follow_wobble_m: 6.0,
+            wobble_period_frames: 8.0,
+            yaw_period_frames: 10.0,
+            yaw_swing_deg: 15.0,
+            ..Self::interference(seed)
+        }
+    }
 }
 
 /// A distractor present in a frame.
@@ -120,6 +132,74 @@ pub struct SyntheticFrame {
 
 /// The synthetic scenes' generator: the workspace's SplitMix64.
 pub use shared_types::rng::SplitMix64 as Rng;
+
+/// The maps of `frames` with the poses withheld (every map claims the first frame's pose), each
+/// with the target's ground position re-derived for that pose (`None` where it does not
+/// project): the memory cannot compensate the UAV's motion.
+pub fn without_motion(
+    frames: &[SyntheticFrame],
+    mem: &MemoryConfig,
+) -> Vec<(SimilarityMap, Option<[f32; 2]>)> {
+    let Some(first) = frames.first() else {
+        return Vec::new();
+    };
+    let pose = first.map.pose;
+    frames
+        .iter()
+        .map(|f| {
+            let mut map = f.map;
+            map.pose = pose;
+            let target = View::new(&pose, &map.camera, mem)
+                .ok()
+                .zip(f.target_grid)
+                .and_then(|(v, g)| v.grid_to_ground(g[0], g[1], 0.0));
+            (map, target)
+        })
+        .collect()
+}
+
+/// Why [`add_transient`] could not place its distractor.
+#[derive(Debug, thiserror::Error)]
+pub enum TransientError {
+    #[error("target out of view")]
+    TargetOutOfView,
+    #[error("off the ground")]
+    OffTheGround,
+    #[error("behind")]
+    Behind,
+    #[error(transparent)]
+    Geometry(#[from] GeometryError),
+}
+
+/// Adds Fig. 6a's transient distractor to `frames`: a blob as similar as the target can be
+/// (0.95) in the two frames from frame `at`, at the ground point five blocks across the image
+/// from where the target is in frame `at`. Returns that ground point.
+pub fn add_transient(
+    frames: &mut [SyntheticFrame],
+    at: usize,
+    mem: &MemoryConfig,
+) -> Result<[f32; 2], TransientError> {
+    let first = frames.get(at).ok_or(TransientError::TargetOutOfView)?;
+    let tg = first.target_grid.ok_or(TransientError::TargetOutOfView)?;
+    let g = [
+        if tg[0] < 7.5 {
+            tg[0] + 5.0
+        } else {
+            tg[0] - 5.0
+        },
+        tg[1],
+    ];
+    let view = View::new(&first.map.pose, &first.map.camera, mem)?;
+    let world = view
+        .grid_to_ground(g[0], g[1], 0.0)
+        .ok_or(TransientError::OffTheGround)?;
+    for f in frames.iter_mut().skip(at).take(2) {
+        let v = View::new(&f.map.pose, &f.map.camera, mem)?;
+        let gg = v.ground_to_grid(world, 0.0).ok_or(TransientError::Behind)?;
+        add_blob(&mut f.map.values, gg, 0.95, 0.6);
+    }
+    Ok(world)
+}
 
 /// The UAV pose of frame `t` following `target`.
 pub fn follow_pose(cfg: &SceneConfig, t: usize, target: [f32; 2]) -> UavPose {

@@ -1,10 +1,12 @@
 //! Behaviour of the SCM on synthetic sequences: a UAV moving with known poses over a ground
 //! plane, a persistent true target, transient distractors and noise.
 
-use cel_memory::synthetic::{add_blob, generate, SceneConfig, SyntheticFrame};
+use cel_memory::synthetic::{
+    add_blob, add_transient, generate, without_motion, SceneConfig, SyntheticFrame,
+};
 use cel_memory::{
     evaluate_sequence, peak_cognition, EvalConfig, MemoryConfig, MemoryError, ResetReason,
-    SequenceMetrics, SequentialMemory, View,
+    SequenceMetrics, SequentialMemory,
 };
 use shared_types::{FusedState, Message, PeakSet, SimilarityMap, GRID_CELLS, HISTORY};
 
@@ -64,38 +66,14 @@ fn fused_does_not_lose_to_raw_on_a_clean_sequence() {
     assert!(m.fused_pseudo_peaks <= m.raw_pseudo_peaks, "{m:?}");
 }
 
-/// Fast UAV motion (the target crosses more than a block per frame in the image).
-fn fast(seed: u64) -> SceneConfig {
-    SceneConfig {
-        follow_wobble_m: 6.0,
-        wobble_period_frames: 8.0,
-        yaw_period_frames: 10.0,
-        yaw_swing_deg: 15.0,
-        ..SceneConfig::interference(seed)
-    }
-}
-
 #[test]
 fn projecting_the_history_with_the_poses_beats_ignoring_the_uav_motion() {
     let mem = MemoryConfig::default();
-    let with_poses = metrics(fast, &mem);
+    let with_poses = metrics(SceneConfig::fast_motion, &mem);
     // The same maps, every one claiming the first pose: no motion compensation possible.
     let mut withheld = SequenceMetrics::default();
     for seed in 0..SEEDS {
-        let frames = generate(&fast(seed));
-        let pose = frames[0].map.pose;
-        let maps: Vec<(SimilarityMap, Option<[f32; 2]>)> = frames
-            .iter()
-            .map(|f| {
-                let mut map = f.map;
-                map.pose = pose;
-                let view = View::new(&pose, &map.camera, &mem).expect("valid camera");
-                let target = f
-                    .target_grid
-                    .and_then(|g| view.grid_to_ground(g[0], g[1], 0.0));
-                (map, target)
-            })
-            .collect();
+        let maps = without_motion(&generate(&SceneConfig::fast_motion(seed)), &mem);
         let m = evaluate_sequence(
             &mem,
             &EvalConfig::default(),
@@ -127,23 +105,7 @@ fn tracked_near(out: &FusedState, world: [f32; 2], radius: f32) -> Option<(u32, 
 /// target's track per frame and that of the transient's track from `at` while it exists.
 fn target_and_transient(scene: SceneConfig, at: usize) -> (Vec<f32>, Vec<f32>) {
     let mut frames = generate(&scene);
-    let cfg = MemoryConfig::default();
-    let tg = frames[at].target_grid.expect("target in view");
-    let g = [
-        if tg[0] < 7.5 {
-            tg[0] + 5.0
-        } else {
-            tg[0] - 5.0
-        },
-        tg[1],
-    ];
-    let view = View::new(&frames[at].map.pose, &frames[at].map.camera, &cfg).expect("camera");
-    let world = view.grid_to_ground(g[0], g[1], 0.0).expect("on the ground");
-    for f in frames.iter_mut().skip(at).take(2) {
-        let v = View::new(&f.map.pose, &f.map.camera, &cfg).expect("camera");
-        let gg = v.ground_to_grid(world, 0.0).expect("in front");
-        add_blob(&mut f.map.values, gg, 0.95, 0.6);
-    }
+    let world = add_transient(&mut frames, at, &MemoryConfig::default()).expect("transient");
     let mut mem = new_memory();
     let mut out = fused();
     let mut target_c = Vec::new();
