@@ -152,14 +152,7 @@ fn run(args: &Args) -> Result<(), String> {
         }
         let frame = ppm::read(&args.dir.join(&row.file)).map_err(|e| e.to_string())?;
         let s = engine
-            .compute(
-                &frame.rgb,
-                frame.width,
-                frame.height,
-                frame.stride(),
-                &mut values,
-                &mut best,
-            )
+            .compute_image(&frame, &mut values, &mut best)
             .map_err(|e| format!("{}: {e}", row.file))?;
         let raw = *engine.raw_values();
         if row.cx < 0.0 {

@@ -21,6 +21,7 @@
 
 use crate::config::{ConfigError, PerceptionConfig};
 use crate::features::{add_votes, gradient, FeatureParts, FeatureTransform};
+use crate::synthetic::Image;
 use faer::linalg::matmul::matmul;
 use faer::{Accum, MatMut, MatRef, Par};
 use shared_types::{
@@ -499,6 +500,23 @@ impl SimilarityEngine {
         let mut guarded = self.weigh_background();
         guarded += self.extract_window_features();
         Ok(self.score_windows(values, best_template, guarded))
+    }
+
+    /// [`SimilarityEngine::compute`] on a whole [`Image`] (its own size and stride).
+    pub fn compute_image(
+        &mut self,
+        frame: &Image,
+        values: &mut [f32; GRID_CELLS],
+        best_template: &mut [u8; GRID_CELLS],
+    ) -> Result<FrameStats, PerceptionError> {
+        self.compute(
+            &frame.rgb,
+            frame.width,
+            frame.height,
+            frame.stride(),
+            values,
+            best_template,
+        )
     }
 
     /// Raw histograms per cell of the frame.

@@ -48,14 +48,7 @@ fn map(engine: &mut SimilarityEngine, frame: &Image) -> Map {
     let mut values = [f32::NAN; GRID_CELLS];
     let mut best = [255u8; GRID_CELLS];
     let stats = engine
-        .compute(
-            &frame.rgb,
-            frame.width,
-            frame.height,
-            frame.stride(),
-            &mut values,
-            &mut best,
-        )
+        .compute_image(frame, &mut values, &mut best)
         .expect("map");
     Map {
         values,

@@ -98,14 +98,7 @@ fn computing_a_map_allocates_nothing() {
         let mut best = [0u8; GRID_CELLS];
         let n = allocations_in(|| {
             for f in &frames {
-                let stats = engine.compute(
-                    &f.rgb,
-                    f.width,
-                    f.height,
-                    f.stride(),
-                    &mut values,
-                    &mut best,
-                );
+                let stats = engine.compute_image(f, &mut values, &mut best);
                 assert!(stats.is_ok());
             }
         });
