@@ -122,30 +122,15 @@ pub(crate) fn push_walker(out: &mut Vec<Tri>, w: &Walker) {
             alt: w.alt,
         },
     };
-    push_box(
-        out,
-        [w.x, w.y, 0.42],
-        [0.12, 0.2, 0.42],
-        w.heading,
-        [45, 45, 60],
-        Pattern::Flat,
-    );
-    push_box(
-        out,
-        [w.x, w.y, 1.15],
-        [0.14, 0.25, 0.32],
-        w.heading,
-        w.shirt,
-        shirt_pattern,
-    );
-    push_box(
-        out,
-        [w.x, w.y, 1.6],
-        [0.11, 0.11, 0.12],
-        w.heading,
-        [225, 185, 150],
-        Pattern::Flat,
-    );
+    // (centre height, half extents, colour, pattern) of the legs, the shirt and the head.
+    let parts = [
+        (0.42, [0.12, 0.2, 0.42], [45, 45, 60], Pattern::Flat),
+        (1.15, [0.14, 0.25, 0.32], w.shirt, shirt_pattern),
+        (1.6, [0.11, 0.11, 0.12], [225, 185, 150], Pattern::Flat),
+    ];
+    for (z, half, colour, pattern) in parts {
+        push_box(out, [w.x, w.y, z], half, w.heading, colour, pattern);
+    }
     if w.umbrella {
         push_disc(out, [w.x, w.y, 2.1], 0.75, [30, 30, 120], [200, 200, 40]);
     }
