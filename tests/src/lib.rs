@@ -229,7 +229,6 @@ pub fn loop_pipeline(scratch: &Scratch, name: &str, edit: impl Fn(String) -> Str
     path
 }
 
-/// The stand-in scenario file.
 /// The arguments of `cel run` for `pipeline` on `scenario` in `domain`, with its run directory
 /// at `out`, followed by `extra`.
 pub fn cel_run_args(
@@ -254,6 +253,48 @@ pub fn cel_run_args(
     args
 }
 
+/// `words`, then the CEL(Rules) pipeline on test-1 in `domain` with its run directory at `out`
+/// and its JSON report at `json`, then `extra`.
+fn cel_rules_args(
+    words: &[&str],
+    domain: &str,
+    out: &Path,
+    json: &Path,
+    extra: &[&str],
+) -> Vec<String> {
+    let ws = workspace();
+    let mut args: Vec<String> = words.iter().map(|w| w.to_string()).collect();
+    args.extend([
+        "--pipeline".into(),
+        ws.join("orchestrator/pipelines/cel-rules.toml")
+            .display()
+            .to_string(),
+        "--scenario".into(),
+        ws.join("scenarios/test-1.toml").display().to_string(),
+        "--domain".into(),
+        domain.into(),
+        "--out".into(),
+        out.display().to_string(),
+        "--json".into(),
+        json.display().to_string(),
+    ]);
+    args.extend(extra.iter().map(|a| a.to_string()));
+    args
+}
+
+/// The arguments of `cel bench` on the CEL(Rules) pipeline and test-1 for `frames` frames in
+/// `domain`, its run directory at `out` and its JSON report at `json`, followed by `extra`.
+pub fn cel_bench_args(
+    frames: u64,
+    domain: &str,
+    out: &Path,
+    json: &Path,
+    extra: &[&str],
+) -> Vec<String> {
+    let frames = frames.to_string();
+    cel_rules_args(&["bench", "--frames", &frames], domain, out, json, extra)
+}
+
 /// The arguments of `cel conformance STAGE` on the CEL(Rules) pipeline and test-1 in `domain`,
 /// its run directory and JSON report in `scratch` (the report at the returned path), followed
 /// by `extra`, then `-- command` when a command is given.
@@ -264,25 +305,9 @@ pub fn conformance_args(
     extra: &[&str],
     command: &[&str],
 ) -> (Vec<String>, PathBuf) {
-    let ws = workspace();
     let json = scratch.path("report.json");
-    let mut args: Vec<String> = vec![
-        "conformance".into(),
-        stage.into(),
-        "--pipeline".into(),
-        ws.join("orchestrator/pipelines/cel-rules.toml")
-            .display()
-            .to_string(),
-        "--scenario".into(),
-        ws.join("scenarios/test-1.toml").display().to_string(),
-        "--domain".into(),
-        domain.into(),
-        "--out".into(),
-        scratch.path("out").display().to_string(),
-        "--json".into(),
-        json.display().to_string(),
-    ];
-    args.extend(extra.iter().map(|a| a.to_string()));
+    let out = scratch.path("out");
+    let mut args = cel_rules_args(&["conformance", stage], domain, &out, &json, extra);
     if !command.is_empty() {
         args.push("--".into());
         args.extend(command.iter().map(|a| a.to_string()));
@@ -290,6 +315,7 @@ pub fn conformance_args(
     (args, json)
 }
 
+/// The stand-in scenario file.
 pub fn stand_in_scenario() -> String {
     workspace()
         .join("tests/scenarios/stand-in.toml")
@@ -313,4 +339,64 @@ pub fn read_output_json(path: &Path, status: &ExitStatus, output: &str) -> serde
 pub fn read_json(path: &Path) -> serde_json::Value {
     let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_bench_and_conformance_arguments_name_the_cel_rules_pipeline_on_test_1() {
+        let ws = workspace();
+        let pipeline = ws.join("orchestrator/pipelines/cel-rules.toml");
+        let scenario = ws.join("scenarios/test-1.toml");
+        let args = cel_bench_args(
+            60,
+            "d",
+            Path::new("/o"),
+            Path::new("/j.json"),
+            &["--cpus", "0"],
+        );
+        let want = [
+            "bench",
+            "--frames",
+            "60",
+            "--pipeline",
+            pipeline.to_str().unwrap_or_default(),
+            "--scenario",
+            scenario.to_str().unwrap_or_default(),
+            "--domain",
+            "d",
+            "--out",
+            "/o",
+            "--json",
+            "/j.json",
+            "--cpus",
+            "0",
+        ];
+        assert_eq!(args, want);
+        let scratch = Scratch::new("args");
+        let (args, json) = conformance_args("memory", "d", &scratch, &["--frames", "20"], &["x"]);
+        assert_eq!(json, scratch.path("report.json"));
+        let out = scratch.path("out");
+        let want = [
+            "conformance",
+            "memory",
+            "--pipeline",
+            pipeline.to_str().unwrap_or_default(),
+            "--scenario",
+            scenario.to_str().unwrap_or_default(),
+            "--domain",
+            "d",
+            "--out",
+            out.to_str().unwrap_or_default(),
+            "--json",
+            json.to_str().unwrap_or_default(),
+            "--frames",
+            "20",
+            "--",
+            "x",
+        ];
+        assert_eq!(args, want);
+    }
 }

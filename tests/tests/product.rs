@@ -115,28 +115,7 @@ fn cel_bench_reports_the_real_pipeline_pinned_to_one_cpu() {
     let domain = unique_domain("bench");
     let out = scratch.path("bench");
     let json = scratch.path("bench.json");
-    let pipeline = workspace().join("orchestrator/pipelines/cel-rules.toml");
-    let scenario = workspace().join("scenarios/test-1.toml");
-    let args: Vec<String> = [
-        "bench",
-        "--pipeline",
-        pipeline.to_str().unwrap(),
-        "--scenario",
-        scenario.to_str().unwrap(),
-        "--frames",
-        "90",
-        "--cpus",
-        "0",
-        "--domain",
-        &domain,
-        "--out",
-        out.to_str().unwrap(),
-        "--json",
-        json.to_str().unwrap(),
-    ]
-    .iter()
-    .map(|s| s.to_string())
-    .collect();
+    let args = cel_bench_args(90, &domain, &out, &json, &["--cpus", "0"]);
     let (status, stdout, stderr) = run_cel(&args, &scratch, "bench", Duration::from_secs(120));
     assert!(
         status.success(),

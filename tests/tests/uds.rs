@@ -120,34 +120,11 @@ fn a_stage_whose_publisher_never_comes_names_the_socket_and_exits_with_the_runti
 #[test]
 fn cel_bench_over_sockets_reports_its_transport_and_five_hops_and_compares_with_iceoryx2() {
     let scratch = Scratch::new("uds-bench");
-    let pipeline = workspace().join("orchestrator/pipelines/cel-rules.toml");
-    let scenario = workspace().join("scenarios/test-1.toml");
     let bench = |transport: &str| {
         let domain = unique_domain(&format!("uds-bench-{transport}"));
         let json = scratch.path(&format!("{transport}.json"));
-        let args: Vec<String> = [
-            "bench",
-            "--pipeline",
-            pipeline.to_str().unwrap(),
-            "--scenario",
-            scenario.to_str().unwrap(),
-            "--frames",
-            "60",
-            "--transport",
-            transport,
-            "--domain",
-            &domain,
-            "--out",
-            scratch
-                .path(&format!("bench-{transport}"))
-                .to_str()
-                .unwrap(),
-            "--json",
-            json.to_str().unwrap(),
-        ]
-        .iter()
-        .map(|s| s.to_string())
-        .collect();
+        let out = scratch.path(&format!("bench-{transport}"));
+        let args = cel_bench_args(60, &domain, &out, &json, &["--transport", transport]);
         let tag = format!("bench-{transport}");
         let (status, stdout, stderr) = run_cel(&args, &scratch, &tag, Duration::from_secs(120));
         assert!(
