@@ -1673,8 +1673,12 @@ pub fn run(opts: &ConformanceOptions) -> Result<ConformanceReport, ConformanceEr
 
 type Checked = (Vec<Check>, ConformanceReport);
 
-/// The functional checks, skipped when the harness cannot join the candidate.
-const FUNCTIONAL_CHECKS: [&str; 8] = [
+/// Every check of `cel conformance`, in the order of its report: the candidate's services
+/// against the contract (`services`, `types`, `qos`), the functional checks, then `sigterm`.
+pub const CHECKS: [&str; 12] = [
+    "services",
+    "types",
+    "qos",
     "ports",
     "heartbeat",
     "answers",
@@ -1683,7 +1687,12 @@ const FUNCTIONAL_CHECKS: [&str; 8] = [
     "order",
     "latency",
     "payload",
+    "sigterm",
 ];
+
+/// The functional checks (`ports` to `payload`), skipped when the harness cannot join the
+/// candidate.
+const FUNCTIONAL_CHECKS: &[&str] = CHECKS.split_at(3).1.split_at(8).0;
 
 /// What the steps of a check share: the options, the harness's node, the run, when the
 /// candidate started and the stage's input and output services.
@@ -2214,6 +2223,23 @@ fn judge_simulator(obs: &Observed, budget: Duration) -> (Vec<Check>, Vec<u64>, V
 mod tests {
     use super::*;
     use crate::harness_error::source_as;
+
+    #[test]
+    fn the_functional_checks_are_those_from_ports_to_payload() {
+        assert_eq!(
+            FUNCTIONAL_CHECKS,
+            [
+                "ports",
+                "heartbeat",
+                "answers",
+                "header",
+                "trace",
+                "order",
+                "latency",
+                "payload"
+            ]
+        );
+    }
 
     fn header(frame_id: u64, stages: &[StageId]) -> Header {
         let mut h = Header {

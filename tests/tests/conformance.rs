@@ -2,6 +2,7 @@
 //! (each fails the check it breaks, by name), through the real binaries.
 
 use cel_integration_tests::*;
+use cel_orchestrator::conformance::CHECKS;
 use std::time::Duration;
 
 /// Runs `cel conformance STAGE ... -- CMD` in a fresh domain; returns (exit code, report, output).
@@ -30,21 +31,6 @@ fn check<'a>(report: &'a serde_json::Value, name: &str) -> &'a serde_json::Value
         .and_then(|c| c.iter().find(|c| c["name"] == name))
         .unwrap_or_else(|| panic!("no check '{name}' in {report:#}"))
 }
-
-const CHECKS: [&str; 12] = [
-    "services",
-    "types",
-    "qos",
-    "ports",
-    "heartbeat",
-    "answers",
-    "header",
-    "trace",
-    "order",
-    "latency",
-    "payload",
-    "sigterm",
-];
 
 #[test]
 fn all_five_of_our_stages_pass_conformance() {
