@@ -10,7 +10,7 @@ pub mod tools;
 pub mod train;
 
 use crate::pipeline::Pipeline;
-use crate::run::RunSummary;
+use crate::run::{RunOptions, RunSummary};
 use shared_types::Domain;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -36,6 +36,14 @@ pub fn bad_input(message: impl std::fmt::Display) -> ExitCode {
 fn run_failed(message: impl std::fmt::Display) -> ExitCode {
     eprintln!("cel: {message}");
     ExitCode::from(code::RUN_FAILED)
+}
+
+/// Runs `opts` to its summary and the summary's JSON; where the run cannot be made, says why
+/// (exit 1).
+fn run_to_summary(opts: &RunOptions) -> Result<(RunSummary, String), ExitCode> {
+    let summary = crate::run::run(opts).map_err(run_failed)?;
+    let json = serde_json::to_string_pretty(&summary).unwrap_or_default();
+    Ok((summary, json))
 }
 
 /// The pipeline file, or exit 2.

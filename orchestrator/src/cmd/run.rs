@@ -1,11 +1,11 @@
 //! `cel run`: episodes of a pipeline on a scenario; the summary printed and written.
 
 use super::{
-    bad_input, choose_domain, code, default_run_dir, load_pipeline, run_failed, summary_exit_code,
-    write_all,
+    bad_input, choose_domain, code, default_run_dir, load_pipeline, run_to_summary,
+    summary_exit_code, write_all,
 };
 use crate::pipeline::Pipeline;
-use crate::run::{render_summary, run, RecordSpec, RunOptions, TimeMode, Timeouts};
+use crate::run::{render_summary, RecordSpec, RunOptions, TimeMode, Timeouts};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Duration;
@@ -95,15 +95,15 @@ pub struct RunArgs {
 
 /// `cel run`.
 pub fn command(args: RunArgs) -> ExitCode {
-    let opts = match options(&args) {
-        Ok(o) => o,
-        Err(code) => return code,
-    };
-    let summary = match run(&opts) {
-        Ok(s) => s,
-        Err(e) => return run_failed(e),
-    };
-    let json = serde_json::to_string_pretty(&summary).unwrap_or_default();
+    match run_and_report(&args) {
+        Ok(code) | Err(code) => code,
+    }
+}
+
+/// The run, its summary printed and written (exit 1 where a file cannot be written).
+fn run_and_report(args: &RunArgs) -> Result<ExitCode, ExitCode> {
+    let opts = options(args)?;
+    let (summary, json) = run_to_summary(&opts)?;
     let text = render_summary(&summary);
     // The summary is printed whatever happens; a file that cannot be written is said and
     // fails the command (a full disk must not pass for a finished run).
@@ -117,9 +117,9 @@ pub fn command(args: RunArgs) -> ExitCode {
     );
     print!("{text}");
     if !written {
-        return ExitCode::from(code::RUN_FAILED);
+        return Ok(ExitCode::from(code::RUN_FAILED));
     }
-    summary_exit_code(&summary)
+    Ok(summary_exit_code(&summary))
 }
 
 /// The run the arguments ask for, every input checked (exit 2 otherwise).

@@ -3,9 +3,9 @@
 
 use super::{
     bad_input, check_scenarios_and_episodes, choose_domain, code, default_run_dir, load_pipeline,
-    parse_setting, run_failed, summary_exit_code, write_all,
+    parse_setting, run_to_summary, summary_exit_code, write_all,
 };
-use crate::run::{render_summary, run, RunOptions, RunSummary, TimeMode, Timeouts};
+use crate::run::{render_summary, RunOptions, RunSummary, TimeMode, Timeouts};
 use crate::train::{self, CurvePoint, TrainingSetup};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -49,24 +49,25 @@ pub struct TrainArgs {
 
 /// `cel train`.
 pub fn command(args: TrainArgs) -> ExitCode {
-    let (opts, training_dir) = match options(&args) {
-        Ok(o) => o,
-        Err(code) => return code,
-    };
-    let summary = match run(&opts) {
-        Ok(s) => s,
-        Err(e) => return run_failed(e),
-    };
-    let json = serde_json::to_string_pretty(&summary).unwrap_or_default();
+    match train_and_report(&args) {
+        Ok(code) | Err(code) => code,
+    }
+}
+
+/// The training run, its summary written, its curve written as SVG and the report printed
+/// (exit 1 where a file cannot be written).
+fn train_and_report(args: &TrainArgs) -> Result<ExitCode, ExitCode> {
+    let (opts, training_dir) = options(args)?;
+    let (summary, json) = run_to_summary(&opts)?;
     let summary_written = write_all(vec![(opts.run_dir.join("summary.json"), json)], None, "");
     let csv = std::fs::read_to_string(training_dir.join("training.csv")).unwrap_or_default();
     let curve = train::read_curve(&csv);
     let svg_written = write_curve_svg(&curve, &opts.pipeline.name, &training_dir);
     print_report(&summary, &curve, &training_dir);
     if !summary_written || !svg_written {
-        return ExitCode::from(code::RUN_FAILED);
+        return Ok(ExitCode::from(code::RUN_FAILED));
     }
-    summary_exit_code(&summary)
+    Ok(summary_exit_code(&summary))
 }
 
 /// The training run the arguments ask for, every input checked (exit 2 otherwise), and the
