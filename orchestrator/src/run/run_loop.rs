@@ -59,13 +59,21 @@ pub(super) struct RunLoop<'o, 'p> {
     sup: Supervisor,
     recorder: Option<RecorderProcess>,
     logs: RunLogs,
-    switch_log: SwitchLog,
     phase: Phase,
+    last_cpu_sample: Instant,
+    gathered: Gathered,
+}
+
+/// What a run has gathered for its summary, handed on whole from [`RunLoop`] to [`Stopped`]:
+/// the frame records of the mode switches, the episodes' results, the latency statistics, why
+/// the run failed, whether it was interrupted, and the frame-control samples.
+#[derive(Default)]
+struct Gathered {
+    switch_log: SwitchLog,
     results: Vec<EpisodeResult>,
     stats: LatencyStats,
     failure: Option<String>,
     interrupted: bool,
-    last_cpu_sample: Instant,
     frame_control: Vec<FrameControl>,
 }
 
@@ -148,14 +156,9 @@ impl<'o, 'p> RunLoop<'o, 'p> {
             sup,
             recorder,
             logs,
-            switch_log: SwitchLog::default(),
             phase: Phase::WaitingForStages { since: now },
-            results: Vec::new(),
-            stats: LatencyStats::default(),
-            failure: None,
-            interrupted: false,
             last_cpu_sample: now,
-            frame_control: Vec::new(),
+            gathered: Gathered::default(),
         })
     }
 
@@ -203,12 +206,12 @@ impl<'o, 'p> RunLoop<'o, 'p> {
             STOP_REQUESTED.store(true, Ordering::SeqCst);
         }
         if signalled || STOP_REQUESTED.load(Ordering::SeqCst) {
-            self.interrupted = true;
+            self.gathered.interrupted = true;
             self.abort_episode("interrupted");
             return Break(());
         }
         if let Err(e) = waited {
-            self.failure = Some(format!("wait set failed: {e:?}"));
+            self.gathered.failure = Some(format!("wait set failed: {e:?}"));
             return Break(());
         }
         Continue(())
@@ -233,10 +236,11 @@ impl<'o, 'p> RunLoop<'o, 'p> {
     fn record_decision(&mut self, d: &Decision) {
         let (episode, frame) = (d.header.episode, d.header.frame_id);
         self.sup.on_output(StageId::Cognition, episode, frame);
-        self.switch_log
+        self.gathered
+            .switch_log
             .record_decision(episode, frame, d.mode, d.aem);
         let lead = lead_peak(d);
-        self.switch_log.record_lead(episode, frame, lead);
+        self.gathered.switch_log.record_lead(episode, frame, lead);
         self.logs.decision(d, lead);
     }
 
@@ -287,17 +291,17 @@ impl<'o, 'p> RunLoop<'o, 'p> {
         let (episode, frame) = (t.header.episode, t.header.frame_id);
         self.sup
             .on_truth(episode, frame, t.episode_status == episode_status::RUNNING);
-        self.stats.record(t);
+        self.gathered.stats.record(t);
         let applied = t.last_action.outcome == action_outcome::APPLIED;
-        if self.frame_control.len() < FRAME_CONTROL_CAP {
-            self.frame_control.push(FrameControl {
+        if self.gathered.frame_control.len() < FRAME_CONTROL_CAP {
+            self.gathered.frame_control.push(FrameControl {
                 capture_ns: t.header.capture_ns,
                 episode,
                 frame,
                 applied_for: applied.then_some(t.last_action.frame_id),
             });
         }
-        self.switch_log.record_truth(
+        self.gathered.switch_log.record_truth(
             episode,
             frame,
             t.header.capture_ns,
@@ -310,8 +314,11 @@ impl<'o, 'p> RunLoop<'o, 'p> {
             },
         );
         if applied {
-            self.switch_log
-                .record_applied(episode, t.last_action.frame_id, t.last_action.source);
+            self.gathered.switch_log.record_applied(
+                episode,
+                t.last_action.frame_id,
+                t.last_action.source,
+            );
         }
         self.logs.truth(t);
         matches!(self.phase, Phase::Episode { index, .. } if index == episode)
@@ -332,7 +339,7 @@ impl<'o, 'p> RunLoop<'o, 'p> {
         if self.opts.progress {
             self.print_progress(index, &result);
         }
-        self.results.push(result);
+        self.gathered.results.push(result);
         if let Some(hook) = &self.opts.on_episode {
             (hook.0)();
         }
@@ -379,7 +386,7 @@ impl<'o, 'p> RunLoop<'o, 'p> {
         for event in self.sup.poll() {
             self.on_stage_event(&event);
         }
-        if self.failure.is_some() {
+        if self.gathered.failure.is_some() {
             return Break(());
         }
         match self.phase {
@@ -395,7 +402,7 @@ impl<'o, 'p> RunLoop<'o, 'p> {
     fn on_stage_event(&mut self, event: &StageEvent) {
         match event {
             StageEvent::GaveUp { role, reason } => {
-                self.failure = Some(format!("stage {} failed: {reason}", role.name()));
+                self.gathered.failure = Some(format!("stage {} failed: {reason}", role.name()));
             }
             StageEvent::Exited {
                 role,
@@ -452,9 +459,9 @@ impl<'o, 'p> RunLoop<'o, 'p> {
             .is_none_or(|r| r.ready() || since.elapsed() > Duration::from_secs(10));
         if recorder_ready
             && (self.sup.all_ready()
-                || (!self.results.is_empty() && self.sup.is_ready(StageId::Simulator)))
+                || (!self.gathered.results.is_empty() && self.sup.is_ready(StageId::Simulator)))
         {
-            return self.begin_episode(self.results.len() as u32);
+            return self.begin_episode(self.gathered.results.len() as u32);
         }
         if since.elapsed() > self.opts.timeouts.startup + Duration::from_secs(5) {
             let missing: Vec<_> = self
@@ -464,7 +471,7 @@ impl<'o, 'p> RunLoop<'o, 'p> {
                 .filter(|s| !s.ready)
                 .map(|s| s.spec.role.name())
                 .collect();
-            self.failure = Some(format!("stages not ready: {}", missing.join(", ")));
+            self.gathered.failure = Some(format!("stages not ready: {}", missing.join(", ")));
             return Break(());
         }
         Continue(())
@@ -477,7 +484,7 @@ impl<'o, 'p> RunLoop<'o, 'p> {
         if let Phase::Episode { index, .. } = self.phase {
             self.sup.on_episode_started(index);
             if let Err(e) = self.ports.start_episode(self.opts, self.run_id, index) {
-                self.failure = Some(format!("cannot send control: {e}"));
+                self.gathered.failure = Some(format!("cannot send control: {e}"));
                 return Break(());
             }
         }
@@ -490,7 +497,7 @@ impl<'o, 'p> RunLoop<'o, 'p> {
         let Phase::Episode { index, started } = self.phase else {
             return None;
         };
-        self.results.push(EpisodeResult::aborted(
+        self.gathered.results.push(EpisodeResult::aborted(
             index,
             self.opts.seed_of(index),
             reason,
@@ -508,7 +515,7 @@ impl<'o, 'p> RunLoop<'o, 'p> {
 
     /// Frames captured so far (their actions applied, missed or rejected).
     fn captured(&self) -> u64 {
-        self.stats.applied + self.stats.missed + self.stats.rejected
+        self.gathered.stats.applied + self.gathered.stats.missed + self.gathered.stats.rejected
     }
 
     /// Closes the files, stops the stages (SIGTERM, then SIGKILL after the grace) and the
@@ -521,12 +528,7 @@ impl<'o, 'p> RunLoop<'o, 'p> {
             mut sup,
             recorder,
             logs,
-            switch_log,
-            results,
-            stats,
-            failure,
-            interrupted,
-            frame_control,
+            gathered,
             ..
         } = self;
         logs.close();
@@ -541,12 +543,7 @@ impl<'o, 'p> RunLoop<'o, 'p> {
             run_id,
             wall_s,
             sup,
-            switch_log,
-            results,
-            stats,
-            failure,
-            interrupted,
-            frame_control,
+            gathered,
             killed_after_grace: killed,
             recording,
         }
@@ -559,12 +556,7 @@ pub(super) struct Stopped<'o> {
     run_id: u64,
     wall_s: f64,
     sup: Supervisor,
-    switch_log: SwitchLog,
-    results: Vec<EpisodeResult>,
-    stats: LatencyStats,
-    failure: Option<String>,
-    interrupted: bool,
-    frame_control: Vec<FrameControl>,
+    gathered: Gathered,
     killed_after_grace: usize,
     recording: Option<RecorderOutcome>,
 }
@@ -576,7 +568,7 @@ impl Stopped<'_> {
         let opts = self.opts;
         let report = cleanup::clean_domain(&opts.domain, config);
         let files_left = cleanup::domain_files(&opts.domain, config).len();
-        let switches = self.switch_log.switches();
+        let switches = self.gathered.switch_log.switches();
         if let Err(e) = std::fs::write(
             opts.run_dir.join("switches.json"),
             serde_json::to_string_pretty(&switches).unwrap_or_default(),
@@ -588,10 +580,10 @@ impl Stopped<'_> {
             self.run_id,
             self.wall_s,
             &self.sup,
-            &self.stats,
-            self.results,
-            self.interrupted,
-            self.failure,
+            &self.gathered.stats,
+            self.gathered.results,
+            self.gathered.interrupted,
+            self.gathered.failure,
             CleanupSummary {
                 killed_after_grace: self.killed_after_grace,
                 dead_nodes_removed: report.dead_nodes,
@@ -600,13 +592,13 @@ impl Stopped<'_> {
             },
         );
         summary.mode_switches = crate::switches::summarize(&switches);
-        let (by_episode, unrecovered) = self.switch_log.lost_causes(&switches);
+        let (by_episode, unrecovered) = self.gathered.switch_log.lost_causes(&switches);
         for r in summary.episode_results.iter_mut() {
             r.lost_causes = by_episode.get(&r.episode).copied().unwrap_or_default();
             summary.lost_causes.merge(&r.lost_causes);
         }
         summary.lost_causes_unrecovered = unrecovered;
-        summary.frame_control = self.frame_control;
+        summary.frame_control = self.gathered.frame_control;
         summary.recording = self.recording.map(|r| recording_summary(opts, r));
         summary
     }
