@@ -816,7 +816,8 @@ fn drive_relay<I: Message, O: Message>(
     Ok(obs)
 }
 
-/// Takes the answers that came, each with what is wrong with it; how many.
+/// Takes the answers that came, each with what `validate` finds wrong with it (said as
+/// `frame N: ...`); how many.
 fn take_answers<O: Message>(
     obs: &mut Observed,
     answers: &Input<O>,
@@ -833,7 +834,9 @@ fn take_answers<O: Message>(
         obs.answers.push(Answer {
             header: *o.header(),
             recv_ns: o.recv_ns,
-            problem: sent.and_then(|s| validate(s, &o)),
+            problem: sent
+                .and_then(|s| validate(s, &o))
+                .map(|p| format!("frame {}: {p}", o.header().frame_id)),
         });
     });
     n
@@ -1795,15 +1798,9 @@ fn new_report(opts: &ConformanceOptions) -> ConformanceReport {
 /// copied from the frame.
 fn similarity_problem(sent: &Sent, m: &SimilarityMap) -> Option<String> {
     if m.values.iter().any(|v| !v.is_finite() || *v < 0.0) {
-        Some(format!(
-            "frame {}: a map value is negative or not finite",
-            m.header.frame_id
-        ))
+        Some("a map value is negative or not finite".into())
     } else if m.pose != sent.pose || m.camera != sent.camera {
-        Some(format!(
-            "frame {}: pose or camera not copied from the frame",
-            m.header.frame_id
-        ))
+        Some("pose or camera not copied from the frame".into())
     } else {
         None
     }
@@ -1814,19 +1811,16 @@ fn similarity_problem(sent: &Sent, m: &SimilarityMap) -> Option<String> {
 fn fused_problem(sent: &Sent, f: &FusedState) -> Option<String> {
     let finite = f.raw.iter().chain(f.fused.iter()).all(|v| v.is_finite());
     if !finite {
-        Some(format!(
-            "frame {}: a map value is not finite",
-            f.header.frame_id
-        ))
+        Some("a map value is not finite".into())
     } else if f.pose != sent.pose {
-        Some(format!("frame {}: pose not copied", f.header.frame_id))
+        Some("pose not copied".into())
     } else if f.history_len as usize > HISTORY
         || f.peaks.n as usize > MAX_PEAKS
         || f.n_tracked as usize > MAX_PEAKS
     {
         Some(format!(
-            "frame {}: history_len {} / peaks {} / tracked {} out of bounds",
-            f.header.frame_id, f.history_len, f.peaks.n, f.n_tracked
+            "history_len {} / peaks {} / tracked {} out of bounds",
+            f.history_len, f.peaks.n, f.n_tracked
         ))
     } else {
         None
@@ -1838,17 +1832,11 @@ fn fused_problem(sent: &Sent, f: &FusedState) -> Option<String> {
 fn decision_problem(sent: &Sent, dcs: &Decision) -> Option<String> {
     let n = dcs.policy_state_len as usize;
     if dcs.pose != sent.pose {
-        Some(format!("frame {}: pose not copied", dcs.header.frame_id))
+        Some("pose not copied".into())
     } else if dcs.rule_action as usize >= NUM_ACTIONS && dcs.rule_action != NO_ACTION {
-        Some(format!(
-            "frame {}: rule action {}",
-            dcs.header.frame_id, dcs.rule_action
-        ))
+        Some(format!("rule action {}", dcs.rule_action))
     } else if n > POLICY_STATE_DIM || dcs.policy_state[..n].iter().any(|v| !v.is_finite()) {
-        Some(format!(
-            "frame {}: policy state length {n} or a value not finite",
-            dcs.header.frame_id
-        ))
+        Some(format!("policy state length {n} or a value not finite"))
     } else {
         None
     }
@@ -1857,7 +1845,7 @@ fn decision_problem(sent: &Sent, dcs: &Decision) -> Option<String> {
 /// A payload that is out of the contract: an action index out of range.
 fn action_problem(_: &Sent, a: &Action) -> Option<String> {
     (a.action as usize >= NUM_ACTIONS && a.action != NO_ACTION)
-        .then(|| format!("frame {}: action index {}", a.header.frame_id, a.action))
+        .then(|| format!("action index {}", a.action))
 }
 
 impl Harness<'_> {
@@ -2016,7 +2004,21 @@ impl Harness<'_> {
                 let obs = drive_simulator(watch, self.opts, self.run_id, self.node)?;
                 Ok((ports, obs))
             }
-            StageId::Perception => self.drive_perception(watch, synth),
+            // The templates first (taken on their own wake-up; give them a moment), then the
+            // frames.
+            StageId::Perception => self.side_relay::<Frame, Templates, SimilarityMap>(
+                watch,
+                synth,
+                (StageId::Simulator, "frame", "similarity"),
+                (StageId::Simulator, "templates", Duration::from_millis(200)),
+                |s, t| {
+                    let side = s.template_side;
+                    t.generation = 1;
+                    s.sim.templates(t, side);
+                },
+                |s, f| s.frame(f),
+                similarity_problem,
+            ),
             StageId::Memory => self.plain_relay::<SimilarityMap, FusedState>(
                 watch,
                 synth,
@@ -2024,7 +2026,16 @@ impl Harness<'_> {
                 |s, m| s.similarity(m),
                 fused_problem,
             ),
-            StageId::Cognition => self.drive_cognition(watch, synth),
+            // The world map first (given a moment), then the fused states.
+            StageId::Cognition => self.side_relay::<FusedState, WorldMap, Decision>(
+                watch,
+                synth,
+                (StageId::Memory, "fused", "decision"),
+                (StageId::Simulator, "world", Duration::from_millis(100)),
+                |s, w| s.sim.world_map(w),
+                |s, f| s.fused(f),
+                decision_problem,
+            ),
             StageId::Policy => self.plain_relay::<Decision, Action>(
                 watch,
                 synth,
@@ -2092,62 +2103,31 @@ impl Harness<'_> {
         Ok((ports, obs))
     }
 
-    /// Perception: the templates first (taken on their own wake-up, given a moment), then the
-    /// frames.
-    fn drive_perception(
+    /// A middle stage with a side input it needs before its first input (the templates, the
+    /// world map): `ports` as in `plain_relay`, `side` = (who publishes the side input, its
+    /// service, how long the candidate is given to take it); `write_side` writes it, once.
+    #[allow(clippy::too_many_arguments)]
+    fn side_relay<I: Message, S: Message, O: Message>(
         &self,
         watch: &mut Watch<'_>,
         synth: &mut Synth,
+        ports: (StageId, &'static str, &'static str),
+        side: (StageId, &'static str, Duration),
+        write_side: impl FnOnce(&mut Synth, &mut S),
+        fill: impl FnMut(&mut Synth, &mut I),
+        validate: impl Fn(&Sent, &O) -> Option<String>,
     ) -> Result<(Check, Observed), ConformanceError> {
         let (node, d) = (self.node, &self.opts.domain);
-        let feed: Output<Frame> =
-            Output::open(node, d, StageId::Simulator).map_err(port("frame"))?;
-        let tmpl: Output<Templates> =
-            Output::open(node, d, StageId::Simulator).map_err(port("templates"))?;
-        let out: Input<SimilarityMap> =
-            Input::open_standalone(node, d).map_err(port("similarity"))?;
-        let templates = |synth: &mut Synth, h: Header| {
-            let side = synth.template_side;
-            tmpl.publish(h, None, |t| {
-                t.generation = 1;
-                synth.sim.templates(t, side);
-            })
-            .map_err(send("templates"))?;
-            // Templates are taken on their own wake-up; give them a moment.
-            Ok(Duration::from_millis(200))
+        let feed: Output<I> = Output::open(node, d, ports.0).map_err(port(ports.1))?;
+        let side_out: Output<S> = Output::open(node, d, side.0).map_err(port(side.1))?;
+        let out: Input<O> = Input::open_standalone(node, d).map_err(port(ports.2))?;
+        let prime = |synth: &mut Synth, h: Header| {
+            side_out
+                .publish(h, None, |m| write_side(synth, m))
+                .map_err(send(side.1))?;
+            Ok(side.2)
         };
-        let fill = |s: &mut Synth, f: &mut Frame| s.frame(f);
-        self.join_and_relay(
-            watch,
-            synth,
-            &feed,
-            &out,
-            templates,
-            fill,
-            similarity_problem,
-        )
-    }
-
-    /// Cognition: the world map first (given a moment), then the fused states.
-    fn drive_cognition(
-        &self,
-        watch: &mut Watch<'_>,
-        synth: &mut Synth,
-    ) -> Result<(Check, Observed), ConformanceError> {
-        let (node, d) = (self.node, &self.opts.domain);
-        let feed: Output<FusedState> =
-            Output::open(node, d, StageId::Memory).map_err(port("fused"))?;
-        let world: Output<WorldMap> =
-            Output::open(node, d, StageId::Simulator).map_err(port("world"))?;
-        let out: Input<Decision> = Input::open_standalone(node, d).map_err(port("decision"))?;
-        let map = |synth: &mut Synth, h: Header| {
-            world
-                .publish(h, None, |w| synth.sim.world_map(w))
-                .map_err(send("world"))?;
-            Ok(Duration::from_millis(100))
-        };
-        let fill = |s: &mut Synth, f: &mut FusedState| s.fused(f);
-        self.join_and_relay(watch, synth, &feed, &out, map, fill, decision_problem)
+        self.join_and_relay(watch, synth, &feed, &out, prime, fill, validate)
     }
 }
 

@@ -345,43 +345,12 @@ pub fn read_json(path: &Path) -> serde_json::Value {
 mod tests {
     use super::*;
 
-    #[test]
-    fn the_bench_and_conformance_arguments_name_the_cel_rules_pipeline_on_test_1() {
+    /// `words`, the CEL(Rules) pipeline on test-1 in domain `d` with `out` and `json`, `extra`.
+    fn want(words: &[&str], out: &Path, json: &Path, extra: &[&str]) -> Vec<String> {
         let ws = workspace();
         let pipeline = ws.join("orchestrator/pipelines/cel-rules.toml");
         let scenario = ws.join("scenarios/test-1.toml");
-        let args = cel_bench_args(
-            60,
-            "d",
-            Path::new("/o"),
-            Path::new("/j.json"),
-            &["--cpus", "0"],
-        );
-        let want = [
-            "bench",
-            "--frames",
-            "60",
-            "--pipeline",
-            pipeline.to_str().unwrap_or_default(),
-            "--scenario",
-            scenario.to_str().unwrap_or_default(),
-            "--domain",
-            "d",
-            "--out",
-            "/o",
-            "--json",
-            "/j.json",
-            "--cpus",
-            "0",
-        ];
-        assert_eq!(args, want);
-        let scratch = Scratch::new("args");
-        let (args, json) = conformance_args("memory", "d", &scratch, &["--frames", "20"], &["x"]);
-        assert_eq!(json, scratch.path("report.json"));
-        let out = scratch.path("out");
-        let want = [
-            "conformance",
-            "memory",
+        let middle = [
             "--pipeline",
             pipeline.to_str().unwrap_or_default(),
             "--scenario",
@@ -392,11 +361,23 @@ mod tests {
             out.to_str().unwrap_or_default(),
             "--json",
             json.to_str().unwrap_or_default(),
-            "--frames",
-            "20",
-            "--",
-            "x",
         ];
-        assert_eq!(args, want);
+        let all = words.iter().chain(&middle).chain(extra);
+        all.map(|w| w.to_string()).collect()
+    }
+
+    #[test]
+    fn the_bench_and_conformance_arguments_name_the_cel_rules_pipeline_on_test_1() {
+        let (out, json) = (Path::new("/o"), Path::new("/j.json"));
+        assert_eq!(
+            cel_bench_args(60, "d", out, json, &["--cpus", "0"]),
+            want(&["bench", "--frames", "60"], out, json, &["--cpus", "0"])
+        );
+        let scratch = Scratch::new("args");
+        let (args, json) = conformance_args("memory", "d", &scratch, &["--frames", "20"], &["x"]);
+        assert_eq!(json, scratch.path("report.json"));
+        let extra = ["--frames", "20", "--", "x"];
+        let out = scratch.path("out");
+        assert_eq!(args, want(&["conformance", "memory"], &out, &json, &extra));
     }
 }
