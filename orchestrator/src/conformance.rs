@@ -2206,19 +2206,9 @@ mod tests {
 
     #[test]
     fn the_functional_checks_are_those_from_ports_to_payload() {
-        assert_eq!(
-            FUNCTIONAL_CHECKS,
-            [
-                "ports",
-                "heartbeat",
-                "answers",
-                "header",
-                "trace",
-                "order",
-                "latency",
-                "payload"
-            ]
-        );
+        let at = |name| CHECKS.iter().position(|c| *c == name);
+        assert_eq!((at("ports"), at("payload")), (Some(3), Some(10)));
+        assert_eq!(FUNCTIONAL_CHECKS, &CHECKS[3..=10]);
     }
 
     fn header(frame_id: u64, stages: &[StageId]) -> Header {
