@@ -162,6 +162,28 @@ pub struct Watch {
 }
 
 impl Watch {
+    /// A watch of the target last seen at `from` (with the context's velocity and time since),
+    /// climbing to `altitude_m` until a sighting and coming back down to the altitude of the
+    /// takeover after one; the prediction along `cover`, if any.
+    pub fn new(ctx: &PlanContext, from: P2, altitude_m: f32, cover: Option<CoverPath>) -> Watch {
+        let r1 = &ctx.cfg.rule_one;
+        Watch {
+            from,
+            velocity: ctx.target_velocity.unwrap_or((0.0, 0.0)),
+            hidden_s: ctx.seconds_since_seen.max(0.0),
+            frame_s: 1.0 / ctx.cfg.frame_rate_hz,
+            horizon_s: r1.watch_horizon_s,
+            lead_max_m: r1.watch_lead_max_m.unwrap_or(r1.target_lead_max_m),
+            altitude_m,
+            climb_altitude_m: altitude_m,
+            rearm_s: r1.watch_rearm_s,
+            return_altitude_m: ctx.pose.z,
+            reacquired: false,
+            camera: ctx.camera,
+            cover,
+        }
+    }
+
     /// The target seen again at world (x, y): follow it there and head back down.
     pub fn sighted(&mut self, at: P2) {
         self.from = at;
@@ -276,6 +298,15 @@ fn follow(pose: &UavPose, wp: &Waypoint, last: bool, p: &StepParams) -> Option<F
 }
 
 impl Plan {
+    /// The plan of `rule` that keeps `watch`'s prediction at the image centre.
+    fn watching(rule: RuleId, watch: Watch) -> Self {
+        let mut plan = Plan::new(rule, Route::Watch);
+        plan.target_estimate = Some(watch.predicted());
+        plan.face_point = plan.target_estimate;
+        plan.watch = Some(watch);
+        plan
+    }
+
     fn new(rule: RuleId, route: Route) -> Self {
         Plan {
             rule,

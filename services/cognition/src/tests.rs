@@ -371,6 +371,18 @@ fn rule_one_auto_takes_the_route_with_fewer_actions() {
 
 /// Normal tracking while the UAV flies north, then a distractor as strong as the target
 /// while the policy drifts east: Rule 2 must fly back to where the target was last seen.
+/// Normal tracking of the target at `target` for 20 frames while the UAV flies 0.5 m a frame
+/// sideways; the pose the memory's landmark was recorded from.
+fn track_flying_sideways(scene: &mut Scene, target: (f32, f32)) -> UavPose {
+    for _ in 0..20 {
+        scene.see_target(target, 0.8);
+        scene.fused.pose.y += 0.5;
+        scene.step();
+        assert_eq!(scene.out.mode, mode::NORMAL);
+    }
+    scene.fused.landmark.uav
+}
+
 #[test]
 fn interference_hands_over_to_rule_two_which_returns_to_the_landmark_and_recovers() {
     let cfg = test_config(RuleSet::Both);
@@ -378,13 +390,7 @@ fn interference_hands_over_to_rule_two_which_returns_to_the_landmark_and_recover
     let reach = cfg.rule_one.waypoint_reach_m;
     let mut scene = Scene::new(cfg, Some(world(&[])), start_pose());
     let target = (15.0, 10.0);
-    for _ in 0..20 {
-        scene.see_target(target, 0.8);
-        scene.fused.pose.y += 0.5;
-        scene.step();
-        assert_eq!(scene.out.mode, mode::NORMAL);
-    }
-    let landmark_uav = scene.fused.landmark.uav;
+    let landmark_uav = track_flying_sideways(&mut scene, target);
     // The distractor appears; the memory (wrongly) moves its landmark to the distractor.
     let distractor = (30.0, -5.0);
     let mut entered = None;
@@ -662,7 +668,12 @@ fn a_look_alike_the_memory_does_not_trust_is_no_interference_when_weighted_by_do
 
 #[test]
 fn rule_one_alone_recognises_interference_without_handling_it() {
-    let cfg = test_config(RuleSet::RuleOne);
+    assert_interference_is_left_to_the_policy(test_config(RuleSet::RuleOne));
+}
+
+/// With `cfg`, interference beside a tracked target is recognised and reported, and the mode
+/// stays normal throughout.
+fn assert_interference_is_left_to_the_policy(cfg: CognitionConfig) {
     let mut scene = Scene::new(cfg, Some(world(&[])), start_pose());
     track(&mut scene, (10.0, 0.0), 20);
     let mut seen = false;
@@ -672,7 +683,7 @@ fn rule_one_alone_recognises_interference_without_handling_it() {
         assert_eq!((scene.out.mode, scene.out.rule), (mode::NORMAL, rule::NONE));
         seen |= scene.out.anomaly == anomaly::INTENSE_INTERFERENCE;
     }
-    assert!(seen);
+    assert!(seen, "interference recognised");
 }
 
 #[test]
@@ -1365,21 +1376,10 @@ fn a_look_alike_seen_beside_the_target_is_never_taken_for_it_once_the_target_is_
 /// far off does not end the handling, the target reappearing near its predicted position does.
 #[test]
 fn with_the_gate_only_the_target_reappearing_near_its_prediction_ends_rule_one() {
-    let mut cfg = test_config(RuleSet::RuleOne);
-    cfg.acm.target_gate_m = 3.0;
-    cfg.acm.target_gate_max_m = 5.0;
-    let window = cfg.acm.occlusion_window_frames as usize;
-    let mut scene = Scene::new(
-        cfg,
-        Some(world(&[building(20.0, 0.0, 5.0, 15.0)])),
-        start_pose(),
-    );
-    track(&mut scene, (14.0, 0.0), 20);
-    for _ in 0..window + 10 {
-        scene.occlude();
-        scene.step();
-    }
-    assert_eq!(scene.out.rule, rule::RULE_ONE);
+    let mut scene = rule_one_in_force(RuleSet::RuleOne, (14.0, 0.0), |c| {
+        c.acm.target_gate_m = 3.0;
+        c.acm.target_gate_max_m = 5.0;
+    });
     for _ in 0..60 {
         scene.set_peaks(&[(2, 0.9, (14.0, 12.0))]);
         let s = scene.step();
@@ -1412,13 +1412,7 @@ fn rule_two_watch_keeps_the_gated_peak_centred_instead_of_flying_back() {
     let window = cfg.acm.interference_window_frames as usize;
     let mut scene = Scene::new(cfg, Some(world(&[])), start_pose());
     let mut target = (15.0f32, 10.0f32);
-    for _ in 0..20 {
-        scene.see_target(target, 0.8);
-        scene.fused.pose.y += 0.5;
-        scene.step();
-        assert_eq!(scene.out.mode, mode::NORMAL);
-    }
-    let landmark_uav = scene.fused.landmark.uav;
+    let landmark_uav = track_flying_sideways(&mut scene, target);
     // A look-alike 15 m away takes the lead; the target walks on, slowly, inside its gate.
     let distractor = (30.0, -5.0);
     let mut entered = false;
@@ -1474,9 +1468,14 @@ fn interference_for_40_frames(scene: &mut Scene) -> Vec<Transition> {
         .collect()
 }
 
-/// CEL(Rules) with Rule 1 in force after the target went under cover for the window.
-fn rule_one_in_force(adjust: impl Fn(&mut CognitionConfig)) -> Scene {
-    let mut cfg = test_config(RuleSet::Both);
+/// Rule 1 in force (with `rules`) after the target, tracked at `target`, went under cover for
+/// the occlusion window and ten frames more.
+fn rule_one_in_force(
+    rules: RuleSet,
+    target: (f32, f32),
+    adjust: impl Fn(&mut CognitionConfig),
+) -> Scene {
+    let mut cfg = test_config(rules);
     adjust(&mut cfg);
     let window = cfg.acm.occlusion_window_frames as usize;
     let mut scene = Scene::new(
@@ -1484,8 +1483,8 @@ fn rule_one_in_force(adjust: impl Fn(&mut CognitionConfig)) -> Scene {
         Some(world(&[building(20.0, 0.0, 5.0, 15.0)])),
         start_pose(),
     );
-    track(&mut scene, (10.0, 0.0), 20);
-    for _ in 0..window + 5 {
+    track(&mut scene, target, 20);
+    for _ in 0..window + 10 {
         scene.occlude();
         scene.step();
     }
@@ -1499,18 +1498,9 @@ fn without_rule_two_on_interference_only_rule_ones_escalation_hands_interference
     // In a normal state interference is recognised and left to the policy, as without Rule 2.
     let mut cfg = test_config(RuleSet::Both);
     off(&mut cfg);
-    let mut scene = Scene::new(cfg, Some(world(&[])), start_pose());
-    track(&mut scene, (10.0, 0.0), 20);
-    let mut seen = false;
-    for _ in 0..40 {
-        scene.set_peaks(&[(1, 0.5, (10.0, 0.0)), (2, 0.55, (14.0, 3.0))]);
-        scene.step();
-        assert_eq!((scene.out.mode, scene.out.rule), (mode::NORMAL, rule::NONE));
-        seen |= scene.out.anomaly == anomaly::INTENSE_INTERFERENCE;
-    }
-    assert!(seen, "interference recognised");
+    assert_interference_is_left_to_the_policy(cfg);
     // While Rule 1 acts, the same interference still escalates to Rule 2.
-    let mut scene = rule_one_in_force(off);
+    let mut scene = rule_one_in_force(RuleSet::Both, (10.0, 0.0), off);
     let switched = Transition::Switched {
         from: RuleId::One,
         to: RuleId::Two,
@@ -1521,7 +1511,9 @@ fn without_rule_two_on_interference_only_rule_ones_escalation_hands_interference
 
 #[test]
 fn without_escalation_on_interference_rule_one_keeps_acting_through_it() {
-    let mut scene = rule_one_in_force(|c| c.aem.escalate_on_interference = false);
+    let mut scene = rule_one_in_force(RuleSet::Both, (10.0, 0.0), |c| {
+        c.aem.escalate_on_interference = false
+    });
     let transitions = interference_for_40_frames(&mut scene);
     assert!(
         transitions.iter().all(|t| matches!(t, Transition::None)),
@@ -1529,7 +1521,7 @@ fn without_escalation_on_interference_rule_one_keeps_acting_through_it() {
     );
     assert_eq!(scene.out.rule, rule::RULE_ONE);
     // By default the same frames hand over to Rule 2.
-    let mut scene = rule_one_in_force(|_| {});
+    let mut scene = rule_one_in_force(RuleSet::Both, (10.0, 0.0), |_| {});
     assert!(interference_for_40_frames(&mut scene)
         .iter()
         .any(|t| matches!(

@@ -87,31 +87,13 @@ fn safe_height_plan(
 /// fallback.
 fn plan_watch(ctx: &PlanContext) -> (Plan, Option<Notice>) {
     let cfg = ctx.cfg;
-    let r1 = &cfg.rule_one;
     let Some(from) = ctx.target_last else {
         return safe_height_plan(ctx, None, Notice::RuleOneNoTargetEstimate);
     };
     let ceiling = ctx.world.map_or(f32::INFINITY, |w| w.ceiling(&cfg.safety));
-    let mut plan = Plan::new(RuleId::One, Route::Watch);
-    let watch = Watch {
-        from,
-        velocity: ctx.target_velocity.unwrap_or((0.0, 0.0)),
-        hidden_s: ctx.seconds_since_seen.max(0.0),
-        frame_s: 1.0 / cfg.frame_rate_hz,
-        horizon_s: r1.watch_horizon_s,
-        lead_max_m: r1.watch_lead_max_m.unwrap_or(r1.target_lead_max_m),
-        altitude_m: r1.watch_altitude_m.min(ceiling).max(ctx.pose.z),
-        climb_altitude_m: r1.watch_altitude_m.min(ceiling).max(ctx.pose.z),
-        rearm_s: r1.watch_rearm_s,
-        return_altitude_m: ctx.pose.z,
-        reacquired: false,
-        camera: ctx.camera,
-        cover: cover_path(ctx, from),
-    };
-    plan.target_estimate = Some(watch.predicted());
-    plan.face_point = plan.target_estimate;
-    plan.watch = Some(watch);
-    (plan, None)
+    let altitude = cfg.rule_one.watch_altitude_m.min(ceiling).max(ctx.pose.z);
+    let watch = Watch::new(ctx, from, altitude, cover_path(ctx, from));
+    (Plan::watching(RuleId::One, watch), None)
 }
 
 /// The cover the hidden target walks under, with `rule_one.watch_follow_cover`.

@@ -89,30 +89,13 @@ pub fn plan_rule_two(
 /// centre until it dominates again. `None` without a target estimate.
 fn plan_watch(ctx: &PlanContext) -> Option<Plan> {
     let cfg = ctx.cfg;
-    let r1 = &cfg.rule_one;
     let from = ctx.target_last?;
     let ceiling = ctx.world.map_or(f32::INFINITY, |w| w.ceiling(&cfg.safety));
     let climb = (ctx.pose.z + cfg.rule_two.watch_climb_m)
         .min(ceiling)
         .max(ctx.pose.z);
-    let mut plan = Plan::new(RuleId::Two, Route::Watch);
-    let watch = Watch {
-        from,
-        velocity: ctx.target_velocity.unwrap_or((0.0, 0.0)),
-        hidden_s: ctx.seconds_since_seen.max(0.0),
-        frame_s: 1.0 / cfg.frame_rate_hz,
-        horizon_s: r1.watch_horizon_s,
-        lead_max_m: r1.watch_lead_max_m.unwrap_or(r1.target_lead_max_m),
-        altitude_m: climb,
-        climb_altitude_m: climb,
-        rearm_s: r1.watch_rearm_s,
-        return_altitude_m: ctx.pose.z,
-        reacquired: false,
-        camera: ctx.camera,
-        cover: None,
-    };
-    plan.target_estimate = Some(watch.predicted());
-    plan.face_point = plan.target_estimate;
-    plan.watch = Some(watch);
-    Some(plan)
+    Some(Plan::watching(
+        RuleId::Two,
+        Watch::new(ctx, from, climb, None),
+    ))
 }
