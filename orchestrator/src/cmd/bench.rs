@@ -31,15 +31,8 @@ pub struct BenchArgs {
     /// Seed of the first episode.
     #[arg(long, default_value_t = 1)]
     seed: u64,
-    /// Write the report as JSON here (also bench.json in the run directory).
-    #[arg(long)]
-    json: Option<PathBuf>,
-    /// Run directory; default: runs/<time>-bench.
-    #[arg(long)]
-    out: Option<PathBuf>,
-    /// Domain (isolates this run's services); default: a fresh one.
-    #[arg(long)]
-    domain: Option<String>,
+    #[command(flatten)]
+    report: super::ReportArgs,
     /// Compare two reports (`--json` files of earlier benches) side by side; runs nothing.
     #[arg(long, num_args = 2, value_names = ["A.json", "B.json"])]
     compare: Option<Vec<PathBuf>>,
@@ -131,8 +124,13 @@ fn bench_run(args: &BenchArgs) -> Result<ExitCode, ExitCode> {
         .map(bench::QuotaGroup::join)
         .transpose()
         .map_err(bad_input)?;
-    let domain = choose_domain(args.domain.as_deref(), "bench")?.with_transport(args.transport);
-    let run_dir = args.out.clone().unwrap_or_else(|| default_run_dir("bench"));
+    let domain =
+        choose_domain(args.report.domain.as_deref(), "bench")?.with_transport(args.transport);
+    let run_dir = args
+        .report
+        .out
+        .clone()
+        .unwrap_or_else(|| default_run_dir("bench"));
     let wait = bench::describe_wait(&pipeline);
     let opts = RunOptions {
         episodes: 1000,
@@ -191,7 +189,7 @@ fn write_report(
         (json, report.render_markdown()),
         vec![(run_dir.join("bench-histogram.svg"), report.histogram_svg())],
         summary,
-        args.json.as_deref(),
+        args.report.json.as_deref(),
     );
     println!(
         "\nreport: {} (and bench.json, bench-histogram.svg)",

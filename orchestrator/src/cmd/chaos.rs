@@ -59,15 +59,8 @@ pub struct ChaosArgs {
     /// its heartbeat goes.
     #[arg(long, default_value_t = 250)]
     input_deadline_ms: u64,
-    /// Write the report as JSON here (also chaos.json in the run directory).
-    #[arg(long)]
-    json: Option<PathBuf>,
-    /// Run directory; default: runs/<time>-chaos.
-    #[arg(long)]
-    out: Option<PathBuf>,
-    /// Domain (isolates this run's services); default: a fresh one.
-    #[arg(long)]
-    domain: Option<String>,
+    #[command(flatten)]
+    report: super::ReportArgs,
 }
 
 /// `cel chaos`.
@@ -85,8 +78,12 @@ fn chaos_run(args: &ChaosArgs) -> Result<ExitCode, ExitCode> {
         return Err(bad_input("--restart-window-s must be above 0"));
     }
     loosen_restarts(&mut pipeline, args);
-    let domain = choose_domain(args.domain.as_deref(), "chaos")?;
-    let run_dir = args.out.clone().unwrap_or_else(|| default_run_dir("chaos"));
+    let domain = choose_domain(args.report.domain.as_deref(), "chaos")?;
+    let run_dir = args
+        .report
+        .out
+        .clone()
+        .unwrap_or_else(|| default_run_dir("chaos"));
     let opts = RunOptions {
         episodes: args.episodes,
         seed: args.seed,
@@ -209,6 +206,6 @@ fn write_report(
         (json, report.render_markdown()),
         Vec::new(),
         summary,
-        args.json.as_deref(),
+        args.report.json.as_deref(),
     )
 }

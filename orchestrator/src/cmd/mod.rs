@@ -15,6 +15,21 @@ use shared_types::Domain;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
+/// Where a realtime command's report goes (`cel bench`, `cel chaos`).
+#[derive(clap::Args)]
+pub struct ReportArgs {
+    /// Write the report as JSON here too (the run directory always holds it, as
+    /// `<command>.json`).
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+    /// Run directory; default: runs/<time>-<command>.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Domain (isolates this run's services); default: a fresh one.
+    #[arg(long)]
+    pub domain: Option<String>,
+}
+
 /// Exit codes of `cel`.
 pub mod code {
     pub const OK: u8 = 0;
