@@ -14,13 +14,16 @@
 //!   The paper's head gives a probability distribution; a DQN reads action values, so the
 //!   head's outputs are Q-values (docs/policy.md, "EL(SI)").
 //!
-//! Forward and backward are written here on plain slices (the widths are small: faer's matrix
-//! product would not pay for 7-token sequences) and checked against central finite differences
-//! in the tests. All parameters live in one flat vector, so the optimiser, the target-network
+//! Forward and backward are written here: every linear map (the token embedding, the
+//! attention's projections, the feed-forward layers, the head) is one faer matrix product over
+//! the token rows (`Par::Seq`, as the MLP's), attention and layer norm are loops on slices, and
+//! both are checked against central finite differences in the tests. All parameters live in one flat vector, so the optimiser, the target-network
 //! copy and the weights file see a single slice.
 
 use crate::model::{Architecture, QModel};
 use crate::qnet::{dot, init_uniform, AdamSettings};
+use faer::linalg::matmul::matmul;
+use faer::{Accum, MatMut, MatRef, Par};
 use serde::{Deserialize, Serialize};
 use shared_types::state::layout;
 use shared_types::{GRID_CELLS, HISTORY, PEAK_STATE_DIM, POLICY_STATE_DIM};
@@ -306,12 +309,18 @@ pub struct Batch {
     dp: Vec<f32>,
 }
 
-/// `y[r] = W x[r] + b` for every row r; `wb` is W (outputs x inputs, row-major) then b.
+/// `y[r] = W x[r] + b` for every row r; `wb` is W (outputs x inputs, row-major) then b. The
+/// product is faer's (`Par::Seq`), as the MLP's.
 fn linear(x: &[f32], n_in: usize, wb: &[f32], n_out: usize, y: &mut [f32]) {
+    let rows = (x.len() / n_in).min(y.len() / n_out);
     let (w, b) = wb.split_at(n_out * n_in);
-    for (xr, yr) in x.chunks_exact(n_in).zip(y.chunks_exact_mut(n_out)) {
-        for (o, (wr, bo)) in yr.iter_mut().zip(w.chunks_exact(n_in).zip(b)) {
-            *o = bo + dot(wr, xr);
+    let xm = MatRef::from_row_major_slice(&x[..rows * n_in], rows, n_in);
+    let wm = MatRef::from_row_major_slice(w, n_out, n_in);
+    let ym = MatMut::from_row_major_slice_mut(&mut y[..rows * n_out], rows, n_out);
+    matmul(ym, Accum::Replace, xm, wm.transpose(), 1.0f32, Par::Seq);
+    for yr in y[..rows * n_out].chunks_exact_mut(n_out) {
+        for (o, bo) in yr.iter_mut().zip(b) {
+            *o += bo;
         }
     }
 }
@@ -329,31 +338,28 @@ fn linear_backward(
     dx: Option<&mut [f32]>,
     accumulate: bool,
 ) {
-    let w = &wb[..n_out * n_in];
+    let rows = (x.len() / n_in).min(dy.len() / n_out);
+    let w = MatRef::from_row_major_slice(&wb[..n_out * n_in], n_out, n_in);
+    let dym = MatRef::from_row_major_slice(&dy[..rows * n_out], rows, n_out);
     let (gw, gb) = gwb.split_at_mut(n_out * n_in);
-    for (xr, dyr) in x.chunks_exact(n_in).zip(dy.chunks_exact(n_out)) {
-        for ((gwr, gbo), &g) in gw.chunks_exact_mut(n_in).zip(gb.iter_mut()).zip(dyr) {
-            if g != 0.0 {
-                *gbo += g;
-                for (a, &xi) in gwr.iter_mut().zip(xr) {
-                    *a += g * xi;
-                }
-            }
+    // dW += dy^T x, db += the rows of dy.
+    let xm = MatRef::from_row_major_slice(&x[..rows * n_in], rows, n_in);
+    let gwm = MatMut::from_row_major_slice_mut(gw, n_out, n_in);
+    matmul(gwm, Accum::Add, dym.transpose(), xm, 1.0f32, Par::Seq);
+    for dyr in dy[..rows * n_out].chunks_exact(n_out) {
+        for (a, &g) in gb.iter_mut().zip(dyr) {
+            *a += g;
         }
     }
     if let Some(dx) = dx {
-        for (dxr, dyr) in dx.chunks_exact_mut(n_in).zip(dy.chunks_exact(n_out)) {
-            if !accumulate {
-                dxr.fill(0.0);
-            }
-            for (wr, &g) in w.chunks_exact(n_in).zip(dyr) {
-                if g != 0.0 {
-                    for (a, &wi) in dxr.iter_mut().zip(wr) {
-                        *a += g * wi;
-                    }
-                }
-            }
-        }
+        let rows = rows.min(dx.len() / n_in);
+        let accum = if accumulate {
+            Accum::Add
+        } else {
+            Accum::Replace
+        };
+        let dxm = MatMut::from_row_major_slice_mut(&mut dx[..rows * n_in], rows, n_in);
+        matmul(dxm, accum, dym.subrows(0, rows), w, 1.0f32, Par::Seq);
     }
 }
 
