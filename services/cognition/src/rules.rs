@@ -445,3 +445,12 @@ pub struct PlanContext<'a> {
     /// Seconds since the target was last known there.
     pub seconds_since_seen: f32,
 }
+
+impl PlanContext<'_> {
+    /// The highest altitude a plan may climb to: the world's ceiling less the safety margin,
+    /// unbounded without a world map.
+    pub fn ceiling(&self) -> f32 {
+        self.world
+            .map_or(f32::INFINITY, |w| w.ceiling(&self.cfg.safety))
+    }
+}

@@ -55,7 +55,7 @@ fn safe_height_plan(
 ) -> (Plan, Option<Notice>) {
     let cfg = ctx.cfg;
     let s = &cfg.safety;
-    let ceiling = ctx.world.map_or(f32::INFINITY, |w| w.ceiling(s));
+    let ceiling = ctx.ceiling();
     let z = cfg.rule_one.safe_height_m.min(ceiling).max(ctx.pose.z);
     let mut plan = Plan::new(RuleId::One, Route::SafeHeight);
     plan.target_estimate = target;
@@ -90,7 +90,7 @@ fn plan_watch(ctx: &PlanContext) -> (Plan, Option<Notice>) {
     let Some(from) = ctx.target_last else {
         return safe_height_plan(ctx, None, Notice::RuleOneNoTargetEstimate);
     };
-    let ceiling = ctx.world.map_or(f32::INFINITY, |w| w.ceiling(&cfg.safety));
+    let ceiling = ctx.ceiling();
     let altitude = cfg.rule_one.watch_altitude_m.min(ceiling).max(ctx.pose.z);
     let watch = Watch::new(ctx, from, altitude, cover_path(ctx, from));
     (Plan::watching(RuleId::One, watch), None)

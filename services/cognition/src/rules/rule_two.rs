@@ -31,7 +31,7 @@ pub fn plan_rule_two(
     plan.target_estimate = Some((l.x, l.y));
     plan.face_point = Some((l.x, l.y));
     let floor = safety::floor(ctx.world, s) + 0.1;
-    let ceiling = ctx.world.map_or(f32::INFINITY, |w| w.ceiling(s));
+    let ceiling = ctx.ceiling();
     let final_z = l.uav.z.clamp(floor, ceiling.max(floor));
     let goal = [l.uav.x, l.uav.y, final_z];
 
@@ -90,7 +90,7 @@ pub fn plan_rule_two(
 fn plan_watch(ctx: &PlanContext) -> Option<Plan> {
     let cfg = ctx.cfg;
     let from = ctx.target_last?;
-    let ceiling = ctx.world.map_or(f32::INFINITY, |w| w.ceiling(&cfg.safety));
+    let ceiling = ctx.ceiling();
     let climb = (ctx.pose.z + cfg.rule_two.watch_climb_m)
         .min(ceiling)
         .max(ctx.pose.z);
