@@ -16,12 +16,14 @@
 use cel_perception::{PerceptionConfig, SimilarityEngine};
 use cel_simulator::oracle::oracle_action;
 use cel_simulator::{FrameTruth, LabelledPixels, PixelShows, Scenario, Simulation};
-use shared_types::{episode_status, Message, Templates, GRID, GRID_CELLS};
+use shared_types::{episode_status, FlightAction, Message, Templates, GRID, GRID_CELLS};
 
 /// The share of its unoccluded footprint the target must show to count as visible.
 pub const VISIBLE_SHARE: f32 = 0.9;
 /// A look-alike is "near" the target within this many blocks (Chebyshev distance).
 pub const NEAR_BLOCKS: usize = 4;
+/// With `--altitude`, frames are evaluated once the UAV is this close to it, metres.
+pub const ALTITUDE_TOLERANCE_M: f32 = 0.5;
 /// Every this many steps a frame is evaluated.
 pub const FRAME_EVERY: u32 = 3;
 
@@ -45,6 +47,11 @@ pub struct SfcArgs {
     /// Steps per episode at most (every third frame is evaluated).
     #[arg(long, default_value_t = 900)]
     pub max_steps: u32,
+    /// Fly the reference controller at this altitude, metres, instead of the start altitude
+    /// (it climbs or descends on every second step until within 0.5 m, re-centring on the
+    /// others; frames are evaluated once it is there). Rule 1's watch flies at 36 m.
+    #[arg(long)]
+    pub altitude: Option<f32>,
     /// Scenario files.
     #[arg(required = true)]
     pub scenarios: Vec<String>,
@@ -219,7 +226,12 @@ pub fn for_each_frame(
             .set_templates(&templates)
             .map_err(|e| format!("{}: templates: {e}", scenario.name))?;
         while sim.status == episode_status::RUNNING && sim.step < args.max_steps {
-            if sim.step.is_multiple_of(FRAME_EVERY) {
+            let off_altitude = args
+                .altitude
+                .map_or(0.0, |z| z - sim.uav.z)
+                .abs()
+                .gt(&ALTITUDE_TOLERANCE_M);
+            if sim.step.is_multiple_of(FRAME_EVERY) && !off_altitude {
                 sim.render_labelled(&mut rgb, w * 3, &mut labels);
                 let target_footprint = sim.target_footprint_pixels();
                 if engine
@@ -245,7 +257,14 @@ pub fn for_each_frame(
                     visit(&frame);
                 }
             }
-            let a = oracle_action(&sim);
+            let a = match args.altitude {
+                Some(z) if off_altitude && sim.step.is_multiple_of(2) => Some(if z > sim.uav.z {
+                    FlightAction::Up
+                } else {
+                    FlightAction::Down
+                }),
+                _ => oracle_action(&sim),
+            };
             sim.apply(a);
         }
     }
@@ -268,6 +287,7 @@ mod tests {
             set: vec!["background_exponent = 0.5".into()],
             seeds: 1,
             max_steps,
+            altitude: None,
             scenarios: Vec::new(),
         }
     }
@@ -297,6 +317,43 @@ mod tests {
         assert!(
             hits >= visible - 1,
             "{hits} hits of {visible} visible frames"
+        );
+    }
+
+    #[test]
+    fn with_an_altitude_frames_are_evaluated_only_once_the_uav_flies_there() {
+        let scenario = Scenario::parse(
+            "alone.toml",
+            "[target]\nroute_length_m = 40.0\npause_probability = 0.0\n[buildings]\ncount = 0\n[trees]\ncount = 0\n",
+            &[],
+        )
+        .expect("scenario");
+        let mut args = args_for(600);
+        args.altitude = Some(24.0);
+        let mut engine = args.engine().expect("engine");
+        let (mut frames, mut first_step, mut visible) = (0, None, 0);
+        for_each_frame(&args, &scenario, &mut engine, |f| {
+            frames += 1;
+            first_step.get_or_insert(f.sim.step);
+            visible += f.target_visible() as usize;
+            assert!(
+                (f.sim.uav.z - 24.0).abs() <= ALTITUDE_TOLERANCE_M,
+                "step {} at {} m",
+                f.sim.step,
+                f.sim.uav.z
+            );
+        })
+        .expect("frames");
+        // From 12 m, one vertical step every second step: no frame before 2 (24 - 12 - 0.5) /
+        // the vertical step, and the target still in view up there.
+        let climb = 2.0 * (24.0 - 12.0 - ALTITUDE_TOLERANCE_M) / scenario.steps.vertical_m;
+        assert!(
+            first_step.is_some_and(|s| s as f32 >= climb - 2.0),
+            "{first_step:?}"
+        );
+        assert!(
+            frames > 50 && visible * 2 > frames,
+            "{visible} of {frames} visible"
         );
     }
 
