@@ -574,7 +574,9 @@ fn spin_loop(
                 inputs[i].drain_events();
                 clocks[i].arrived(monotonic_ns());
                 caught += 1;
-                if dispatch(Wake::Input(i)) {
+                let stop = dispatch(Wake::Input(i));
+                clocks[i].captured(inputs[i].last_capture_ns());
+                if stop {
                     break Ok(WaitSetRunResult::StopRequest);
                 }
             }
@@ -588,13 +590,19 @@ fn spin_loop(
             |id| {
                 let wake = classify(&id);
                 // A wake for a sample the spin already took finds none: not an arrival.
+                let mut arrival = None;
                 if let Some(Wake::Input(i)) = wake {
                     if inputs[i].has_samples() {
                         clocks[i].arrived(monotonic_ns());
                         woken += 1;
+                        arrival = Some(i);
                     }
                 }
-                if wake.is_some_and(&mut *dispatch) {
+                let stopped = wake.is_some_and(&mut *dispatch);
+                if let Some(i) = arrival {
+                    clocks[i].captured(inputs[i].last_capture_ns());
+                }
+                if stopped {
                     stop = true;
                     CallbackProgression::Stop
                 } else {
@@ -669,6 +677,10 @@ pub trait Wakeable {
     fn has_samples(&self) -> bool {
         false
     }
+    /// When the frame of the newest sample taken was captured (`Header::capture_ns`), if known.
+    fn last_capture_ns(&self) -> Option<u64> {
+        None
+    }
 }
 
 /// A received sample and when this stage took it.
@@ -719,6 +731,9 @@ pub struct Input<T: Message> {
     counters: Rc<Counters>,
     received: Cell<u64>,
     skipped: Cell<u64>,
+    /// `capture_ns` of the newest sample taken (0: none yet): the spin wait anchors its window
+    /// on the simulator's capture clock.
+    last_capture_ns: Cell<u64>,
 }
 
 /// How an input receives: from iceoryx2, or from its publisher's socket ([`uds`]).
@@ -795,6 +810,7 @@ impl<T: Message> Input<T> {
             counters,
             received: Cell::new(0),
             skipped: Cell::new(0),
+            last_capture_ns: Cell::new(0),
         })
     }
 
@@ -838,6 +854,7 @@ impl<T: Message> Input<T> {
             held,
             recv_ns: monotonic_ns(),
         };
+        self.last_capture_ns.set(r.header().capture_ns);
         if latest {
             Counters::add(&self.counters.processed, 1);
             self.counters.last_frame_id.set(r.header().frame_id);
@@ -928,6 +945,9 @@ impl<T: Message> Input<T> {
 }
 
 impl<T: Message> Wakeable for Input<T> {
+    fn last_capture_ns(&self) -> Option<u64> {
+        Some(self.last_capture_ns.get()).filter(|&c| c > 0)
+    }
     fn listener(&self) -> &dyn WaitAttachment {
         match &self.port {
             InPort::Iceoryx { listener, .. } => listener,

@@ -73,26 +73,61 @@ impl fmt::Display for WaitStrategy {
 /// Gaps longer than this (an episode's end, a pause) are not a period.
 const MAX_PERIOD_NS: u64 = 1_000_000_000;
 
-/// When an input's next sample is expected: its last arrival plus the interval between
-/// arrivals, smoothed (an exponential mean with weight 1/8 for the newest interval).
+/// When an input's next sample is expected.
+///
+/// With the samples' capture stamps ([`ArrivalClock::captured`]): the next capture (the last
+/// one plus the capture period, smoothed) plus the mean delay from capture to arrival at this
+/// stage (an exponential mean with weight 1/8). The simulator's clock is periodic, so the
+/// prediction errs only by this frame's delay against the mean, where the last arrival plus
+/// the interval (below) errs by the difference of two frames' delays: half the variance.
+/// Without capture stamps: its last arrival plus the interval between arrivals, smoothed (an
+/// exponential mean with weight 1/8 for the newest interval).
 #[derive(Debug, Clone, Copy, Default)]
 pub struct ArrivalClock {
     last_ns: Option<u64>,
     period_ns: Option<u64>,
     /// The arrival the window was already spent on (it is spent once per sample).
     spent_after: Option<u64>,
+    /// Capture stamp of the last sample, and the smoothed interval between captures.
+    capture_ns: Option<u64>,
+    capture_period_ns: Option<u64>,
+    /// Smoothed delay from capture to arrival here.
+    delay_ns: Option<u64>,
+    /// The arrival `capture_ns` belongs to.
+    captured_at: Option<u64>,
+}
+
+/// An exponential mean with weight 1/8 for the newest value.
+fn smooth(mean: Option<u64>, value: u64) -> u64 {
+    mean.map_or(value, |m| (m * 7 + value) / 8)
 }
 
 impl ArrivalClock {
+    /// The sample that arrived last was captured at `capture_ns` (its header's), if known.
+    pub fn captured(&mut self, capture_ns: Option<u64>) {
+        let (Some(c), Some(arrival)) = (capture_ns, self.last_ns) else {
+            return;
+        };
+        if arrival < c || arrival - c >= MAX_PERIOD_NS {
+            return;
+        }
+        if let Some(last) = self.capture_ns {
+            let dt = c.saturating_sub(last);
+            if dt > 0 && dt < MAX_PERIOD_NS {
+                self.capture_period_ns = Some(smooth(self.capture_period_ns, dt));
+            }
+        }
+        self.capture_ns = Some(c);
+        self.captured_at = Some(arrival);
+        self.delay_ns = Some(smooth(self.delay_ns, arrival - c));
+    }
+
     /// A sample arrived at `now_ns`.
     pub fn arrived(&mut self, now_ns: u64) {
         if let Some(last) = self.last_ns {
             let dt = now_ns.saturating_sub(last);
             if dt > 0 && dt < MAX_PERIOD_NS {
-                self.period_ns = Some(match self.period_ns {
-                    None => dt,
-                    Some(p) => (p * 7 + dt) / 8,
-                });
+                self.period_ns = Some(smooth(self.period_ns, dt));
             }
         }
         self.last_ns = Some(now_ns);
@@ -101,11 +136,16 @@ impl ArrivalClock {
     /// The window `[start, end]` around the next expected arrival, unless no period is known
     /// yet or the window for this sample was already spent.
     pub fn window(&self, half_ns: u64) -> Option<(u64, u64)> {
-        let (last, period) = (self.last_ns?, self.period_ns?);
+        let last = self.last_ns?;
         if self.spent_after == Some(last) {
             return None;
         }
-        let expected = last + period;
+        let expected = match (self.capture_ns, self.capture_period_ns, self.delay_ns) {
+            // Only with the last arrival's own capture stamp (one that came without a stamp
+            // falls back to the arrivals).
+            (Some(c), Some(p), Some(d)) if self.captured_at == Some(last) => c + p + d,
+            _ => last + self.period_ns?,
+        };
         Some((expected.saturating_sub(half_ns), expected + half_ns))
     }
 
@@ -159,6 +199,40 @@ mod tests {
         assert_eq!(c.window(500_000), None, "spent until the next sample");
         c.arrived(76_666_666);
         assert!(c.window(500_000).is_some());
+    }
+
+    #[test]
+    fn with_capture_stamps_the_window_is_the_next_capture_plus_the_mean_delay() {
+        let mut c = ArrivalClock::default();
+        let period = 33_333_333;
+        // Captures on the clock, delays to this stage of 3.0 and 4.0 ms in turn.
+        let mut last_arrival = 0;
+        for k in 0..40u64 {
+            let capture = 1_000_000_000 + k * period;
+            last_arrival = capture + if k % 2 == 0 { 3_000_000 } else { 4_000_000 };
+            c.arrived(last_arrival);
+            c.captured(Some(capture));
+        }
+        let last_capture = 1_000_000_000 + 39 * period;
+        let (start, end) = c.window(100_000).unwrap();
+        let expected = (start + end) / 2;
+        // The mean delay (3.5 ms, smoothed) after the next capture; the arrivals alone would
+        // put it one period after the last arrival, 4 ms after its capture.
+        let delay = expected - (last_capture + period);
+        assert!(
+            (3_300_000..3_700_000).contains(&delay),
+            "{delay} after the next capture"
+        );
+        assert_ne!(expected, last_arrival + period);
+        // An arrival without a stamp falls back to the arrivals.
+        c.arrived(last_arrival + period);
+        c.captured(None);
+        let (start, end) = c.window(0).unwrap();
+        assert_eq!(start, end);
+        assert!(
+            start.abs_diff(last_arrival + 2 * period) < 200_000,
+            "{start}"
+        );
     }
 
     #[test]
