@@ -228,9 +228,7 @@ pub fn for_each_frame(
         while sim.status == episode_status::RUNNING && sim.step < args.max_steps {
             let off_altitude = args
                 .altitude
-                .map_or(0.0, |z| z - sim.uav.z)
-                .abs()
-                .gt(&ALTITUDE_TOLERANCE_M);
+                .is_some_and(|z| (z - sim.uav.z).abs() > ALTITUDE_TOLERANCE_M);
             if sim.step.is_multiple_of(FRAME_EVERY) && !off_altitude {
                 sim.render_labelled(&mut rgb, w * 3, &mut labels);
                 let target_footprint = sim.target_footprint_pixels();

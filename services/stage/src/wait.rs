@@ -108,12 +108,14 @@ impl ArrivalClock {
         let (Some(c), Some(arrival)) = (capture_ns, self.last_ns) else {
             return;
         };
-        if arrival < c || arrival - c >= MAX_PERIOD_NS {
+        // A stamp no newer than the last one is a sample the stage has not taken yet (the
+        // input still holds its predecessor's): it says nothing about this arrival.
+        if arrival < c || arrival - c >= MAX_PERIOD_NS || self.capture_ns.is_some_and(|l| c <= l) {
             return;
         }
         if let Some(last) = self.capture_ns {
-            let dt = c.saturating_sub(last);
-            if dt > 0 && dt < MAX_PERIOD_NS {
+            let dt = c - last;
+            if dt < MAX_PERIOD_NS {
                 self.capture_period_ns = Some(smooth(self.capture_period_ns, dt));
             }
         }
@@ -224,8 +226,15 @@ mod tests {
             "{delay} after the next capture"
         );
         assert_ne!(expected, last_arrival + period);
-        // An arrival without a stamp falls back to the arrivals.
+        // An arrival whose sample the stage did not take (the input still holds the last
+        // stamp), or one without a stamp, falls back to the arrivals.
         c.arrived(last_arrival + period);
+        c.captured(Some(last_capture));
+        let (start, end) = c.window(0).unwrap();
+        assert!(
+            start.abs_diff(last_arrival + 2 * period) < 200_000,
+            "a stale stamp: {start} {end}"
+        );
         c.captured(None);
         let (start, end) = c.window(0).unwrap();
         assert_eq!(start, end);
