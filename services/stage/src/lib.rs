@@ -571,7 +571,11 @@ fn spin_loop(
                 std::thread::yield_now();
             }
             if let Some(i) = found {
-                inputs[i].drain_events();
+                // The sample's wake-up event is not read here: that costs a system call
+                // between the sample's arrival and its handling, on every hop's path. It is
+                // left pending, so the next wait returns at once, after this stage has sent
+                // its output, finds no sample and is not counted as an arrival (below); an
+                // event of a sample that came during the handling wakes that wait as usual.
                 clocks[i].arrived(monotonic_ns());
                 caught += 1;
                 let stop = dispatch(Wake::Input(i));
