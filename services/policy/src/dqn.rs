@@ -54,6 +54,12 @@ pub struct TrainConfig {
     /// lead to (DAgger, Ross et al. 2011, with DQfD's margin loss as the imitation term; not in
     /// the paper). Default false.
     pub label_all_states: bool,
+    /// Weight of the TD (Huber) term in the loss; 1 (the default) is the DQN. 0 with
+    /// `label_all_states` is pure imitation of the reference actions on the agent's own states
+    /// (DAgger with the large-margin loss as its classifier loss; docs/policy.md, "Imitation
+    /// alone"): the TD term no longer undoes what the labels teach, and the next-state forward
+    /// passes it needs are skipped.
+    pub td_weight: f32,
     /// EL(STF)'s teacher (docs/policy.md, "EL(STF)"; not the CEL agents' training): the
     /// simulator's reference controller evaluates every action the student (the network)
     /// chooses itself, and `teacher_reward` times its score is added to that transition's
@@ -90,6 +96,7 @@ impl Default for TrainConfig {
             demo_margin: 0.8,
             demo_weight: 1.0,
             label_all_states: false,
+            td_weight: 1.0,
             teacher_reward: 0.0,
             teacher_distill: 0.0,
             teacher_temperature: 0.25,
@@ -448,14 +455,19 @@ impl<N: QModel> Learner<N> {
                 .copy_from_slice(&self.replay.s2[from..to]);
         }
         // Double DQN: the online network picks the next action, the target network values it.
-        let q_next_online = self
-            .online
-            .forward_batch(&self.xs2, &mut self.batch_next)
-            .to_vec();
-        let q_next_target = self
-            .target
-            .forward_batch(&self.xs2, &mut self.batch_target)
-            .to_vec();
+        let td = self.cfg.td_weight;
+        let (q_next_online, q_next_target) = if td > 0.0 {
+            (
+                self.online
+                    .forward_batch(&self.xs2, &mut self.batch_next)
+                    .to_vec(),
+                self.target
+                    .forward_batch(&self.xs2, &mut self.batch_target)
+                    .to_vec(),
+            )
+        } else {
+            (Vec::new(), Vec::new())
+        };
         let q = self
             .online
             .forward_batch(&self.xs, &mut self.batch_online)
@@ -464,21 +476,24 @@ impl<N: QModel> Learner<N> {
         self.d_out.fill(0.0);
         for (row, &i) in idx.iter().take(b).enumerate() {
             let o = row * NUM_ACTIONS;
-            let (best, _) = argmax(&q_next_online[o..o + NUM_ACTIONS]);
-            let bootstrap = if self.replay.done[i] {
-                0.0
-            } else {
-                self.cfg.gamma * q_next_target[o + best]
-            };
-            let y = self.replay.r[i] + bootstrap;
-            let a = self.replay.a[i] as usize;
-            let err = q[o + a] - y;
-            loss += if err.abs() < 1.0 {
-                0.5 * err * err
-            } else {
-                err.abs() - 0.5
-            };
-            self.d_out[o + a] = err.clamp(-1.0, 1.0) / b as f32;
+            if td > 0.0 {
+                let (best, _) = argmax(&q_next_online[o..o + NUM_ACTIONS]);
+                let bootstrap = if self.replay.done[i] {
+                    0.0
+                } else {
+                    self.cfg.gamma * q_next_target[o + best]
+                };
+                let y = self.replay.r[i] + bootstrap;
+                let a = self.replay.a[i] as usize;
+                let err = q[o + a] - y;
+                loss += td
+                    * if err.abs() < 1.0 {
+                        0.5 * err * err
+                    } else {
+                        err.abs() - 0.5
+                    };
+                self.d_out[o + a] = td * err.clamp(-1.0, 1.0) / b as f32;
+            }
             let label = self.replay.label[i] as usize;
             if label < NUM_ACTIONS && self.cfg.demo_weight > 0.0 {
                 // DQfD's large-margin loss: the reference action must beat every other by
@@ -753,6 +768,42 @@ mod tests {
             assert_eq!(best, want, "state {sign}");
         }
     }
+    #[test]
+    fn with_no_td_term_the_rewards_change_nothing_and_the_labels_are_learned() {
+        // The same buffer twice but for the rewards of the agent's own action (0): 0 and 5.
+        // With `td_weight = 0` the two networks end bit for bit the same and greedy on the
+        // labels (2 and 9); with the TD term the rewards move the values apart.
+        let run = |td_weight: f32, reward: f32| {
+            let net = QNetwork::new(&[POLICY_STATE_DIM, 16, NUM_ACTIONS], 3);
+            let mut l = Learner::new(
+                net,
+                TrainConfig {
+                    td_weight,
+                    ..fixed_buffer_config()
+                },
+            );
+            let mut s = vec![0.0f32; POLICY_STATE_DIM];
+            for k in 0..64 {
+                let sign = if k % 2 == 0 { 1.0 } else { -1.0 };
+                s[..100].fill(sign);
+                let label = if k % 2 == 0 { 2 } else { 9 };
+                l.replay.push(&s, 0, reward, &s, true, label);
+            }
+            for _ in 0..300 {
+                l.train_step();
+            }
+            let mut scratch = l.online.scratch();
+            [1.0f32, -1.0].map(|sign| {
+                s[..100].fill(sign);
+                l.online.forward(&s, &mut scratch).to_vec()
+            })
+        };
+        let (a, b) = (run(0.0, 0.0), run(0.0, 5.0));
+        assert_eq!(a, b, "imitation alone does not see the reward");
+        assert_eq!([argmax(&a[0]).0, argmax(&a[1]).0], [2, 9]);
+        assert_ne!(run(1.0, 0.0), run(1.0, 5.0), "the DQN does");
+    }
+
     #[test]
     fn the_teacher_scores_an_action_by_how_close_its_move_is_to_its_own() {
         use FlightAction as A;
