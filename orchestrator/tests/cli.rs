@@ -450,3 +450,41 @@ fn eval_resume_needs_an_eval_json() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn a_training_run_records_every_episode_it_ran() {
+    // The supervisor stops the stages as soon as it reads the last episode's final truth;
+    // the policy must still write that episode's row. Before the policy read its truths
+    // once more after the stop, a 50-episode training lost its last row (2026-12-18); this
+    // short run did not show the race in six tries, so it guards the behaviour rather than
+    // reproducing the loss.
+    let dir = scratch("train-rows");
+    let out = dir.join("train");
+    let domain = format!("clitrain{}", std::process::id());
+    let o = cel()
+        .current_dir(workspace())
+        .args([
+            "train",
+            "--pipeline",
+            "orchestrator/pipelines/cel-rules.toml",
+        ])
+        .args(["--scenario", "scenarios/training-4.toml", "--episodes", "4"])
+        .args(["--max-steps", "25", "--quiet", "--domain", &domain, "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(0), "{err}");
+    let csv = std::fs::read_to_string(out.join("training/training.csv")).unwrap();
+    let episodes: Vec<&str> = csv
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').next().unwrap())
+        .collect();
+    assert_eq!(episodes, ["0", "1", "2", "3"], "{csv}");
+    assert!(out.join("training/policy.celq").exists());
+    let d = shared_types::Domain::new(&domain).unwrap();
+    let config = d.iceoryx_config().unwrap();
+    assert!(cel_orchestrator::cleanup::domain_files(&d, &config).is_empty());
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -200,6 +200,107 @@ fn run_learning_free(
     })
 }
 
+/// Rewards and reference actions of recent frames:
+/// (run, episode, frame) -> (r_g + r_l + r_b, the reference controller's action).
+type FrameKey = (u64, u32, u64);
+
+/// The training record: the episode in progress, its reward, and the rows of `training.csv`.
+struct TrainingLog {
+    csv: std::fs::File,
+    csv_path: std::path::PathBuf,
+    latest: std::path::PathBuf,
+    checkpoint_every: u32,
+    recent: Ring<(FrameKey, f32, Option<u8>)>,
+    current: Option<(u64, u32)>,
+    episode_reward: f32,
+    steps: u32,
+    /// Episode rewards of the last 1000 episodes, for their average.
+    history: Ring<f32>,
+    episodes: u32,
+    /// The learner's counters when the episode began (agreement with the reference action
+    /// and the teacher's mean score, per episode).
+    at_start: cel_policy::dqn::LearnerStats,
+}
+
+impl TrainingLog {
+    fn csv_error(&self, e: std::io::Error) -> StageError {
+        StageError::Write {
+            path: self.csv_path.display().to_string(),
+            source: e,
+        }
+    }
+
+    /// Reads every waiting truth: its reward and reference action go into `recent`, and an
+    /// episode's last truth ends the episode (its row in `training.csv`, a checkpoint).
+    fn take_truths<N: QModel>(
+        &mut self,
+        truths: &cel_stage::Input<Truth>,
+        learner: &mut Learner<N>,
+    ) -> Result<(), StageError> {
+        let mut finals = Vec::new();
+        let recent = &mut self.recent;
+        truths.take_all(|t| {
+            let key = (t.header.run_id, t.header.episode, t.header.frame_id);
+            let r = t.r_g + t.r_l + t.r_b;
+            let reference = u8::try_from(t.reference_action)
+                .ok()
+                .filter(|&a| (a as usize) < NUM_ACTIONS);
+            recent.push((key, r, reference));
+            if t.episode_status != episode_status::RUNNING {
+                finals.push((key, r, t.episode_status, t.step));
+            }
+        })?;
+        for ((run, ep, _), r, status, step) in finals {
+            if self.current != Some((run, ep)) {
+                continue;
+            }
+            learner.end_episode(r);
+            self.episode_reward += r;
+            self.history.push(self.episode_reward);
+            let avg = self.history.iter().sum::<f32>() / self.history.len() as f32;
+            let s = learner.stats;
+            let evaluated = (s.evaluated - self.at_start.evaluated).max(1) as f64;
+            let agreement = (s.agreed - self.at_start.agreed) as f64 / evaluated;
+            let teacher_score = (s.score_sum - self.at_start.score_sum) / evaluated;
+            writeln!(
+                self.csv,
+                concat!(
+                    "{},{},{:.4},{:.4},{:.4},{:.5},",
+                    "{},{},{},{},{},{},{:.4},{},{:.4},{:.4}"
+                ),
+                ep,
+                step,
+                self.episode_reward,
+                avg,
+                learner.epsilon(),
+                s.last_loss,
+                learner.replay.len(),
+                s.stored,
+                s.withheld,
+                s.gradient_steps,
+                s.env_steps,
+                episode_status::name(status),
+                learner.guide(),
+                s.guided,
+                agreement,
+                teacher_score
+            )
+            .and_then(|()| self.csv.flush())
+            .map_err(|e| self.csv_error(e))?;
+            self.episodes += 1;
+            if self.checkpoint_every > 0 && self.episodes.is_multiple_of(self.checkpoint_every) {
+                if let Err(e) = weights::save(&self.latest, &learner.online, POLICY_STATE_DIM) {
+                    cel_stage::warn!("checkpoint: {e}");
+                }
+            }
+            self.current = None;
+            self.episode_reward = 0.0;
+            self.steps = 0;
+        }
+        Ok(())
+    }
+}
+
 fn train<N: QModel>(
     stage: &Stage,
     cfg: &PolicyConfig,
@@ -215,120 +316,58 @@ fn train<N: QModel>(
         .map_err(|e| StageError::Usage(format!("{}: {e}", out_dir.display())))?;
     let csv_path = out_dir.join("training.csv");
     let fresh = !csv_path.exists();
-    let mut csv = std::fs::OpenOptions::new()
+    let csv = std::fs::OpenOptions::new()
         .create(true)
         .append(true)
         .open(&csv_path)
         .map_err(|e| StageError::Usage(format!("{}: {e}", csv_path.display())))?;
-    let csv_error = |e: std::io::Error| StageError::Write {
-        path: csv_path.display().to_string(),
-        source: e,
-    };
-    if fresh {
-        writeln!(csv, "episode,steps,episode_reward,avg_reward_1000,epsilon,loss,replay,stored,withheld,gradient_steps,env_steps,status,guide,guided,agreement,teacher_score")
-            .map_err(csv_error)?;
-    }
     let truths = stage.observer_input::<Truth>()?;
     let mut learner = Learner::new(net, cfg.train.clone());
-    // Rewards and reference actions of recent frames:
-    // (run, episode, frame) -> (r_g + r_l + r_b, the reference controller's action).
-    type Key = (u64, u32, u64);
-    let mut recent: Ring<(Key, f32, Option<u8>)> = Ring::with_capacity(64);
-    let mut current: Option<(u64, u32)> = None;
-    let mut episode_reward = 0.0f32;
-    let mut steps = 0u32;
-    // Episode rewards of the last 1000 episodes, for their average.
-    let mut history: Ring<f32> = Ring::with_capacity(1000);
-    let mut episodes = 0u32;
-    // The learner's counters when the episode began (agreement with the reference action
-    // and the teacher's mean score, per episode).
-    let mut at_start = learner.stats;
-    let latest = out_dir.join(LATEST_CHECKPOINT);
+    let mut log = TrainingLog {
+        csv,
+        csv_path,
+        latest: out_dir.join(LATEST_CHECKPOINT),
+        checkpoint_every: cfg.checkpoint_every,
+        recent: Ring::with_capacity(64),
+        current: None,
+        episode_reward: 0.0,
+        steps: 0,
+        history: Ring::with_capacity(1000),
+        episodes: 0,
+        at_start: learner.stats,
+    };
+    if fresh {
+        writeln!(log.csv, "episode,steps,episode_reward,avg_reward_1000,epsilon,loss,replay,stored,withheld,gradient_steps,env_steps,status,guide,guided,agreement,teacher_score")
+            .map_err(|e| log.csv_error(e))?;
+    }
     let inputs: [&dyn cel_stage::Wakeable; 2] = [decisions, &truths];
     let result = stage.run(&inputs, None, |wake| {
         // Truths first, whatever woke us: a decision's reward and reference action must be
         // in `recent` before the decision is handled.
-        let mut finals = Vec::new();
-        truths.take_all(|t| {
-            let key = (t.header.run_id, t.header.episode, t.header.frame_id);
-            let r = t.r_g + t.r_l + t.r_b;
-            let reference = u8::try_from(t.reference_action)
-                .ok()
-                .filter(|&a| (a as usize) < NUM_ACTIONS);
-            recent.push((key, r, reference));
-            if t.episode_status != episode_status::RUNNING {
-                finals.push((key, r, t.episode_status, t.step));
-            }
-        })?;
-        for ((run, ep, _), r, status, step) in finals {
-            if current != Some((run, ep)) {
-                continue;
-            }
-            learner.end_episode(r);
-            episode_reward += r;
-            history.push(episode_reward);
-            let avg = history.iter().sum::<f32>() / history.len() as f32;
-            let s = learner.stats;
-            let evaluated = (s.evaluated - at_start.evaluated).max(1) as f64;
-            let agreement = (s.agreed - at_start.agreed) as f64 / evaluated;
-            let teacher_score = (s.score_sum - at_start.score_sum) / evaluated;
-            writeln!(
-                csv,
-                concat!(
-                    "{},{},{:.4},{:.4},{:.4},{:.5},",
-                    "{},{},{},{},{},{},{:.4},{},{:.4},{:.4}"
-                ),
-                ep,
-                step,
-                episode_reward,
-                avg,
-                learner.epsilon(),
-                s.last_loss,
-                learner.replay.len(),
-                s.stored,
-                s.withheld,
-                s.gradient_steps,
-                s.env_steps,
-                episode_status::name(status),
-                learner.guide(),
-                s.guided,
-                agreement,
-                teacher_score
-            )
-            .and_then(|()| csv.flush())
-            .map_err(csv_error)?;
-            episodes += 1;
-            if cfg.checkpoint_every > 0 && episodes.is_multiple_of(cfg.checkpoint_every) {
-                if let Err(e) = weights::save(&latest, &learner.online, POLICY_STATE_DIM) {
-                    cel_stage::warn!("checkpoint: {e}");
-                }
-            }
-            current = None;
-            episode_reward = 0.0;
-            steps = 0;
-        }
+        log.take_truths(&truths, &mut learner)?;
         if wake == Wake::Input(0) {
             if let Some(d) = decisions.take_latest()? {
                 let h = d.header;
                 stage.note_run(h.run_id);
-                if current != Some((h.run_id, h.episode)) {
+                if log.current != Some((h.run_id, h.episode)) {
                     learner.reset_episode();
-                    at_start = learner.stats;
-                    current = Some((h.run_id, h.episode));
-                    episode_reward = 0.0;
-                    steps = 0;
+                    log.at_start = learner.stats;
+                    log.current = Some((h.run_id, h.episode));
+                    log.episode_reward = 0.0;
+                    log.steps = 0;
                 }
-                let (env_reward, reference) = recent
+                let (env_reward, reference) = log
+                    .recent
                     .iter()
                     .rev()
                     .find(|(k, _, _)| *k == (h.run_id, h.episode, h.frame_id))
                     .map(|(_, r, a)| (*r, *a))
                     .unwrap_or((0.0, None));
                 let choice = learner.step(&d, env_reward, reference);
-                if steps > 0 {
-                    episode_reward += env_reward + learner.stats.last_map_reward;
+                if log.steps > 0 {
+                    log.episode_reward += env_reward + learner.stats.last_map_reward;
                 }
-                steps += 1;
+                log.steps += 1;
                 actions.publish_derived(&d, |a| {
                     a.action = choice.action;
                     a.source = choice.source;
@@ -340,6 +379,11 @@ fn train<N: QModel>(
         }
         Ok(Flow::Continue)
     });
+    // The last episode's final truth may still be waiting when the stop came first: its row
+    // is written now, not lost.
+    if let Err(e) = log.take_truths(&truths, &mut learner) {
+        cel_stage::warn!("the last truths: {e}");
+    }
     let final_path = out_dir.join("policy.celq");
     // The weights are written even when the run ended with an error; a failed write is the
     // run's error (after the run's own, which comes first).
