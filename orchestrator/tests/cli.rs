@@ -272,6 +272,13 @@ fn docs_stages_md_matches_the_contract() {
         .any(|t| t["name"] == "Frame"));
 }
 
+/// Files the domain `name` left in /dev/shm.
+fn domain_leftovers(name: &str) -> Vec<PathBuf> {
+    let d = shared_types::Domain::new(name).unwrap();
+    let config = d.iceoryx_config().unwrap();
+    cel_orchestrator::cleanup::domain_files(&d, &config)
+}
+
 /// Files the eval's domains (`eval<k>x<pid>`, one per planned cell) left in /dev/shm.
 fn eval_leftovers(pid: u32, cells: usize) -> Vec<PathBuf> {
     (1..=cells)
@@ -483,8 +490,35 @@ fn a_training_run_records_every_episode_it_ran() {
         .collect();
     assert_eq!(episodes, ["0", "1", "2", "3"], "{csv}");
     assert!(out.join("training/policy.celq").exists());
-    let d = shared_types::Domain::new(&domain).unwrap();
-    let config = d.iceoryx_config().unwrap();
-    assert!(cel_orchestrator::cleanup::domain_files(&d, &config).is_empty());
+    assert!(domain_leftovers(&domain).is_empty());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_negative_td_weight_stops_the_training_naming_the_setting() {
+    let dir = scratch("train-td");
+    let out = dir.join("train");
+    let domain = format!("clitd{}", std::process::id());
+    let o = cel()
+        .current_dir(workspace())
+        .args(["train", "--scenario", "scenarios/training-4.toml"])
+        .args(["--episodes", "1", "--max-steps", "20", "--quiet"])
+        .args([
+            "--train-set",
+            "td_weight=-1.0",
+            "--domain",
+            &domain,
+            "--out",
+        ])
+        .arg(&out)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("td_weight = -1: must be a finite number >= 0"),
+        "{err}"
+    );
+    assert!(domain_leftovers(&domain).is_empty());
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -314,13 +314,27 @@ fn train<N: QModel>(
         .ok_or_else(|| StageError::Usage("train mode needs `out_dir`".into()))?;
     std::fs::create_dir_all(&out_dir)
         .map_err(|e| StageError::Usage(format!("{}: {e}", out_dir.display())))?;
+    if !(cfg.train.td_weight.is_finite() && cfg.train.td_weight >= 0.0) {
+        return Err(StageError::Usage(format!(
+            "[stages.policy.config.train] td_weight = {}: must be a finite number >= 0",
+            cfg.train.td_weight
+        )));
+    }
     let csv_path = out_dir.join("training.csv");
-    let fresh = !csv_path.exists();
-    let csv = std::fs::OpenOptions::new()
+    let mut csv = std::fs::OpenOptions::new()
         .create(true)
         .append(true)
         .open(&csv_path)
         .map_err(|e| StageError::Usage(format!("{}: {e}", csv_path.display())))?;
+    // The header goes into an empty file at once (a restarted stage appends to its file).
+    let empty = csv.metadata().map(|m| m.len() == 0).unwrap_or(false);
+    if empty {
+        writeln!(csv, "episode,steps,episode_reward,avg_reward_1000,epsilon,loss,replay,stored,withheld,gradient_steps,env_steps,status,guide,guided,agreement,teacher_score")
+            .map_err(|e| StageError::Write {
+                path: csv_path.display().to_string(),
+                source: e,
+            })?;
+    }
     let truths = stage.observer_input::<Truth>()?;
     let mut learner = Learner::new(net, cfg.train.clone());
     let mut log = TrainingLog {
@@ -336,10 +350,6 @@ fn train<N: QModel>(
         episodes: 0,
         at_start: learner.stats,
     };
-    if fresh {
-        writeln!(log.csv, "episode,steps,episode_reward,avg_reward_1000,epsilon,loss,replay,stored,withheld,gradient_steps,env_steps,status,guide,guided,agreement,teacher_score")
-            .map_err(|e| log.csv_error(e))?;
-    }
     let inputs: [&dyn cel_stage::Wakeable; 2] = [decisions, &truths];
     let result = stage.run(&inputs, None, |wake| {
         // Truths first, whatever woke us: a decision's reward and reference action must be

@@ -399,9 +399,11 @@ impl Stage {
     /// Runs the event loop until SIGTERM, SIGINT or [`Flow::Stop`].
     ///
     /// `inputs` are the inputs whose samples wake the loop; `handler` is called with
-    /// [`Wake::Input`] for each one that has news (its event queue already drained) and with
+    /// [`Wake::Input`] for each one that has news and with
     /// [`Wake::Tick`] once per heartbeat period, and with [`Wake::Timer`] every `timer` period
-    /// when one is given. A handler error is logged and counted; the
+    /// when one is given. A `Wake::Input` may find no sample (with the spin wait, one follows
+    /// every sample taken while polling, for its event): handlers take what is there and
+    /// treat none as nothing to do. A handler error is logged and counted; the
     /// loop goes on, since one bad message must not stop a stage. Errors of the loop itself end
     /// it.
     pub fn run<F>(
@@ -485,7 +487,7 @@ impl Stage {
             }
             stop
         };
-        // What an attachment's event means; inputs have their events drained.
+        // What an attachment's event means; an input's pending events are drained here.
         let classify = |id: &WaitSetAttachmentId<ipc::Service>| {
             if id.has_event_from(&tick) {
                 if let Err(e) = self.send_heartbeat(stage_state::READY) {
