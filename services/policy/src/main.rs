@@ -222,14 +222,15 @@ struct TrainingLog {
     at_start: cel_policy::dqn::LearnerStats,
 }
 
-impl TrainingLog {
-    fn csv_error(&self, e: std::io::Error) -> StageError {
-        StageError::Write {
-            path: self.csv_path.display().to_string(),
-            source: e,
-        }
+/// A failed write of `training.csv` at `path`.
+fn csv_error(path: &std::path::Path, e: std::io::Error) -> StageError {
+    StageError::Write {
+        path: path.display().to_string(),
+        source: e,
     }
+}
 
+impl TrainingLog {
     /// Reads every waiting truth: its reward and reference action go into `recent`, and an
     /// episode's last truth ends the episode (its row in `training.csv`, a checkpoint).
     fn take_truths<N: QModel>(
@@ -286,7 +287,7 @@ impl TrainingLog {
                 teacher_score
             )
             .and_then(|()| self.csv.flush())
-            .map_err(|e| self.csv_error(e))?;
+            .map_err(|e| csv_error(&self.csv_path, e))?;
             self.episodes += 1;
             if self.checkpoint_every > 0 && self.episodes.is_multiple_of(self.checkpoint_every) {
                 if let Err(e) = weights::save(&self.latest, &learner.online, POLICY_STATE_DIM) {
@@ -330,10 +331,7 @@ fn train<N: QModel>(
     let empty = csv.metadata().map(|m| m.len() == 0).unwrap_or(false);
     if empty {
         writeln!(csv, "episode,steps,episode_reward,avg_reward_1000,epsilon,loss,replay,stored,withheld,gradient_steps,env_steps,status,guide,guided,agreement,teacher_score")
-            .map_err(|e| StageError::Write {
-                path: csv_path.display().to_string(),
-                source: e,
-            })?;
+            .map_err(|e| csv_error(&csv_path, e))?;
     }
     let truths = stage.observer_input::<Truth>()?;
     let mut learner = Learner::new(net, cfg.train.clone());
