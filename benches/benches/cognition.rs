@@ -119,8 +119,23 @@ struct Prepared {
     normal_frame: Box<FusedState>,
 }
 
-fn prepare() -> Prepared {
-    let cfg = CognitionConfig::default();
+/// CEL(Rules)' cognition as `orchestrator/pipelines/cel-rules.toml` sets its watch, gate and
+/// search beliefs (docs/cognition.md, "The search belief").
+fn with_beliefs() -> CognitionConfig {
+    let mut cfg = CognitionConfig::default();
+    cfg.acm.occlusion_window_frames = 30;
+    cfg.acm.target_gate_m = 3.0;
+    cfg.acm.target_gate_max_m = 30.0;
+    cfg.acm.target_gate_belief_particles = 256;
+    cfg.acm.target_gate_belief_density = 0.05;
+    cfg.rule_one.route = cel_cognition::config::RouteChoice::Watch;
+    cfg.rule_one.watch_altitude_m = 36.0;
+    cfg.rule_one.watch_follow_cover = true;
+    cfg.rule_one.watch_belief_particles = 256;
+    cfg
+}
+
+fn prepare(cfg: CognitionConfig) -> Prepared {
     let window = cfg.acm.occlusion_window_frames as u64;
     let mut cog = Cognition::new(cfg).expect("default config is valid");
     cog.set_world(&world()).expect("valid world");
@@ -164,7 +179,8 @@ fn prepare() -> Prepared {
 }
 
 fn bench(c: &mut Criterion) {
-    let p = prepare();
+    let p = prepare(CognitionConfig::default());
+    let beliefs = prepare(with_beliefs());
     let mut out = Box::new(Decision::zeroed());
     let mut g = c.benchmark_group("cognition");
     g.bench_function("rule_one_planning", |b| {
@@ -183,6 +199,18 @@ fn bench(c: &mut Criterion) {
             || p.after_switch.clone(),
             |mut cog| {
                 let s = cog.decide(black_box(&p.next_frame), &mut out);
+                black_box(out.rule_action);
+                (cog, s)
+            },
+            BatchSize::SmallInput,
+        )
+    });
+    // A frame of Rule 1's watch with both search beliefs walking and thinning 256 particles.
+    g.bench_function("rule_one_watch_with_beliefs", |b| {
+        b.iter_batched(
+            || beliefs.after_switch.clone(),
+            |mut cog| {
+                let s = cog.decide(black_box(&beliefs.next_frame), &mut out);
                 black_box(out.rule_action);
                 (cog, s)
             },

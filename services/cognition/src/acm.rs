@@ -67,14 +67,41 @@ pub struct Leader {
 
 /// Where cognition expects the target this frame (`AcmConfig::target_gate_m`): only a
 /// tracked peak within `radius` metres of (x, y) can be the target.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct TargetGate {
     pub x: f32,
     pub y: f32,
     pub radius: f32,
+    /// Track ids inside the circle that still cannot be the target: the search belief has
+    /// ruled out where they are (`AcmConfig::target_gate_belief_particles`).
+    pub excluded: [u32; MAX_PEAKS],
+    pub n_excluded: usize,
 }
 
 impl TargetGate {
+    /// The circle of `radius` metres around (x, y), nothing excluded.
+    pub fn circle(x: f32, y: f32, radius: f32) -> Self {
+        TargetGate {
+            x,
+            y,
+            radius,
+            ..TargetGate::default()
+        }
+    }
+
+    /// Track `id` is ruled out as the target (up to `MAX_PEAKS` ids).
+    pub fn exclude(&mut self, id: u32) {
+        if self.n_excluded < MAX_PEAKS {
+            self.excluded[self.n_excluded] = id;
+            self.n_excluded += 1;
+        }
+    }
+
+    /// Track `id` was ruled out.
+    pub fn excludes(&self, id: u32) -> bool {
+        self.excluded[..self.n_excluded.min(MAX_PEAKS)].contains(&id)
+    }
+
     /// (x, y) lies inside the gate.
     pub fn holds(&self, (x, y): (f32, f32)) -> bool {
         (x - self.x).hypot(y - self.y) <= self.radius
@@ -425,6 +452,7 @@ impl Acm {
             Some(g) => (0..n)
                 .filter(|&i| {
                     g.holds(worlds[i])
+                        && !g.excludes(cands[i].id)
                         && !distractors.contains(&cands[i].id)
                         && (!identity_checked || looks_like_target(i))
                 })
@@ -604,11 +632,7 @@ mod tests {
         let mut acm = Acm::new(cfg);
         let (low, at) = frame_with_peak(0.88, 12.0);
         let (high, _) = frame_with_peak(0.97, 12.0);
-        let gate = Some(TargetGate {
-            x: at.0,
-            y: at.1,
-            radius: 3.0,
-        });
+        let gate = Some(TargetGate::circle(at.0, at.1, 3.0));
         let targets: Vec<bool> = [&low, &low, &high, &low, &low, &low, &low]
             .iter()
             .enumerate()
@@ -632,11 +656,7 @@ mod tests {
                 .enumerate()
                 .map(|(k, &v)| {
                     let (f, at) = frame_with_peak(v, altitude);
-                    let gate = TargetGate {
-                        x: at.0,
-                        y: at.1,
-                        radius: 3.0,
-                    };
+                    let gate = TargetGate::circle(at.0, at.1, 3.0);
                     acm.observe_gated(&f, k as u64, Some(gate)).target.is_some()
                 })
                 .collect()
@@ -660,11 +680,7 @@ mod tests {
         };
         let target_of = |value: f32, altitude: f32| {
             let (f, at) = frame_with_peak(value, altitude);
-            let gate = TargetGate {
-                x: at.0,
-                y: at.1,
-                radius: 3.0,
-            };
+            let gate = TargetGate::circle(at.0, at.1, 3.0);
             Acm::new(cfg.clone())
                 .observe_gated(&f, 0, Some(gate))
                 .target

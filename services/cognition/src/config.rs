@@ -162,6 +162,22 @@ pub struct AcmConfig {
     /// never taken for the target again (the memory's track ids are stable). Needs the gate.
     /// Default 0: off.
     pub distractor_separation_m: f32,
+    /// The search belief of the gate (an addition to the paper, docs/cognition.md): from the
+    /// frame after the last confident sighting, this many particles walk on from it as a
+    /// pedestrian walks, and every frame that shows open ground with nothing found there thins
+    /// them (`rules::Belief`). A tracked peak inside the circle is still not the target where
+    /// the belief holds too little: less than `target_gate_belief_density` x r^2 / (r^2 +
+    /// spread^2) within r = `target_gate_belief_m` + one block's ground size of it. Needs the
+    /// gate. Default 0: off.
+    pub target_gate_belief_particles: u32,
+    /// Default 1 m.
+    pub target_gate_belief_m: f32,
+    /// Default 0.1.
+    pub target_gate_belief_density: f32,
+    /// The gate's belief draws one particle a frame anew anywhere the target could have
+    /// reached since it was last seen, so a place the sample missed is ruled out only by
+    /// frames that watched it (`rules::Belief`). Default true.
+    pub target_gate_belief_inject: bool,
 }
 
 impl Default for AcmConfig {
@@ -184,6 +200,10 @@ impl Default for AcmConfig {
             identity_window_frames: 1,
             identity_mean_frames: 0,
             distractor_separation_m: 0.0,
+            target_gate_belief_particles: 0,
+            target_gate_belief_m: 1.0,
+            target_gate_belief_density: 0.1,
+            target_gate_belief_inject: true,
         }
     }
 }
@@ -262,6 +282,17 @@ pub struct RuleOneConfig {
     /// The cover path goes on this far past the cover's far end along its last link, metres
     /// (the target walks on once it is out). Default 0.
     pub watch_cover_beyond_m: f32,
+    /// Route "watch": a search belief of this many particles replaces the prediction once the
+    /// target has been unseen for half a second: they walk as a pedestrian walks, and a frame
+    /// that shows open ground where perception found nothing thins them there; the watch keeps
+    /// as much of what survives in view as it can (`rules::Belief`). Default 0: off. At most
+    /// 256.
+    pub watch_belief_particles: u32,
+    /// The chance per frame that perception finds a visible target from the watch (how much
+    /// an empty map at a visible particle counts against it). Default 0.15.
+    pub watch_belief_detect: f32,
+    /// Mean time between a particle's turns, seconds. Default 8.
+    pub watch_belief_turn_s: f32,
 }
 
 impl Default for RuleOneConfig {
@@ -291,6 +322,9 @@ impl Default for RuleOneConfig {
             watch_cover_gap_m: 1.0,
             watch_cover_turn_deg: 85.0,
             watch_cover_beyond_m: 0.0,
+            watch_belief_particles: 0,
+            watch_belief_detect: 0.15,
+            watch_belief_turn_s: 8.0,
         }
     }
 }
@@ -548,6 +582,17 @@ impl CognitionConfig {
         non_negative("acm.identity_min_similarity", a.identity_min_similarity)?;
         non_negative("acm.identity_max_altitude_m", a.identity_max_altitude_m)?;
         non_negative("acm.distractor_separation_m", a.distractor_separation_m)?;
+        check(
+            a.target_gate_belief_particles as usize <= crate::rules::MAX_BELIEF_PARTICLES,
+            "acm.target_gate_belief_particles",
+            a.target_gate_belief_particles,
+            "must be at most 256",
+        )?;
+        non_negative("acm.target_gate_belief_m", a.target_gate_belief_m)?;
+        non_negative(
+            "acm.target_gate_belief_density",
+            a.target_gate_belief_density,
+        )?;
         let r = &self.rule_one;
         non_negative(
             "rule_one.occluder_search_radius_m",
@@ -601,6 +646,20 @@ impl CognitionConfig {
             "must be in (0, 180)",
         )?;
         positive("rule_one.watch_horizon_s", r.watch_horizon_s)?;
+        check(
+            r.watch_belief_particles as usize <= crate::rules::MAX_BELIEF_PARTICLES,
+            "rule_one.watch_belief_particles",
+            r.watch_belief_particles,
+            "must be at most 256",
+        )?;
+        check(
+            r.watch_belief_detect.is_finite() && (0.0..1.0).contains(&r.watch_belief_detect),
+            "rule_one.watch_belief_detect",
+            r.watch_belief_detect,
+            "must be in [0, 1)",
+        )?;
+        positive("rule_one.watch_belief_turn_s", r.watch_belief_turn_s)?;
+
         non_negative("rule_one.watch_rearm_s", r.watch_rearm_s)?;
         positive(
             "rule_one.watch_return_tolerance_m",

@@ -120,6 +120,9 @@ pub struct Cognition {
     confirmed_landmark: Option<Landmark>,
     /// The last confidently tracked target position (frame, x, y).
     last_confident: Option<Sighting>,
+    /// Where the target may be since its last confident sighting, by what the camera has
+    /// watched since (`acm.target_gate_belief_particles`; docs/cognition.md).
+    gate_belief: Option<rules::Belief>,
 }
 
 fn finite_landmark(l: &Landmark) -> Option<Landmark> {
@@ -150,6 +153,7 @@ impl Cognition {
             sightings: TargetTrack::default(),
             confirmed_landmark: None,
             last_confident: None,
+            gate_belief: None,
             cfg,
         })
     }
@@ -208,6 +212,61 @@ impl Cognition {
         self.sightings.reset();
         self.confirmed_landmark = None;
         self.last_confident = None;
+        self.gate_belief = None;
+    }
+
+    /// The search belief of the target gate: begun on the first frame after the last
+    /// confident sighting (the target walked on from there, along its cover if it went under
+    /// one), walked and thinned every frame after; dropped while the target is confidently
+    /// seen.
+    fn update_gate_belief(&mut self, fused: &FusedState, frame: u64) {
+        let a = &self.cfg.acm;
+        let Some(c) = self
+            .last_confident
+            .filter(|_| a.target_gate_belief_particles > 0)
+        else {
+            self.gate_belief = None;
+            return;
+        };
+        if c.frame + 1 >= frame {
+            self.gate_belief = None;
+            return;
+        }
+        match self.gate_belief.as_mut() {
+            Some(b) => b.predict(),
+            None => {
+                let r1 = &self.cfg.rule_one;
+                let fps = self.cfg.frame_rate_hz;
+                let velocity = self.target_velocity();
+                let cover = velocity.filter(|_| r1.watch_follow_cover).and_then(|v| {
+                    let search = rules::CoverSearch {
+                        reach_m: r1.watch_cover_reach_m,
+                        gap_m: r1.watch_cover_gap_m,
+                        max_turn: r1.watch_cover_turn_deg.to_radians(),
+                        beyond_m: r1.watch_cover_beyond_m,
+                    };
+                    rules::CoverPath::find(self.world.as_ref()?, (c.x, c.y), v, &search)
+                });
+                let model = rules::BeliefModel {
+                    particles: a.target_gate_belief_particles as usize,
+                    detect: r1.watch_belief_detect,
+                    turn_s: r1.watch_belief_turn_s,
+                    frame_s: 1.0 / fps,
+                    inject: a.target_gate_belief_inject,
+                };
+                self.gate_belief = Some(rules::Belief::new(
+                    model,
+                    (c.x, c.y),
+                    velocity,
+                    cover,
+                    frame.saturating_sub(c.frame) as f32 / fps,
+                    c.frame,
+                ));
+            }
+        }
+        if let Some(b) = self.gate_belief.as_mut() {
+            b.observe(&fused.pose, &fused.camera, &fused.raw, self.world.as_ref());
+        }
     }
 
     fn rule_for(&self, class: AnomalyClass) -> Option<RuleId> {
@@ -324,7 +383,8 @@ impl Cognition {
             stats.guarded += 1;
         }
         // The target gate: where the target can be this frame (docs/cognition.md).
-        let gate = self.target_gate(frame);
+        self.update_gate_belief(fused, frame);
+        let gate = self.target_gate(frame, fused);
         if let Some(l) = landmark {
             // With a gate, a landmark the memory moved onto a look-alike far from the target
             // is not a sighting of it.
@@ -441,8 +501,12 @@ impl Cognition {
         // The decision.
         out.header = h;
         out.pose = p;
+        let velocity = self.target_velocity();
         match self.handler.as_mut() {
             Some(handler) => {
+                if let Some(w) = handler.plan.watch_mut() {
+                    w.observe(&p, &fused.camera, &fused.raw, self.world.as_ref(), velocity);
+                }
                 let wanted = handler.plan.step(&p, &self.params);
                 let (action, outcome) = safety::filter(
                     &p,
@@ -501,7 +565,7 @@ impl Cognition {
     /// position moved along the target's velocity (at most `rule_one.target_lead_max_m`), its
     /// radius widening with the time since. `None` with the gate off or before the first
     /// confident sighting of the episode.
-    fn target_gate(&self, frame: u64) -> Option<acm::TargetGate> {
+    fn target_gate(&self, frame: u64, fused: &FusedState) -> Option<acm::TargetGate> {
         let a = &self.cfg.acm;
         if a.target_gate_m <= 0.0 {
             return None;
@@ -517,11 +581,29 @@ impl Cognition {
             dx *= cap / lead;
             dy *= cap / lead;
         }
-        Some(acm::TargetGate {
-            x: c.x + dx,
-            y: c.y + dy,
-            radius: (a.target_gate_m + a.target_gate_growth_mps * dt).min(a.target_gate_max_m),
-        })
+        let mut gate = acm::TargetGate::circle(
+            c.x + dx,
+            c.y + dy,
+            (a.target_gate_m + a.target_gate_growth_mps * dt).min(a.target_gate_max_m),
+        );
+        if let Some(b) = &self.gate_belief {
+            // Where the target cannot be by what the camera has watched since: not the target
+            // (docs/cognition.md, "The search belief").
+            let n = (fused.n_tracked as usize).min(shared_types::MAX_PEAKS);
+            let block = rules::block_ground_m(&fused.pose, &fused.camera);
+            let r = a.target_gate_belief_m + block;
+            let spread = b.spread();
+            let need = a.target_gate_belief_density * r * r / (r * r + spread * spread);
+            for tp in &fused.tracked[..n] {
+                if tp.world_x.is_finite()
+                    && tp.world_y.is_finite()
+                    && b.support((tp.world_x, tp.world_y), r) < need
+                {
+                    gate.exclude(tp.id);
+                }
+            }
+        }
+        Some(gate)
     }
 
     /// The target's velocity from the memory's sightings (`rule_one.heading_window_frames`),

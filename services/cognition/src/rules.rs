@@ -13,9 +13,11 @@ use shared_types::geometry::{action_towards, centring_cost, ActionSteps};
 use shared_types::{rule, CameraIntrinsics, FlightAction, Landmark, Obstacle, UavPose};
 use std::f32::consts::FRAC_PI_2;
 
+mod belief;
 mod cover;
 mod rule_one;
 mod rule_two;
+pub use belief::{Belief, BeliefModel, MAX_BELIEF_PARTICLES};
 pub use cover::{CoverPath, CoverSearch, MAX_COVER_POINTS};
 pub use rule_one::plan_rule_one;
 pub use rule_two::plan_rule_two;
@@ -135,7 +137,7 @@ pub struct Plan {
 
 /// Rule 1's watch (route "watch"): the target's last sighting and velocity, how long it has
 /// been hidden, and the altitude to watch from.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone)]
 pub struct Watch {
     pub from: P2,
     pub velocity: P2,
@@ -159,7 +161,19 @@ pub struct Watch {
     /// (`rule_one.watch_follow_cover`): the prediction follows it instead of the straight
     /// heading.
     pub cover: Option<CoverPath>,
+    /// `rule_one.watch_belief_particles`: the search belief's model (`None`: off).
+    pub belief_model: Option<BeliefModel>,
+    /// The search belief while the target has been unseen for `BELIEF_AFTER_S` or more.
+    pub belief: Option<Belief>,
+    /// The target's velocity as the stage last estimated it (for a belief begun after a
+    /// sighting, when `velocity` is zero).
+    pub velocity_hint: Option<P2>,
+    /// Frames seen by this watch (seeds the belief's generator).
+    frames: u64,
 }
+
+/// Unseen this long, seconds, the watch's search belief takes over from the prediction.
+pub const BELIEF_AFTER_S: f32 = 0.5;
 
 impl Watch {
     /// A watch of the target last seen at `from` (with the context's velocity and time since),
@@ -181,6 +195,62 @@ impl Watch {
             reacquired: false,
             camera: ctx.camera,
             cover,
+            belief_model: (r1.watch_belief_particles > 0).then_some(BeliefModel {
+                particles: r1.watch_belief_particles as usize,
+                detect: r1.watch_belief_detect,
+                turn_s: r1.watch_belief_turn_s,
+                frame_s: 1.0 / ctx.cfg.frame_rate_hz,
+                inject: false,
+            }),
+            belief: None,
+            velocity_hint: ctx.target_velocity,
+            frames: 0,
+        }
+    }
+
+    /// What this frame shows the search belief (with one on): begun once the target has been
+    /// unseen for `BELIEF_AFTER_S`, walked one frame, thinned where the camera sees open
+    /// ground and perception found nothing.
+    pub fn observe(
+        &mut self,
+        pose: &UavPose,
+        cam: &CameraIntrinsics,
+        raw: &[f32; shared_types::GRID_CELLS],
+        world: Option<&WorldView>,
+        velocity: Option<P2>,
+    ) {
+        self.frames += 1;
+        if velocity.is_some() {
+            self.velocity_hint = velocity;
+        }
+        let Some(model) = self.belief_model else {
+            return;
+        };
+        if self.hidden_s < BELIEF_AFTER_S {
+            self.belief = None;
+            return;
+        }
+        match self.belief.as_mut() {
+            Some(b) => b.predict(),
+            None => {
+                let v = (self.velocity.0.hypot(self.velocity.1) > 0.0)
+                    .then_some(self.velocity)
+                    .or(self.velocity_hint);
+                let cover = self.cover.filter(|_| self.follows_cover());
+                self.belief = Some(Belief::new(
+                    model,
+                    self.from,
+                    v,
+                    cover,
+                    self.hidden_s,
+                    self.frames
+                        ^ ((self.from.0.to_bits() as u64) << 32)
+                        ^ self.from.1.to_bits() as u64,
+                ));
+            }
+        }
+        if let Some(b) = self.belief.as_mut() {
+            b.observe(pose, cam, raw, world);
         }
     }
 
@@ -190,6 +260,7 @@ impl Watch {
         self.velocity = (0.0, 0.0);
         self.hidden_s = 0.0;
         self.cover = None;
+        self.belief = None;
         if !self.reacquired {
             self.reacquired = true;
             self.altitude_m = self.return_altitude_m;
@@ -205,6 +276,9 @@ impl Watch {
     /// time hidden (at most `horizon_s`, at most `lead_max_m`); under a known cover, along the
     /// cover at its speed to the cover's far end.
     pub fn predicted(&self) -> P2 {
+        if let Some(b) = &self.belief {
+            return b.mean();
+        }
         // A cover shorter than the straight lead says less than the heading does.
         if let Some(cover) = self.cover.filter(|_| self.follows_cover()) {
             let speed = self.velocity.0.hypot(self.velocity.1);
@@ -235,13 +309,31 @@ impl Watch {
         let mut best = (f32::INFINITY, FlightAction::Up);
         for a in FlightAction::ALL {
             let next = a.apply(pose, steps);
-            let cost = centring_cost(&next, &self.camera, [p.0, p.1, 1.1], self.altitude_m);
+            let cost = match &self.belief {
+                // With a search belief: as much of it in view as can be, nearest the centre.
+                Some(b) => {
+                    b.framing_cost(&next, &self.camera) + 0.002 * (next.z - self.altitude_m).powi(2)
+                }
+                None => centring_cost(&next, &self.camera, [p.0, p.1, 1.1], self.altitude_m),
+            };
             if cost < best.0 {
                 best = (cost, a);
             }
         }
         best.1
     }
+}
+
+/// The ground size of one map block at the image centre seen from `pose`, metres: the slant
+/// range to the centre times the block's angle.
+pub fn block_ground_m(pose: &UavPose, cam: &CameraIntrinsics) -> f32 {
+    let pitch = cam.pitch;
+    if !(pitch.is_finite() && pitch > 0.05 && cam.fx.is_finite() && cam.fx > 0.0) {
+        return 1.0;
+    }
+    let slant = pose.z.max(0.5) / pitch.sin();
+    let block_px = 2.0 * cam.cx / shared_types::GRID as f32;
+    slant * block_px / cam.fx
 }
 
 /// Parameters of following a plan.

@@ -1532,3 +1532,113 @@ fn without_escalation_on_interference_rule_one_keeps_acting_through_it() {
             }
         )));
 }
+
+/// The target tracked standing at (10, 0), half a metre from a building, then gone for 1.5 s:
+/// the map stays empty while the camera watches the open ground around its last spot (and the
+/// building beside it). The gate's belief has `particles` particles (0: off).
+fn vanished_beside_a_building(particles: u32) -> Scene {
+    let mut cfg = test_config(RuleSet::RuleOne);
+    cfg.acm.target_gate_m = 3.0;
+    cfg.acm.target_gate_belief_particles = particles;
+    let mut scene = Scene::new(
+        cfg,
+        Some(world(&[building(10.0, -2.5, 2.0, 8.0)])),
+        start_pose(),
+    );
+    track(&mut scene, (10.0, 0.0), 40);
+    for _ in 0..45 {
+        scene.occlude();
+        scene.step();
+    }
+    scene
+}
+
+/// The gate's search belief (docs/cognition.md, "The search belief"): a look-alike that
+/// turns up inside the gate's circle, on open ground the camera has watched stay empty since
+/// the target vanished, is not the target; the building half a metre from the target's last
+/// spot is where it may be.
+#[test]
+fn a_look_alike_on_ground_the_camera_watched_empty_is_not_taken_for_the_vanished_target() {
+    let run = |particles: u32| {
+        let mut scene = vanished_beside_a_building(particles);
+        let window = scene.cog.config().acm.occlusion_window_frames as usize;
+        // A look-alike 3 m off, inside the circle, where nothing was found all along.
+        let mut classes = Vec::new();
+        for _ in 0..window + 5 {
+            scene.set_peaks(&[(2, 0.8, (10.0, 3.0))]);
+            classes.push(scene.step().class);
+        }
+        (scene, classes)
+    };
+    let (_, without) = run(0);
+    assert_eq!(without.last(), Some(&AnomalyClass::Normal), "{without:?}");
+    let (scene, with) = run(256);
+    assert_eq!(
+        with.last(),
+        Some(&AnomalyClass::ProlongedOcclusion),
+        "{with:?}"
+    );
+    assert_eq!(scene.out.rule, rule::RULE_ONE);
+}
+
+#[test]
+fn the_target_coming_out_where_the_belief_holds_it_is_taken_for_the_target() {
+    let mut scene = vanished_beside_a_building(256);
+    // It comes out at the building's edge, where the belief has it.
+    for _ in 0..5 {
+        scene.set_peaks(&[(3, 0.8, (10.0, -1.0))]);
+        let s = scene.step();
+        assert_eq!(s.class, AnomalyClass::Normal);
+    }
+}
+
+#[test]
+fn the_gate_belief_settings_are_checked_and_named() {
+    let mut cfg = CognitionConfig::default();
+    cfg.acm.target_gate_belief_particles = 300;
+    let err = Cognition::new(cfg)
+        .expect_err("too many particles")
+        .to_string();
+    assert!(err.contains("acm.target_gate_belief_particles"), "{err}");
+    let mut cfg = CognitionConfig::default();
+    cfg.rule_one.watch_belief_detect = 1.0;
+    let err = Cognition::new(cfg).expect_err("detect 1").to_string();
+    assert!(err.contains("rule_one.watch_belief_detect"), "{err}");
+}
+
+#[test]
+fn deciding_a_frame_with_the_search_beliefs_never_allocates() {
+    let mut cfg = test_config(RuleSet::Both);
+    cfg.rule_one.route = RouteChoice::Watch;
+    cfg.rule_one.watch_belief_particles = 256;
+    cfg.acm.target_gate_m = 3.0;
+    cfg.acm.target_gate_belief_particles = 256;
+    let window = cfg.acm.occlusion_window_frames as usize;
+    let mut scene = Scene::new(
+        cfg,
+        Some(world(&[building(20.0, 0.0, 5.0, 15.0)])),
+        start_pose(),
+    );
+    scene.trail.reserve(1000);
+    scene.stats.reserve(1000);
+    let before = allocations();
+    for _ in 0..20 {
+        scene.see_target((27.0, 0.0), 0.8);
+        scene.step();
+    }
+    for _ in 0..window + 60 {
+        scene.occlude();
+        scene.step();
+    }
+    assert_eq!(scene.out.rule, rule::RULE_ONE);
+    assert!(scene
+        .cog
+        .plan()
+        .and_then(|p| p.watch())
+        .is_some_and(|w| w.belief.is_some()));
+    for _ in 0..40 {
+        scene.set_peaks(&[(2, 0.8, (27.0, 0.0)), (3, 0.55, (30.0, 4.0))]);
+        scene.step();
+    }
+    assert_eq!(allocations(), before, "decide allocated");
+}

@@ -1,0 +1,548 @@
+//! Rule 1's search belief (route "watch", `rule_one.watch_belief_particles`): where a hidden
+//! target may be, as a cloud of particles that walk as a pedestrian walks, and that the frames
+//! thin out. A particle the camera should see (inside the image, in the open, its line of
+//! sight clear of every known obstacle) where the perception map is empty is less likely to be
+//! the target: the empty map is evidence too, not only a peak. What survives is the part of
+//! the ground the camera has not ruled out: under the cover, or out of the image. The watch
+//! keeps as much of it in view as it can (docs/cognition.md, "Rule 1: a search belief").
+//!
+//! This is an addition to the paper's Rule 1 (Methods: the UAV re-establishes contact "on the
+//! opposite side of the obstruction"; where that side is, it does not say). Deterministic: the
+//! random numbers come from a generator seeded by the frame the belief began on.
+
+use super::cover::CoverPath;
+use crate::path::P2;
+use crate::safety::WorldView;
+use shared_types::geometry::{pixel_to_block, Camera};
+use shared_types::{CameraIntrinsics, UavPose, GRID, GRID_CELLS};
+use std::f32::consts::{PI, TAU};
+
+/// Most particles a belief holds.
+pub const MAX_BELIEF_PARTICLES: usize = 256;
+
+/// Height of the target's centre above the ground, metres (the simulator's walker).
+const TARGET_CENTRE_Z: f32 = 1.1;
+
+/// How the belief's particles walk and what a frame tells about them.
+#[derive(Debug, Clone, Copy)]
+pub struct BeliefModel {
+    pub particles: usize,
+    /// Per frame, the chance that perception finds a visible target (so the chance that an
+    /// empty map at a visible particle means it is not there).
+    pub detect: f32,
+    /// Mean time between turns of a walking particle, seconds.
+    pub turn_s: f32,
+    pub frame_s: f32,
+    /// One particle a frame is drawn anew anywhere the target could have reached
+    /// (`Belief::inject`): for a belief that judges where the target cannot be, not for
+    /// one that picks where to look.
+    pub inject: bool,
+}
+
+#[derive(Debug, Clone, Copy, Default)]
+struct Particle {
+    x: f32,
+    y: f32,
+    heading: f32,
+    speed: f32,
+    /// Seconds it stands still before walking on.
+    pause_s: f32,
+    /// Distance walked along the cover path, metres; negative once it walks freely.
+    cover_s: f32,
+    w: f32,
+}
+
+/// A small deterministic generator (xorshift64*).
+#[derive(Debug, Clone, Copy)]
+struct Rng(u64);
+
+impl Rng {
+    fn new(seed: u64) -> Self {
+        Rng(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1)
+    }
+    fn next_u32(&mut self) -> u32 {
+        let mut x = self.0;
+        x ^= x >> 12;
+        x ^= x << 25;
+        x ^= x >> 27;
+        self.0 = x;
+        (x.wrapping_mul(0x2545_F491_4F6C_DD1D) >> 32) as u32
+    }
+    /// Uniform in [0, 1).
+    fn unit(&mut self) -> f32 {
+        (self.next_u32() >> 8) as f32 / (1u32 << 24) as f32
+    }
+    fn range(&mut self, lo: f32, hi: f32) -> f32 {
+        lo + (hi - lo) * self.unit()
+    }
+    /// Roughly normal with SD 1 (sum of four uniforms).
+    fn normal(&mut self) -> f32 {
+        (self.unit() + self.unit() + self.unit() + self.unit() - 2.0) * 1.732
+    }
+}
+
+/// The belief over a hidden target's position.
+#[derive(Debug, Clone)]
+pub struct Belief {
+    /// The particles; `n` of them are in use (no allocation after construction: a belief
+    /// lives inside the plan and the stage, which decide a frame without allocating).
+    p: [Particle; MAX_BELIEF_PARTICLES],
+    n: usize,
+    model: BeliefModel,
+    cover: Option<CoverPath>,
+    rng: Rng,
+    /// Where the belief began and how long ago, seconds: every position within
+    /// `MAX_SPEED_MPS` x that time of it is reachable.
+    origin: P2,
+    age_s: f32,
+}
+
+/// The fastest a target walks, m/s (the scenarios' 1.2 m/s and more).
+const MAX_SPEED_MPS: f32 = 1.8;
+
+impl Belief {
+    /// Particles at `from` heading along `velocity` (any heading when it is unknown), on
+    /// `cover` for part of them, already walked for `hidden_s` seconds.
+    pub fn new(
+        model: BeliefModel,
+        from: P2,
+        velocity: Option<P2>,
+        cover: Option<CoverPath>,
+        hidden_s: f32,
+        seed: u64,
+    ) -> Belief {
+        let n = model.particles.clamp(1, MAX_BELIEF_PARTICLES);
+        let mut rng = Rng::new(seed);
+        let known = velocity.filter(|v| v.0.hypot(v.1) > 0.2);
+        let mut p = [Particle::default(); MAX_BELIEF_PARTICLES];
+        for (i, slot) in p.iter_mut().enumerate().take(n) {
+            // A fifth walk off in any direction: the target may have turned since its
+            // velocity was last estimated.
+            let (heading, speed) = match known.filter(|_| i % 5 != 4) {
+                Some(v) => (
+                    v.1.atan2(v.0) + 0.35 * rng.normal(),
+                    v.0.hypot(v.1) * rng.range(0.6, 1.3),
+                ),
+                None => (rng.range(-PI, PI), rng.range(0.4, 1.6)),
+            };
+            let on_cover = cover.is_some() && i % 5 < 2;
+            *slot = Particle {
+                x: from.0,
+                y: from.1,
+                heading,
+                speed,
+                pause_s: if rng.unit() < 0.25 {
+                    rng.range(0.0, 3.0)
+                } else {
+                    0.0
+                },
+                cover_s: if on_cover { 0.0 } else { -1.0 },
+                w: 1.0 / n as f32,
+            };
+        }
+        let mut b = Belief {
+            p,
+            n,
+            model,
+            cover,
+            rng,
+            origin: from,
+            age_s: 0.0,
+        };
+        // Walk them for the time the target has been hidden already, in tenths of a second.
+        let mut t = hidden_s.clamp(0.0, 60.0);
+        while t > 0.0 {
+            let dt = t.min(0.1);
+            b.walk(dt);
+            t -= dt;
+        }
+        b
+    }
+
+    /// One frame's walk.
+    pub fn predict(&mut self) {
+        self.walk(self.model.frame_s);
+    }
+
+    fn walk(&mut self, dt: f32) {
+        self.age_s += dt;
+        let turn_p = (dt / self.model.turn_s.max(0.1)).min(1.0);
+        for q in self.p[..self.n].iter_mut() {
+            if q.pause_s > 0.0 {
+                q.pause_s -= dt;
+                continue;
+            }
+            if q.cover_s >= 0.0 {
+                if let Some(c) = self.cover {
+                    q.cover_s += q.speed * dt;
+                    let len = c.length();
+                    if q.cover_s < len {
+                        let at = c.at(q.cover_s);
+                        q.x = at.0;
+                        q.y = at.1;
+                        continue;
+                    }
+                    // Out at the far end: on along the last stretch.
+                    let end = c.at(len);
+                    let before = c.at((len - 1.0).max(0.0));
+                    q.x = end.0;
+                    q.y = end.1;
+                    q.heading = (end.1 - before.1).atan2(end.0 - before.0);
+                }
+                q.cover_s = -1.0;
+            }
+            if self.rng.unit() < turn_p {
+                let side = if self.rng.unit() < 0.5 { -1.0 } else { 1.0 };
+                q.heading += side * self.rng.range(0.5, 1.6);
+                if self.rng.unit() < 0.3 {
+                    q.pause_s = self.rng.range(1.0, 3.0);
+                }
+            }
+            q.heading = (q.heading + 0.02 * self.rng.normal() + PI).rem_euclid(TAU) - PI;
+            q.x += q.speed * q.heading.cos() * dt;
+            q.y += q.speed * q.heading.sin() * dt;
+        }
+    }
+
+    /// What frame `raw` (perception's map, taken from `pose`) says: a particle in plain view
+    /// where the map is empty around its block loses weight; one outside the world's bounds
+    /// is dropped.
+    pub fn observe(
+        &mut self,
+        pose: &UavPose,
+        cam: &CameraIntrinsics,
+        raw: &[f32; GRID_CELLS],
+        world: Option<&WorldView>,
+    ) {
+        let (w_px, h_px) = ((2.0 * cam.cx) as u32, (2.0 * cam.cy) as u32);
+        let camera = Camera::new(pose, cam);
+        let miss = (1.0 - self.model.detect).clamp(0.0, 1.0);
+        if self.model.inject {
+            self.inject();
+        }
+        let mut total = 0.0;
+        for q in self.p[..self.n].iter_mut() {
+            if let Some(wv) = world {
+                let b = &wv.bounds;
+                if q.x < b.x_min || q.x > b.x_max || q.y < b.y_min || q.y > b.y_max {
+                    q.w = 0.0;
+                    continue;
+                }
+            }
+            let target = [q.x, q.y, TARGET_CENTRE_Z];
+            let block = camera
+                .world_to_pixel(&target.into())
+                .and_then(|q| pixel_to_block(q.x, q.y, w_px, h_px));
+            if let Some((col, row)) = block {
+                if !hidden(pose, target, world) && empty_around(raw, col, row) {
+                    q.w *= miss;
+                }
+            }
+            total += q.w;
+        }
+        if total.is_nan() || total <= 1e-30 {
+            // Everything ruled out: the model was wrong somewhere; start from even weights.
+            let even = 1.0 / self.n as f32;
+            self.p[..self.n].iter_mut().for_each(|q| q.w = even);
+        } else {
+            self.p[..self.n].iter_mut().for_each(|q| q.w /= total);
+        }
+        let ess = 1.0 / self.p[..self.n].iter().map(|q| q.w * q.w).sum::<f32>();
+        if ess < self.n as f32 / 2.0 {
+            self.resample();
+        }
+    }
+
+    /// One particle a frame anywhere the target could have walked to since the belief
+    /// began: a place the cloud missed (a turn, a long pause) is not ruled out by the sample
+    /// alone, only by frames that watched it.
+    fn inject(&mut self) {
+        let n = self.n;
+        if n < 2 {
+            return;
+        }
+        let i = (self.rng.next_u32() as usize) % n;
+        let reach = (MAX_SPEED_MPS * self.age_s).min(60.0);
+        let r = reach * self.rng.unit().sqrt();
+        let a = self.rng.range(-PI, PI);
+        self.p[i] = Particle {
+            x: self.origin.0 + r * a.cos(),
+            y: self.origin.1 + r * a.sin(),
+            heading: self.rng.range(-PI, PI),
+            speed: self.rng.range(0.4, 1.6),
+            pause_s: 0.0,
+            cover_s: -1.0,
+            w: 1.0 / n as f32,
+        };
+    }
+
+    /// Systematic resampling, with a little jitter so copies spread again.
+    fn resample(&mut self) {
+        let n = self.n;
+        let step = 1.0 / n as f32;
+        let mut u = self.rng.unit() * step;
+        let mut out = [Particle::default(); MAX_BELIEF_PARTICLES];
+        let mut acc = 0.0;
+        let mut i = 0;
+        for slot in out.iter_mut().take(n) {
+            while i + 1 < n && acc + self.p[i].w < u {
+                acc += self.p[i].w;
+                i += 1;
+            }
+            let mut q = self.p[i];
+            if q.cover_s < 0.0 {
+                q.x += 0.3 * self.rng.normal();
+                q.y += 0.3 * self.rng.normal();
+                q.heading += 0.15 * self.rng.normal();
+            }
+            q.w = step;
+            *slot = q;
+            u += step;
+        }
+        self.p = out;
+    }
+
+    /// The belief's mass within `radius_m` of `at`.
+    pub fn support(&self, at: P2, radius_m: f32) -> f32 {
+        let r2 = radius_m * radius_m;
+        self.p[..self.n]
+            .iter()
+            .filter(|q| (q.x - at.0).powi(2) + (q.y - at.1).powi(2) <= r2)
+            .map(|q| q.w)
+            .sum()
+    }
+
+    /// The root mean square distance of the particles from the mean, metres.
+    pub fn spread(&self) -> f32 {
+        let m = self.mean();
+        let (mut v, mut s) = (0.0, 0.0);
+        for q in &self.p[..self.n] {
+            v += q.w * ((q.x - m.0).powi(2) + (q.y - m.1).powi(2));
+            s += q.w;
+        }
+        if s > 0.0 {
+            (v / s).sqrt()
+        } else {
+            0.0
+        }
+    }
+
+    /// The weighted mean position.
+    pub fn mean(&self) -> P2 {
+        let (mut x, mut y, mut s) = (0.0, 0.0, 0.0);
+        for q in &self.p[..self.n] {
+            x += q.w * q.x;
+            y += q.w * q.y;
+            s += q.w;
+        }
+        if s > 0.0 {
+            (x / s, y / s)
+        } else {
+            (0.0, 0.0)
+        }
+    }
+
+    /// How badly a UAV at `pose` frames the belief: the weighted mean over particles of the
+    /// squared offset from the image centre (at most 0.5) for those in the image, and more,
+    /// growing with the turn it would take to bring it in, for those out of it.
+    pub fn framing_cost(&self, pose: &UavPose, cam: &CameraIntrinsics) -> f32 {
+        let mut cost = 0.0;
+        let camera = Camera::new(pose, cam);
+        for q in &self.p[..self.n] {
+            let pixel = camera
+                .world_to_pixel(&[q.x, q.y, TARGET_CENTRE_Z].into())
+                .map(|q| (q.x, q.y));
+            let c = match pixel {
+                Some((u, v)) if u >= 0.0 && v >= 0.0 && u <= 2.0 * cam.cx && v <= 2.0 * cam.cy => {
+                    let du = (u - cam.cx) / (2.0 * cam.cx);
+                    let dv = (v - cam.cy) / (2.0 * cam.cy);
+                    (du * du + dv * dv).min(0.5)
+                }
+                _ => {
+                    let bearing = (q.y - pose.y).atan2(q.x - pose.x);
+                    let off = (bearing - pose.yaw + PI).rem_euclid(TAU) - PI;
+                    0.6 + 0.3 * off.abs()
+                }
+            };
+            cost += q.w * c;
+        }
+        cost
+    }
+}
+
+/// The map is zero at (col, row) and its eight neighbours.
+fn empty_around(raw: &[f32; GRID_CELLS], col: usize, row: usize) -> bool {
+    let (c0, c1) = (col.saturating_sub(1), (col + 1).min(GRID - 1));
+    let (r0, r1) = (row.saturating_sub(1), (row + 1).min(GRID - 1));
+    (r0..=r1).all(|r| (c0..=c1).all(|c| raw[r * GRID + c].is_nan() || raw[r * GRID + c] <= 0.0))
+}
+
+/// The point is under a known obstacle's footprint, or an obstacle stands between it and the
+/// camera (boundary circles as vertical cylinders of the obstacle's height).
+fn hidden(pose: &UavPose, p: [f32; 3], world: Option<&WorldView>) -> bool {
+    let Some(w) = world else {
+        return false;
+    };
+    let (ax, ay, az) = (pose.x, pose.y, pose.z);
+    let (dx, dy, dz) = (p[0] - ax, p[1] - ay, p[2] - az);
+    let len2 = dx * dx + dy * dy;
+    w.obstacles().iter().any(|o| {
+        let (ox, oy) = (o.cx - ax, o.cy - ay);
+        // Closest point of the sight line (in the plane) to the obstacle's centre.
+        let t = if len2 > 1e-9 {
+            ((ox * dx + oy * dy) / len2).clamp(0.0, 1.0)
+        } else {
+            1.0
+        };
+        let (cx, cy) = (ax + t * dx - o.cx, ay + t * dy - o.cy);
+        if cx * cx + cy * cy > o.radius * o.radius {
+            return false;
+        }
+        // Under the obstacle's top where the line passes it (the target's own spot: t = 1).
+        az + t * dz <= o.height
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use shared_types::geometry::intrinsics_for;
+    use shared_types::Obstacle;
+
+    /// The tests' 200 m square world with `obstacles`, as cognition sees it.
+    fn zeroed_world(obstacles: &[Obstacle]) -> WorldView {
+        WorldView::from_map(&crate::tests::world(obstacles))
+            .expect("valid world")
+            .0
+    }
+
+    fn model(inject: bool) -> BeliefModel {
+        BeliefModel {
+            particles: MAX_BELIEF_PARTICLES,
+            detect: 0.15,
+            turn_s: 8.0,
+            frame_s: 1.0 / 30.0,
+            inject,
+        }
+    }
+
+    /// A UAV 20 m up at the origin looking along +x at the ground around (17, 0).
+    fn overhead() -> (UavPose, CameraIntrinsics) {
+        let pose = UavPose {
+            x: 0.0,
+            y: 0.0,
+            z: 20.0,
+            yaw: 0.0,
+        };
+        (
+            pose,
+            intrinsics_for(480, 480, 50f32.to_radians(), 50f32.to_radians()),
+        )
+    }
+
+    #[test]
+    fn frames_of_empty_open_ground_rule_the_target_out_there_and_a_cover_in_view_keeps_it() {
+        let (pose, cam) = overhead();
+        // The target vanished at (17, 0) standing still; a tree at (17, 4) covers part of
+        // the ground around it, everything else in view is open.
+        let tree = Obstacle {
+            id: 1,
+            kind: shared_types::obstacle_kind::TREE,
+            cx: 17.0,
+            cy: 4.0,
+            radius: 3.0,
+            height: 6.0,
+        };
+        let world = zeroed_world(&[tree]);
+        let mut b = Belief::new(model(false), (17.0, 0.0), None, None, 1.0, 7);
+        let open_before = b.support((17.0, -2.5), 1.5);
+        let empty = [0.0f32; GRID_CELLS];
+        for _ in 0..60 {
+            b.predict();
+            b.observe(&pose, &cam, &empty, Some(&world));
+        }
+        let open_after = b.support((17.0, -2.5), 1.5);
+        let under_tree = b.support((tree.cx, tree.cy), tree.radius);
+        assert!(
+            open_before > 0.05,
+            "the open ground began with mass {open_before}"
+        );
+        assert!(
+            open_after < open_before / 4.0,
+            "two seconds of empty open ground left {open_after} of {open_before}"
+        );
+        assert!(
+            under_tree > 0.5,
+            "what survives is under the tree: {under_tree}"
+        );
+    }
+
+    #[test]
+    fn a_peak_where_the_target_may_be_keeps_the_belief_there() {
+        let (pose, cam) = overhead();
+        let world = zeroed_world(&[]);
+        let mut b = Belief::new(model(false), (17.0, 0.0), None, None, 1.0, 7);
+        // Every block holds a peak: nothing in view is ruled out.
+        let full = [0.9f32; GRID_CELLS];
+        let before = b.support((17.0, 0.0), 2.0);
+        for _ in 0..30 {
+            b.predict();
+            b.observe(&pose, &cam, &full, Some(&world));
+        }
+        let after = b.support((17.0, 0.0), 2.0);
+        assert!(
+            after > before * 0.5,
+            "peaks everywhere rule nothing out: {after} of {before}"
+        );
+    }
+
+    #[test]
+    fn with_injection_a_reachable_place_the_cloud_missed_is_not_ruled_out_by_the_sample_alone() {
+        // The cloud walks east, and nothing is watched for 10 s: the injected belief holds
+        // more of the ground behind it, where the target may have turned back to.
+        let (mut pose, cam) = overhead();
+        pose.yaw = 0.0;
+        let world = zeroed_world(&[]);
+        let v = Some((1.2, 0.0));
+        let mut plain = Belief::new(model(false), (17.0, 0.0), v, None, 0.1, 3);
+        let mut injected = Belief::new(model(true), (17.0, 0.0), v, None, 0.1, 3);
+        let empty = [0.0f32; GRID_CELLS];
+        // Looking away (yaw pi): nothing is watched, only the sample moves.
+        pose.yaw = PI;
+        for _ in 0..300 {
+            plain.predict();
+            plain.observe(&pose, &cam, &empty, Some(&world));
+            injected.predict();
+            injected.observe(&pose, &cam, &empty, Some(&world));
+        }
+        // The ground behind where the cloud walks, within 10 m of a point 10 m behind the
+        // start: reachable, never watched.
+        let behind = (7.0, 0.0);
+        let (with, without) = (injected.support(behind, 10.0), plain.support(behind, 10.0));
+        assert!(with > without + 0.05, "injected {with}, plain {without}");
+    }
+
+    #[test]
+    fn the_same_inputs_give_the_same_belief() {
+        let (pose, cam) = overhead();
+        let world = zeroed_world(&[]);
+        let run = || {
+            let mut b = Belief::new(model(true), (17.0, 0.0), Some((1.0, 0.5)), None, 1.0, 11);
+            let empty = [0.0f32; GRID_CELLS];
+            for _ in 0..90 {
+                b.predict();
+                b.observe(&pose, &cam, &empty, Some(&world));
+            }
+            (b.mean(), b.spread())
+        };
+        assert_eq!(run(), run());
+    }
+
+    #[test]
+    fn the_framing_cost_prefers_the_view_that_holds_the_belief() {
+        let (pose, cam) = overhead();
+        let b = Belief::new(model(false), (17.0, 0.0), None, None, 0.5, 5);
+        let away = UavPose { yaw: PI, ..pose };
+        assert!(b.framing_cost(&pose, &cam) < b.framing_cost(&away, &cam));
+    }
+}
