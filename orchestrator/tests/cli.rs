@@ -140,6 +140,34 @@ fn eval_checks_every_scenario_before_the_first_run() {
 }
 
 #[test]
+fn eval_refuses_two_pipelines_of_one_name_before_the_first_run() {
+    // A copy of a pipeline keeps its `name`: its rows and run directories would collide.
+    let out = scratch("eval-same-name");
+    let copy = out.join("copy-of-loop.toml");
+    std::fs::copy(workspace().join("tests/pipelines/loop.toml"), &copy).unwrap();
+    let runs = out.join("runs");
+    let o = cel()
+        .args(["eval", "--pipeline"])
+        .arg(workspace().join("tests/pipelines/loop.toml"))
+        .arg("--pipeline")
+        .arg(&copy)
+        .arg("--scenario")
+        .arg(workspace().join("tests/scenarios/stand-in.toml"))
+        .arg("--out")
+        .arg(&runs)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("copy-of-loop.toml") && err.contains("both named"),
+        "{err}"
+    );
+    assert!(!runs.exists() || std::fs::read_dir(&runs).unwrap().next().is_none());
+    std::fs::remove_dir_all(&out).unwrap();
+}
+
+#[test]
 fn eval_checks_every_sweep_value_against_every_scenario_before_the_first_run() {
     for (sweep, says) in [
         ("occlusion_ratio=0.4,9", "--sweep occlusion_ratio=9:"),

@@ -193,7 +193,28 @@ fn load_pipelines(args: &EvalArgs) -> Result<Vec<Pipeline>, ExitCode> {
     } else {
         args.pipelines.clone()
     };
-    pipeline_files.iter().map(|p| load_pipeline(p)).collect()
+    let pipelines: Vec<Pipeline> = pipeline_files
+        .iter()
+        .map(|p| load_pipeline(p))
+        .collect::<Result<_, _>>()?;
+    // A row and its run directories are named after the pipeline's `name`: two pipelines of
+    // one name would write into each other's directories and show as one row.
+    for (j, b) in pipelines.iter().enumerate() {
+        if let Some((i, a)) = pipelines[..j]
+            .iter()
+            .enumerate()
+            .find(|(_, a)| slug(&a.name) == slug(&b.name))
+        {
+            return Err(bad_input(format!(
+                "{} and {} are both named {:?} (run directories `{}-*`): give one of them another `name`",
+                pipeline_files[i].display(),
+                pipeline_files[j].display(),
+                a.name,
+                slug(&b.name)
+            )));
+        }
+    }
+    Ok(pipelines)
 }
 
 /// The plan's columns: --paper's, or every scenario at every sweep value and step limit.
