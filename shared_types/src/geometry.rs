@@ -325,8 +325,11 @@ pub fn centring_cost(next: &UavPose, cam: &CameraIntrinsics, p: [f32; 3], altitu
             10.0 + off.abs()
         }
     };
-    view + 0.002 * (next.z - altitude_m).powi(2)
+    view + ALTITUDE_COST_PER_M2 * (next.z - altitude_m).powi(2)
 }
+
+/// What [`centring_cost`] charges per square metre away from the altitude asked for.
+pub const ALTITUDE_COST_PER_M2: f32 = 0.002;
 
 /// The action among the horizontal moves whose world direction is closest to (dx, dy), for
 /// a UAV with heading `yaw`. Used by the rules to follow a planned path.

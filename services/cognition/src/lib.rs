@@ -238,22 +238,14 @@ impl Cognition {
                 let r1 = &self.cfg.rule_one;
                 let fps = self.cfg.frame_rate_hz;
                 let velocity = self.target_velocity();
-                let cover = velocity.filter(|_| r1.watch_follow_cover).and_then(|v| {
-                    let search = rules::CoverSearch {
-                        reach_m: r1.watch_cover_reach_m,
-                        gap_m: r1.watch_cover_gap_m,
-                        max_turn: r1.watch_cover_turn_deg.to_radians(),
-                        beyond_m: r1.watch_cover_beyond_m,
-                    };
-                    rules::CoverPath::find(self.world.as_ref()?, (c.x, c.y), v, &search)
-                });
-                let model = rules::BeliefModel {
-                    particles: a.target_gate_belief_particles as usize,
-                    detect: r1.watch_belief_detect,
-                    turn_s: r1.watch_belief_turn_s,
-                    frame_s: 1.0 / fps,
-                    inject: a.target_gate_belief_inject,
-                };
+                let cover =
+                    rules::CoverPath::for_watch(r1, self.world.as_ref(), (c.x, c.y), velocity);
+                let model = rules::BeliefModel::new(
+                    r1,
+                    fps,
+                    a.target_gate_belief_particles,
+                    a.target_gate_belief_inject,
+                );
                 self.gate_belief = Some(rules::Belief::new(
                     model,
                     (c.x, c.y),

@@ -9,7 +9,7 @@ use crate::config::{CognitionConfig, RouteChoice};
 use crate::path::{around_circle, dist, segment_hits_circle, unit, wrap_angle, P2};
 use crate::safety::{self, WorldView};
 use crate::track::Breadcrumbs;
-use shared_types::geometry::{action_towards, centring_cost, ActionSteps};
+use shared_types::geometry::{action_towards, centring_cost, ActionSteps, ALTITUDE_COST_PER_M2};
 use shared_types::{rule, CameraIntrinsics, FlightAction, Landmark, Obstacle, UavPose};
 use std::f32::consts::FRAC_PI_2;
 
@@ -195,12 +195,8 @@ impl Watch {
             reacquired: false,
             camera: ctx.camera,
             cover,
-            belief_model: (r1.watch_belief_particles > 0).then_some(BeliefModel {
-                particles: r1.watch_belief_particles as usize,
-                detect: r1.watch_belief_detect,
-                turn_s: r1.watch_belief_turn_s,
-                frame_s: 1.0 / ctx.cfg.frame_rate_hz,
-                inject: false,
+            belief_model: (r1.watch_belief_particles > 0).then(|| {
+                BeliefModel::new(r1, ctx.cfg.frame_rate_hz, r1.watch_belief_particles, false)
             }),
             belief: None,
             velocity_hint: ctx.target_velocity,
@@ -312,7 +308,8 @@ impl Watch {
             let cost = match &self.belief {
                 // With a search belief: as much of it in view as can be, nearest the centre.
                 Some(b) => {
-                    b.framing_cost(&next, &self.camera) + 0.002 * (next.z - self.altitude_m).powi(2)
+                    b.framing_cost(&next, &self.camera)
+                        + ALTITUDE_COST_PER_M2 * (next.z - self.altitude_m).powi(2)
                 }
                 None => centring_cost(&next, &self.camera, [p.0, p.1, 1.1], self.altitude_m),
             };

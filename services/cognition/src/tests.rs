@@ -1091,10 +1091,9 @@ fn allocations() -> usize {
     ALLOCATIONS.with(|c| c.get())
 }
 
-#[test]
-fn deciding_a_frame_never_allocates_not_even_when_a_rule_plans() {
-    let cfg = test_config(RuleSet::Both);
-    let window = cfg.acm.occlusion_window_frames as usize;
+/// A building between the UAV and where the target will hide, and room reserved in the
+/// scene's own records so that only `decide` can allocate.
+fn scene_for_counting(cfg: CognitionConfig) -> Scene {
     let mut scene = Scene::new(
         cfg,
         Some(world(&[building(20.0, 0.0, 5.0, 15.0)])),
@@ -1102,6 +1101,14 @@ fn deciding_a_frame_never_allocates_not_even_when_a_rule_plans() {
     );
     scene.trail.reserve(1000);
     scene.stats.reserve(1000);
+    scene
+}
+
+#[test]
+fn deciding_a_frame_never_allocates_not_even_when_a_rule_plans() {
+    let cfg = test_config(RuleSet::Both);
+    let window = cfg.acm.occlusion_window_frames as usize;
+    let mut scene = scene_for_counting(cfg);
     let probe = allocations();
     drop(std::hint::black_box(Vec::<u8>::with_capacity(16)));
     assert_eq!(allocations(), probe + 1, "the counter sees allocations");
@@ -1614,13 +1621,7 @@ fn deciding_a_frame_with_the_search_beliefs_never_allocates() {
     cfg.acm.target_gate_m = 3.0;
     cfg.acm.target_gate_belief_particles = 256;
     let window = cfg.acm.occlusion_window_frames as usize;
-    let mut scene = Scene::new(
-        cfg,
-        Some(world(&[building(20.0, 0.0, 5.0, 15.0)])),
-        start_pose(),
-    );
-    scene.trail.reserve(1000);
-    scene.stats.reserve(1000);
+    let mut scene = scene_for_counting(cfg);
     let before = allocations();
     for _ in 0..20 {
         scene.see_target((27.0, 0.0), 0.8);

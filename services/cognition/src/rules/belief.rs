@@ -39,6 +39,25 @@ pub struct BeliefModel {
     pub inject: bool,
 }
 
+impl BeliefModel {
+    /// `particles` particles walking and thinned as Rule 1's `watch_belief_detect` and
+    /// `watch_belief_turn_s` say, at `frame_rate_hz`.
+    pub fn new(
+        r1: &crate::config::RuleOneConfig,
+        frame_rate_hz: f32,
+        particles: u32,
+        inject: bool,
+    ) -> Self {
+        BeliefModel {
+            particles: particles as usize,
+            detect: r1.watch_belief_detect,
+            turn_s: r1.watch_belief_turn_s,
+            frame_s: 1.0 / frame_rate_hz,
+            inject,
+        }
+    }
+}
+
 #[derive(Debug, Clone, Copy, Default)]
 struct Particle {
     x: f32,

@@ -35,6 +35,27 @@ pub struct CoverSearch {
 }
 
 impl CoverPath {
+    /// The cover path of Rule 1's watch settings (`watch_follow_cover` and the
+    /// `watch_cover_*` keys) from the sighting at `from` with `velocity`; `None` with the
+    /// setting off, no world map or no velocity.
+    pub fn for_watch(
+        r1: &crate::config::RuleOneConfig,
+        world: Option<&WorldView>,
+        from: P2,
+        velocity: Option<P2>,
+    ) -> Option<CoverPath> {
+        if !r1.watch_follow_cover {
+            return None;
+        }
+        let search = CoverSearch {
+            reach_m: r1.watch_cover_reach_m,
+            gap_m: r1.watch_cover_gap_m,
+            max_turn: r1.watch_cover_turn_deg.to_radians(),
+            beyond_m: r1.watch_cover_beyond_m,
+        };
+        CoverPath::find(world?, from, velocity?, &search)
+    }
+
     /// The cover path of a target last seen at `from` heading along `heading` (any length),
     /// or `None` when no obstacle covers the sighting or the chain does not lead on.
     pub fn find(world: &WorldView, from: P2, heading: P2, s: &CoverSearch) -> Option<CoverPath> {

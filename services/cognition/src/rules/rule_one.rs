@@ -98,17 +98,7 @@ fn plan_watch(ctx: &PlanContext) -> (Plan, Option<Notice>) {
 
 /// The cover the hidden target walks under, with `rule_one.watch_follow_cover`.
 fn cover_path(ctx: &PlanContext, from: P2) -> Option<CoverPath> {
-    let r1 = &ctx.cfg.rule_one;
-    if !r1.watch_follow_cover {
-        return None;
-    }
-    let search = CoverSearch {
-        reach_m: r1.watch_cover_reach_m,
-        gap_m: r1.watch_cover_gap_m,
-        max_turn: r1.watch_cover_turn_deg.to_radians(),
-        beyond_m: r1.watch_cover_beyond_m,
-    };
-    CoverPath::find(ctx.world?, from, ctx.target_velocity?, &search)
+    CoverPath::for_watch(&ctx.cfg.rule_one, ctx.world, from, ctx.target_velocity)
 }
 
 /// The obstacle nearest to `t` (by distance to its boundary), if within `radius` of it.
