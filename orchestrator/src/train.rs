@@ -108,6 +108,9 @@ pub struct TrainingSetup {
     pub store_all: bool,
     /// Training settings of the policy (`[stages.policy.config.train]`), KEY = VALUE.
     pub settings: Vec<(String, toml::Value)>,
+    /// The number in training.csv of the run's first episode (a run that goes on from a
+    /// checkpoint: the episodes done).
+    pub first_episode: u32,
 }
 
 /// Rewrites the stages' configurations for training: the simulator computes its reference
@@ -136,6 +139,12 @@ pub fn training_pipeline(pipeline: &mut Pipeline, setup: &TrainingSetup) -> Resu
         "out_dir".into(),
         toml::Value::String(setup.out_dir.display().to_string()),
     );
+    if setup.first_episode > 0 {
+        config.insert(
+            "first_episode".into(),
+            toml::Value::Integer(i64::from(setup.first_episode)),
+        );
+    }
     match &setup.resume {
         Some(r) => {
             let abs = r.canonicalize().unwrap_or_else(|_| r.clone());
@@ -162,6 +171,72 @@ pub fn training_pipeline(pipeline: &mut Pipeline, setup: &TrainingSetup) -> Resu
         config.insert("train".into(), toml::Value::Table(train));
     }
     Ok(())
+}
+
+/// What `cel train` was asked, kept in the run directory (`train.json`) so that
+/// `cel train --continue DIR` goes on with the same pipeline, scenarios, seeds and settings.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct TrainManifest {
+    pub format: u32,
+    /// The pipeline file, absolute.
+    pub pipeline: PathBuf,
+    /// The training scenarios, absolute; episode i runs the (i mod n)-th.
+    pub scenarios: Vec<PathBuf>,
+    /// Episodes asked for in all (a continued run may raise it).
+    pub episodes: u32,
+    /// Episode i's seed is `seed + i`.
+    pub seed: u64,
+    pub max_steps: u32,
+    /// `--train-set` KEY=VALUE, in order (a continued run appends its own).
+    pub train_set: Vec<String>,
+    pub store_all: bool,
+    /// The weights the run started from, absolute; none: a fresh network.
+    pub resume: Option<PathBuf>,
+}
+
+/// The counters the policy writes beside its training checkpoint, in the run's `training/`
+/// (`cel_policy::checkpoint::LATEST_SUMMARY`; the episodes it holds decide where a continued
+/// run begins).
+pub const CHECKPOINT_SUMMARY: &str = "trainer-latest.json";
+
+/// The manifest's name in a training run's directory.
+pub const MANIFEST: &str = "train.json";
+pub const MANIFEST_FORMAT: u32 = 1;
+
+impl TrainManifest {
+    /// The scenarios of a run that begins at episode `first`: the same rotation as if the
+    /// run had never stopped.
+    pub fn scenarios_from(&self, first: u32) -> Vec<PathBuf> {
+        let n = self.scenarios.len().max(1);
+        let k = first as usize % n;
+        self.scenarios[k..]
+            .iter()
+            .chain(&self.scenarios[..k])
+            .cloned()
+            .collect()
+    }
+}
+
+/// training.csv with only its header and the rows of episodes below `episodes` (the episodes
+/// a checkpoint holds; rows written after it belong to episodes the continued run repeats).
+/// Also returns how many rows it kept.
+pub fn csv_up_to(csv: &str, episodes: u32) -> (String, u32) {
+    let mut lines = csv.lines();
+    let Some(header) = lines.next() else {
+        return (String::new(), 0);
+    };
+    let col = header.split(',').position(|c| c == "episode").unwrap_or(0);
+    let mut out = format!("{header}\n");
+    let mut kept = 0;
+    for l in lines {
+        let e: Option<u32> = l.split(',').nth(col).and_then(|v| v.parse().ok());
+        if e.is_some_and(|e| e < episodes) {
+            out.push_str(l);
+            out.push('\n');
+            kept += 1;
+        }
+    }
+    (out, kept)
 }
 
 #[cfg(test)]
@@ -194,6 +269,7 @@ mod tests {
             resume: None,
             store_all: true,
             settings: vec![("guide_start".into(), toml::Value::Float(0.5))],
+            first_episode: 0,
         };
         training_pipeline(&mut p, &setup).unwrap();
         let sim = stage(&p, StageId::Simulator);
@@ -207,6 +283,33 @@ mod tests {
         assert_eq!(train["gamma"].as_float(), Some(0.9));
         assert_eq!(train["store_all"].as_bool(), Some(true));
         assert_eq!(train["guide_start"].as_float(), Some(0.5));
+    }
+
+    #[test]
+    fn a_continued_run_keeps_the_scenario_rotation_and_the_rows_its_checkpoint_holds() {
+        let m = TrainManifest {
+            format: MANIFEST_FORMAT,
+            pipeline: "p.toml".into(),
+            scenarios: vec!["a".into(), "b".into(), "c".into()],
+            episodes: 10,
+            seed: 1000,
+            max_steps: 0,
+            train_set: vec![],
+            store_all: false,
+            resume: None,
+        };
+        let names = |v: Vec<PathBuf>| {
+            v.iter()
+                .map(|p| p.display().to_string())
+                .collect::<Vec<_>>()
+        };
+        assert_eq!(names(m.scenarios_from(0)), ["a", "b", "c"]);
+        assert_eq!(names(m.scenarios_from(4)), ["b", "c", "a"]);
+        let csv = "episode,steps,x\n0,10,1\n1,10,2\n2,10,3\n3,9,4\n";
+        let (kept, n) = csv_up_to(csv, 2);
+        assert_eq!(kept, "episode,steps,x\n0,10,1\n1,10,2\n");
+        assert_eq!(n, 2);
+        assert_eq!(csv_up_to("", 2), (String::new(), 0));
     }
 
     #[test]

@@ -522,6 +522,89 @@ fn a_training_run_records_every_episode_it_ran() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// `cel train` with the given arguments on training-1 and -2 (short episodes, learning from
+/// the 100th transition on, a replay buffer that wraps); exit status and stderr.
+fn short_training(domain: &str, args: &[&str]) -> (Option<i32>, String) {
+    let o = cel()
+        .current_dir(workspace())
+        .arg("train")
+        .args(args)
+        .args(["--quiet", "--domain", domain])
+        .output()
+        .unwrap();
+    (
+        o.status.code(),
+        String::from_utf8_lossy(&o.stderr).into_owned(),
+    )
+}
+
+#[test]
+fn a_training_run_that_stops_and_goes_on_ends_as_one_that_never_stopped() {
+    let dir = scratch("train-continue");
+    let (straight, stopped) = (dir.join("straight"), dir.join("stopped"));
+    let domain = format!("clicont{}", std::process::id());
+    let common = [
+        "--scenario",
+        "scenarios/training-1.toml",
+        "--scenario",
+        "scenarios/training-2.toml",
+        "--max-steps",
+        "120",
+        "--train-set",
+        "learn_start=100",
+        "--train-set",
+        "replay_capacity=200",
+    ];
+    let run = |out: &std::path::Path, episodes: &str| {
+        let mut a: Vec<&str> = common.to_vec();
+        a.extend(["--episodes", episodes, "--out", out.to_str().unwrap()]);
+        short_training(&domain, &a)
+    };
+    let (code, err) = run(&straight, "4");
+    assert_eq!(code, Some(0), "{err}");
+    let (code, err) = run(&stopped, "2");
+    assert_eq!(code, Some(0), "{err}");
+    let stopped_s = stopped.to_str().unwrap();
+    let (code, err) = short_training(&domain, &["--continue", stopped_s, "--episodes", "4"]);
+    assert_eq!(code, Some(0), "{err}");
+    let read = |d: &std::path::Path, f: &str| std::fs::read(d.join("training").join(f)).unwrap();
+    // Both networks, Adam, the replay buffer, the generator and the schedules went on: the
+    // weights are the same bit for bit, and so is every row of the record.
+    assert!(read(&straight, "policy.celq") == read(&stopped, "policy.celq"));
+    let csv = String::from_utf8(read(&stopped, "training.csv")).unwrap();
+    assert_eq!(
+        String::from_utf8(read(&straight, "training.csv")).unwrap(),
+        csv
+    );
+    let last: Vec<&str> = csv.lines().last().unwrap().split(',').collect();
+    assert_eq!(last[0], "3", "{csv}");
+    assert!(
+        last[9].parse::<u64>().unwrap() > 0,
+        "gradient steps were taken: {csv}"
+    );
+    assert!(stopped.join("continued-from-2/summary.json").exists());
+    // Nothing left to do, or no run at all: exit 2, saying why.
+    let (code, err) = short_training(&domain, &["--continue", stopped_s]);
+    assert_eq!(code, Some(2), "{err}");
+    assert!(err.contains("4 episodes done of 4"), "{err}");
+    let (code, err) = short_training(&domain, &["--continue", dir.to_str().unwrap()]);
+    assert_eq!(code, Some(2), "{err}");
+    assert!(err.contains("train.json"), "{err}");
+    let (code, err) = short_training(
+        &domain,
+        &[
+            "--continue",
+            stopped_s,
+            "--pipeline",
+            "orchestrator/pipelines/cel-rules.toml",
+        ],
+    );
+    assert_eq!(code, Some(2), "{err}");
+    assert!(err.contains("--pipeline"), "{err}");
+    assert!(domain_leftovers(&domain).is_empty());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 #[test]
 fn a_negative_td_weight_stops_the_training_naming_the_setting() {
     let dir = scratch("train-td");

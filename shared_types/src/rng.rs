@@ -30,6 +30,17 @@ impl SplitMix64 {
         r
     }
 
+    /// The generator's whole state, to save it (a training checkpoint) and go on from it
+    /// later with [`SplitMix64::from_state`].
+    pub const fn state(&self) -> u64 {
+        self.0
+    }
+
+    /// The generator whose state is `state` (from [`SplitMix64::state`]).
+    pub const fn from_state(state: u64) -> Self {
+        SplitMix64(state)
+    }
+
     pub fn next_u64(&mut self) -> u64 {
         self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
         let mut z = self.0;

@@ -6,7 +6,7 @@ use super::{
     parse_setting, run_to_summary, summary_exit_code, write_all,
 };
 use crate::run::{render_summary, RunOptions, RunSummary, TimeMode, Timeouts};
-use crate::train::{self, CurvePoint, TrainingSetup};
+use crate::train::{self, CurvePoint, TrainManifest, TrainingSetup};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
@@ -18,11 +18,21 @@ pub struct TrainArgs {
     /// Training scenarios; episode i runs the (i mod n)-th.
     #[arg(long = "scenario", default_values = ["scenarios/training-1.toml", "scenarios/training-2.toml", "scenarios/training-3.toml", "scenarios/training-4.toml"])]
     scenarios: Vec<PathBuf>,
-    #[arg(long, default_value_t = 200)]
-    episodes: u32,
-    /// Start from these weights (resume); default: a fresh network.
+    /// Episodes in all [default: 200; with --continue, the run's own].
+    #[arg(long)]
+    episodes: Option<u32>,
+    /// Start from these weights; default: a fresh network. Only the network is taken: Adam,
+    /// the replay buffer and the schedules start afresh (to go on with all of them, use
+    /// --continue).
     #[arg(long)]
     resume: Option<PathBuf>,
+    /// Go on with the training run in this directory from its last checkpoint, exactly as if
+    /// it had not stopped: the same pipeline, scenarios, seeds and settings, its networks,
+    /// Adam's state, replay buffer and schedules. --episodes raises the total; --train-set
+    /// adds settings (e.g. a lower learning rate). The run's own part goes into
+    /// DIR/continued-from-<episode>/, the training record stays in DIR/training/.
+    #[arg(long = "continue", value_name = "DIR", conflicts_with_all = ["pipeline", "scenarios", "resume", "store_all", "seed", "max_steps", "out"])]
+    continue_from: Option<PathBuf>,
     /// Store every transition in the replay buffer, rule-decided ones too (no COF): reproduces
     /// the divergence the paper reports for agents without it.
     #[arg(long)]
@@ -73,8 +83,12 @@ fn train_and_report(args: &TrainArgs) -> Result<ExitCode, ExitCode> {
 /// The training run the arguments ask for, every input checked (exit 2 otherwise), and the
 /// directory the policy writes into.
 fn options(args: &TrainArgs) -> Result<(RunOptions, PathBuf), ExitCode> {
+    if let Some(dir) = &args.continue_from {
+        return continue_options(args, dir);
+    }
+    let episodes = args.episodes.unwrap_or(DEFAULT_EPISODES);
     let mut pipeline = load_pipeline(&args.pipeline)?;
-    check_scenarios_and_episodes(&args.scenarios, args.episodes)?;
+    check_scenarios_and_episodes(&args.scenarios, episodes)?;
     if let Some(r) = &args.resume {
         if !r.is_file() {
             return Err(bad_input(format!(
@@ -83,12 +97,7 @@ fn options(args: &TrainArgs) -> Result<(RunOptions, PathBuf), ExitCode> {
             )));
         }
     }
-    let mut settings = Vec::with_capacity(args.train_set.len());
-    for kv in &args.train_set {
-        let setting =
-            parse_setting(kv, false).map_err(|e| bad_input(format!("--train-set {kv}: {e}")))?;
-        settings.push(setting);
-    }
+    let settings = parse_train_set(&args.train_set)?;
     let domain = choose_domain(args.domain.as_deref(), "train")?;
     let run_dir = args
         .out
@@ -101,16 +110,29 @@ fn options(args: &TrainArgs) -> Result<(RunOptions, PathBuf), ExitCode> {
         .join("training")
         .canonicalize()
         .unwrap_or_else(|_| run_dir.join("training"));
+    let manifest = TrainManifest {
+        format: train::MANIFEST_FORMAT,
+        pipeline: absolute(&args.pipeline),
+        scenarios: args.scenarios.iter().map(|s| absolute(s)).collect(),
+        episodes,
+        seed: args.seed,
+        max_steps: args.max_steps,
+        train_set: args.train_set.clone(),
+        store_all: args.store_all,
+        resume: args.resume.as_deref().map(absolute),
+    };
+    write_manifest(&run_dir, &manifest)?;
     let setup = TrainingSetup {
         out_dir: training_dir.clone(),
         resume: args.resume.clone(),
         store_all: args.store_all,
         settings,
+        first_episode: 0,
     };
     train::training_pipeline(&mut pipeline, &setup).map_err(bad_input)?;
     let opts = RunOptions {
         scenarios: args.scenarios.clone(),
-        episodes: args.episodes,
+        episodes,
         seed: args.seed,
         max_steps: args.max_steps,
         timeouts: Timeouts::TRAIN,
@@ -118,6 +140,122 @@ fn options(args: &TrainArgs) -> Result<(RunOptions, PathBuf), ExitCode> {
         ..RunOptions::new(
             pipeline,
             args.scenarios[0].clone(),
+            TimeMode::Lockstep,
+            domain,
+            run_dir,
+        )
+    };
+    Ok((opts, training_dir))
+}
+
+const DEFAULT_EPISODES: u32 = 200;
+
+fn absolute(p: &Path) -> PathBuf {
+    p.canonicalize().unwrap_or_else(|_| p.to_path_buf())
+}
+
+fn parse_train_set(kvs: &[String]) -> Result<Vec<(String, toml::Value)>, ExitCode> {
+    kvs.iter()
+        .map(|kv| parse_setting(kv, false).map_err(|e| bad_input(format!("--train-set {kv}: {e}"))))
+        .collect()
+}
+
+/// A file of the run directory that cannot be written: exit 1.
+fn io(p: &Path, e: std::io::Error) -> ExitCode {
+    eprintln!("cel: {}: {e}", p.display());
+    ExitCode::from(code::RUN_FAILED)
+}
+
+fn write_manifest(run_dir: &Path, m: &TrainManifest) -> Result<(), ExitCode> {
+    let path = run_dir.join(train::MANIFEST);
+    let json = serde_json::to_string_pretty(m).unwrap_or_default();
+    std::fs::write(&path, json).map_err(|e| bad_input(format!("{}: {e}", path.display())))
+}
+
+/// `--continue DIR`: the run's manifest and the episodes its checkpoint holds make the run
+/// that goes on (exit 2 when either is missing or there is nothing left to do).
+fn continue_options(args: &TrainArgs, dir: &Path) -> Result<(RunOptions, PathBuf), ExitCode> {
+    let manifest_path = dir.join(train::MANIFEST);
+    let text = std::fs::read_to_string(&manifest_path).map_err(|e| {
+        bad_input(format!(
+            "{}: {e} (not the directory of a `cel train` run, or of one made before --continue)",
+            manifest_path.display()
+        ))
+    })?;
+    let mut manifest: TrainManifest = serde_json::from_str(&text)
+        .map_err(|e| bad_input(format!("{}: {e}", manifest_path.display())))?;
+    let training_dir = dir.join("training");
+    let state_path = training_dir.join(train::CHECKPOINT_SUMMARY);
+    let done = std::fs::read_to_string(&state_path)
+        .ok()
+        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+        .and_then(|v| v.get("episodes")?.as_u64())
+        .ok_or_else(|| {
+            bad_input(format!(
+                "{}: no readable checkpoint (the run stopped before its first one, or predates them); start it again, or use --resume {}",
+                state_path.display(),
+                training_dir.join("policy-latest.celq").display()
+            ))
+        })? as u32;
+    let episodes = args.episodes.unwrap_or(manifest.episodes);
+    if episodes <= done {
+        return Err(bad_input(format!(
+            "{}: {done} episodes done of {episodes}; ask for more with --episodes",
+            dir.display()
+        )));
+    }
+    let mut pipeline = load_pipeline(&manifest.pipeline)?;
+    check_scenarios_and_episodes(&manifest.scenarios, episodes)?;
+    manifest.train_set.extend(args.train_set.iter().cloned());
+    let settings = parse_train_set(&manifest.train_set)?;
+    let domain = choose_domain(args.domain.as_deref(), "train")?;
+    // The record keeps the rows of the episodes the checkpoint holds; those after it are run
+    // again.
+    let csv_path = training_dir.join("training.csv");
+    let csv = std::fs::read_to_string(&csv_path)
+        .map_err(|e| bad_input(format!("{}: {e}", csv_path.display())))?;
+    let (kept, rows) = train::csv_up_to(&csv, done);
+    if rows != done {
+        eprintln!(
+            "cel: {}: {rows} rows for the {done} episodes of the checkpoint",
+            csv_path.display()
+        );
+    }
+    let tmp = csv_path.with_extension("csv.tmp");
+    std::fs::write(&tmp, kept)
+        .and_then(|()| std::fs::rename(&tmp, &csv_path))
+        .map_err(|e| io(&csv_path, e))?;
+    let run_dir = dir.join(format!("continued-from-{done}"));
+    if run_dir.exists() {
+        std::fs::remove_dir_all(&run_dir).map_err(|e| io(&run_dir, e))?;
+    }
+    std::fs::create_dir_all(&run_dir).map_err(|e| io(&run_dir, e))?;
+    manifest.episodes = episodes;
+    write_manifest(dir, &manifest)?;
+    let training_dir = absolute(&training_dir);
+    let setup = TrainingSetup {
+        out_dir: training_dir.clone(),
+        resume: None,
+        store_all: manifest.store_all,
+        settings,
+        first_episode: done,
+    };
+    train::training_pipeline(&mut pipeline, &setup).map_err(bad_input)?;
+    let scenarios = manifest.scenarios_from(done);
+    eprintln!(
+        "cel: going on with {} from episode {done} to {episodes}",
+        dir.display()
+    );
+    let opts = RunOptions {
+        scenarios: scenarios.clone(),
+        episodes: episodes - done,
+        seed: manifest.seed.wrapping_add(u64::from(done)),
+        max_steps: manifest.max_steps,
+        timeouts: Timeouts::TRAIN,
+        progress: !args.quiet,
+        ..RunOptions::new(
+            pipeline,
+            scenarios[0].clone(),
             TimeMode::Lockstep,
             domain,
             run_dir,

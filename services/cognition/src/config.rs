@@ -178,6 +178,11 @@ pub struct AcmConfig {
     /// reached since it was last seen, so a place the sample missed is ruled out only by
     /// frames that watched it (`rules::Belief`). Default true.
     pub target_gate_belief_inject: bool,
+    /// The gate's belief starts from the last frame a peak inside the gate was taken for the
+    /// target (`AcmFrame::target`), not only from the last confident sighting: among
+    /// look-alikes the target is often in the gate without dominating the frame, and a belief
+    /// walking on from an older sighting would rule it out where it stands. Default false.
+    pub target_gate_belief_from_gated: bool,
 }
 
 impl Default for AcmConfig {
@@ -204,6 +209,7 @@ impl Default for AcmConfig {
             target_gate_belief_m: 1.0,
             target_gate_belief_density: 0.1,
             target_gate_belief_inject: true,
+            target_gate_belief_from_gated: false,
         }
     }
 }

@@ -123,6 +123,9 @@ pub struct Cognition {
     /// Where the target may be since its last confident sighting, by what the camera has
     /// watched since (`acm.target_gate_belief_particles`; docs/cognition.md).
     gate_belief: Option<rules::Belief>,
+    /// The last frame a peak inside the gate was taken for the target, where it was
+    /// (`acm.target_gate_belief_from_gated`).
+    last_gated: Option<Sighting>,
 }
 
 fn finite_landmark(l: &Landmark) -> Option<Landmark> {
@@ -154,6 +157,7 @@ impl Cognition {
             confirmed_landmark: None,
             last_confident: None,
             gate_belief: None,
+            last_gated: None,
             cfg,
         })
     }
@@ -213,6 +217,7 @@ impl Cognition {
         self.confirmed_landmark = None;
         self.last_confident = None;
         self.gate_belief = None;
+        self.last_gated = None;
     }
 
     /// The search belief of the target gate: begun on the first frame after the last
@@ -221,10 +226,11 @@ impl Cognition {
     /// seen.
     fn update_gate_belief(&mut self, fused: &FusedState, frame: u64) {
         let a = &self.cfg.acm;
-        let Some(c) = self
-            .last_confident
-            .filter(|_| a.target_gate_belief_particles > 0)
-        else {
+        let anchor = match (self.last_confident, self.last_gated) {
+            (Some(c), Some(g)) if a.target_gate_belief_from_gated && g.frame > c.frame => Some(g),
+            (c, _) => c,
+        };
+        let Some(c) = anchor.filter(|_| a.target_gate_belief_particles > 0) else {
             self.gate_belief = None;
             return;
         };
@@ -405,6 +411,14 @@ impl Cognition {
             if let Some((x, y)) = a.leader.and_then(|l| l.world) {
                 self.last_confident = Some(Sighting { frame, x, y });
             }
+        }
+
+        if let Some((x, y)) = a
+            .target
+            .filter(|_| gate.is_some() && !a.map_zero)
+            .and_then(|t| t.world)
+        {
+            self.last_gated = Some(Sighting { frame, x, y });
         }
 
         if !a.class.is_anomalous() {

@@ -9,8 +9,9 @@
 //! student's own predictions, and the student learns from that evaluation (docs/policy.md,
 //! "EL(STF)").
 
+use crate::checkpoint::{Reader, Writer};
 use crate::features::{map_reward, normalise_state, MapRewardWeights};
-use crate::model::QModel;
+use crate::model::{OptimizerState, QModel};
 use crate::qnet::QNetwork;
 use shared_types::rng::SplitMix64;
 use shared_types::state::layout;
@@ -177,6 +178,94 @@ impl Replay {
     }
 }
 
+impl Replay {
+    /// The buffer for a checkpoint: capacity, length, next slot, then the occupied slots
+    /// (0..len: a buffer that is not full has filled them in order) column by column.
+    fn encode(&self, w: &mut Writer) {
+        let n = self.len;
+        w.u64(self.capacity as u64);
+        w.u64(n as u64);
+        w.u64(self.next as u64);
+        w.f32s(&self.s[..n * POLICY_STATE_DIM]);
+        w.f32s(&self.s2[..n * POLICY_STATE_DIM]);
+        w.buf.extend_from_slice(&self.a[..n]);
+        w.f32s(&self.r[..n]);
+        w.buf.extend(self.done[..n].iter().map(|&d| u8::from(d)));
+        w.buf.extend_from_slice(&self.label[..n]);
+        w.buf.extend_from_slice(&self.teacher[..n]);
+    }
+
+    /// A buffer of `capacity` from a checkpoint. Of the same capacity it is the stored one slot
+    /// for slot (a run that goes on samples exactly what it would have); of another, the
+    /// stored transitions are pushed oldest first and the oldest fall out of a smaller one.
+    fn decode(r: &mut Reader, capacity: usize) -> Result<Replay, String> {
+        let stored_capacity = r.u64("replay capacity")? as usize;
+        let n = r.u64("replay length")? as usize;
+        let next = r.u64("replay next slot")? as usize;
+        if n > stored_capacity
+            || next >= stored_capacity.max(1)
+            || (n < stored_capacity && next != n)
+        {
+            return Err(format!(
+                "replay of {n} transitions, next slot {next}, capacity {stored_capacity}: not a buffer"
+            ));
+        }
+        let row = POLICY_STATE_DIM * 4;
+        if n.saturating_mul(2 * row + 8) > usize::MAX / 2 {
+            return Err(format!("replay of {n} transitions: implausible"));
+        }
+        let mut stored = Replay::new(stored_capacity.max(1));
+        r.f32s_into(&mut stored.s[..n * POLICY_STATE_DIM], "replay states")?;
+        r.f32s_into(&mut stored.s2[..n * POLICY_STATE_DIM], "replay next states")?;
+        stored.a[..n].copy_from_slice(r.raw(n, "replay actions")?);
+        r.f32s_into(&mut stored.r[..n], "replay rewards")?;
+        for (d, &b) in stored.done[..n]
+            .iter_mut()
+            .zip(r.raw(n, "replay done flags")?)
+        {
+            *d = b != 0;
+        }
+        stored.label[..n].copy_from_slice(r.raw(n, "replay labels")?);
+        stored.teacher[..n].copy_from_slice(r.raw(n, "replay teacher actions")?);
+        stored.len = n;
+        stored.next = next;
+        let capacity = capacity.max(1);
+        if stored.capacity == capacity {
+            return Ok(stored);
+        }
+        let mut out = Replay::new(capacity);
+        let oldest_first: Vec<usize> = if n < stored.capacity {
+            (0..n).collect()
+        } else {
+            (next..n).chain(0..next).collect()
+        };
+        for i in oldest_first {
+            let (from, to) = (i * POLICY_STATE_DIM, (i + 1) * POLICY_STATE_DIM);
+            out.push_taught(
+                &stored.s[from..to],
+                stored.a[i],
+                stored.r[i],
+                &stored.s2[from..to],
+                stored.done[i],
+                stored.label[i],
+                stored.teacher[i],
+            );
+        }
+        Ok(out)
+    }
+}
+
+/// A learner's state read from a checkpoint, checked, not yet in force
+/// ([`Learner::restore`]).
+pub struct RestoredState<N: QModel> {
+    online: N,
+    target: N,
+    optimizer: OptimizerState,
+    rng: u64,
+    stats: LearnerStats,
+    replay: Replay,
+}
+
 /// The previous step, waiting for its reward and next state.
 struct Pending {
     state: Box<[f32; POLICY_STATE_DIM]>,
@@ -305,6 +394,107 @@ impl<N: QModel> Learner<N> {
 
     fn rand(&mut self) -> u64 {
         self.rng.next_u64()
+    }
+
+    /// The learner's state for a checkpoint (`checkpoint::to_bytes`): both networks, Adam,
+    /// the generator, the counters and the replay buffer. The step in flight is not in it: a
+    /// checkpoint is taken at an episode's end, where there is none.
+    pub(crate) fn encode_state(&self, w: &mut Writer) {
+        w.bytes(&crate::weights::to_bytes(&self.online, POLICY_STATE_DIM));
+        w.bytes(&crate::weights::to_bytes(&self.target, POLICY_STATE_DIM));
+        let opt = N::optimizer_state(&self.adam);
+        w.u64(opt.t);
+        w.u64(opt.m.len() as u64);
+        w.f32s(&opt.m);
+        w.f32s(&opt.v);
+        w.u64(self.rng.state());
+        let s = &self.stats;
+        for v in [
+            s.env_steps,
+            s.gradient_steps,
+            s.stored,
+            s.withheld,
+            s.guided,
+        ] {
+            w.u64(v);
+        }
+        w.f32(s.last_loss);
+        w.f32(s.last_map_reward);
+        w.u64(s.evaluated);
+        w.u64(s.agreed);
+        w.f64(s.score_sum);
+        self.replay.encode(w);
+    }
+
+    /// Reads and checks a learner's state (`path` names the file in errors); nothing changes
+    /// until [`Learner::restore`]. The networks must have this learner's architecture and
+    /// shape.
+    pub(crate) fn decode_state(
+        &self,
+        path: &str,
+        r: &mut Reader,
+    ) -> Result<RestoredState<N>, String> {
+        let net = |r: &mut Reader, what: &str| -> Result<N, String> {
+            let b = r.bytes(what)?;
+            let n =
+                crate::weights::from_bytes::<N>(&format!("{path} ({what})"), b, POLICY_STATE_DIM)
+                    .map_err(|e| e.to_string())?;
+            if n.shape_words() != self.online.shape_words() {
+                return Err(format!(
+                    "the {what} is {}, this run's network is {}",
+                    n.describe(),
+                    self.online.describe()
+                ));
+            }
+            Ok(n)
+        };
+        let online = net(r, "online network")?;
+        let target = net(r, "target network")?;
+        let t = r.u64("Adam's update count")?;
+        let n = r.len(8, "Adam's moments")?;
+        let optimizer = OptimizerState {
+            t,
+            m: r.f32s(n, "Adam's first moment")?,
+            v: r.f32s(n, "Adam's second moment")?,
+        };
+        optimizer.check_len(online.parameter_count())?;
+        let rng = r.u64("the generator")?;
+        let stats = LearnerStats {
+            env_steps: r.u64("environment steps")?,
+            gradient_steps: r.u64("gradient steps")?,
+            stored: r.u64("stored transitions")?,
+            withheld: r.u64("withheld transitions")?,
+            guided: r.u64("guided steps")?,
+            last_loss: r.f32("last loss")?,
+            last_map_reward: r.f32("last map reward")?,
+            evaluated: r.u64("evaluated steps")?,
+            agreed: r.u64("agreeing steps")?,
+            score_sum: r.f64("teacher score sum")?,
+        };
+        let replay = Replay::decode(r, self.cfg.replay_capacity)?;
+        Ok(RestoredState {
+            online,
+            target,
+            optimizer,
+            rng,
+            stats,
+            replay,
+        })
+    }
+
+    /// Puts a checked state in force: the run goes on from it as if it had never stopped.
+    pub(crate) fn restore(&mut self, s: RestoredState<N>) -> Result<(), String> {
+        // Checked first, so that a refusal changes nothing.
+        s.optimizer.check_len(self.online.parameter_count())?;
+        self.online = s.online;
+        self.target = s.target;
+        self.online
+            .restore_optimizer(&mut self.adam, &s.optimizer)?;
+        self.rng = SplitMix64::from_state(s.rng);
+        self.stats = s.stats;
+        self.replay = s.replay;
+        self.pending = None;
+        Ok(())
     }
 
     /// The probability of a guided step now.

@@ -1,6 +1,7 @@
 //! The policy stage: the paper's policy network (a DQN over 12 discrete actions) and its
 //! training with the categorical objective's data rule. No transport code here.
 
+pub mod checkpoint;
 pub mod dqn;
 pub mod features;
 pub mod model;
@@ -78,8 +79,12 @@ pub struct PolicyConfig {
     pub transformer: transformer::TransformerConfig,
     /// Train mode: where the curve (training.csv), checkpoints and final weights go.
     pub out_dir: Option<PathBuf>,
-    /// Train mode: write a checkpoint every this many episodes.
+    /// Train mode: write a checkpoint every this many episodes (the weights,
+    /// `policy-latest.celq`, and the whole training state, `trainer-latest.celt`).
     pub checkpoint_every: u32,
+    /// Train mode: the number of this run's first episode in training.csv. A run that goes on
+    /// from a checkpoint (`cel train --continue`) sets it to the episodes already done.
+    pub first_episode: u32,
     pub train: dqn::TrainConfig,
 }
 
@@ -96,6 +101,7 @@ impl Default for PolicyConfig {
             transformer: transformer::TransformerConfig::default(),
             out_dir: None,
             checkpoint_every: 20,
+            first_episode: 0,
             train: dqn::TrainConfig::default(),
         }
     }

@@ -3,6 +3,7 @@
 //! action on, stamping the action's source. In train mode it also reads the rewards on
 //! `truth` and learns online (DQN with the COF's replay rule).
 
+use cel_policy::checkpoint::{self, RecordState};
 use cel_policy::dqn::{argmax, Learner};
 use cel_policy::features::normalise_state;
 use cel_policy::model::{Architecture, QModel};
@@ -209,7 +210,11 @@ struct TrainingLog {
     csv: std::fs::File,
     csv_path: std::path::PathBuf,
     latest: std::path::PathBuf,
+    /// The whole training state (`checkpoint::LATEST`), written with `latest`.
+    state: std::path::PathBuf,
     checkpoint_every: u32,
+    /// training.csv's number of this run's episode 0 (`first_episode`).
+    first_episode: u32,
     recent: Ring<(FrameKey, f32, Option<u8>)>,
     current: Option<(u64, u32)>,
     episode_reward: f32,
@@ -231,6 +236,14 @@ fn csv_error(path: &std::path::Path, e: std::io::Error) -> StageError {
 }
 
 impl TrainingLog {
+    /// What a checkpoint keeps of the record.
+    fn record(&self) -> RecordState {
+        RecordState {
+            episodes: self.episodes,
+            history: self.history.iter().copied().collect(),
+        }
+    }
+
     /// Reads every waiting truth: its reward and reference action go into `recent`, and an
     /// episode's last truth ends the episode (its row in `training.csv`, a checkpoint).
     fn take_truths<N: QModel>(
@@ -269,7 +282,7 @@ impl TrainingLog {
                     "{},{},{:.4},{:.4},{:.4},{:.5},",
                     "{},{},{},{},{},{},{:.4},{},{:.4},{:.4}"
                 ),
-                ep,
+                self.first_episode + ep,
                 step,
                 self.episode_reward,
                 avg,
@@ -291,6 +304,9 @@ impl TrainingLog {
             self.episodes += 1;
             if self.checkpoint_every > 0 && self.episodes.is_multiple_of(self.checkpoint_every) {
                 if let Err(e) = weights::save(&self.latest, &learner.online, POLICY_STATE_DIM) {
+                    cel_stage::warn!("checkpoint: {e}");
+                }
+                if let Err(e) = checkpoint::save(&self.state, learner, &self.record()) {
                     cel_stage::warn!("checkpoint: {e}");
                 }
             }
@@ -339,7 +355,9 @@ fn train<N: QModel>(
         csv,
         csv_path,
         latest: out_dir.join(LATEST_CHECKPOINT),
+        state: out_dir.join(checkpoint::LATEST),
         checkpoint_every: cfg.checkpoint_every,
+        first_episode: cfg.first_episode,
         recent: Ring::with_capacity(64),
         current: None,
         episode_reward: 0.0,
@@ -348,6 +366,25 @@ fn train<N: QModel>(
         episodes: 0,
         at_start: learner.stats,
     };
+    // A run that goes on (`cel train --continue`, or this stage restarted by the supervisor)
+    // takes up the whole training state of its last checkpoint, not only the weights.
+    if log.state.exists() {
+        let record = checkpoint::load(&log.state, &mut learner)
+            .map_err(|e| StageError::Usage(format!("{e} (delete it to start afresh)")))?;
+        cel_stage::info!(
+            "going on from {}: {} episodes, {} environment steps, {} gradient steps, {} transitions in the replay buffer",
+            log.state.display(),
+            record.episodes,
+            learner.stats.env_steps,
+            learner.stats.gradient_steps,
+            learner.replay.len()
+        );
+        log.episodes = record.episodes;
+        for r in record.history {
+            log.history.push(r);
+        }
+        log.at_start = learner.stats;
+    }
     let inputs: [&dyn cel_stage::Wakeable; 2] = [decisions, &truths];
     let result = stage.run(&inputs, None, |wake| {
         // Truths first, whatever woke us: a decision's reward and reference action must be
@@ -393,6 +430,11 @@ fn train<N: QModel>(
         cel_stage::warn!("the last truths: {e}");
     }
     let final_path = out_dir.join("policy.celq");
+    // The state as of the last finished episode goes into the checkpoint, so a run stopped
+    // here goes on from here (the episode cut short is run again).
+    if let Err(e) = checkpoint::save(&log.state, &learner, &log.record()) {
+        cel_stage::error!("checkpoint: {e}");
+    }
     // The weights are written even when the run ended with an error; a failed write is the
     // run's error (after the run's own, which comes first).
     let saved = weights::save(&final_path, &learner.online, POLICY_STATE_DIM);

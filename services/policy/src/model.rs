@@ -38,6 +38,29 @@ impl std::fmt::Display for Architecture {
     }
 }
 
+/// What Adam has accumulated: the update count and the first and second moments, flat, in
+/// the parameters' file order.
+#[derive(Debug, Clone, PartialEq)]
+pub struct OptimizerState {
+    pub t: u64,
+    pub m: Vec<f32>,
+    pub v: Vec<f32>,
+}
+
+impl OptimizerState {
+    /// Whether both moments have `n` entries; the error says what they have.
+    pub fn check_len(&self, n: usize) -> Result<(), String> {
+        if self.m.len() != n || self.v.len() != n {
+            return Err(format!(
+                "optimiser moments of {} and {} entries for a network of {n} parameters",
+                self.m.len(),
+                self.v.len()
+            ));
+        }
+        Ok(())
+    }
+}
+
 /// A Q-network the DQN trains and a weights file stores.
 pub trait QModel: Clone {
     /// Buffers of a single-state forward pass.
@@ -72,6 +95,16 @@ pub trait QModel: Clone {
     fn copy_from(&mut self, other: &Self);
     fn optimizer(&self, learning_rate: f32) -> Self::Optimizer;
     fn optimizer_step(&mut self, opt: &mut Self::Optimizer, grads: &Self::Grads);
+    /// The optimiser's state, for a training checkpoint: its update count and its two
+    /// moments, each in the parameters' file order.
+    fn optimizer_state(opt: &Self::Optimizer) -> OptimizerState;
+    /// Sets the optimiser's update count and moments from a checkpoint (its learning rate and
+    /// other settings stay as configured), or says why they do not fit this network.
+    fn restore_optimizer(
+        &self,
+        opt: &mut Self::Optimizer,
+        state: &OptimizerState,
+    ) -> Result<(), String>;
 
     /// The shape words a weights file stores (the input dimension first).
     fn shape_words(&self) -> Vec<u32>;
@@ -130,6 +163,40 @@ impl QModel for crate::qnet::QNetwork {
     }
     fn optimizer_step(&mut self, opt: &mut Self::Optimizer, grads: &Self::Grads) {
         opt.step(self, grads)
+    }
+    fn optimizer_state(opt: &Self::Optimizer) -> OptimizerState {
+        let flat = |g: &crate::qnet::Gradients| -> Vec<f32> {
+            g.w.iter()
+                .zip(&g.b)
+                .flat_map(|(w, b)| w.iter().chain(b.iter()).copied())
+                .collect()
+        };
+        OptimizerState {
+            t: opt.settings.t,
+            m: flat(&opt.m),
+            v: flat(&opt.v),
+        }
+    }
+    fn restore_optimizer(
+        &self,
+        opt: &mut Self::Optimizer,
+        state: &OptimizerState,
+    ) -> Result<(), String> {
+        state.check_len(self.parameter_count())?;
+        let fill = |g: &mut crate::qnet::Gradients, flat: &[f32]| {
+            let mut at = 0;
+            for (w, b) in g.w.iter_mut().zip(g.b.iter_mut()) {
+                for part in [w, b] {
+                    let n = part.len();
+                    part.copy_from_slice(&flat[at..at + n]);
+                    at += n;
+                }
+            }
+        };
+        fill(&mut opt.m, &state.m);
+        fill(&mut opt.v, &state.v);
+        opt.settings.t = state.t;
+        Ok(())
     }
 
     fn shape_words(&self) -> Vec<u32> {

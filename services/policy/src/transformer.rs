@@ -943,6 +943,24 @@ impl QModel for TransformerQ {
     fn optimizer_step(&mut self, opt: &mut FlatAdam, grads: &Vec<f32>) {
         opt.step(&mut self.params, grads)
     }
+    fn optimizer_state(opt: &FlatAdam) -> crate::model::OptimizerState {
+        crate::model::OptimizerState {
+            t: opt.settings.t,
+            m: opt.m.clone(),
+            v: opt.v.clone(),
+        }
+    }
+    fn restore_optimizer(
+        &self,
+        opt: &mut FlatAdam,
+        state: &crate::model::OptimizerState,
+    ) -> Result<(), String> {
+        state.check_len(self.params.len())?;
+        opt.m.copy_from_slice(&state.m);
+        opt.v.copy_from_slice(&state.v);
+        opt.settings.t = state.t;
+        Ok(())
+    }
     fn shape_words(&self) -> Vec<u32> {
         self.shape.words()
     }
