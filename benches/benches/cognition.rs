@@ -135,6 +135,13 @@ fn with_beliefs() -> CognitionConfig {
     cfg
 }
 
+/// [`with_beliefs`] with the watch choosing views by their sight lines past the buildings.
+fn with_sightlines() -> CognitionConfig {
+    let mut cfg = with_beliefs();
+    cfg.rule_one.watch_belief_sightlines = true;
+    cfg
+}
+
 fn prepare(cfg: CognitionConfig) -> Prepared {
     let window = cfg.acm.occlusion_window_frames as u64;
     let mut cog = Cognition::new(cfg).expect("default config is valid");
@@ -178,56 +185,54 @@ fn prepare(cfg: CognitionConfig) -> Prepared {
     }
 }
 
+/// Times `decide` on `frame` from a fresh clone of `state` (cloned outside the timing).
+fn bench_decide(
+    g: &mut criterion::BenchmarkGroup<'_, criterion::measurement::WallTime>,
+    name: &str,
+    state: &Cognition,
+    frame: &FusedState,
+) {
+    let mut out = Box::new(Decision::zeroed());
+    g.bench_function(name, |b| {
+        b.iter_batched(
+            || state.clone(),
+            |mut cog| {
+                let s = cog.decide(black_box(frame), &mut out);
+                black_box((out.mode, out.rule_action));
+                (cog, s)
+            },
+            BatchSize::SmallInput,
+        )
+    });
+}
+
 fn bench(c: &mut Criterion) {
     let p = prepare(CognitionConfig::default());
     let beliefs = prepare(with_beliefs());
-    let mut out = Box::new(Decision::zeroed());
+    let sightlines = prepare(with_sightlines());
     let mut g = c.benchmark_group("cognition");
-    g.bench_function("rule_one_planning", |b| {
-        b.iter_batched(
-            || p.before_switch.clone(),
-            |mut cog| {
-                let s = cog.decide(black_box(&p.switch_frame), &mut out);
-                black_box(out.rule_action);
-                (cog, s)
-            },
-            BatchSize::SmallInput,
-        )
-    });
-    g.bench_function("rule_one_following", |b| {
-        b.iter_batched(
-            || p.after_switch.clone(),
-            |mut cog| {
-                let s = cog.decide(black_box(&p.next_frame), &mut out);
-                black_box(out.rule_action);
-                (cog, s)
-            },
-            BatchSize::SmallInput,
-        )
-    });
+    bench_decide(
+        &mut g,
+        "rule_one_planning",
+        &p.before_switch,
+        &p.switch_frame,
+    );
+    bench_decide(&mut g, "rule_one_following", &p.after_switch, &p.next_frame);
     // A frame of Rule 1's watch with both search beliefs walking and thinning 256 particles.
-    g.bench_function("rule_one_watch_with_beliefs", |b| {
-        b.iter_batched(
-            || beliefs.after_switch.clone(),
-            |mut cog| {
-                let s = cog.decide(black_box(&beliefs.next_frame), &mut out);
-                black_box(out.rule_action);
-                (cog, s)
-            },
-            BatchSize::SmallInput,
-        )
-    });
-    g.bench_function("normal", |b| {
-        b.iter_batched(
-            || p.normal.clone(),
-            |mut cog| {
-                let s = cog.decide(black_box(&p.normal_frame), &mut out);
-                black_box(out.mode);
-                (cog, s)
-            },
-            BatchSize::SmallInput,
-        )
-    });
+    bench_decide(
+        &mut g,
+        "rule_one_watch_with_beliefs",
+        &beliefs.after_switch,
+        &beliefs.next_frame,
+    );
+    // The same frame with the particles' sight lines past the buildings checked.
+    bench_decide(
+        &mut g,
+        "rule_one_watch_with_sightlines",
+        &sightlines.after_switch,
+        &sightlines.next_frame,
+    );
+    bench_decide(&mut g, "normal", &p.normal, &p.normal_frame);
     g.finish();
 }
 

@@ -233,9 +233,15 @@ fn continue_options(args: &TrainArgs, dir: &Path) -> Result<(RunOptions, PathBuf
     manifest.episodes = episodes;
     write_manifest(dir, &manifest)?;
     let training_dir = absolute(&training_dir);
+    // The checkpoint replaces the network's parameters; a weights file of the run's own gives
+    // it the run's shape (which a `--resume` file may have set, not the pipeline).
+    let shape_from = ["policy.celq", "policy-latest.celq"]
+        .iter()
+        .map(|f| training_dir.join(f))
+        .find(|p| p.is_file());
     let setup = TrainingSetup {
         out_dir: training_dir.clone(),
-        resume: None,
+        resume: shape_from,
         store_all: manifest.store_all,
         settings,
         first_episode: done,

@@ -294,6 +294,10 @@ pub struct RuleOneConfig {
     /// as much of what survives in view as it can (`rules::Belief`). Default 0: off. At most
     /// 256.
     pub watch_belief_particles: u32,
+    /// The watch counts a particle in the image that an obstacle hides from the viewpoint
+    /// (under its footprint, or behind it) as out of view, so it picks the views with a clear
+    /// line of sight to where the target may come out. Default false.
+    pub watch_belief_sightlines: bool,
     /// The chance per frame that perception finds a visible target from the watch (how much
     /// an empty map at a visible particle counts against it). Default 0.15.
     pub watch_belief_detect: f32,
@@ -329,6 +333,7 @@ impl Default for RuleOneConfig {
             watch_cover_turn_deg: 85.0,
             watch_cover_beyond_m: 0.0,
             watch_belief_particles: 0,
+            watch_belief_sightlines: false,
             watch_belief_detect: 0.15,
             watch_belief_turn_s: 8.0,
         }

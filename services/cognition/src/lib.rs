@@ -513,7 +513,7 @@ impl Cognition {
                 if let Some(w) = handler.plan.watch_mut() {
                     w.observe(&p, &fused.camera, &fused.raw, self.world.as_ref(), velocity);
                 }
-                let wanted = handler.plan.step(&p, &self.params);
+                let wanted = handler.plan.step(&p, &self.params, self.world.as_ref());
                 let (action, outcome) = safety::filter(
                     &p,
                     wanted,

@@ -168,6 +168,9 @@ pub struct Watch {
     /// The target's velocity as the stage last estimated it (for a belief begun after a
     /// sighting, when `velocity` is zero).
     pub velocity_hint: Option<P2>,
+    /// `rule_one.watch_belief_sightlines`.
+    pub belief_sightlines: bool,
+
     /// Frames seen by this watch (seeds the belief's generator).
     frames: u64,
 }
@@ -200,6 +203,8 @@ impl Watch {
             }),
             belief: None,
             velocity_hint: ctx.target_velocity,
+            belief_sightlines: r1.watch_belief_sightlines,
+
             frames: 0,
         }
     }
@@ -300,15 +305,30 @@ impl Watch {
     /// The action after which the predicted point appears closest to the image centre, with
     /// altitude away from the watch altitude costing a little (one-step look-ahead over the
     /// 12 actions with the world's step sizes).
-    fn action(&self, pose: &UavPose, steps: &ActionSteps) -> FlightAction {
+    fn action(
+        &self,
+        pose: &UavPose,
+        steps: &ActionSteps,
+        world: Option<&WorldView>,
+    ) -> FlightAction {
         let p = self.predicted();
+        // Which particles a building hides, from here: one step moves the UAV a few
+        // centimetres, so the 12 candidate views share the sight lines of this one.
+        let mut blocked = [false; MAX_BELIEF_PARTICLES];
+        let sightlines = match (&self.belief, world) {
+            (Some(b), Some(w)) if self.belief_sightlines => {
+                b.blocked_by_buildings(pose, w, &mut blocked);
+                Some(&blocked)
+            }
+            _ => None,
+        };
         let mut best = (f32::INFINITY, FlightAction::Up);
         for a in FlightAction::ALL {
             let next = a.apply(pose, steps);
             let cost = match &self.belief {
                 // With a search belief: as much of it in view as can be, nearest the centre.
                 Some(b) => {
-                    b.framing_cost(&next, &self.camera)
+                    b.framing_cost(&next, &self.camera, sightlines)
                         + ALTITUDE_COST_PER_M2 * (next.z - self.altitude_m).powi(2)
                 }
                 None => centring_cost(&next, &self.camera, [p.0, p.1, 1.1], self.altitude_m),
@@ -449,8 +469,14 @@ impl Plan {
         self.next
     }
 
-    /// The action this plan wants from `pose` (before the safety check).
-    pub fn step(&mut self, pose: &UavPose, p: &StepParams) -> FlightAction {
+    /// The action this plan wants from `pose` (before the safety check); `world` is the
+    /// obstacle map, if there is one.
+    pub fn step(
+        &mut self,
+        pose: &UavPose,
+        p: &StepParams,
+        world: Option<&WorldView>,
+    ) -> FlightAction {
         if let Some(w) = self.watch.as_mut() {
             w.hidden_s += w.frame_s;
             if w.reacquired && w.rearm_s > 0.0 && w.hidden_s >= w.rearm_s {
@@ -460,7 +486,7 @@ impl Plan {
             }
             self.target_estimate = Some(w.predicted());
             self.face_point = self.target_estimate;
-            return w.action(pose, &p.steps);
+            return w.action(pose, &p.steps, world);
         }
         // A frame never goes without an action: finishing a phase falls through to the next.
         for _ in 0..(MAX_WAYPOINTS + 3) {

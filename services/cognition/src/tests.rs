@@ -1618,8 +1618,10 @@ fn deciding_a_frame_with_the_search_beliefs_never_allocates() {
     let mut cfg = test_config(RuleSet::Both);
     cfg.rule_one.route = RouteChoice::Watch;
     cfg.rule_one.watch_belief_particles = 256;
+    cfg.rule_one.watch_belief_sightlines = true;
     cfg.acm.target_gate_m = 3.0;
     cfg.acm.target_gate_belief_particles = 256;
+    cfg.acm.target_gate_belief_from_gated = true;
     let window = cfg.acm.occlusion_window_frames as usize;
     let mut scene = scene_for_counting(cfg);
     let before = allocations();

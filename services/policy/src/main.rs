@@ -306,8 +306,14 @@ impl TrainingLog {
                 if let Err(e) = weights::save(&self.latest, &learner.online, POLICY_STATE_DIM) {
                     cel_stage::warn!("checkpoint: {e}");
                 }
-                if let Err(e) = checkpoint::save(&self.state, learner, &self.record()) {
-                    cel_stage::warn!("checkpoint: {e}");
+                let started = std::time::Instant::now();
+                match checkpoint::save(&self.state, learner, &self.record()) {
+                    Ok(()) => cel_stage::info!(
+                        "checkpoint after {} episodes written in {:.2} s",
+                        self.episodes,
+                        started.elapsed().as_secs_f64()
+                    ),
+                    Err(e) => cel_stage::warn!("checkpoint: {e}"),
                 }
             }
             self.current = None;

@@ -361,17 +361,50 @@ impl Belief {
         }
     }
 
+    /// For each particle, whether a building hides it from `pose` (under its footprint, or its
+    /// cylinder crossing the sight line). Trees do not count: their crowns leave the sight
+    /// lines below them open, and the cylinder is the pessimistic model the belief is thinned
+    /// by, not the one to choose views by.
+    pub fn blocked_by_buildings(
+        &self,
+        pose: &UavPose,
+        world: &WorldView,
+        out: &mut [bool; MAX_BELIEF_PARTICLES],
+    ) {
+        for (o, q) in out.iter_mut().zip(&self.p[..self.n]) {
+            *o = hidden_by(pose, [q.x, q.y, TARGET_CENTRE_Z], Some(world), |ob| {
+                ob.kind == shared_types::obstacle_kind::BUILDING
+            });
+        }
+    }
+
     /// How badly a UAV at `pose` frames the belief: the weighted mean over particles of the
     /// squared offset from the image centre (at most 0.5) for those in the image, and more,
-    /// growing with the turn it would take to bring it in, for those out of it.
-    pub fn framing_cost(&self, pose: &UavPose, cam: &CameraIntrinsics) -> f32 {
+    /// growing with the turn it would take to bring it in, for those out of it. With
+    /// `blocked` ([`Belief::blocked_by_buildings`]), a particle in the image whose sight line
+    /// a building blocks costs 0.55, as good as out of it (`rule_one.watch_belief_sightlines`).
+    pub fn framing_cost(
+        &self,
+        pose: &UavPose,
+        cam: &CameraIntrinsics,
+        blocked: Option<&[bool; MAX_BELIEF_PARTICLES]>,
+    ) -> f32 {
         let mut cost = 0.0;
         let camera = Camera::new(pose, cam);
-        for q in &self.p[..self.n] {
+        for (i, q) in self.p[..self.n].iter().enumerate() {
             let pixel = camera
                 .world_to_pixel(&[q.x, q.y, TARGET_CENTRE_Z].into())
                 .map(|q| (q.x, q.y));
             let c = match pixel {
+                Some((u, v))
+                    if u >= 0.0
+                        && v >= 0.0
+                        && u <= 2.0 * cam.cx
+                        && v <= 2.0 * cam.cy
+                        && blocked.is_some_and(|b| b[i]) =>
+                {
+                    0.55
+                }
                 Some((u, v)) if u >= 0.0 && v >= 0.0 && u <= 2.0 * cam.cx && v <= 2.0 * cam.cy => {
                     let du = (u - cam.cx) / (2.0 * cam.cx);
                     let dv = (v - cam.cy) / (2.0 * cam.cy);
@@ -399,13 +432,22 @@ fn empty_around(raw: &[f32; GRID_CELLS], col: usize, row: usize) -> bool {
 /// The point is under a known obstacle's footprint, or an obstacle stands between it and the
 /// camera (boundary circles as vertical cylinders of the obstacle's height).
 fn hidden(pose: &UavPose, p: [f32; 3], world: Option<&WorldView>) -> bool {
+    hidden_by(pose, p, world, |_| true)
+}
+
+fn hidden_by(
+    pose: &UavPose,
+    p: [f32; 3],
+    world: Option<&WorldView>,
+    counts: impl Fn(&shared_types::Obstacle) -> bool,
+) -> bool {
     let Some(w) = world else {
         return false;
     };
     let (ax, ay, az) = (pose.x, pose.y, pose.z);
     let (dx, dy, dz) = (p[0] - ax, p[1] - ay, p[2] - az);
     let len2 = dx * dx + dy * dy;
-    w.obstacles().iter().any(|o| {
+    w.obstacles().iter().filter(|o| counts(o)).any(|o| {
         let (ox, oy) = (o.cx - ax, o.cy - ay);
         // Closest point of the sight line (in the plane) to the obstacle's centre.
         let t = if len2 > 1e-9 {
@@ -562,6 +604,46 @@ mod tests {
         let (pose, cam) = overhead();
         let b = Belief::new(model(false), (17.0, 0.0), None, None, 0.5, 5);
         let away = UavPose { yaw: PI, ..pose };
-        assert!(b.framing_cost(&pose, &cam) < b.framing_cost(&away, &cam));
+        assert!(b.framing_cost(&pose, &cam, None) < b.framing_cost(&away, &cam, None));
+    }
+
+    #[test]
+    fn with_sight_lines_the_watch_prefers_the_view_an_obstacle_does_not_block() {
+        let cam = intrinsics_for(480, 480, 50f32.to_radians(), 50f32.to_radians());
+        let b = Belief::new(model(false), (17.0, 0.0), None, None, 0.5, 5);
+        // Both 17 m from the belief at 10 m: one along x with a 20 m building between, one
+        // along y with nothing in the way.
+        let blocked = UavPose {
+            x: 0.0,
+            y: 0.0,
+            z: 10.0,
+            yaw: 0.0,
+        };
+        let clear = UavPose {
+            x: 17.0,
+            y: -17.0,
+            z: 10.0,
+            yaw: PI / 2.0,
+        };
+        let world = zeroed_world(&[crate::tests::building(8.0, 0.0, 3.0, 20.0)]);
+        let cost = |pose: &UavPose, w: Option<&WorldView>| {
+            let mut blocked = [false; MAX_BELIEF_PARTICLES];
+            if let Some(w) = w {
+                b.blocked_by_buildings(pose, w, &mut blocked);
+            }
+            b.framing_cost(pose, &cam, w.map(|_| &blocked))
+        };
+        assert!(
+            cost(&blocked, Some(&world)) > cost(&clear, Some(&world)) + 0.1,
+            "blocked {} clear {}",
+            cost(&blocked, Some(&world)),
+            cost(&clear, Some(&world))
+        );
+        assert_eq!(
+            cost(&clear, Some(&world)),
+            cost(&clear, None),
+            "nothing hides it"
+        );
+        assert!(cost(&blocked, None) < cost(&blocked, Some(&world)));
     }
 }
