@@ -113,6 +113,9 @@ pub struct TrainingSetup {
     pub first_episode: u32,
 }
 
+/// The training policy's hang limits, at least (input deadline and heartbeat timeout), ms.
+pub const TRAIN_POLICY_DEADLINE_MS: u64 = 15_000;
+
 /// Rewrites the stages' configurations for training: the simulator computes its reference
 /// actions (guided exploration reads them; docs/policy.md), the policy runs in train mode,
 /// writes into `out_dir`, starts from `resume` (absolute) or from a fresh network, and takes
@@ -133,6 +136,11 @@ pub fn training_pipeline(pipeline: &mut Pipeline, setup: &TrainingSetup) -> Resu
     else {
         return Err("the pipeline has no policy stage".into());
     };
+    // A training policy holds an input while it writes a checkpoint (about 0.6 s with a replay
+    // buffer of 50,000 transitions): the pipeline's default deadline (1 s) took that for a
+    // hang and killed it (2026-12-24).
+    policy.input_deadline_ms = policy.input_deadline_ms.max(TRAIN_POLICY_DEADLINE_MS);
+    policy.heartbeat_timeout_ms = policy.heartbeat_timeout_ms.max(TRAIN_POLICY_DEADLINE_MS);
     let config = &mut policy.config;
     config.insert("mode".into(), toml::Value::String("train".into()));
     config.insert(
@@ -274,6 +282,12 @@ mod tests {
         training_pipeline(&mut p, &setup).unwrap();
         let sim = stage(&p, StageId::Simulator);
         assert_eq!(sim["reference_actions"], toml::Value::Boolean(true));
+        let policy = p.stages.iter().find(|s| s.role == StageId::Policy).unwrap();
+        assert!(
+            policy.input_deadline_ms >= TRAIN_POLICY_DEADLINE_MS
+                && policy.heartbeat_timeout_ms >= TRAIN_POLICY_DEADLINE_MS,
+            "a checkpoint's write is no hang"
+        );
         let policy = stage(&p, StageId::Policy);
         assert_eq!(policy["mode"].as_str(), Some("train"));
         assert_eq!(policy["out_dir"].as_str(), Some("/tmp/out"));
