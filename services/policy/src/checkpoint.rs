@@ -169,6 +169,10 @@ impl<'a> Reader<'a> {
     pub(crate) fn raw(&mut self, n: usize, what: &str) -> Result<&'a [u8], String> {
         self.take(n, what)
     }
+    /// Bytes not read yet.
+    pub(crate) fn remaining(&self) -> usize {
+        self.b.len() - self.at
+    }
     pub(crate) fn is_at_end(&self) -> bool {
         self.at == self.b.len()
     }

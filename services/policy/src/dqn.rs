@@ -199,9 +199,9 @@ impl Replay {
     /// for slot (a run that goes on samples exactly what it would have); of another, the
     /// stored transitions are pushed oldest first and the oldest fall out of a smaller one.
     fn decode(r: &mut Reader, capacity: usize) -> Result<Replay, String> {
-        let stored_capacity = r.u64("replay capacity")? as usize;
-        let n = r.u64("replay length")? as usize;
-        let next = r.u64("replay next slot")? as usize;
+        let stored_capacity = r.u64("replay capacity")?;
+        let n = r.u64("replay length")?;
+        let next = r.u64("replay next slot")?;
         if n > stored_capacity
             || next >= stored_capacity.max(1)
             || (n < stored_capacity && next != n)
@@ -210,31 +210,44 @@ impl Replay {
                 "replay of {n} transitions, next slot {next}, capacity {stored_capacity}: not a buffer"
             ));
         }
-        let row = POLICY_STATE_DIM * 4;
-        if n.saturating_mul(2 * row + 8) > usize::MAX / 2 {
-            return Err(format!("replay of {n} transitions: implausible"));
+        // Only what the file holds is allocated, never the capacity it names.
+        let row = 2 * POLICY_STATE_DIM * 4 + 8;
+        if n.saturating_mul(row as u64) > r.remaining() as u64 {
+            return Err(format!(
+                "replay of {n} transitions, {} bytes left",
+                r.remaining()
+            ));
         }
-        let mut stored = Replay::new(stored_capacity.max(1));
-        r.f32s_into(&mut stored.s[..n * POLICY_STATE_DIM], "replay states")?;
-        r.f32s_into(&mut stored.s2[..n * POLICY_STATE_DIM], "replay next states")?;
-        stored.a[..n].copy_from_slice(r.raw(n, "replay actions")?);
-        r.f32s_into(&mut stored.r[..n], "replay rewards")?;
-        for (d, &b) in stored.done[..n]
-            .iter_mut()
-            .zip(r.raw(n, "replay done flags")?)
-        {
-            *d = b != 0;
-        }
-        stored.label[..n].copy_from_slice(r.raw(n, "replay labels")?);
-        stored.teacher[..n].copy_from_slice(r.raw(n, "replay teacher actions")?);
-        stored.len = n;
-        stored.next = next;
+        let n = n as usize;
+        let mut states = vec![0.0f32; n * POLICY_STATE_DIM];
+        let mut next_states = vec![0.0f32; n * POLICY_STATE_DIM];
+        r.f32s_into(&mut states, "replay states")?;
+        r.f32s_into(&mut next_states, "replay next states")?;
+        let actions = r.raw(n, "replay actions")?;
+        let rewards = r.f32s(n, "replay rewards")?;
+        let done = r.raw(n, "replay done flags")?;
+        let labels = r.raw(n, "replay labels")?;
+        let teachers = r.raw(n, "replay teacher actions")?;
         let capacity = capacity.max(1);
-        if stored.capacity == capacity {
-            return Ok(stored);
-        }
         let mut out = Replay::new(capacity);
-        let oldest_first: Vec<usize> = if n < stored.capacity {
+        if stored_capacity == capacity as u64 {
+            // Slot for slot: a run that goes on samples exactly what it would have.
+            out.s[..n * POLICY_STATE_DIM].copy_from_slice(&states);
+            out.s2[..n * POLICY_STATE_DIM].copy_from_slice(&next_states);
+            out.a[..n].copy_from_slice(actions);
+            out.r[..n].copy_from_slice(&rewards);
+            for (d, &b) in out.done[..n].iter_mut().zip(done) {
+                *d = b != 0;
+            }
+            out.label[..n].copy_from_slice(labels);
+            out.teacher[..n].copy_from_slice(teachers);
+            out.len = n;
+            out.next = next as usize;
+            return Ok(out);
+        }
+        // Another capacity: oldest first, so a smaller buffer keeps the newest.
+        let next = next as usize;
+        let oldest_first: Vec<usize> = if (n as u64) < stored_capacity {
             (0..n).collect()
         } else {
             (next..n).chain(0..next).collect()
@@ -242,13 +255,13 @@ impl Replay {
         for i in oldest_first {
             let (from, to) = (i * POLICY_STATE_DIM, (i + 1) * POLICY_STATE_DIM);
             out.push_taught(
-                &stored.s[from..to],
-                stored.a[i],
-                stored.r[i],
-                &stored.s2[from..to],
-                stored.done[i],
-                stored.label[i],
-                stored.teacher[i],
+                &states[from..to],
+                actions[i],
+                rewards[i],
+                &next_states[from..to],
+                done[i] != 0,
+                labels[i],
+                teachers[i],
             );
         }
         Ok(out)
@@ -787,6 +800,25 @@ mod tests {
             learn_start: 1_000_000,
             ..TrainConfig::default()
         })
+    }
+
+    #[test]
+    fn a_checkpointed_replay_naming_a_huge_capacity_allocates_only_what_it_holds() {
+        let mut w = crate::checkpoint::Writer::default();
+        w.u64(1 << 60);
+        w.u64(0);
+        w.u64(0);
+        let b = w.buf;
+        let replay = Replay::decode(&mut Reader::new(&b), 100).unwrap();
+        assert_eq!((replay.capacity, replay.len()), (100, 0));
+        // A length the file does not hold is refused before anything is allocated.
+        let mut w = crate::checkpoint::Writer::default();
+        w.u64(1 << 60);
+        w.u64(1 << 40);
+        w.u64(1 << 40);
+        let b = w.buf;
+        let e = Replay::decode(&mut Reader::new(&b), 100).err().unwrap();
+        assert!(e.contains("bytes left"), "{e}");
     }
 
     #[test]
