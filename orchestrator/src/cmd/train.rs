@@ -131,24 +131,39 @@ fn options(args: &TrainArgs) -> Result<(RunOptions, PathBuf), ExitCode> {
     };
     train::training_pipeline(&mut pipeline, &setup).map_err(bad_input)?;
     let opts = RunOptions {
-        scenarios: args.scenarios.clone(),
         episodes,
         seed: args.seed,
         max_steps: args.max_steps,
-        timeouts: Timeouts::TRAIN,
-        progress: !args.quiet,
-        ..RunOptions::new(
+        ..training_run(
             pipeline,
-            args.scenarios[0].clone(),
-            TimeMode::Lockstep,
+            args.scenarios.clone(),
             domain,
             run_dir,
+            args.quiet,
         )
     };
     Ok((opts, training_dir))
 }
 
 const DEFAULT_EPISODES: u32 = 200;
+
+/// A lockstep training run of `pipeline` over `scenarios` (episode i on the (i mod n)-th)
+/// with `cel train`'s timeouts; the caller sets episodes, seed and step limit.
+fn training_run(
+    pipeline: crate::pipeline::Pipeline,
+    scenarios: Vec<PathBuf>,
+    domain: shared_types::Domain,
+    run_dir: PathBuf,
+    quiet: bool,
+) -> RunOptions {
+    let first = scenarios[0].clone();
+    RunOptions {
+        scenarios,
+        timeouts: Timeouts::TRAIN,
+        progress: !quiet,
+        ..RunOptions::new(pipeline, first, TimeMode::Lockstep, domain, run_dir)
+    }
+}
 
 fn absolute(p: &Path) -> PathBuf {
     p.canonicalize().unwrap_or_else(|_| p.to_path_buf())
@@ -253,19 +268,10 @@ fn continue_options(args: &TrainArgs, dir: &Path) -> Result<(RunOptions, PathBuf
         dir.display()
     );
     let opts = RunOptions {
-        scenarios: scenarios.clone(),
         episodes: episodes - done,
         seed: manifest.seed.wrapping_add(u64::from(done)),
         max_steps: manifest.max_steps,
-        timeouts: Timeouts::TRAIN,
-        progress: !args.quiet,
-        ..RunOptions::new(
-            pipeline,
-            scenarios[0].clone(),
-            TimeMode::Lockstep,
-            domain,
-            run_dir,
-        )
+        ..training_run(pipeline, scenarios, domain, run_dir, args.quiet)
     };
     Ok((opts, training_dir))
 }

@@ -21,6 +21,7 @@
 
 use crate::dqn::Learner;
 use crate::model::QModel;
+use crate::weights::fnv1a;
 use std::path::{Path, PathBuf};
 
 pub const MAGIC: &[u8; 8] = b"CELTRAIN";
@@ -178,12 +179,6 @@ impl<'a> Reader<'a> {
     }
 }
 
-fn fnv1a(bytes: &[u8]) -> u64 {
-    bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &b| {
-        (h ^ b as u64).wrapping_mul(0x100_0000_01b3)
-    })
-}
-
 /// The checkpoint's bytes.
 pub fn to_bytes<N: QModel>(learner: &Learner<N>, record: &RecordState) -> Vec<u8> {
     let mut p = Writer::default();
@@ -271,13 +266,10 @@ fn summary_json<N: QModel>(learner: &Learner<N>, record: &RecordState) -> String
 }
 
 fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), CheckpointError> {
-    let io = |source| CheckpointError::Io {
+    crate::weights::write_atomically(path, bytes).map_err(|source| CheckpointError::Io {
         path: path.display().to_string(),
         source,
-    };
-    let tmp = path.with_extension("tmp");
-    std::fs::write(&tmp, bytes).map_err(io)?;
-    std::fs::rename(&tmp, path).map_err(io)
+    })
 }
 
 /// Writes the checkpoint to `path` and its counters to [`summary_path`]`(path)`, each

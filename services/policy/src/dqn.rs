@@ -195,6 +195,24 @@ impl Replay {
         w.buf.extend_from_slice(&self.teacher[..n]);
     }
 
+    /// Reads `n` transitions of a checkpoint into slots 0..n (column by column, as `encode`
+    /// wrote them); the buffer must hold at least `n`.
+    fn read_slots(&mut self, r: &mut Reader, n: usize) -> Result<(), String> {
+        r.f32s_into(&mut self.s[..n * POLICY_STATE_DIM], "replay states")?;
+        r.f32s_into(&mut self.s2[..n * POLICY_STATE_DIM], "replay next states")?;
+        self.a[..n].copy_from_slice(r.raw(n, "replay actions")?);
+        r.f32s_into(&mut self.r[..n], "replay rewards")?;
+        for (d, &b) in self.done[..n]
+            .iter_mut()
+            .zip(r.raw(n, "replay done flags")?)
+        {
+            *d = b != 0;
+        }
+        self.label[..n].copy_from_slice(r.raw(n, "replay labels")?);
+        self.teacher[..n].copy_from_slice(r.raw(n, "replay teacher actions")?);
+        Ok(())
+    }
+
     /// A buffer of `capacity` from a checkpoint. Of the same capacity it is the stored one slot
     /// for slot (a run that goes on samples exactly what it would have); of another, the
     /// stored transitions are pushed oldest first and the oldest fall out of a smaller one.
@@ -219,32 +237,19 @@ impl Replay {
             ));
         }
         let n = n as usize;
-        let mut states = vec![0.0f32; n * POLICY_STATE_DIM];
-        let mut next_states = vec![0.0f32; n * POLICY_STATE_DIM];
-        r.f32s_into(&mut states, "replay states")?;
-        r.f32s_into(&mut next_states, "replay next states")?;
-        let actions = r.raw(n, "replay actions")?;
-        let rewards = r.f32s(n, "replay rewards")?;
-        let done = r.raw(n, "replay done flags")?;
-        let labels = r.raw(n, "replay labels")?;
-        let teachers = r.raw(n, "replay teacher actions")?;
         let capacity = capacity.max(1);
-        let mut out = Replay::new(capacity);
         if stored_capacity == capacity as u64 {
-            // Slot for slot: a run that goes on samples exactly what it would have.
-            out.s[..n * POLICY_STATE_DIM].copy_from_slice(&states);
-            out.s2[..n * POLICY_STATE_DIM].copy_from_slice(&next_states);
-            out.a[..n].copy_from_slice(actions);
-            out.r[..n].copy_from_slice(&rewards);
-            for (d, &b) in out.done[..n].iter_mut().zip(done) {
-                *d = b != 0;
-            }
-            out.label[..n].copy_from_slice(labels);
-            out.teacher[..n].copy_from_slice(teachers);
+            // Slot for slot, straight into the run's buffer: a run that goes on samples exactly
+            // what it would have.
+            let mut out = Replay::new(capacity);
+            out.read_slots(r, n)?;
             out.len = n;
             out.next = next as usize;
             return Ok(out);
         }
+        let mut stored = Replay::new(n.max(1));
+        stored.read_slots(r, n)?;
+        let mut out = Replay::new(capacity);
         // Another capacity: oldest first, so a smaller buffer keeps the newest.
         let next = next as usize;
         let oldest_first: Vec<usize> = if (n as u64) < stored_capacity {
@@ -255,13 +260,13 @@ impl Replay {
         for i in oldest_first {
             let (from, to) = (i * POLICY_STATE_DIM, (i + 1) * POLICY_STATE_DIM);
             out.push_taught(
-                &states[from..to],
-                actions[i],
-                rewards[i],
-                &next_states[from..to],
-                done[i] != 0,
-                labels[i],
-                teachers[i],
+                &stored.s[from..to],
+                stored.a[i],
+                stored.r[i],
+                &stored.s2[from..to],
+                stored.done[i],
+                stored.label[i],
+                stored.teacher[i],
             );
         }
         Ok(out)

@@ -79,7 +79,8 @@ pub enum WeightsError {
     },
 }
 
-fn fnv1a(bytes: &[u8]) -> u64 {
+/// FNV-1a 64 of `bytes`: the checksum of weights files and training checkpoints.
+pub(crate) fn fnv1a(bytes: &[u8]) -> u64 {
     bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &b| {
         (h ^ b as u64).wrapping_mul(0x100_0000_01b3)
     })
@@ -117,15 +118,20 @@ pub fn to_bytes<N: QModel>(net: &N, state_dim: usize) -> Vec<u8> {
     out
 }
 
+/// Writes `bytes` to `path` atomically: a temporary file beside it, then a rename, so a
+/// reader sees the old file or the new one (weights files and training checkpoints).
+pub(crate) fn write_atomically(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    let tmp = path.with_extension("tmp");
+    std::fs::write(&tmp, bytes)?;
+    std::fs::rename(&tmp, path)
+}
+
 /// Writes a network atomically (temporary file, then rename).
 pub fn save<N: QModel>(path: &Path, net: &N, state_dim: usize) -> Result<(), WeightsError> {
-    let p = path.display().to_string();
-    let tmp = path.with_extension("tmp");
-    std::fs::write(&tmp, to_bytes(net, state_dim)).map_err(|source| WeightsError::Io {
-        path: p.clone(),
+    write_atomically(path, &to_bytes(net, state_dim)).map_err(|source| WeightsError::Io {
+        path: path.display().to_string(),
         source,
-    })?;
-    std::fs::rename(&tmp, path).map_err(|source| WeightsError::Io { path: p, source })
+    })
 }
 
 fn u32_at(b: &[u8], at: usize) -> Option<u32> {
