@@ -83,10 +83,13 @@ impl Timeouts {
         lockstep_ms: 15_000,
         ..Timeouts::RUN
     };
-    /// `cel train`'s, for a policy that trains: a 2 s lockstep timeout, 30 s to start, 1200 s
-    /// per episode, 5 s between SIGTERM and SIGKILL.
+    /// `cel train`'s, for a policy that trains: a 15 s lockstep timeout, 30 s to start, 1200 s
+    /// per episode, 5 s between SIGTERM and SIGKILL. The lockstep timeout is the training
+    /// policy's hang limit (`train::TRAIN_POLICY_DEADLINE_MS`): the policy writes its
+    /// checkpoint (2.4-3 s at a full 50 000-transition replay buffer) between two frames, and a
+    /// shorter timeout moved the next episode's first frame on without its action.
     pub const TRAIN: Timeouts = Timeouts {
-        lockstep_ms: 2000,
+        lockstep_ms: 15_000,
         startup: Duration::from_secs(30),
         episode: Duration::from_secs(1200),
         stop_grace: Duration::from_millis(5000),
