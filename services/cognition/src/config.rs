@@ -303,6 +303,16 @@ pub struct RuleOneConfig {
     pub watch_belief_detect: f32,
     /// Mean time between a particle's turns, seconds. Default 8.
     pub watch_belief_turn_s: f32,
+    /// How far perception finds the target, metres of slant range from the camera: up to
+    /// `watch_belief_range_near_m` as `watch_belief_detect` says, falling linearly to nothing
+    /// at `watch_belief_range_far_m`. An empty map thins a particle only as much as it could
+    /// have been seen, and the watch counts a particle in the image beyond the range as good
+    /// as out of view (so it comes closer, or lower, to see there). Measured on the tuning
+    /// set's runs: the memory's lead is on a visible target in 98 % of frames within 20 m,
+    /// 61 % at 35-40 m, 42 % at 45-50 m, 1 % beyond 60 m (docs/cognition.md). Default 0 for
+    /// both: off, every range counts the same.
+    pub watch_belief_range_near_m: f32,
+    pub watch_belief_range_far_m: f32,
 }
 
 impl Default for RuleOneConfig {
@@ -336,6 +346,8 @@ impl Default for RuleOneConfig {
             watch_belief_sightlines: false,
             watch_belief_detect: 0.15,
             watch_belief_turn_s: 8.0,
+            watch_belief_range_near_m: 0.0,
+            watch_belief_range_far_m: 0.0,
         }
     }
 }
@@ -670,6 +682,20 @@ impl CognitionConfig {
             "must be in [0, 1)",
         )?;
         positive("rule_one.watch_belief_turn_s", r.watch_belief_turn_s)?;
+        check(
+            r.watch_belief_range_near_m.is_finite() && r.watch_belief_range_near_m >= 0.0,
+            "rule_one.watch_belief_range_near_m",
+            r.watch_belief_range_near_m,
+            "must be a distance >= 0 (0: off)",
+        )?;
+        check(
+            r.watch_belief_range_far_m == 0.0
+                || (r.watch_belief_range_far_m.is_finite()
+                    && r.watch_belief_range_far_m > r.watch_belief_range_near_m),
+            "rule_one.watch_belief_range_far_m",
+            r.watch_belief_range_far_m,
+            "must be 0 (off) or beyond rule_one.watch_belief_range_near_m",
+        )?;
 
         non_negative("rule_one.watch_rearm_s", r.watch_rearm_s)?;
         positive(

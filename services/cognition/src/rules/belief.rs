@@ -37,6 +37,10 @@ pub struct BeliefModel {
     /// (`Belief::inject`): for a belief that judges where the target cannot be, not for
     /// one that picks where to look.
     pub inject: bool,
+    /// The slant ranges (near, far), metres, between which perception's chance of finding a
+    /// visible target falls from `detect` to nothing (`rule_one.watch_belief_range_near_m`
+    /// and `_far_m`); `None`: the same at every range.
+    pub range_m: Option<(f32, f32)>,
 }
 
 impl BeliefModel {
@@ -54,8 +58,25 @@ impl BeliefModel {
             turn_s: r1.watch_belief_turn_s,
             frame_s: 1.0 / frame_rate_hz,
             inject,
+            range_m: (r1.watch_belief_range_far_m > 0.0)
+                .then_some((r1.watch_belief_range_near_m, r1.watch_belief_range_far_m)),
         }
     }
+
+    /// The share of perception's near-range chance of finding a visible target that is left
+    /// at `slant_m` metres from the camera: 1 within the near range, 0 beyond the far one,
+    /// linear between (1 everywhere without a range).
+    pub fn seen_share(&self, slant_m: f32) -> f32 {
+        match self.range_m {
+            Some((near, far)) if slant_m > near => ((far - slant_m) / (far - near)).clamp(0.0, 1.0),
+            _ => 1.0,
+        }
+    }
+}
+
+/// The distance from the camera at `pose` to the point `p`, metres.
+fn slant_m(pose: &UavPose, p: [f32; 3]) -> f32 {
+    ((p[0] - pose.x).powi(2) + (p[1] - pose.y).powi(2) + (p[2] - pose.z).powi(2)).sqrt()
 }
 
 #[derive(Debug, Clone, Copy, Default)]
@@ -235,7 +256,8 @@ impl Belief {
     ) {
         let (w_px, h_px) = ((2.0 * cam.cx) as u32, (2.0 * cam.cy) as u32);
         let camera = Camera::new(pose, cam);
-        let miss = (1.0 - self.model.detect).clamp(0.0, 1.0);
+        let detect = self.model.detect.clamp(0.0, 1.0);
+        let miss = 1.0 - detect;
         if self.model.inject {
             self.inject();
         }
@@ -254,7 +276,11 @@ impl Belief {
                 .and_then(|q| pixel_to_block(q.x, q.y, w_px, h_px));
             if let Some((col, row)) = block {
                 if !hidden(pose, target, world) && empty_around(raw, col, row) {
-                    q.w *= miss;
+                    q.w *= match self.model.range_m {
+                        // Far off, an empty map says less: the target may be too small to find.
+                        Some(_) => 1.0 - detect * self.model.seen_share(slant_m(pose, target)),
+                        None => miss,
+                    };
                 }
             }
             total += q.w;
@@ -383,6 +409,8 @@ impl Belief {
     /// growing with the turn it would take to bring it in, for those out of it. With
     /// `blocked` ([`Belief::blocked_by_buildings`]), a particle in the image whose sight line
     /// a building blocks costs 0.55, as good as out of it (`rule_one.watch_belief_sightlines`).
+    /// With a detection range (`BeliefModel::range_m`), one in the image costs more as its
+    /// slant range passes the near range, and 0.55 beyond the far one.
     pub fn framing_cost(
         &self,
         pose: &UavPose,
@@ -408,7 +436,12 @@ impl Belief {
                 Some((u, v)) if u >= 0.0 && v >= 0.0 && u <= 2.0 * cam.cx && v <= 2.0 * cam.cy => {
                     let du = (u - cam.cx) / (2.0 * cam.cx);
                     let dv = (v - cam.cy) / (2.0 * cam.cy);
-                    (du * du + dv * dv).min(0.5)
+                    let centred = (du * du + dv * dv).min(0.5);
+                    // Beyond perception's range, as good as hidden: 0.55.
+                    let seen = self
+                        .model
+                        .seen_share(slant_m(pose, [q.x, q.y, TARGET_CENTRE_Z]));
+                    seen * centred + (1.0 - seen) * 0.55
                 }
                 _ => {
                     let bearing = (q.y - pose.y).atan2(q.x - pose.x);
@@ -484,6 +517,7 @@ mod tests {
             turn_s: 8.0,
             frame_s: 1.0 / 30.0,
             inject,
+            range_m: None,
         }
     }
 
@@ -536,6 +570,62 @@ mod tests {
             under_tree > 0.5,
             "what survives is under the tree: {under_tree}"
         );
+    }
+
+    #[test]
+    fn an_empty_map_rules_out_a_far_place_less_and_the_watch_counts_it_as_unseen() {
+        // The same open ground watched from 20 m up (a slant of about 26 m) and from 50 m up
+        // (about 53 m), with perception's range falling off from 30 m to 60 m.
+        let (near_pose, cam) = overhead();
+        let far_pose = UavPose {
+            x: -20.0,
+            z: 50.0,
+            ..near_pose
+        };
+        // A tree beside it keeps what is under it either way (as in the test above).
+        let tree = Obstacle {
+            id: 1,
+            kind: shared_types::obstacle_kind::TREE,
+            cx: 17.0,
+            cy: 4.0,
+            radius: 3.0,
+            height: 6.0,
+        };
+        let world = zeroed_world(&[tree]);
+        let ranged = BeliefModel {
+            range_m: Some((30.0, 60.0)),
+            ..model(false)
+        };
+        let empty = [0.0f32; GRID_CELLS];
+        let watched = |pose: &UavPose| {
+            let mut b = Belief::new(ranged, (17.0, 0.0), None, None, 1.0, 7);
+            let before = b.support((17.0, -2.5), 1.5);
+            assert!(before > 0.05, "the open ground began with {before}");
+            for _ in 0..30 {
+                b.predict();
+                b.observe(pose, &cam, &empty, Some(&world));
+            }
+            b.support((17.0, -2.5), 1.5) / before
+        };
+        let (near_left, far_left) = (watched(&near_pose), watched(&far_pose));
+        assert!(
+            far_left > near_left * 3.0,
+            "a second of empty frames left {far_left} of the far belief, {near_left} of the near"
+        );
+        // In the image from both, but beyond the far range it costs what a hidden one does.
+        let b = Belief::new(ranged, (17.0, 0.0), None, None, 0.5, 5);
+        let beyond = UavPose {
+            x: -50.0,
+            z: 40.0,
+            ..near_pose
+        };
+        let cost = b.framing_cost(&beyond, &cam, None);
+        assert!(
+            (cost - 0.55).abs() < 0.02,
+            "beyond the range the cost is {cost}"
+        );
+        let unranged = Belief::new(model(false), (17.0, 0.0), None, None, 0.5, 5);
+        assert!(unranged.framing_cost(&beyond, &cam, None) < 0.3);
     }
 
     #[test]
