@@ -46,8 +46,8 @@ pub struct BenchArgs {
     #[arg(long, value_name = "block|spin:US")]
     wait: Option<cel_stage::WaitStrategy>,
     /// How the data services travel: `iceoryx2` (zero-copy shared memory) or `uds` (Unix
-    /// domain sockets, every message copied: the baseline; docs/benchmarks.md, "The whole
-    /// pipeline over sockets").
+    /// domain sockets, every message serialised and copied: the baseline; docs/benchmarks.md,
+    /// "The whole pipeline over sockets").
     #[arg(long, default_value = "iceoryx2", value_name = "iceoryx2|uds")]
     transport: shared_types::Transport,
 }

@@ -87,8 +87,9 @@ pub struct RunArgs {
     /// `spin:US` (docs/benchmarks.md, "Wait strategies"; pays off in realtime only).
     #[arg(long, value_name = "block|spin:US")]
     wait: Option<cel_stage::WaitStrategy>,
-    /// How the data services travel: `iceoryx2` (zero-copy) or `uds` (Unix domain sockets with
-    /// copies; the same trajectory in lockstep; docs/benchmarks.md).
+    /// How the data services travel: `iceoryx2` (zero-copy) or `uds` (Unix domain sockets,
+    /// every message serialised and copied; the same trajectory in lockstep;
+    /// docs/benchmarks.md).
     #[arg(long, default_value = "iceoryx2", value_name = "iceoryx2|uds")]
     transport: shared_types::Transport,
 }

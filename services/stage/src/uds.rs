@@ -6,10 +6,13 @@
 //! - On connecting, each side writes a hello (magic, version, flags, the message's contract
 //!   type name and size); a publisher refuses a subscriber of another type, and a subscriber
 //!   that reads another type from its publisher fails with [`StageError::SocketContract`].
-//! - Each message is serialised the cheapest honest way: a byte copy of the `#[repr(C)]`
-//!   message (a frame's header, pose and used pixels only), behind a 4-byte little-endian
-//!   length, written with one `sendmsg`. The subscriber reads it into an owned, typed message
-//!   (a pooled `Box<T>`): one copy into the kernel, one out of it.
+//! - Each message is serialised, as a middleware that is not zero-copy does (issue 15's
+//!   "serialisation and copies"), the cheapest honest way: a byte copy of the `#[repr(C)]`
+//!   message (a frame's header, pose and used pixels only) into the publisher's wire buffer,
+//!   sent behind a 4-byte little-endian length with one `sendmsg`. The subscriber reads it
+//!   into its own wire buffer and deserialises it (a byte copy) into an owned, typed message
+//!   (a pooled `Box<T>`). Four copies a message: into the wire buffer, into the kernel, out
+//!   of it, into the message (docs/benchmarks.md).
 //! - Latest wins as over iceoryx2: a subscriber keeps at most its buffer's worth of messages,
 //!   the oldest overwritten; `take_latest` hands out the newest and counts the rest skipped.
 //! - A stage's subscriber never makes its publisher skip a message: the publisher blocks on it
@@ -278,6 +281,8 @@ pub struct Publisher<T: Message> {
     sndbuf: usize,
     /// Messages an observer had no room for.
     skipped_for_observers: Cell<u64>,
+    /// The serialised message (allocated once, to the message's size).
+    wire: RefCell<Vec<u8>>,
     _t: core::marker::PhantomData<fn(T)>,
 }
 
@@ -295,6 +300,7 @@ impl<T: Message> Publisher<T> {
             pending: RefCell::new(Vec::new()),
             sndbuf: (2 * core::mem::size_of::<T>() + 4096).max(256 * 1024),
             skipped_for_observers: Cell::new(0),
+            wire: RefCell::new(Vec::with_capacity(core::mem::size_of::<T>())),
             _t: core::marker::PhantomData,
         })
     }
@@ -379,9 +385,13 @@ impl<T: Message> Publisher<T> {
     /// [`WRITE_TIMEOUT`]) is dropped and said.
     pub fn send(&self, m: &T) {
         self.accept_new();
+        // Serialise: the message's bytes that carry information, copied into the wire buffer.
         let bytes = bytes_of(m);
-        let full = &bytes[..wire_len(m).min(bytes.len())];
-        let header = &bytes[..core::mem::size_of::<Header>().min(full.len())];
+        let mut wire = self.wire.borrow_mut();
+        wire.clear();
+        wire.extend_from_slice(&bytes[..wire_len(m).min(bytes.len())]);
+        let full = &wire[..];
+        let header = &wire[..core::mem::size_of::<Header>().min(full.len())];
         let mut peers = self.peers.borrow_mut();
         peers.retain(|p| {
             let body = if p.flags & FLAG_HEADERS_ONLY != 0 {
@@ -550,9 +560,11 @@ struct Rx<T: Message> {
     hello_got: usize,
     prefix: [u8; 4],
     prefix_got: usize,
-    body: Option<Box<T>>,
+    /// The serialised message as it arrives (allocated once, to the message's size).
+    wire: Vec<u8>,
     body_len: usize,
     body_got: usize,
+    _t: core::marker::PhantomData<fn(T)>,
 }
 
 enum Conn<T: Message> {
@@ -779,9 +791,10 @@ impl<T: Message> Subscriber<T> {
                 hello_got: 0,
                 prefix: [0; 4],
                 prefix_got: 0,
-                body: None,
+                wire: vec![0; core::mem::size_of::<T>()],
                 body_len: 0,
                 body_got: 0,
+                _t: core::marker::PhantomData,
             },
         };
         drop(conn);
@@ -831,10 +844,7 @@ impl<T: Message> Subscriber<T> {
             } else if rx.prefix_got < 4 {
                 &mut rx.prefix[rx.prefix_got..]
             } else {
-                let Some(body) = rx.body.as_mut() else {
-                    return Err(socket_error(&self.path, "no buffer for the message body"));
-                };
-                &mut bytes_of_mut(&mut **body)[rx.body_got..rx.body_len]
+                &mut rx.wire[rx.body_got..rx.body_len]
             };
             let n = match recv(fd, target, libc::MSG_DONTWAIT) {
                 Ok(0) => return Ok(Some("the publisher closed the socket".into())),
@@ -865,16 +875,18 @@ impl<T: Message> Subscriber<T> {
                             ),
                         ));
                     }
-                    rx.body = Some(self.pool.borrow_mut().pop().unwrap_or_else(T::boxed_zeroed));
                     rx.body_len = len;
                     rx.body_got = 0;
                 }
             } else {
                 rx.body_got += n;
                 if rx.body_got == rx.body_len {
-                    let Some(body) = rx.body.take() else {
-                        return Err(socket_error(&self.path, "no buffer for the message body"));
-                    };
+                    // Deserialise: the wire bytes copied into a typed message (the bytes past
+                    // them, a frame's unused pixels or a headers-only reader's body, are not
+                    // part of the message and are left as they are, as before).
+                    let mut body = self.pool.borrow_mut().pop().unwrap_or_else(T::boxed_zeroed);
+                    bytes_of_mut(&mut *body)[..rx.body_len]
+                        .copy_from_slice(&rx.wire[..rx.body_len]);
                     rx.prefix_got = 0;
                     let mut q = self.queue.borrow_mut();
                     if q.len() == self.capacity {
