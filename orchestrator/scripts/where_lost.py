@@ -20,6 +20,11 @@ Categories, from the 90 frames after the last tracked one and the rest of the ep
 - "walked under the UAV": out of the image within 6 m of the UAV in 30 or more of the 90;
 - "other".
 
+Each failure's line also says, of the frames after the last tracked one, how many show the
+target in the open outside the image and how many a rule flew, and whether the network flew 200
+or more of the next 300 frames with the memory's lead off the target (a fake peak captured the
+track).
+
 With --timeline it prints one line per STEP frames of one episode: altitude, distance to the
 target, frames visible / in the image / tracked / with a lead / with the lead on the target,
 the occluder, and the decision modes (mode, rule) and AEM states (decisions.csv's codes).
@@ -98,6 +103,22 @@ def classify(t, d):
     return last, "other"
 
 
+def who_flies(t, d, last):
+    """After the last tracked frame: frames with the target in the open outside the image,
+    frames a rule flies, and whether the network flew 200 or more of the next 300 frames
+    with the memory's lead off the target (a fake peak captured the track)."""
+    after = [f for f in sorted(t) if f > last]
+    open_out = sum(t[f]["occluder"] == "-1" and t[f]["in_image"] == "0" for f in after)
+    ruled = sum(d.get(f, {}).get("mode") == "1" for f in after)
+    soon = [f for f in after if f <= last + 300]
+    captured = sum(
+        1
+        for f in soon
+        if d.get(f, {}).get("mode") == "0" and d[f]["lead_col"] != "" and not lead_on_target(t[f], d[f])
+    ) >= 200
+    return open_out, ruled, len(after), captured
+
+
 def timeline(t, d, step):
     frames = sorted(t)
     for start in range(0, frames[-1] + 1, step):
@@ -124,7 +145,7 @@ def main():
     ap.add_argument("--timeline", type=int, help="one episode's frames instead of the partition")
     ap.add_argument("--step", type=int, default=30)
     args = ap.parse_args()
-    totals, with_false = collections.Counter(), 0
+    totals, with_false, captures = collections.Counter(), 0, 0
     for run in args.runs:
         failed, traj, dec = load(run)
         if args.timeline is not None:
@@ -136,13 +157,21 @@ def main():
             fr = false_recoveries(t, d)
             with_false += fr > 0
             totals[category] += 1
+            open_out, ruled, after, captured = who_flies(t, d, last)
+            captures += captured
             print(
                 f"{os.path.basename(os.path.normpath(run))} episode {ep} seed {failed[ep]['seed']}:"
-                f" last tracked at frame {last}, {category}; false recoveries {fr}"
+                f" last tracked at frame {last}, {category}; false recoveries {fr};"
+                f" of {after} frames after, {open_out} in the open outside the image, {ruled} flown"
+                f" by a rule{'; track captured by a fake peak' if captured else ''}"
             )
     if args.timeline is None:
         print(f"{sum(totals.values())} failed episodes: " + ", ".join(f"{n} {c}" for c, n in totals.most_common()))
         print(f"{with_false} of them hold a false recovery")
+        print(
+            f"{captures} of them have the network fly 200 or more of the 300 frames after the loss"
+            " with the lead off the target"
+        )
 
 
 if __name__ == "__main__":
