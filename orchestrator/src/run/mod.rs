@@ -89,7 +89,7 @@ impl Timeouts {
     /// checkpoint (2.4-3 s at a full 50 000-transition replay buffer) between two frames, and a
     /// shorter timeout moved the next episode's first frame on without its action.
     pub const TRAIN: Timeouts = Timeouts {
-        lockstep_ms: 15_000,
+        lockstep_ms: crate::train::TRAIN_POLICY_DEADLINE_MS as u32,
         startup: Duration::from_secs(30),
         episode: Duration::from_secs(1200),
         stop_grace: Duration::from_millis(5000),

@@ -63,20 +63,21 @@ impl BeliefModel {
         }
     }
 
-    /// The share of perception's near-range chance of finding a visible target that is left
-    /// at `slant_m` metres from the camera: 1 within the near range, 0 beyond the far one,
-    /// linear between (1 everywhere without a range).
-    pub fn seen_share(&self, slant_m: f32) -> f32 {
-        match self.range_m {
-            Some((near, far)) if slant_m > near => ((far - slant_m) / (far - near)).clamp(0.0, 1.0),
-            _ => 1.0,
+    /// The share of perception's near-range chance of finding a visible target at `p` that
+    /// is left from the camera at `pose`: 1 within the near slant range, 0 beyond the far
+    /// one, linear between (1 everywhere without a range, where no distance is computed).
+    pub fn seen_share(&self, pose: &UavPose, p: [f32; 3]) -> f32 {
+        let Some((near, far)) = self.range_m else {
+            return 1.0;
+        };
+        let slant_m =
+            ((p[0] - pose.x).powi(2) + (p[1] - pose.y).powi(2) + (p[2] - pose.z).powi(2)).sqrt();
+        if slant_m > near {
+            ((far - slant_m) / (far - near)).clamp(0.0, 1.0)
+        } else {
+            1.0
         }
     }
-}
-
-/// The distance from the camera at `pose` to the point `p`, metres.
-fn slant_m(pose: &UavPose, p: [f32; 3]) -> f32 {
-    ((p[0] - pose.x).powi(2) + (p[1] - pose.y).powi(2) + (p[2] - pose.z).powi(2)).sqrt()
 }
 
 #[derive(Debug, Clone, Copy, Default)]
@@ -257,7 +258,6 @@ impl Belief {
         let (w_px, h_px) = ((2.0 * cam.cx) as u32, (2.0 * cam.cy) as u32);
         let camera = Camera::new(pose, cam);
         let detect = self.model.detect.clamp(0.0, 1.0);
-        let miss = 1.0 - detect;
         if self.model.inject {
             self.inject();
         }
@@ -276,11 +276,8 @@ impl Belief {
                 .and_then(|q| pixel_to_block(q.x, q.y, w_px, h_px));
             if let Some((col, row)) = block {
                 if !hidden(pose, target, world) && empty_around(raw, col, row) {
-                    q.w *= match self.model.range_m {
-                        // Far off, an empty map says less: the target may be too small to find.
-                        Some(_) => 1.0 - detect * self.model.seen_share(slant_m(pose, target)),
-                        None => miss,
-                    };
+                    // Far off, an empty map says less: the target may be too small to find.
+                    q.w *= 1.0 - detect * self.model.seen_share(pose, target);
                 }
             }
             total += q.w;
@@ -438,9 +435,7 @@ impl Belief {
                     let dv = (v - cam.cy) / (2.0 * cam.cy);
                     let centred = (du * du + dv * dv).min(0.5);
                     // Beyond perception's range, as good as hidden: 0.55.
-                    let seen = self
-                        .model
-                        .seen_share(slant_m(pose, [q.x, q.y, TARGET_CENTRE_Z]));
+                    let seen = self.model.seen_share(pose, [q.x, q.y, TARGET_CENTRE_Z]);
                     seen * centred + (1.0 - seen) * 0.55
                 }
                 _ => {
@@ -535,19 +530,24 @@ mod tests {
         )
     }
 
-    #[test]
-    fn frames_of_empty_open_ground_rule_the_target_out_there_and_a_cover_in_view_keeps_it() {
-        let (pose, cam) = overhead();
-        // The target vanished at (17, 0) standing still; a tree at (17, 4) covers part of
-        // the ground around it, everything else in view is open.
-        let tree = Obstacle {
+    /// A tree at (17, 4), beside the ground around (17, 0) that `overhead` looks at.
+    fn tree_beside() -> Obstacle {
+        Obstacle {
             id: 1,
             kind: shared_types::obstacle_kind::TREE,
             cx: 17.0,
             cy: 4.0,
             radius: 3.0,
             height: 6.0,
-        };
+        }
+    }
+
+    #[test]
+    fn frames_of_empty_open_ground_rule_the_target_out_there_and_a_cover_in_view_keeps_it() {
+        let (pose, cam) = overhead();
+        // The target vanished at (17, 0) standing still; a tree at (17, 4) covers part of
+        // the ground around it, everything else in view is open.
+        let tree = tree_beside();
         let world = zeroed_world(&[tree]);
         let mut b = Belief::new(model(false), (17.0, 0.0), None, None, 1.0, 7);
         let open_before = b.support((17.0, -2.5), 1.5);
@@ -583,15 +583,7 @@ mod tests {
             ..near_pose
         };
         // A tree beside it keeps what is under it either way (as in the test above).
-        let tree = Obstacle {
-            id: 1,
-            kind: shared_types::obstacle_kind::TREE,
-            cx: 17.0,
-            cy: 4.0,
-            radius: 3.0,
-            height: 6.0,
-        };
-        let world = zeroed_world(&[tree]);
+        let world = zeroed_world(&[tree_beside()]);
         let ranged = BeliefModel {
             range_m: Some((30.0, 60.0)),
             ..model(false)
