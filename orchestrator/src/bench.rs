@@ -63,8 +63,8 @@ pub fn parse_cpu_list(list: &str) -> Result<Vec<usize>, BenchError> {
     Ok(cpus)
 }
 
-/// Restricts the calling thread (and so every process it spawns from now on) to `cpus`.
-pub fn pin_to_cpus(cpus: &[usize], list: &str) -> Result<(), BenchError> {
+/// Every CPU of `cpus` (read from `list`) exists on this machine.
+pub fn check_cpus_exist(cpus: &[usize], list: &str) -> Result<(), BenchError> {
     let available = std::thread::available_parallelism().map_or(1, |n| n.get());
     let online = num_cpus_configured().max(available);
     if cpus
@@ -76,6 +76,40 @@ pub fn pin_to_cpus(cpus: &[usize], list: &str) -> Result<(), BenchError> {
             last: online - 1,
         });
     }
+    Ok(())
+}
+
+/// The CPUs this process may run on (its `sched_getaffinity` mask), in order.
+pub fn allowed_cpus() -> Result<Vec<usize>, BenchError> {
+    // SAFETY: a zeroed cpu_set_t is the empty set; sched_getaffinity writes at most
+    // size_of::<cpu_set_t>() bytes into it, and CPU_ISSET reads inside it.
+    unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        if libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set) != 0 {
+            return Err(BenchError::Affinity {
+                list: "(this process's own)".into(),
+                source: std::io::Error::last_os_error(),
+            });
+        }
+        Ok((0..libc::CPU_SETSIZE as usize)
+            .filter(|&c| libc::CPU_ISSET(c, &set))
+            .collect())
+    }
+}
+
+/// `cel bench --pin-stages`: stage i of the data flow on `cpus[i mod n]`, one CPU each.
+pub fn pin_stages_round_robin(pipeline: &mut crate::pipeline::Pipeline, cpus: &[usize]) {
+    if cpus.is_empty() {
+        return;
+    }
+    for (i, s) in pipeline.stages.iter_mut().enumerate() {
+        s.cpus = Some(vec![cpus[i % cpus.len()]]);
+    }
+}
+
+/// Restricts the calling thread (and so every process it spawns from now on) to `cpus`.
+pub fn pin_to_cpus(cpus: &[usize], list: &str) -> Result<(), BenchError> {
+    check_cpus_exist(cpus, list)?;
     // SAFETY: a zeroed cpu_set_t is the empty set; CPU_SET writes inside it (checked above
     // against CPU_SETSIZE); sched_setaffinity reads size_of::<cpu_set_t>() bytes of it.
     unsafe {
@@ -237,6 +271,24 @@ pub struct BenchReport {
     /// How the data services travelled (`iceoryx2` or `uds`, `cel bench --transport`).
     #[serde(default)]
     pub transport: String,
+    /// The stages pinned by the pipeline's `cpus` (`memory=1, policy=0`; empty: none).
+    #[serde(default)]
+    pub stage_cpus: String,
+}
+
+/// The stages the pipeline pins (`[stages.X] cpus`), as `role=list` pairs; empty if none.
+pub fn describe_stage_cpus(pipeline: &crate::pipeline::Pipeline) -> String {
+    pipeline
+        .stages
+        .iter()
+        .filter_map(|s| {
+            s.cpus.as_ref().map(|c| {
+                let list: Vec<String> = c.iter().map(|x| x.to_string()).collect();
+                format!("{}={}", s.role.name(), list.join(","))
+            })
+        })
+        .collect::<Vec<_>>()
+        .join(", ")
 }
 
 /// The stages' wait strategies in a few words: one strategy if all share it, else per stage.
@@ -312,6 +364,26 @@ impl BenchReport {
             run_dir: s.run_dir.clone(),
             wait: String::new(),
             transport: String::new(),
+            stage_cpus: String::new(),
+        }
+    }
+
+    /// `CPUs` of the set-up line: the bench's set, and the stages pinned within it.
+    pub fn cpus_label(&self) -> String {
+        let all = self
+            .cpus
+            .as_ref()
+            .map(|c| {
+                c.iter()
+                    .map(|x| x.to_string())
+                    .collect::<Vec<_>>()
+                    .join(",")
+            })
+            .unwrap_or_else(|| "all".into());
+        if self.stage_cpus.is_empty() {
+            all
+        } else {
+            format!("{all} (stages pinned: {})", self.stage_cpus)
         }
     }
 
@@ -345,14 +417,7 @@ impl BenchReport {
             self.frames,
             self.transport_label(),
             self.wait_label(),
-            self.cpus
-                .as_ref()
-                .map(|c| c
-                    .iter()
-                    .map(|x| x.to_string())
-                    .collect::<Vec<_>>()
-                    .join(","))
-                .unwrap_or_else(|| "all".into()),
+            self.cpus_label(),
             self.cpu_quota_percent
                 .map(|q| format!("{q} % of one core"))
                 .unwrap_or_else(|| "none".into())
@@ -463,12 +528,14 @@ pub fn render_comparison(a: &BenchReport, b: &BenchReport, an: &str, bn: &str) -
     let mut out = String::new();
     let _ = writeln!(
         out,
-        "A: {an} (transport {}, wait {}, {} frames); B: {bn} (transport {}, wait {}, {} frames)\n",
+        "A: {an} (transport {}, wait {}, CPUs {}, {} frames); B: {bn} (transport {}, wait {}, CPUs {}, {} frames)\n",
         a.transport_label(),
         a.wait_label(),
+        a.cpus_label(),
         a.frames,
         b.transport_label(),
         b.wait_label(),
+        b.cpus_label(),
         b.frames
     );
     let _ = writeln!(
@@ -547,6 +614,23 @@ mod tests {
     }
 
     #[test]
+    fn pinned_stages_take_the_cpus_in_turn_in_data_flow_order() {
+        let text: String = shared_types::StageId::PIPELINE
+            .iter()
+            .map(|r| format!("[stages.{}]\ncommand = \"/bin/sh\"\n", r.name()))
+            .collect();
+        let mut p = crate::pipeline::Pipeline::parse(Path::new("p.toml"), &text).unwrap();
+        pin_stages_round_robin(&mut p, &[2, 5]);
+        let cpus: Vec<_> = p.stages.iter().map(|s| s.cpus.clone().unwrap()).collect();
+        assert_eq!(cpus, [vec![2], vec![5], vec![2], vec![5], vec![2]]);
+        assert_eq!(
+            describe_stage_cpus(&p),
+            "simulator=2, perception=5, memory=2, cognition=5, policy=2"
+        );
+        assert!(!allowed_cpus().unwrap().is_empty());
+    }
+
+    #[test]
     fn a_cpu_that_does_not_exist_is_refused() {
         assert!(matches!(
             pin_to_cpus(&[100_000], "100000"),
@@ -580,6 +664,7 @@ mod tests {
             run_dir: String::new(),
             wait: String::new(),
             transport: String::new(),
+            stage_cpus: String::new(),
         };
         // A report from before --transport existed: iceoryx2.
         let mut json = serde_json::to_value(&a).unwrap();

@@ -63,6 +63,7 @@ struct StageFile {
     #[serde(default = "default_input_deadline_ms")]
     input_deadline_ms: u64,
     wait: Option<toml::Spanned<String>>,
+    cpus: Option<toml::Spanned<String>>,
     #[serde(default)]
     config: toml::Table,
 }
@@ -105,6 +106,10 @@ pub struct StageSpec {
     pub input_deadline_ms: u64,
     /// How the stage waits for its inputs (written to its `[run] wait`).
     pub wait: WaitStrategy,
+    /// The CPUs the stage's process may run on (`cpus = "1"`, `"0,2-3"`; `sched_setaffinity`
+    /// between fork and exec); `None`: wherever the supervisor may (docs/benchmarks.md,
+    /// "Stages pinned to cores").
+    pub cpus: Option<Vec<usize>>,
     pub config: toml::Table,
 }
 
@@ -303,6 +308,22 @@ impl Source<'_> {
                 )
             })?,
         };
+        let cpus = match &spec.cpus {
+            None => None,
+            Some(list) => Some(
+                crate::bench::parse_cpu_list(list.get_ref())
+                    .and_then(|cpus| {
+                        crate::bench::check_cpus_exist(&cpus, list.get_ref()).map(|()| cpus)
+                    })
+                    .map_err(|e| {
+                        self.error(
+                            Some(list.span().start),
+                            Some(format!("stages.{}.cpus", name.get_ref())),
+                            e.to_string().replacen("--cpus ", "", 1),
+                        )
+                    })?,
+            ),
+        };
         Ok(StageSpec {
             role,
             command_text: command.to_string(),
@@ -321,6 +342,7 @@ impl Source<'_> {
             heartbeat_timeout_ms: spec.heartbeat_timeout_ms.max(100),
             input_deadline_ms: spec.input_deadline_ms.max(50),
             wait,
+            cpus,
             config: spec.config.clone(),
         })
     }
@@ -493,6 +515,27 @@ mod tests {
         assert_eq!(e.field.as_deref(), Some("stages.memory.wait"), "{e}");
         assert_eq!(e.line, Some(6), "{e}");
         assert!(e.to_string().contains("spin:US"), "{e}");
+    }
+
+    #[test]
+    fn a_stages_cpus_are_read_and_a_bad_or_missing_cpu_names_its_line_and_field() {
+        let p = parse(&full().replace("[stages.memory]\n", "[stages.memory]\ncpus = \"0\"\n"))
+            .expect("loads");
+        let cpus: Vec<_> = p.stages.iter().map(|s| s.cpus.clone()).collect();
+        assert_eq!(cpus, [None, None, Some(vec![0]), None, None]);
+        for (list, says) in [
+            ("one", "expected CPU numbers"),
+            ("4096", "this machine has CPUs 0 to"),
+        ] {
+            let text = full().replace(
+                "[stages.memory]\n",
+                &format!("[stages.memory]\ncpus = \"{list}\"\n"),
+            );
+            let e = parse(&text).unwrap_err();
+            assert_eq!(e.field.as_deref(), Some("stages.memory.cpus"), "{e}");
+            assert_eq!(e.line, Some(6), "{e}");
+            assert!(e.message.contains(says), "{e}");
+        }
     }
 
     #[test]

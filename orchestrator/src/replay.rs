@@ -930,6 +930,7 @@ fn candidate_spec(opts: &ReplayOptions, config: toml::Table) -> Result<StageSpec
         heartbeat_timeout_ms: u64::MAX / 4,
         input_deadline_ms: u64::MAX / 4,
         wait: cel_stage::WaitStrategy::Block,
+        cpus: None,
         config,
     })
 }

@@ -478,6 +478,9 @@ impl Supervisor {
             .stdout(Stdio::from(log))
             .stderr(Stdio::from(stderr_log));
         die_with_supervisor(&mut cmd);
+        if let Some(cpus) = &stage.spec.cpus {
+            pin_child_to(&mut cmd, cpus);
+        }
         let child = cmd.spawn().map_err(|source| SpawnError::Spawn {
             role,
             program: stage.spec.program.display().to_string(),
@@ -735,6 +738,31 @@ pub(crate) fn die_with_supervisor(cmd: &mut Command) {
             // The supervisor died before the prctl took effect.
             if libc::getppid() != parent {
                 libc::_exit(1);
+            }
+            Ok(())
+        });
+    }
+}
+
+/// Restricts the child `cmd` will spawn to `cpus` (a pipeline's `[stages.X] cpus`), before
+/// it runs any of its own code. A mask the kernel refuses (every CPU of it offline, or outside
+/// a `cel bench --cpus` set the supervisor is confined to) fails the spawn with the reason.
+fn pin_child_to(cmd: &mut Command, cpus: &[usize]) {
+    // SAFETY: a zeroed cpu_set_t is the empty set; the pipeline's loader checked every CPU
+    // against CPU_SETSIZE before CPU_SET writes it.
+    let set = unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        for &c in cpus.iter().filter(|&&c| c < libc::CPU_SETSIZE as usize) {
+            libc::CPU_SET(c, &mut set);
+        }
+        set
+    };
+    // SAFETY: the closure runs in the child between fork and exec and makes one
+    // async-signal-safe call (sched_setaffinity) on a set copied into it.
+    unsafe {
+        cmd.pre_exec(move || {
+            if libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) != 0 {
+                return Err(std::io::Error::last_os_error());
             }
             Ok(())
         });

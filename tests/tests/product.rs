@@ -147,3 +147,61 @@ fn cel_bench_reports_the_real_pipeline_pinned_to_one_cpu() {
     assert!(out.join("bench.md").is_file() && out.join("bench-histogram.svg").is_file());
     assert!(stdout.contains("| end to end"), "{stdout}");
 }
+
+/// The CPUs a process may run on, from `/proc/PID/status` (`Cpus_allowed_list`).
+fn cpus_allowed(pid: u32) -> Option<String> {
+    std::fs::read_to_string(format!("/proc/{pid}/status"))
+        .ok()?
+        .lines()
+        .find_map(|l| l.strip_prefix("Cpus_allowed_list:"))
+        .map(|l| l.trim().to_string())
+}
+
+#[test]
+fn cel_bench_pin_stages_puts_each_stage_process_on_its_cpu_in_turn() {
+    let scratch = Scratch::new("bench-pin");
+    let domain = unique_domain("bench-pin");
+    let out = scratch.path("bench");
+    let json = scratch.path("bench.json");
+    let args = cel_bench_args(240, &domain, &out, &json, &["--pin-stages"]);
+    let mut cel = Proc::spawn(&bin("cel"), &args, &scratch, "bench");
+    // The stages' CPUs, read from outside while they run, in data-flow order.
+    let roles = ["simulator", "perception", "memory", "cognition", "policy"];
+    let mut seen: Vec<Option<String>> = vec![None; roles.len()];
+    let end = std::time::Instant::now() + Duration::from_secs(60);
+    while seen.iter().any(Option::is_none) && std::time::Instant::now() < end {
+        for pid in children_of(cel.pid()) {
+            let cmdline =
+                std::fs::read_to_string(format!("/proc/{pid}/cmdline")).unwrap_or_default();
+            let program = cmdline.split('\0').next().unwrap_or_default();
+            if let Some(i) = roles
+                .iter()
+                .position(|r| program.ends_with(&format!("cel-{r}")))
+            {
+                seen[i] = seen[i].take().or_else(|| cpus_allowed(pid));
+            }
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let status = cel.wait_timeout(Duration::from_secs(120));
+    assert!(
+        status.is_some_and(|s| s.success()),
+        "cel bench failed: {status:?}\n{}",
+        cel.stderr_text()
+    );
+    assert_clean(&domain);
+    // The CPUs this test may use, as the bench found them: stage i on the i-th in turn.
+    let mine = cpus_allowed(std::process::id()).expect("own status");
+    let allowed: Vec<usize> = cel_orchestrator::bench::parse_cpu_list(&mine).expect("a CPU list");
+    let expected: Vec<Option<String>> = (0..roles.len())
+        .map(|i| Some(allowed[i % allowed.len()].to_string()))
+        .collect();
+    assert_eq!(seen, expected, "per stage, in data-flow order: {roles:?}");
+    let r = read_json(&json);
+    assert!(
+        r["stage_cpus"]
+            .as_str()
+            .is_some_and(|s| s.starts_with("simulator=")),
+        "{r:#}"
+    );
+}

@@ -50,6 +50,13 @@ pub struct BenchArgs {
     /// "The whole pipeline over sockets").
     #[arg(long, default_value = "iceoryx2", value_name = "iceoryx2|uds")]
     transport: shared_types::Transport,
+    /// Pin each stage to one CPU, in data-flow order round robin over the bench's CPUs
+    /// (`--cpus`, default all this process may use), overriding the pipeline file's `cpus`:
+    /// on two CPUs the simulator, memory and policy on the first, perception and cognition on
+    /// the second, so every hop but policy -> simulator crosses to a core where its receiver
+    /// polls alone (docs/benchmarks.md, "Stages pinned to cores").
+    #[arg(long)]
+    pin_stages: bool,
 }
 
 /// `cel bench`.
@@ -116,7 +123,31 @@ fn bench_run(args: &BenchArgs) -> Result<ExitCode, ExitCode> {
         .map(bench::parse_cpu_list)
         .transpose()
         .map_err(bad_input)?;
+    if args.pin_stages {
+        let set = match &cpus {
+            Some(c) => c.clone(),
+            None => bench::allowed_cpus().map_err(bad_input)?,
+        };
+        bench::pin_stages_round_robin(&mut pipeline, &set);
+    }
     if let (Some(c), Some(list)) = (&cpus, args.cpus.as_deref()) {
+        // A stage's own mask replaces the one it inherits: one outside the bench's CPUs
+        // would escape the restriction the report states.
+        for s in &pipeline.stages {
+            if let Some(own) = s
+                .cpus
+                .as_ref()
+                .filter(|own| own.iter().any(|x| !c.contains(x)))
+            {
+                let own: Vec<String> = own.iter().map(|x| x.to_string()).collect();
+                return Err(bad_input(format!(
+                    "{}: stages.{}.cpus = \"{}\" is outside --cpus {list}",
+                    args.pipeline.display(),
+                    s.role.name(),
+                    own.join(",")
+                )));
+            }
+        }
         bench::pin_to_cpus(c, list).map_err(bad_input)?;
     }
     let group = args
@@ -132,6 +163,7 @@ fn bench_run(args: &BenchArgs) -> Result<ExitCode, ExitCode> {
         .clone()
         .unwrap_or_else(|| default_run_dir("bench"));
     let wait = bench::describe_wait(&pipeline);
+    let stage_cpus = bench::describe_stage_cpus(&pipeline);
     let opts = RunOptions {
         episodes: 1000,
         seed: args.seed,
@@ -167,6 +199,7 @@ fn bench_run(args: &BenchArgs) -> Result<ExitCode, ExitCode> {
     let summary = result.map_err(run_failed)?;
     let mut report = BenchReport::from_summary(&summary, cpus, args.cpu_quota);
     report.wait = wait;
+    report.stage_cpus = stage_cpus;
     report.transport = args.transport.to_string();
     if !write_report(&report, &summary, &run_dir, args) {
         return Ok(ExitCode::from(code::RUN_FAILED));
