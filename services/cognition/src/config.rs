@@ -52,6 +52,21 @@ pub enum RouteChoice {
     Watch,
 }
 
+/// Where perception's range (`rule_one.watch_belief_range_near_m` / `_far_m`) counts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum BeliefRangeUse {
+    /// In the thinning and in the watch's framing.
+    #[default]
+    Both,
+    /// Only in the thinning: an empty map rules a far place out less, and the watch frames
+    /// the belief as before.
+    Thinning,
+    /// Only in the framing: the watch counts a far particle as unseen, and the thinning is
+    /// the same at every range.
+    Framing,
+}
+
 /// The whole stage configuration.
 #[derive(Debug, Clone, PartialEq, Deserialize, Serialize)]
 #[serde(deny_unknown_fields, default)]
@@ -313,6 +328,14 @@ pub struct RuleOneConfig {
     /// both: off, every range counts the same.
     pub watch_belief_range_near_m: f32,
     pub watch_belief_range_far_m: f32,
+    /// Where that range counts: "both" (default), "thinning" or "framing".
+    pub watch_belief_range_use: BeliefRangeUse,
+    /// A sighting does not throw the search belief away: it is kept, walked and thinned
+    /// beside the sighting, and when the target is lost again this share of the new belief's
+    /// particles is drawn from it (the rest start at the sighting, as before). A look-alike
+    /// taken for the target then costs the watch less of what it knew. Default 0: off, a
+    /// sighting starts the belief afresh.
+    pub watch_belief_keep_share: f32,
 }
 
 impl Default for RuleOneConfig {
@@ -348,6 +371,8 @@ impl Default for RuleOneConfig {
             watch_belief_turn_s: 8.0,
             watch_belief_range_near_m: 0.0,
             watch_belief_range_far_m: 0.0,
+            watch_belief_range_use: BeliefRangeUse::Both,
+            watch_belief_keep_share: 0.0,
         }
     }
 }
@@ -695,6 +720,13 @@ impl CognitionConfig {
             "rule_one.watch_belief_range_far_m",
             r.watch_belief_range_far_m,
             "must be 0 (off) or beyond rule_one.watch_belief_range_near_m",
+        )?;
+        check(
+            r.watch_belief_keep_share.is_finite()
+                && (0.0..=1.0).contains(&r.watch_belief_keep_share),
+            "rule_one.watch_belief_keep_share",
+            r.watch_belief_keep_share,
+            "must be a share in [0, 1]",
         )?;
 
         non_negative("rule_one.watch_rearm_s", r.watch_rearm_s)?;

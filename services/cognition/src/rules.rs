@@ -170,6 +170,10 @@ pub struct Watch {
     pub velocity_hint: Option<P2>,
     /// `rule_one.watch_belief_sightlines`.
     pub belief_sightlines: bool,
+    /// `rule_one.watch_belief_keep_share`, and the belief a sighting set aside (walked and
+    /// thinned on while the target is seen; drawn from when it is lost again).
+    pub belief_keep_share: f32,
+    pub kept_belief: Option<Belief>,
 
     /// Frames seen by this watch (seeds the belief's generator).
     frames: u64,
@@ -204,6 +208,8 @@ impl Watch {
             belief: None,
             velocity_hint: ctx.target_velocity,
             belief_sightlines: r1.watch_belief_sightlines,
+            belief_keep_share: r1.watch_belief_keep_share,
+            kept_belief: None,
 
             frames: 0,
         }
@@ -229,6 +235,11 @@ impl Watch {
         };
         if self.hidden_s < BELIEF_AFTER_S {
             self.belief = None;
+            // What the set-aside belief knew goes on being walked and thinned.
+            if let Some(k) = self.kept_belief.as_mut() {
+                k.predict();
+                k.observe(pose, cam, raw, world);
+            }
             return;
         }
         match self.belief.as_mut() {
@@ -248,6 +259,9 @@ impl Watch {
                         ^ ((self.from.0.to_bits() as u64) << 32)
                         ^ self.from.1.to_bits() as u64,
                 ));
+                if let (Some(b), Some(k)) = (self.belief.as_mut(), self.kept_belief.take()) {
+                    b.merge_from(&k, self.belief_keep_share);
+                }
             }
         }
         if let Some(b) = self.belief.as_mut() {
@@ -261,7 +275,12 @@ impl Watch {
         self.velocity = (0.0, 0.0);
         self.hidden_s = 0.0;
         self.cover = None;
-        self.belief = None;
+        // Kept through the sighting (with the option on): the first frame of a run of
+        // sightings sets the belief aside; a belief begun after that is one walked since.
+        let belief = self.belief.take();
+        if self.belief_keep_share > 0.0 && belief.is_some() {
+            self.kept_belief = belief;
+        }
         if !self.reacquired {
             self.reacquired = true;
             self.altitude_m = self.return_altitude_m;

@@ -1619,6 +1619,7 @@ fn deciding_a_frame_with_the_search_beliefs_never_allocates() {
     cfg.rule_one.route = RouteChoice::Watch;
     cfg.rule_one.watch_belief_particles = 256;
     cfg.rule_one.watch_belief_sightlines = true;
+    cfg.rule_one.watch_belief_keep_share = 0.5;
     cfg.acm.target_gate_m = 3.0;
     cfg.acm.target_gate_belief_particles = 256;
     cfg.acm.target_gate_belief_from_gated = true;

@@ -11,6 +11,7 @@
 //! random numbers come from a generator seeded by the frame the belief began on.
 
 use super::cover::CoverPath;
+use crate::config::BeliefRangeUse;
 use crate::path::P2;
 use crate::safety::WorldView;
 use shared_types::geometry::{pixel_to_block, Camera};
@@ -41,6 +42,8 @@ pub struct BeliefModel {
     /// visible target falls from `detect` to nothing (`rule_one.watch_belief_range_near_m`
     /// and `_far_m`); `None`: the same at every range.
     pub range_m: Option<(f32, f32)>,
+    /// Where `range_m` counts (`rule_one.watch_belief_range_use`).
+    pub range_use: crate::config::BeliefRangeUse,
 }
 
 impl BeliefModel {
@@ -60,6 +63,7 @@ impl BeliefModel {
             inject,
             range_m: (r1.watch_belief_range_far_m > 0.0)
                 .then_some((r1.watch_belief_range_near_m, r1.watch_belief_range_far_m)),
+            range_use: r1.watch_belief_range_use,
         }
     }
 
@@ -70,6 +74,26 @@ impl BeliefModel {
         let Some((near, far)) = self.range_m else {
             return 1.0;
         };
+        self.share_at(pose, p, near, far)
+    }
+
+    /// [`BeliefModel::seen_share`] where the thinning uses it (`range_use`), else 1.
+    fn thinning_share(&self, pose: &UavPose, p: [f32; 3]) -> f32 {
+        match self.range_use {
+            BeliefRangeUse::Framing => 1.0,
+            _ => self.seen_share(pose, p),
+        }
+    }
+
+    /// [`BeliefModel::seen_share`] where the framing uses it (`range_use`), else 1.
+    fn framing_share(&self, pose: &UavPose, p: [f32; 3]) -> f32 {
+        match self.range_use {
+            BeliefRangeUse::Thinning => 1.0,
+            _ => self.seen_share(pose, p),
+        }
+    }
+
+    fn share_at(&self, pose: &UavPose, p: [f32; 3], near: f32, far: f32) -> f32 {
         let slant_m =
             ((p[0] - pose.x).powi(2) + (p[1] - pose.y).powi(2) + (p[2] - pose.z).powi(2)).sqrt();
         if slant_m > near {
@@ -277,7 +301,7 @@ impl Belief {
             if let Some((col, row)) = block {
                 if !hidden(pose, target, world) && empty_around(raw, col, row) {
                     // Far off, an empty map says less: the target may be too small to find.
-                    q.w *= 1.0 - detect * self.model.seen_share(pose, target);
+                    q.w *= 1.0 - detect * self.model.thinning_share(pose, target);
                 }
             }
             total += q.w;
@@ -342,6 +366,36 @@ impl Belief {
             u += step;
         }
         self.p = out;
+    }
+
+    /// Replaces `share` of the particles, spread evenly over the set, by particles drawn from
+    /// `kept` by weight (systematically), and gives every particle an even weight: a belief
+    /// begun at a sighting that also keeps what an older belief knew.
+    pub fn merge_from(&mut self, kept: &Belief, share: f32) {
+        let n = self.n;
+        let take = ((n as f32 * share.clamp(0.0, 1.0)).round() as usize).min(n);
+        if take == 0 || kept.n == 0 {
+            return;
+        }
+        let total: f32 = kept.p[..kept.n].iter().map(|q| q.w).sum();
+        if !(total.is_finite() && total > 0.0) {
+            return;
+        }
+        let step = total / take as f32;
+        let mut u = 0.5 * step;
+        let (mut acc, mut j) = (0.0, 0);
+        for k in 0..take {
+            // Slot k of `take`, spread over the n slots.
+            let slot = k * n / take;
+            while j + 1 < kept.n && acc + kept.p[j].w < u {
+                acc += kept.p[j].w;
+                j += 1;
+            }
+            self.p[slot] = kept.p[j];
+            u += step;
+        }
+        let even = 1.0 / n as f32;
+        self.p[..n].iter_mut().for_each(|q| q.w = even);
     }
 
     /// The belief's mass within `radius_m` of `at`.
@@ -435,7 +489,7 @@ impl Belief {
                     let dv = (v - cam.cy) / (2.0 * cam.cy);
                     let centred = (du * du + dv * dv).min(0.5);
                     // Beyond perception's range, as good as hidden: 0.55.
-                    let seen = self.model.seen_share(pose, [q.x, q.y, TARGET_CENTRE_Z]);
+                    let seen = self.model.framing_share(pose, [q.x, q.y, TARGET_CENTRE_Z]);
                     seen * centred + (1.0 - seen) * 0.55
                 }
                 _ => {
@@ -513,6 +567,7 @@ mod tests {
             frame_s: 1.0 / 30.0,
             inject,
             range_m: None,
+            range_use: BeliefRangeUse::Both,
         }
     }
 
@@ -573,7 +628,8 @@ mod tests {
     }
 
     #[test]
-    fn an_empty_map_rules_out_a_far_place_less_and_the_watch_counts_it_as_unseen() {
+    fn an_empty_map_rules_out_a_far_place_less_and_the_watch_counts_it_as_unseen_each_where_range_use_says(
+    ) {
         // The same open ground watched from 20 m up (a slant of about 26 m) and from 50 m up
         // (about 53 m), with perception's range falling off from 30 m to 60 m.
         let (near_pose, cam) = overhead();
@@ -618,6 +674,38 @@ mod tests {
         );
         let unranged = Belief::new(model(false), (17.0, 0.0), None, None, 0.5, 5);
         assert!(unranged.framing_cost(&beyond, &cam, None) < 0.3);
+        // `range_use` splits the two: the range thins, or it frames, not both.
+        let thinning_only = Belief::new(
+            BeliefModel {
+                range_use: BeliefRangeUse::Thinning,
+                ..ranged
+            },
+            (17.0, 0.0),
+            None,
+            None,
+            0.5,
+            5,
+        );
+        assert_eq!(
+            thinning_only.framing_cost(&beyond, &cam, None),
+            unranged.framing_cost(&beyond, &cam, None)
+        );
+        let framing_only = BeliefModel {
+            range_use: BeliefRangeUse::Framing,
+            ..ranged
+        };
+        assert_eq!(
+            framing_only.thinning_share(&far_pose, [17.0, -2.5, 1.0]),
+            1.0
+        );
+        assert!(ranged.thinning_share(&far_pose, [17.0, -2.5, 1.0]) < 0.5);
+        assert!(
+            (Belief::new(framing_only, (17.0, 0.0), None, None, 0.5, 5)
+                .framing_cost(&beyond, &cam, None)
+                - 0.55)
+                .abs()
+                < 0.02
+        );
     }
 
     #[test]

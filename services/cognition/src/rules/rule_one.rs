@@ -286,6 +286,73 @@ mod tests {
         plan.watch().expect("a watch").predicted()
     }
 
+    /// A watch of a target hidden at (10, 0) for 2 s, its belief walked and thinned, then a
+    /// sighting 25 m away (a look-alike taken for it) and the target lost again 1 s later:
+    /// the share of the new belief left where the old one had the target.
+    fn belief_left_after_a_false_sighting(keep_share: f32) -> f32 {
+        let mut cfg = CognitionConfig::default();
+        cfg.rule_one.route = RouteChoice::Watch;
+        cfg.rule_one.watch_belief_particles = 256;
+        cfg.rule_one.watch_belief_keep_share = keep_share;
+        let pose = UavPose {
+            x: 0.0,
+            y: 0.0,
+            z: 30.0,
+            yaw: 0.0,
+        };
+        let camera = intrinsics_for(480, 480, 50.0, 50.0);
+        let ctx = PlanContext {
+            cfg: &cfg,
+            pose,
+            camera,
+            world: None,
+            target_last: Some((10.0, 0.0)),
+            target_velocity: Some((1.2, 0.0)),
+            seconds_since_seen: 0.0,
+        };
+        let (mut plan, _) = plan_rule_one(&ctx);
+        // Nothing in view says anything: the camera looks at a full map throughout.
+        let full = [0.9f32; shared_types::GRID_CELLS];
+        let w = plan.watch_mut().expect("a watch");
+        for _ in 0..60 {
+            w.hidden_s += w.frame_s;
+            w.observe(&pose, &camera, &full, None, None);
+        }
+        let near_before = w
+            .belief
+            .as_ref()
+            .expect("a belief")
+            .support((12.4, 0.0), 4.0);
+        assert!(
+            near_before > 0.5,
+            "the belief began near the target: {near_before}"
+        );
+        w.sighted((-5.0, 20.0));
+        for _ in 0..30 {
+            w.hidden_s += w.frame_s;
+            w.observe(&pose, &camera, &full, None, None);
+        }
+        w.belief
+            .as_ref()
+            .expect("a belief again")
+            .support((13.6, 0.0), 5.0)
+    }
+
+    #[test]
+    fn a_sighting_sets_the_watchs_belief_aside_and_a_new_one_draws_on_it_when_the_target_is_lost_again(
+    ) {
+        let afresh = belief_left_after_a_false_sighting(0.0);
+        let kept = belief_left_after_a_false_sighting(0.5);
+        assert!(
+            afresh < 0.02,
+            "without the option the old place is forgotten: {afresh}"
+        );
+        assert!(
+            (0.3..=0.6).contains(&kept),
+            "with half kept, the old place holds {kept}"
+        );
+    }
+
     #[test]
     fn the_watch_follows_a_known_cover_round_its_corner_and_holds_at_its_far_end() {
         // A roofed passage east from x = 14, round a corner, north at x = 35.
