@@ -63,6 +63,14 @@ pub fn parse_cpu_list(list: &str) -> Result<Vec<usize>, BenchError> {
     Ok(cpus)
 }
 
+/// [0, 2, 3] -> `0,2,3`: a CPU list as `--cpus` and `cpus = "..."` take it.
+pub fn cpu_list_text(cpus: &[usize]) -> String {
+    cpus.iter()
+        .map(|c| c.to_string())
+        .collect::<Vec<_>>()
+        .join(",")
+}
+
 /// Every CPU of `cpus` (read from `list`) exists on this machine.
 pub fn check_cpus_exist(cpus: &[usize], list: &str) -> Result<(), BenchError> {
     let available = std::thread::available_parallelism().map_or(1, |n| n.get());
@@ -282,10 +290,9 @@ pub fn describe_stage_cpus(pipeline: &crate::pipeline::Pipeline) -> String {
         .stages
         .iter()
         .filter_map(|s| {
-            s.cpus.as_ref().map(|c| {
-                let list: Vec<String> = c.iter().map(|x| x.to_string()).collect();
-                format!("{}={}", s.role.name(), list.join(","))
-            })
+            s.cpus
+                .as_ref()
+                .map(|c| format!("{}={}", s.role.name(), cpu_list_text(c)))
         })
         .collect::<Vec<_>>()
         .join(", ")
@@ -372,13 +379,8 @@ impl BenchReport {
     pub fn cpus_label(&self) -> String {
         let all = self
             .cpus
-            .as_ref()
-            .map(|c| {
-                c.iter()
-                    .map(|x| x.to_string())
-                    .collect::<Vec<_>>()
-                    .join(",")
-            })
+            .as_deref()
+            .map(cpu_list_text)
             .unwrap_or_else(|| "all".into());
         if self.stage_cpus.is_empty() {
             all

@@ -139,12 +139,11 @@ fn bench_run(args: &BenchArgs) -> Result<ExitCode, ExitCode> {
                 .as_ref()
                 .filter(|own| own.iter().any(|x| !c.contains(x)))
             {
-                let own: Vec<String> = own.iter().map(|x| x.to_string()).collect();
                 return Err(bad_input(format!(
                     "{}: stages.{}.cpus = \"{}\" is outside --cpus {list}",
                     args.pipeline.display(),
                     s.role.name(),
-                    own.join(",")
+                    bench::cpu_list_text(own)
                 )));
             }
         }

@@ -43,7 +43,7 @@ pub struct BeliefModel {
     /// and `_far_m`); `None`: the same at every range.
     pub range_m: Option<(f32, f32)>,
     /// Where `range_m` counts (`rule_one.watch_belief_range_use`).
-    pub range_use: crate::config::BeliefRangeUse,
+    pub range_use: BeliefRangeUse,
 }
 
 impl BeliefModel {
@@ -74,7 +74,13 @@ impl BeliefModel {
         let Some((near, far)) = self.range_m else {
             return 1.0;
         };
-        self.share_at(pose, p, near, far)
+        let slant_m =
+            ((p[0] - pose.x).powi(2) + (p[1] - pose.y).powi(2) + (p[2] - pose.z).powi(2)).sqrt();
+        if slant_m > near {
+            ((far - slant_m) / (far - near)).clamp(0.0, 1.0)
+        } else {
+            1.0
+        }
     }
 
     /// [`BeliefModel::seen_share`] where the thinning uses it (`range_use`), else 1.
@@ -92,16 +98,6 @@ impl BeliefModel {
             _ => self.seen_share(pose, p),
         }
     }
-
-    fn share_at(&self, pose: &UavPose, p: [f32; 3], near: f32, far: f32) -> f32 {
-        let slant_m =
-            ((p[0] - pose.x).powi(2) + (p[1] - pose.y).powi(2) + (p[2] - pose.z).powi(2)).sqrt();
-        if slant_m > near {
-            ((far - slant_m) / (far - near)).clamp(0.0, 1.0)
-        } else {
-            1.0
-        }
-    }
 }
 
 #[derive(Debug, Clone, Copy, Default)]
@@ -115,6 +111,26 @@ struct Particle {
     /// Distance walked along the cover path, metres; negative once it walks freely.
     cover_s: f32,
     w: f32,
+}
+
+/// Systematic resampling's draw: `count` picks from `p` by weight, at `first`, `first +
+/// step`, ... along the weights' running sum; `pick(k, i)` is told that draw k took `p[i]`.
+fn systematic_draw(
+    p: &[Particle],
+    count: usize,
+    first: f32,
+    step: f32,
+    mut pick: impl FnMut(usize, usize),
+) {
+    let (mut u, mut acc, mut i) = (first, 0.0, 0);
+    for k in 0..count {
+        while i + 1 < p.len() && acc + p[i].w < u {
+            acc += p[i].w;
+            i += 1;
+        }
+        pick(k, i);
+        u += step;
+    }
 }
 
 /// A small deterministic generator (xorshift64*).
@@ -346,15 +362,11 @@ impl Belief {
     fn resample(&mut self) {
         let n = self.n;
         let step = 1.0 / n as f32;
-        let mut u = self.rng.unit() * step;
+        let first = self.rng.unit() * step;
+        let mut drawn = [0usize; MAX_BELIEF_PARTICLES];
+        systematic_draw(&self.p[..n], n, first, step, |k, i| drawn[k] = i);
         let mut out = [Particle::default(); MAX_BELIEF_PARTICLES];
-        let mut acc = 0.0;
-        let mut i = 0;
-        for slot in out.iter_mut().take(n) {
-            while i + 1 < n && acc + self.p[i].w < u {
-                acc += self.p[i].w;
-                i += 1;
-            }
+        for (slot, &i) in out.iter_mut().zip(&drawn[..n]) {
             let mut q = self.p[i];
             if q.cover_s < 0.0 {
                 q.x += 0.3 * self.rng.normal();
@@ -363,7 +375,6 @@ impl Belief {
             }
             q.w = step;
             *slot = q;
-            u += step;
         }
         self.p = out;
     }
@@ -382,18 +393,10 @@ impl Belief {
             return;
         }
         let step = total / take as f32;
-        let mut u = 0.5 * step;
-        let (mut acc, mut j) = (0.0, 0);
-        for k in 0..take {
-            // Slot k of `take`, spread over the n slots.
-            let slot = k * n / take;
-            while j + 1 < kept.n && acc + kept.p[j].w < u {
-                acc += kept.p[j].w;
-                j += 1;
-            }
-            self.p[slot] = kept.p[j];
-            u += step;
-        }
+        // Draw k of `take` goes to slot k * n / take: spread over the n slots.
+        systematic_draw(&kept.p[..kept.n], take, 0.5 * step, step, |k, j| {
+            self.p[k * n / take] = kept.p[j];
+        });
         let even = 1.0 / n as f32;
         self.p[..n].iter_mut().for_each(|q| q.w = even);
     }
