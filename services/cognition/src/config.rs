@@ -198,6 +198,11 @@ pub struct AcmConfig {
     /// look-alikes the target is often in the gate without dominating the frame, and a belief
     /// walking on from an older sighting would rule it out where it stands. Default false.
     pub target_gate_belief_from_gated: bool,
+    /// The gate's belief, begun while a watch's belief is carried on
+    /// (`rule_one.watch_belief_carry_share`), draws this share of its particles from it: a
+    /// target coming out where the last watch had it is not refused for a look-alike the UAV
+    /// followed since. Default 0: off.
+    pub target_gate_belief_carry_share: f32,
 }
 
 impl Default for AcmConfig {
@@ -225,6 +230,7 @@ impl Default for AcmConfig {
             target_gate_belief_density: 0.1,
             target_gate_belief_inject: true,
             target_gate_belief_from_gated: false,
+            target_gate_belief_carry_share: 0.0,
         }
     }
 }
@@ -336,6 +342,16 @@ pub struct RuleOneConfig {
     /// taken for the target then costs the watch less of what it knew. Default 0: off, a
     /// sighting starts the belief afresh.
     pub watch_belief_keep_share: f32,
+    /// The search belief outlives its watch: when a watch ends (the AEM hands back or gives
+    /// up, or Rule 1 escalates to Rule 2) its belief from before the last sighting goes on
+    /// being walked and thinned by every frame for `watch_belief_carry_s`, and a watch begun
+    /// meanwhile draws this share of its particles from it. A hand-back on a look-alike then
+    /// no longer makes the next watch start only from where the look-alike led the UAV
+    /// (docs/cognition.md, "Carrying the belief over a hand-back"). Default 0: off, each watch
+    /// starts afresh.
+    pub watch_belief_carry_share: f32,
+    /// How long a carried belief is kept, seconds after its watch ended.
+    pub watch_belief_carry_s: f32,
 }
 
 impl Default for RuleOneConfig {
@@ -373,6 +389,8 @@ impl Default for RuleOneConfig {
             watch_belief_range_far_m: 0.0,
             watch_belief_range_use: BeliefRangeUse::Both,
             watch_belief_keep_share: 0.0,
+            watch_belief_carry_share: 0.0,
+            watch_belief_carry_s: 10.0,
         }
     }
 }
@@ -641,6 +659,13 @@ impl CognitionConfig {
             "acm.target_gate_belief_density",
             a.target_gate_belief_density,
         )?;
+        check(
+            a.target_gate_belief_carry_share.is_finite()
+                && (0.0..=1.0).contains(&a.target_gate_belief_carry_share),
+            "acm.target_gate_belief_carry_share",
+            a.target_gate_belief_carry_share,
+            "must be a share in [0, 1]",
+        )?;
         let r = &self.rule_one;
         non_negative(
             "rule_one.occluder_search_radius_m",
@@ -728,6 +753,14 @@ impl CognitionConfig {
             r.watch_belief_keep_share,
             "must be a share in [0, 1]",
         )?;
+        check(
+            r.watch_belief_carry_share.is_finite()
+                && (0.0..=1.0).contains(&r.watch_belief_carry_share),
+            "rule_one.watch_belief_carry_share",
+            r.watch_belief_carry_share,
+            "must be a share in [0, 1]",
+        )?;
+        non_negative("rule_one.watch_belief_carry_s", r.watch_belief_carry_s)?;
 
         non_negative("rule_one.watch_rearm_s", r.watch_rearm_s)?;
         positive(

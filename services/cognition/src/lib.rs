@@ -126,6 +126,9 @@ pub struct Cognition {
     /// The last frame a peak inside the gate was taken for the target, where it was
     /// (`acm.target_gate_belief_from_gated`).
     last_gated: Option<Sighting>,
+    /// The search belief of a watch that ended, walked and thinned on until the frame given
+    /// (`rule_one.watch_belief_carry_share`).
+    carried: Option<(rules::Belief, u64)>,
 }
 
 fn finite_landmark(l: &Landmark) -> Option<Landmark> {
@@ -158,6 +161,7 @@ impl Cognition {
             last_confident: None,
             gate_belief: None,
             last_gated: None,
+            carried: None,
             cfg,
         })
     }
@@ -218,6 +222,35 @@ impl Cognition {
         self.last_confident = None;
         self.gate_belief = None;
         self.last_gated = None;
+        self.carried = None;
+    }
+
+    /// A watch ends (`plan` is dropped or replaced): its search belief is carried on
+    /// (`rule_one.watch_belief_carry_share`; docs/cognition.md, "Carrying the belief over a
+    /// hand-back").
+    fn carry_from(&mut self, plan: &mut Plan, frame: u64) {
+        let r1 = &self.cfg.rule_one;
+        if r1.watch_belief_carry_share <= 0.0 {
+            return;
+        }
+        let keep = (r1.watch_belief_carry_s * self.cfg.frame_rate_hz).round() as u64;
+        if let Some(b) = plan.watch_mut().and_then(|w| w.take_search_belief()) {
+            self.carried = Some((b, frame + keep));
+        } else if let Some((_, until)) = self.carried.as_mut() {
+            // Carried through a rule without a watch (Rule 2's retrace after Rule 1): kept
+            // from the end of the handling on.
+            *until = frame + keep;
+        }
+    }
+
+    /// A watch begins: it draws from the belief carried on from the last one, if any.
+    fn carry_into(&mut self, plan: &mut Plan) {
+        let share = self.cfg.rule_one.watch_belief_carry_share;
+        if let Some(w) = plan.watch_mut() {
+            if let Some((b, _)) = self.carried.take() {
+                w.carry_in(b, share);
+            }
+        }
     }
 
     /// The search belief of the target gate: begun on the first frame after the last
@@ -252,14 +285,18 @@ impl Cognition {
                     a.target_gate_belief_particles,
                     a.target_gate_belief_inject,
                 );
-                self.gate_belief = Some(rules::Belief::new(
+                let mut b = rules::Belief::new(
                     model,
                     (c.x, c.y),
                     velocity,
                     cover,
                     frame.saturating_sub(c.frame) as f32 / fps,
                     c.frame,
-                ));
+                );
+                if let Some((carried, _)) = &self.carried {
+                    b.merge_from(carried, a.target_gate_belief_carry_share);
+                }
+                self.gate_belief = Some(b);
             }
         }
         if let Some(b) = self.gate_belief.as_mut() {
@@ -430,11 +467,13 @@ impl Cognition {
             match self.evaluate(&mut handler, &a, frame, landmark, p.z) {
                 Verdict::Continue => self.handler = Some(handler),
                 Verdict::Recovered { delta } => {
+                    self.carry_from(&mut handler.plan, frame);
                     stats.transition = Transition::Recovered;
                     self.aem_status = aem_status::RECOVERED;
                     self.cof.end(frame, true, delta);
                 }
                 Verdict::GiveUp => {
+                    self.carry_from(&mut handler.plan, frame);
                     stats.transition = Transition::GaveUp;
                     self.aem_status = aem_status::GAVE_UP;
                     self.cooldown_until = Some(frame + self.cfg.aem.cooldown_frames as u64);
@@ -448,6 +487,8 @@ impl Cognition {
                     if let (Some(old), Some(new)) = (handler.plan.watch(), plan.watch_mut()) {
                         new.return_altitude_m = old.return_altitude_m;
                     }
+                    self.carry_from(&mut handler.plan, frame);
+                    self.carry_into(&mut plan);
                     stats.transition = Transition::Switched {
                         from: handler.rule,
                         to,
@@ -464,7 +505,8 @@ impl Cognition {
         } else {
             let cooling = self.cooldown_until.is_some_and(|until| frame < until);
             if let Some(rule) = self.rule_for(a.class).filter(|_| !cooling) {
-                let (plan, notice) = self.make_plan(rule, fused, frame, landmark);
+                let (mut plan, notice) = self.make_plan(rule, fused, frame, landmark);
+                self.carry_into(&mut plan);
                 if self.cof.active_class().is_some_and(|c| c != a.class) {
                     self.cof.end(frame, false, 0.0);
                 }
@@ -535,6 +577,18 @@ impl Cognition {
                 out.rule = rule::NONE;
                 out.aem = self.aem_status;
                 out.rule_action = NO_ACTION;
+            }
+        }
+
+        // A carried belief goes on being walked and thinned until it is drawn from, or too
+        // long after the handling ended.
+        let handling = self.handler.is_some();
+        if let Some((b, until)) = self.carried.as_mut() {
+            if !handling && frame >= *until {
+                self.carried = None;
+            } else {
+                b.predict();
+                b.observe(&p, &fused.camera, &fused.raw, self.world.as_ref());
             }
         }
 

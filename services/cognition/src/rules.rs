@@ -174,6 +174,12 @@ pub struct Watch {
     /// thinned on while the target is seen; drawn from when it is lost again).
     pub belief_keep_share: f32,
     pub kept_belief: Option<Belief>,
+    /// The share the next belief begun draws from `kept_belief`: the keep share after a
+    /// sighting, `rule_one.watch_belief_carry_share` for a belief carried in from an earlier
+    /// watch.
+    pub merge_share: f32,
+    /// A sighting sets the belief aside (with either share on).
+    sets_aside: bool,
 
     /// Frames seen by this watch (seeds the belief's generator).
     frames: u64,
@@ -210,6 +216,8 @@ impl Watch {
             belief_sightlines: r1.watch_belief_sightlines,
             belief_keep_share: r1.watch_belief_keep_share,
             kept_belief: None,
+            merge_share: 0.0,
+            sets_aside: r1.watch_belief_keep_share > 0.0 || r1.watch_belief_carry_share > 0.0,
 
             frames: 0,
         }
@@ -260,7 +268,7 @@ impl Watch {
                         ^ self.from.1.to_bits() as u64,
                 ));
                 if let (Some(b), Some(k)) = (self.belief.as_mut(), self.kept_belief.take()) {
-                    b.merge_from(&k, self.belief_keep_share);
+                    b.merge_from(&k, self.merge_share);
                 }
             }
         }
@@ -278,13 +286,27 @@ impl Watch {
         // Kept through the sighting (with the option on): the first frame of a run of
         // sightings sets the belief aside; a belief begun after that is one walked since.
         let belief = self.belief.take();
-        if self.belief_keep_share > 0.0 && belief.is_some() {
+        if self.sets_aside && belief.is_some() {
             self.kept_belief = belief;
+            self.merge_share = self.belief_keep_share;
         }
         if !self.reacquired {
             self.reacquired = true;
             self.altitude_m = self.return_altitude_m;
         }
+    }
+
+    /// The belief this watch would hand on when it ends: the one set aside at the last
+    /// sighting (it knows nothing of what was sighted), else the one searching now.
+    pub fn take_search_belief(&mut self) -> Option<Belief> {
+        self.kept_belief.take().or_else(|| self.belief.take())
+    }
+
+    /// A belief an earlier watch handed on: the belief this watch begins draws `share` of
+    /// its particles from it.
+    pub fn carry_in(&mut self, belief: Belief, share: f32) {
+        self.kept_belief = Some(belief);
+        self.merge_share = share;
     }
 
     /// Back at the altitude Rule 1 took over at (within `tolerance_m`).

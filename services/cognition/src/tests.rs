@@ -1646,3 +1646,87 @@ fn deciding_a_frame_with_the_search_beliefs_never_allocates() {
     }
     assert_eq!(allocations(), before, "decide allocated");
 }
+
+/// A Rule 1 watch hands back on a look-alike far from where its belief held the target; the
+/// network follows it, the look-alike is lost and Rule 1 takes over again. With
+/// `rule_one.watch_belief_carry_share` the new watch's belief begins with about that share of
+/// its mass where the first watch's belief had the target (walked on since), and once the
+/// camera has watched the look-alike's place stay empty that is where the mass is; without
+/// it, the new belief knows only the look-alike.
+#[test]
+fn a_watch_begun_after_a_false_hand_back_draws_from_the_belief_the_last_watch_carried_on() {
+    let run = |carry_share: f32| {
+        let mut cfg = test_config(RuleSet::RuleOne);
+        cfg.acm.occlusion_window_frames = 5;
+        cfg.rule_one.route = RouteChoice::Watch;
+        cfg.rule_one.watch_altitude_m = 20.0;
+        cfg.rule_one.watch_belief_particles = 256;
+        cfg.rule_one.watch_belief_carry_share = carry_share;
+        cfg.aem.rule_one_max_frames = 900;
+        let tree = building(25.0, 0.0, 3.0, 6.0);
+        let mut scene = Scene::new(cfg, Some(world(&[tree])), start_pose());
+        track(&mut scene, (22.0, 0.0), 12);
+        for _ in 0..90 {
+            scene.occlude();
+            scene.step();
+        }
+        assert_eq!(scene.out.rule, rule::RULE_ONE);
+        // A look-alike 25 m from the tree, followed until the watch hands back.
+        let fake = (2.0, 14.0);
+        let mut handed_back = false;
+        for _ in 0..400 {
+            scene.see_target(fake, 0.9);
+            scene.step();
+            if scene.out.mode == mode::NORMAL {
+                handed_back = true;
+                break;
+            }
+        }
+        assert!(handed_back, "the watch handed back on the look-alike");
+        track(&mut scene, fake, 30);
+        // The look-alike is lost too: Rule 1 again, its belief begun from the look-alike.
+        let supports = |scene: &Scene| {
+            let b = scene
+                .cog
+                .plan()
+                .and_then(|p| p.watch())
+                .and_then(|w| w.belief.as_ref())
+                .expect("the new watch's belief");
+            (b.support((22.0, 0.0), 12.0), b.support(fake, 8.0))
+        };
+        let begun = |scene: &Scene| {
+            scene
+                .cog
+                .plan()
+                .and_then(|p| p.watch())
+                .is_some_and(|w| w.belief.is_some())
+        };
+        let mut frames = 0;
+        while !begun(&scene) {
+            assert!(frames < 60, "Rule 1 took over again and began a belief");
+            scene.occlude();
+            scene.step();
+            frames += 1;
+        }
+        let at_start = supports(&scene);
+        for _ in 0..30 {
+            scene.occlude();
+            scene.step();
+        }
+        (at_start, supports(&scene))
+    };
+    let ((tree0, fake0), (tree30, _)) = run(0.0);
+    assert!(
+        tree0 < 0.05 && fake0 > 0.9 && tree30 < 0.05,
+        "without carrying: {tree0} near the tree, {fake0} near the look-alike; {tree30} later"
+    );
+    let ((tree0, fake0), (tree30, fake30)) = run(0.5);
+    assert!(
+        (0.35..0.65).contains(&tree0) && (0.35..0.65).contains(&fake0),
+        "carrying half: {tree0} near the tree, {fake0} near the look-alike"
+    );
+    assert!(
+        tree30 > 0.8 && fake30 < 0.1,
+        "the look-alike's place watched empty: {tree30} near the tree, {fake30} near it"
+    );
+}
