@@ -319,6 +319,16 @@ pub struct RuleOneConfig {
     /// (under its footprint, or behind it) as out of view, so it picks the views with a clear
     /// line of sight to where the target may come out. Default false.
     pub watch_belief_sightlines: bool,
+    /// ... and of those views, also the ones a tree's canopy blocks (as
+    /// `watch_belief_canopies` models a tree). Default false: only buildings count.
+    pub watch_belief_sightlines_trees: bool,
+    /// Both beliefs model a tree as the simulator's world has it, a canopy ball of the
+    /// obstacle's radius under its top, not a cylinder from the ground: the ground beside and
+    /// behind a tree, seen under its canopy, is ruled out by an empty map, so the mass does
+    /// not gather in the long shadows a cylinder casts from the watch's altitude
+    /// (docs/cognition.md, "Where the watch's belief is when the target is lost"). Default
+    /// false: cylinders.
+    pub watch_belief_canopies: bool,
     /// The chance per frame that perception finds a visible target from the watch (how much
     /// an empty map at a visible particle counts against it). Default 0.15.
     pub watch_belief_detect: f32,
@@ -383,6 +393,8 @@ impl Default for RuleOneConfig {
             watch_cover_beyond_m: 0.0,
             watch_belief_particles: 0,
             watch_belief_sightlines: false,
+            watch_belief_sightlines_trees: false,
+            watch_belief_canopies: false,
             watch_belief_detect: 0.15,
             watch_belief_turn_s: 8.0,
             watch_belief_range_near_m: 0.0,

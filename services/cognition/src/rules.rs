@@ -170,6 +170,8 @@ pub struct Watch {
     pub velocity_hint: Option<P2>,
     /// `rule_one.watch_belief_sightlines`.
     pub belief_sightlines: bool,
+    /// `rule_one.watch_belief_sightlines_trees`.
+    pub belief_sightlines_trees: bool,
     /// `rule_one.watch_belief_keep_share`, and the belief a sighting set aside (walked and
     /// thinned on while the target is seen; drawn from when it is lost again).
     pub belief_keep_share: f32,
@@ -214,6 +216,7 @@ impl Watch {
             belief: None,
             velocity_hint: ctx.target_velocity,
             belief_sightlines: r1.watch_belief_sightlines,
+            belief_sightlines_trees: r1.watch_belief_sightlines_trees,
             belief_keep_share: r1.watch_belief_keep_share,
             kept_belief: None,
             merge_share: 0.0,
@@ -358,7 +361,7 @@ impl Watch {
         let mut blocked = [false; MAX_BELIEF_PARTICLES];
         let sightlines = match (&self.belief, world) {
             (Some(b), Some(w)) if self.belief_sightlines => {
-                b.blocked_by_buildings(pose, w, &mut blocked);
+                b.blocked_by(pose, w, self.belief_sightlines_trees, &mut blocked);
                 Some(&blocked)
             }
             _ => None,

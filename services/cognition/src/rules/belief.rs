@@ -44,6 +44,9 @@ pub struct BeliefModel {
     pub range_m: Option<(f32, f32)>,
     /// Where `range_m` counts (`rule_one.watch_belief_range_use`).
     pub range_use: BeliefRangeUse,
+    /// A tree hides as its canopy ball does, not as a cylinder from the ground
+    /// (`rule_one.watch_belief_canopies`).
+    pub canopies: bool,
 }
 
 impl BeliefModel {
@@ -64,6 +67,7 @@ impl BeliefModel {
             range_m: (r1.watch_belief_range_far_m > 0.0)
                 .then_some((r1.watch_belief_range_near_m, r1.watch_belief_range_far_m)),
             range_use: r1.watch_belief_range_use,
+            canopies: r1.watch_belief_canopies,
         }
     }
 
@@ -315,7 +319,8 @@ impl Belief {
                 .world_to_pixel(&target.into())
                 .and_then(|q| pixel_to_block(q.x, q.y, w_px, h_px));
             if let Some((col, row)) = block {
-                if !hidden(pose, target, world) && empty_around(raw, col, row) {
+                if !hidden(pose, target, world, self.model.canopies) && empty_around(raw, col, row)
+                {
                     // Far off, an empty map says less: the target may be too small to find.
                     q.w *= 1.0 - detect * self.model.thinning_share(pose, target);
                 }
@@ -451,10 +456,30 @@ impl Belief {
         world: &WorldView,
         out: &mut [bool; MAX_BELIEF_PARTICLES],
     ) {
+        self.blocked_by(pose, world, false, out);
+    }
+
+    /// As [`Belief::blocked_by_buildings`], and with `trees` a tree's canopy (or cylinder, as
+    /// the model has trees) counts too (`rule_one.watch_belief_sightlines_trees`).
+    pub fn blocked_by(
+        &self,
+        pose: &UavPose,
+        world: &WorldView,
+        trees: bool,
+        out: &mut [bool; MAX_BELIEF_PARTICLES],
+    ) {
+        let canopies = self.model.canopies;
         for (o, q) in out.iter_mut().zip(&self.p[..self.n]) {
-            *o = hidden_by(pose, [q.x, q.y, TARGET_CENTRE_Z], Some(world), |ob| {
-                ob.kind == shared_types::obstacle_kind::BUILDING
-            });
+            *o = hidden_by(
+                pose,
+                [q.x, q.y, TARGET_CENTRE_Z],
+                Some(world),
+                canopies,
+                |ob| {
+                    ob.kind == shared_types::obstacle_kind::BUILDING
+                        || (trees && ob.kind == shared_types::obstacle_kind::TREE)
+                },
+            );
         }
     }
 
@@ -516,14 +541,17 @@ fn empty_around(raw: &[f32; GRID_CELLS], col: usize, row: usize) -> bool {
 
 /// The point is under a known obstacle's footprint, or an obstacle stands between it and the
 /// camera (boundary circles as vertical cylinders of the obstacle's height).
-fn hidden(pose: &UavPose, p: [f32; 3], world: Option<&WorldView>) -> bool {
-    hidden_by(pose, p, world, |_| true)
+fn hidden(pose: &UavPose, p: [f32; 3], world: Option<&WorldView>, canopies: bool) -> bool {
+    hidden_by(pose, p, world, canopies, |_| true)
 }
 
+/// With `canopies`, a tree is the ball of its radius under its top (the simulator's canopy;
+/// its trunk hides nothing) and hides the point where the sight line passes through it.
 fn hidden_by(
     pose: &UavPose,
     p: [f32; 3],
     world: Option<&WorldView>,
+    canopies: bool,
     counts: impl Fn(&shared_types::Obstacle) -> bool,
 ) -> bool {
     let Some(w) = world else {
@@ -533,6 +561,17 @@ fn hidden_by(
     let (dx, dy, dz) = (p[0] - ax, p[1] - ay, p[2] - az);
     let len2 = dx * dx + dy * dy;
     w.obstacles().iter().filter(|o| counts(o)).any(|o| {
+        if canopies && o.kind == shared_types::obstacle_kind::TREE {
+            let (ox, oy, oz) = (o.cx - ax, o.cy - ay, o.height - o.radius - az);
+            let l2 = len2 + dz * dz;
+            let t = if l2 > 1e-9 {
+                ((ox * dx + oy * dy + oz * dz) / l2).clamp(0.0, 1.0)
+            } else {
+                1.0
+            };
+            let (cx, cy, cz) = (t * dx - ox, t * dy - oy, t * dz - oz);
+            return cx * cx + cy * cy + cz * cz <= o.radius * o.radius;
+        }
         let (ox, oy) = (o.cx - ax, o.cy - ay);
         // Closest point of the sight line (in the plane) to the obstacle's centre.
         let t = if len2 > 1e-9 {
@@ -571,6 +610,7 @@ mod tests {
             inject,
             range_m: None,
             range_use: BeliefRangeUse::Both,
+            canopies: false,
         }
     }
 
@@ -598,6 +638,36 @@ mod tests {
             radius: 3.0,
             height: 6.0,
         }
+    }
+
+    /// A tree of canopy radius 2.5 m with its top at 7.5 m, seen from 36 m up and 30 m to
+    /// the west: as a cylinder it hides all the ground under its crown; as the canopy ball it
+    /// is (its bottom 2.5 m up), the ground under the crown's near half is seen under the
+    /// canopy, the far edge and the ground just behind it are not, and farther behind the
+    /// sight line clears the top.
+    #[test]
+    fn a_tree_hides_as_its_canopy_does_not_as_a_cylinder_from_the_ground() {
+        let tree = Obstacle {
+            kind: shared_types::obstacle_kind::TREE,
+            ..crate::tests::building(10.0, 0.0, 2.5, 7.5)
+        };
+        let world = zeroed_world(&[tree]);
+        let pose = UavPose {
+            x: -20.0,
+            y: 0.0,
+            z: 36.0,
+            yaw: 0.0,
+        };
+        let at = |x: f32| [x, 0.0, TARGET_CENTRE_Z];
+        for x in [8.0, 10.0] {
+            assert!(hidden(&pose, at(x), Some(&world), false), "{x}");
+            assert!(!hidden(&pose, at(x), Some(&world), true), "{x}");
+        }
+        for x in [12.0, 14.0] {
+            assert!(hidden(&pose, at(x), Some(&world), true), "{x}");
+        }
+        assert!(!hidden(&pose, at(20.0), Some(&world), true));
+        assert!(!hidden(&pose, at(20.0), Some(&world), false));
     }
 
     #[test]
