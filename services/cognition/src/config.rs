@@ -326,8 +326,8 @@ pub struct RuleOneConfig {
     /// obstacle's radius under its top, not a cylinder from the ground: the ground beside and
     /// behind a tree, seen under its canopy, is ruled out by an empty map, so the mass does
     /// not gather in the long shadows a cylinder casts from the watch's altitude
-    /// (docs/cognition.md, "Where the watch's belief is when the target is lost"). Default
-    /// false: cylinders.
+    /// (docs/cognition.md, "Where the watch's belief sits, and carrying it over a
+    /// hand-back"). Default false: cylinders.
     pub watch_belief_canopies: bool,
     /// The chance per frame that perception finds a visible target from the watch (how much
     /// an empty map at a visible particle counts against it). Default 0.15.
@@ -357,8 +357,8 @@ pub struct RuleOneConfig {
     /// being walked and thinned by every frame for `watch_belief_carry_s`, and a watch begun
     /// meanwhile draws this share of its particles from it. A hand-back on a look-alike then
     /// no longer makes the next watch start only from where the look-alike led the UAV
-    /// (docs/cognition.md, "Carrying the belief over a hand-back"). Default 0: off, each watch
-    /// starts afresh.
+    /// (docs/cognition.md, "Where the watch's belief sits, and carrying it over a hand-back").
+    /// Default 0: off, each watch starts afresh.
     pub watch_belief_carry_share: f32,
     /// How long a carried belief is kept, seconds after its watch ended.
     pub watch_belief_carry_s: f32,
@@ -617,6 +617,15 @@ fn positive(field: &'static str, v: f32) -> Result<(), ConfigError> {
     check(v.is_finite() && v > 0.0, field, v, "must be finite and > 0")
 }
 
+fn share(field: &'static str, v: f32) -> Result<(), ConfigError> {
+    check(
+        v.is_finite() && (0.0..=1.0).contains(&v),
+        field,
+        v,
+        "must be a share in [0, 1]",
+    )
+}
+
 fn non_negative(field: &'static str, v: f32) -> Result<(), ConfigError> {
     check(
         v.is_finite() && v >= 0.0,
@@ -671,12 +680,9 @@ impl CognitionConfig {
             "acm.target_gate_belief_density",
             a.target_gate_belief_density,
         )?;
-        check(
-            a.target_gate_belief_carry_share.is_finite()
-                && (0.0..=1.0).contains(&a.target_gate_belief_carry_share),
+        share(
             "acm.target_gate_belief_carry_share",
             a.target_gate_belief_carry_share,
-            "must be a share in [0, 1]",
         )?;
         let r = &self.rule_one;
         non_negative(
@@ -758,19 +764,13 @@ impl CognitionConfig {
             r.watch_belief_range_far_m,
             "must be 0 (off) or beyond rule_one.watch_belief_range_near_m",
         )?;
-        check(
-            r.watch_belief_keep_share.is_finite()
-                && (0.0..=1.0).contains(&r.watch_belief_keep_share),
+        share(
             "rule_one.watch_belief_keep_share",
             r.watch_belief_keep_share,
-            "must be a share in [0, 1]",
         )?;
-        check(
-            r.watch_belief_carry_share.is_finite()
-                && (0.0..=1.0).contains(&r.watch_belief_carry_share),
+        share(
             "rule_one.watch_belief_carry_share",
             r.watch_belief_carry_share,
-            "must be a share in [0, 1]",
         )?;
         non_negative("rule_one.watch_belief_carry_s", r.watch_belief_carry_s)?;
 

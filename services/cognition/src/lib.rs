@@ -226,8 +226,8 @@ impl Cognition {
     }
 
     /// A watch ends (`plan` is dropped or replaced): its search belief is carried on
-    /// (`rule_one.watch_belief_carry_share`; docs/cognition.md, "Carrying the belief over a
-    /// hand-back").
+    /// (`rule_one.watch_belief_carry_share`; docs/cognition.md, "Where the watch's belief sits,
+    /// and carrying it over a hand-back").
     fn carry_from(&mut self, plan: &mut Plan, frame: u64) {
         let r1 = &self.cfg.rule_one;
         if r1.watch_belief_carry_share <= 0.0 {

@@ -1685,24 +1685,19 @@ fn a_watch_begun_after_a_false_hand_back_draws_from_the_belief_the_last_watch_ca
         assert!(handed_back, "the watch handed back on the look-alike");
         track(&mut scene, fake, 30);
         // The look-alike is lost too: Rule 1 again, its belief begun from the look-alike.
-        let supports = |scene: &Scene| {
-            let b = scene
-                .cog
-                .plan()
-                .and_then(|p| p.watch())
-                .and_then(|w| w.belief.as_ref())
-                .expect("the new watch's belief");
-            (b.support((22.0, 0.0), 12.0), b.support(fake, 8.0))
-        };
-        let begun = |scene: &Scene| {
+        fn watch_belief(scene: &Scene) -> Option<&crate::rules::Belief> {
             scene
                 .cog
                 .plan()
                 .and_then(|p| p.watch())
-                .is_some_and(|w| w.belief.is_some())
+                .and_then(|w| w.belief.as_ref())
+        }
+        let supports = |scene: &Scene| {
+            let b = watch_belief(scene).expect("the new watch's belief");
+            (b.support((22.0, 0.0), 12.0), b.support(fake, 8.0))
         };
         let mut frames = 0;
-        while !begun(&scene) {
+        while watch_belief(&scene).is_none() {
             assert!(frames < 60, "Rule 1 took over again and began a belief");
             scene.occlude();
             scene.step();

@@ -447,20 +447,11 @@ impl Belief {
     }
 
     /// For each particle, whether a building hides it from `pose` (under its footprint, or its
-    /// cylinder crossing the sight line). Trees do not count: their crowns leave the sight
-    /// lines below them open, and the cylinder is the pessimistic model the belief is thinned
-    /// by, not the one to choose views by.
-    pub fn blocked_by_buildings(
-        &self,
-        pose: &UavPose,
-        world: &WorldView,
-        out: &mut [bool; MAX_BELIEF_PARTICLES],
-    ) {
-        self.blocked_by(pose, world, false, out);
-    }
-
-    /// As [`Belief::blocked_by_buildings`], and with `trees` a tree's canopy (or cylinder, as
-    /// the model has trees) counts too (`rule_one.watch_belief_sightlines_trees`).
+    /// cylinder crossing the sight line). Without `trees`, trees do not count: their crowns
+    /// leave the sight lines below them open, and the cylinder is the pessimistic model the
+    /// belief is thinned by, not the one to choose views by. With `trees`
+    /// (`rule_one.watch_belief_sightlines_trees`) a tree counts too, as the model has trees
+    /// (canopy ball or cylinder).
     pub fn blocked_by(
         &self,
         pose: &UavPose,
@@ -486,7 +477,7 @@ impl Belief {
     /// How badly a UAV at `pose` frames the belief: the weighted mean over particles of the
     /// squared offset from the image centre (at most 0.5) for those in the image, and more,
     /// growing with the turn it would take to bring it in, for those out of it. With
-    /// `blocked` ([`Belief::blocked_by_buildings`]), a particle in the image whose sight line
+    /// `blocked` ([`Belief::blocked_by`]), a particle in the image whose sight line
     /// a building blocks costs 0.55, as good as out of it (`rule_one.watch_belief_sightlines`).
     /// With a detection range (`BeliefModel::range_m`), one in the image costs more as its
     /// slant range passes the near range, and 0.55 beyond the far one.
@@ -540,7 +531,8 @@ fn empty_around(raw: &[f32; GRID_CELLS], col: usize, row: usize) -> bool {
 }
 
 /// The point is under a known obstacle's footprint, or an obstacle stands between it and the
-/// camera (boundary circles as vertical cylinders of the obstacle's height).
+/// camera (boundary circles as vertical cylinders of the obstacle's height; with `canopies`
+/// a tree as its canopy ball).
 fn hidden(pose: &UavPose, p: [f32; 3], world: Option<&WorldView>, canopies: bool) -> bool {
     hidden_by(pose, p, world, canopies, |_| true)
 }
@@ -872,7 +864,7 @@ mod tests {
         let cost = |pose: &UavPose, w: Option<&WorldView>| {
             let mut blocked = [false; MAX_BELIEF_PARTICLES];
             if let Some(w) = w {
-                b.blocked_by_buildings(pose, w, &mut blocked);
+                b.blocked_by(pose, w, false, &mut blocked);
             }
             b.framing_cost(pose, &cam, w.map(|_| &blocked))
         };
