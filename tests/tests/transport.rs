@@ -294,15 +294,19 @@ fn the_next_run_removes_what_a_killed_supervisor_left_whatever_its_domain() {
         "no episode finished: {}",
         cel.stderr_text()
     );
+    // The stages are listed before the kill: once cel is gone they belong to init, and a
+    // sweep that starts while one of them still lives rightly leaves the domain alone.
+    let children = children_of(cel.pid());
+    assert_five_stages_and_the_recorder(&children);
     cel.signal(libc::SIGKILL);
     cel.wait_timeout(Duration::from_secs(10))
         .expect("SIGKILL did not end cel");
     let children_gone = std::time::Instant::now() + Duration::from_secs(10);
-    while !leftovers(&domain).is_empty()
-        && children_of(cel.pid()).iter().any(|p| pid_alive(*p))
-        && std::time::Instant::now() < children_gone
-    {
+    while children.iter().any(|p| pid_alive(*p)) && std::time::Instant::now() < children_gone {
         std::thread::sleep(Duration::from_millis(20));
+    }
+    for pid in &children {
+        assert!(!pid_alive(*pid), "stage {pid} outlived its supervisor");
     }
     // A run in another domain sweeps it at its start.
     let other = unique_domain("sweeper");
