@@ -203,6 +203,9 @@ pub struct AcmConfig {
     /// target coming out where the last watch had it is not refused for a look-alike the UAV
     /// followed since. Default 0: off.
     pub target_gate_belief_carry_share: f32,
+    /// The gate's belief releases a cover's mass as the watch's does
+    /// (`rule_one.watch_belief_dwell_mps`, when that is on). Default true.
+    pub target_gate_belief_dwell: bool,
 }
 
 impl Default for AcmConfig {
@@ -231,6 +234,7 @@ impl Default for AcmConfig {
             target_gate_belief_inject: true,
             target_gate_belief_from_gated: false,
             target_gate_belief_carry_share: 0.0,
+            target_gate_belief_dwell: true,
         }
     }
 }
@@ -362,6 +366,19 @@ pub struct RuleOneConfig {
     pub watch_belief_carry_share: f32,
     /// How long a carried belief is kept, seconds after its watch ended.
     pub watch_belief_carry_s: f32,
+    /// A target does not stay behind one obstacle for good: it walks on, at about this
+    /// speed, m/s. A particle that has stayed hidden in the image by the same obstacle for
+    /// longer than a walker at this speed takes to cross the obstacle and the ground its top
+    /// hides behind it, plus `watch_belief_dwell_pause_s`, is moved out to where a walker
+    /// that left it at some time in that stay would be, for the next frames to judge: the
+    /// mass on the covers in view is released once the target must have left them, and not
+    /// before (docs/cognition.md, "A cover's time"). Both beliefs use it (the
+    /// gate's unless `acm.target_gate_belief_dwell` is false). Default 0: off, a hidden
+    /// particle keeps its weight however long it stays.
+    pub watch_belief_dwell_mps: f32,
+    /// The pauses a target may make behind one obstacle, seconds. Default 4 (the scenarios
+    /// pause 1-3 s at a waypoint).
+    pub watch_belief_dwell_pause_s: f32,
 }
 
 impl Default for RuleOneConfig {
@@ -403,6 +420,8 @@ impl Default for RuleOneConfig {
             watch_belief_keep_share: 0.0,
             watch_belief_carry_share: 0.0,
             watch_belief_carry_s: 10.0,
+            watch_belief_dwell_mps: 0.0,
+            watch_belief_dwell_pause_s: 4.0,
         }
     }
 }
@@ -750,6 +769,11 @@ impl CognitionConfig {
             "must be in [0, 1)",
         )?;
         positive("rule_one.watch_belief_turn_s", r.watch_belief_turn_s)?;
+        non_negative("rule_one.watch_belief_dwell_mps", r.watch_belief_dwell_mps)?;
+        non_negative(
+            "rule_one.watch_belief_dwell_pause_s",
+            r.watch_belief_dwell_pause_s,
+        )?;
         check(
             r.watch_belief_range_near_m.is_finite() && r.watch_belief_range_near_m >= 0.0,
             "rule_one.watch_belief_range_near_m",

@@ -279,12 +279,15 @@ impl Cognition {
                 let velocity = self.target_velocity();
                 let cover =
                     rules::CoverPath::for_watch(r1, self.world.as_ref(), (c.x, c.y), velocity);
-                let model = rules::BeliefModel::new(
+                let mut model = rules::BeliefModel::new(
                     r1,
                     fps,
                     a.target_gate_belief_particles,
                     a.target_gate_belief_inject,
                 );
+                if !a.target_gate_belief_dwell {
+                    model.dwell_mps = None;
+                }
                 let mut b = rules::Belief::new(
                     model,
                     (c.x, c.y),

@@ -47,6 +47,15 @@ pub struct BeliefModel {
     /// A tree hides as its canopy ball does, not as a cylinder from the ground
     /// (`rule_one.watch_belief_canopies`).
     pub canopies: bool,
+    /// A walker does not stay behind one obstacle for longer than it takes to cross it and
+    /// its shadow at this speed, m/s, plus `dwell_pause_s`: a particle that has stayed hidden
+    /// by the same obstacle in the image for longer is moved out to where a walker that left
+    /// it would be (`rule_one.watch_belief_dwell_mps`). `None`: a hidden particle stays
+    /// however long it is hidden.
+    pub dwell_mps: Option<f32>,
+    /// The pauses a walker may make behind one obstacle, seconds
+    /// (`rule_one.watch_belief_dwell_pause_s`).
+    pub dwell_pause_s: f32,
 }
 
 impl BeliefModel {
@@ -68,7 +77,26 @@ impl BeliefModel {
                 .then_some((r1.watch_belief_range_near_m, r1.watch_belief_range_far_m)),
             range_use: r1.watch_belief_range_use,
             canopies: r1.watch_belief_canopies,
+            dwell_mps: (r1.watch_belief_dwell_mps > 0.0).then_some(r1.watch_belief_dwell_mps),
+            dwell_pause_s: r1.watch_belief_dwell_pause_s,
         }
+    }
+
+    /// The longest a walker at `dwell_mps` stays hidden by `o` from `pose`: the time it takes
+    /// to cross the obstacle's footprint and the ground its top hides behind it, plus the
+    /// pauses; `None` when the dwell is off, or the camera is not above the obstacle's top
+    /// (its shadow has no end).
+    fn dwell_limit_s(&self, pose: &UavPose, o: &shared_types::Obstacle) -> Option<f32> {
+        let v = self.dwell_mps?;
+        let above_m = pose.z - o.height;
+        if above_m < 0.5 {
+            return None;
+        }
+        // The sight line over the far edge of the top meets the target's centre height this
+        // far behind it (similar triangles, from the camera's horizontal distance to it).
+        let far_edge_m = (o.cx - pose.x).hypot(o.cy - pose.y) + o.radius;
+        let shadow_m = ((o.height - TARGET_CENTRE_Z).max(0.0) * far_edge_m / above_m).min(40.0);
+        Some((2.0 * o.radius + shadow_m) / v + self.dwell_pause_s)
     }
 
     /// The share of perception's near-range chance of finding a visible target at `p` that
@@ -114,7 +142,29 @@ struct Particle {
     pause_s: f32,
     /// Distance walked along the cover path, metres; negative once it walks freely.
     cover_s: f32,
+    /// The obstacle that hid it in the last frame that had it in the image (its index in
+    /// the world's obstacles, plus one; 0: none), and for how long, seconds, it has.
+    hid_by: u16,
+    hid_s: f32,
     w: f32,
+}
+
+impl Particle {
+    /// A particle that stayed behind obstacle `o` for longer than a walker does is a target
+    /// that left it some time in that stay: it is put where such a walker is now, outside the
+    /// obstacle along its heading (give or take half a radian), as far out as walking at
+    /// `v_mps` for a random part of the stay takes it. The next frames judge it there.
+    fn leave(&mut self, o: &shared_types::Obstacle, v_mps: f32, rng: &mut Rng) {
+        let heading = self.heading + 0.5 * rng.normal();
+        let out_m = o.radius + v_mps * self.hid_s * rng.unit();
+        self.x = o.cx + out_m * heading.cos();
+        self.y = o.cy + out_m * heading.sin();
+        self.heading = (heading + PI).rem_euclid(TAU) - PI;
+        self.pause_s = 0.0;
+        self.cover_s = -1.0;
+        self.hid_by = 0;
+        self.hid_s = 0.0;
+    }
 }
 
 /// Systematic resampling's draw: `count` picks from `p` by weight, at `first`, `first +
@@ -222,6 +272,8 @@ impl Belief {
                     0.0
                 },
                 cover_s: if on_cover { 0.0 } else { -1.0 },
+                hid_by: 0,
+                hid_s: 0.0,
                 w: 1.0 / n as f32,
             };
         }
@@ -306,6 +358,8 @@ impl Belief {
             self.inject();
         }
         let mut total = 0.0;
+        let model = self.model;
+        let rng = &mut self.rng;
         for q in self.p[..self.n].iter_mut() {
             if let Some(wv) = world {
                 let b = &wv.bounds;
@@ -319,10 +373,31 @@ impl Belief {
                 .world_to_pixel(&target.into())
                 .and_then(|q| pixel_to_block(q.x, q.y, w_px, h_px));
             if let Some((col, row)) = block {
-                if !hidden(pose, target, world, self.model.canopies) && empty_around(raw, col, row)
-                {
-                    // Far off, an empty map says less: the target may be too small to find.
-                    q.w *= 1.0 - detect * self.model.thinning_share(pose, target);
+                match hider(pose, target, world, model.canopies) {
+                    None => {
+                        q.hid_by = 0;
+                        q.hid_s = 0.0;
+                        if empty_around(raw, col, row) {
+                            // Far off, an empty map says less: the target may be too small
+                            // to find.
+                            q.w *= 1.0 - detect * model.thinning_share(pose, target);
+                        }
+                    }
+                    Some(k) => {
+                        let id = (k + 1).min(u16::MAX as usize) as u16;
+                        if q.hid_by == id {
+                            q.hid_s += model.frame_s;
+                        } else {
+                            q.hid_by = id;
+                            q.hid_s = 0.0;
+                        }
+                        let obstacle = world.and_then(|w| w.obstacles().get(k));
+                        if let Some(o) = obstacle {
+                            if model.dwell_limit_s(pose, o).is_some_and(|l| q.hid_s > l) {
+                                q.leave(o, model.dwell_mps.unwrap_or(1.0), rng);
+                            }
+                        }
+                    }
                 }
             }
             total += q.w;
@@ -359,6 +434,8 @@ impl Belief {
             speed: self.rng.range(0.4, 1.6),
             pause_s: 0.0,
             cover_s: -1.0,
+            hid_by: 0,
+            hid_s: 0.0,
             w: 1.0 / n as f32,
         };
     }
@@ -530,11 +607,14 @@ fn empty_around(raw: &[f32; GRID_CELLS], col: usize, row: usize) -> bool {
     (r0..=r1).all(|r| (c0..=c1).all(|c| raw[r * GRID + c].is_nan() || raw[r * GRID + c] <= 0.0))
 }
 
-/// The point is under a known obstacle's footprint, or an obstacle stands between it and the
-/// camera (boundary circles as vertical cylinders of the obstacle's height; with `canopies`
-/// a tree as its canopy ball).
-fn hidden(pose: &UavPose, p: [f32; 3], world: Option<&WorldView>, canopies: bool) -> bool {
-    hidden_by(pose, p, world, canopies, |_| true)
+/// The first of the world's obstacles (its index) that hides the point: the point is under
+/// its footprint, or it stands between the point and the camera (boundary circles as
+/// vertical cylinders of the obstacle's height; with `canopies` a tree as its canopy ball).
+fn hider(pose: &UavPose, p: [f32; 3], world: Option<&WorldView>, canopies: bool) -> Option<usize> {
+    let w = world?;
+    w.obstacles()
+        .iter()
+        .position(|o| hides(pose, p, o, canopies))
 }
 
 /// With `canopies`, a tree is the ball of its radius under its top (the simulator's canopy;
@@ -549,35 +629,41 @@ fn hidden_by(
     let Some(w) = world else {
         return false;
     };
+    w.obstacles()
+        .iter()
+        .filter(|o| counts(o))
+        .any(|o| hides(pose, p, o, canopies))
+}
+
+/// Obstacle `o` hides the point from the camera at `pose` ([`hidden_by`]'s model).
+fn hides(pose: &UavPose, p: [f32; 3], o: &shared_types::Obstacle, canopies: bool) -> bool {
     let (ax, ay, az) = (pose.x, pose.y, pose.z);
     let (dx, dy, dz) = (p[0] - ax, p[1] - ay, p[2] - az);
     let len2 = dx * dx + dy * dy;
-    w.obstacles().iter().filter(|o| counts(o)).any(|o| {
-        if canopies && o.kind == shared_types::obstacle_kind::TREE {
-            let (ox, oy, oz) = (o.cx - ax, o.cy - ay, o.height - o.radius - az);
-            let l2 = len2 + dz * dz;
-            let t = if l2 > 1e-9 {
-                ((ox * dx + oy * dy + oz * dz) / l2).clamp(0.0, 1.0)
-            } else {
-                1.0
-            };
-            let (cx, cy, cz) = (t * dx - ox, t * dy - oy, t * dz - oz);
-            return cx * cx + cy * cy + cz * cz <= o.radius * o.radius;
-        }
-        let (ox, oy) = (o.cx - ax, o.cy - ay);
-        // Closest point of the sight line (in the plane) to the obstacle's centre.
-        let t = if len2 > 1e-9 {
-            ((ox * dx + oy * dy) / len2).clamp(0.0, 1.0)
+    if canopies && o.kind == shared_types::obstacle_kind::TREE {
+        let (ox, oy, oz) = (o.cx - ax, o.cy - ay, o.height - o.radius - az);
+        let l2 = len2 + dz * dz;
+        let t = if l2 > 1e-9 {
+            ((ox * dx + oy * dy + oz * dz) / l2).clamp(0.0, 1.0)
         } else {
             1.0
         };
-        let (cx, cy) = (ax + t * dx - o.cx, ay + t * dy - o.cy);
-        if cx * cx + cy * cy > o.radius * o.radius {
-            return false;
-        }
-        // Under the obstacle's top where the line passes it (the target's own spot: t = 1).
-        az + t * dz <= o.height
-    })
+        let (cx, cy, cz) = (t * dx - ox, t * dy - oy, t * dz - oz);
+        return cx * cx + cy * cy + cz * cz <= o.radius * o.radius;
+    }
+    let (ox, oy) = (o.cx - ax, o.cy - ay);
+    // Closest point of the sight line (in the plane) to the obstacle's centre.
+    let t = if len2 > 1e-9 {
+        ((ox * dx + oy * dy) / len2).clamp(0.0, 1.0)
+    } else {
+        1.0
+    };
+    let (cx, cy) = (ax + t * dx - o.cx, ay + t * dy - o.cy);
+    if cx * cx + cy * cy > o.radius * o.radius {
+        return false;
+    }
+    // Under the obstacle's top where the line passes it (the target's own spot: t = 1).
+    az + t * dz <= o.height
 }
 
 #[cfg(test)]
@@ -587,6 +673,10 @@ mod tests {
     use shared_types::Obstacle;
 
     /// The tests' 200 m square world with `obstacles`, as cognition sees it.
+    fn hidden(pose: &UavPose, p: [f32; 3], world: Option<&WorldView>, canopies: bool) -> bool {
+        hider(pose, p, world, canopies).is_some()
+    }
+
     fn zeroed_world(obstacles: &[Obstacle]) -> WorldView {
         WorldView::from_map(&crate::tests::world(obstacles))
             .expect("valid world")
@@ -603,6 +693,8 @@ mod tests {
             range_m: None,
             range_use: BeliefRangeUse::Both,
             canopies: false,
+            dwell_mps: None,
+            dwell_pause_s: 4.0,
         }
     }
 
@@ -689,6 +781,49 @@ mod tests {
         assert!(
             under_tree > 0.5,
             "what survives is under the tree: {under_tree}"
+        );
+    }
+
+    #[test]
+    fn a_cover_holds_the_belief_only_as_long_as_a_walker_takes_to_cross_it_and_its_shadow() {
+        let (pose, cam) = overhead();
+        // The target vanished under the tree at (17, 4): seen from 20 m up at the origin, the
+        // tree hides its crown's 6 m and about 7 m behind it, 17 s of a walker at 1 m/s with
+        // the 4 s of pauses.
+        let tree = tree_beside();
+        let world = zeroed_world(&[tree]);
+        let dwelling = BeliefModel {
+            dwell_mps: Some(1.0),
+            ..model(false)
+        };
+        let limit = dwelling
+            .dwell_limit_s(&pose, &tree)
+            .expect("the camera is above it");
+        assert!((16.0..19.0).contains(&limit), "{limit}");
+        let empty = [0.0f32; GRID_CELLS];
+        let under_tree_after = |m: BeliefModel, frames: usize| {
+            let mut b = Belief::new(m, (tree.cx, tree.cy), None, None, 0.5, 7);
+            for _ in 0..frames {
+                b.predict();
+                b.observe(&pose, &cam, &empty, Some(&world));
+            }
+            b.support((tree.cx, tree.cy), tree.radius + 4.0)
+        };
+        // Before the cover's time is up the release changes nothing ...
+        let (kept, released) = (
+            under_tree_after(model(false), 300),
+            under_tree_after(dwelling, 300),
+        );
+        assert!(kept > 0.3, "10 s in, the cover held {kept}");
+        assert_eq!(kept, released, "the release began before the cover's time");
+        // ... after it, what is left behind the tree goes to where the target may have gone.
+        let (kept, released) = (
+            under_tree_after(model(false), 900),
+            under_tree_after(dwelling, 900),
+        );
+        assert!(
+            released < kept / 3.0,
+            "30 s in, the cover held {released} with the release and {kept} without"
         );
     }
 
