@@ -87,6 +87,25 @@ impl FlightAction {
         self as u8
     }
 
+    /// The action that undoes this one's move (up and down, left and right, forward and back,
+    /// the diagonals across, the two turns).
+    pub fn inverse(self) -> Self {
+        match self {
+            FlightAction::Up => FlightAction::Down,
+            FlightAction::Down => FlightAction::Up,
+            FlightAction::Left => FlightAction::Right,
+            FlightAction::Right => FlightAction::Left,
+            FlightAction::Forward => FlightAction::Back,
+            FlightAction::Back => FlightAction::Forward,
+            FlightAction::UpLeft => FlightAction::DownRight,
+            FlightAction::DownRight => FlightAction::UpLeft,
+            FlightAction::UpRight => FlightAction::DownLeft,
+            FlightAction::DownLeft => FlightAction::UpRight,
+            FlightAction::RotateLeft => FlightAction::RotateRight,
+            FlightAction::RotateRight => FlightAction::RotateLeft,
+        }
+    }
+
     /// Name used in logs, recordings and reports.
     pub fn name(self) -> &'static str {
         match self {

@@ -455,4 +455,22 @@ mod tests {
         assert_eq!(action_towards(p.yaw, -1.0, 1.0), FlightAction::UpLeft);
         assert_eq!(action_towards(p.yaw, 1.0, -1.0), FlightAction::DownRight);
     }
+
+    #[test]
+    fn an_action_and_its_inverse_bring_the_uav_back() {
+        let steps = ActionSteps::default();
+        let p = UavPose {
+            x: 3.0,
+            y: -2.0,
+            z: 10.0,
+            yaw: 0.7,
+        };
+        for a in FlightAction::ALL {
+            assert_ne!(a.inverse(), a);
+            assert_eq!(a.inverse().inverse(), a);
+            let back = a.inverse().apply(&a.apply(&p, &steps), &steps);
+            let moved = (back.x - p.x).abs() + (back.y - p.y).abs() + (back.z - p.z).abs();
+            assert!(moved < 1e-5 && (back.yaw - p.yaw).abs() < 1e-6, "{a:?}: {back:?}");
+        }
+    }
 }

@@ -4,6 +4,7 @@
 pub mod checkpoint;
 pub mod dqn;
 pub mod features;
+pub mod loop_breaker;
 pub mod model;
 pub mod nbv;
 pub mod qnet;
@@ -85,6 +86,11 @@ pub struct PolicyConfig {
     /// Train mode: the number of this run's first episode in training.csv. A run that goes on
     /// from a checkpoint (`cel train --continue`) sets it to the episodes already done.
     pub first_episode: u32,
+    /// Eval mode: after this many of the network's steps in a row each undoing the one before
+    /// (turn left, turn right, ...), the action that would undo the last one again is refused
+    /// and the next best taken (`loop_breaker.rs`; docs/policy.md, "Breaking two-step
+    /// loops"). Default 0: off, purely greedy.
+    pub break_loops_after: u32,
     pub train: dqn::TrainConfig,
 }
 
@@ -102,6 +108,7 @@ impl Default for PolicyConfig {
             out_dir: None,
             checkpoint_every: 20,
             first_episode: 0,
+            break_loops_after: 0,
             train: dqn::TrainConfig::default(),
         }
     }

@@ -4,8 +4,9 @@
 //! `truth` and learns online (DQN with the COF's replay rule).
 
 use cel_policy::checkpoint::{self, RecordState};
-use cel_policy::dqn::{argmax, Learner};
+use cel_policy::dqn::Learner;
 use cel_policy::features::normalise_state;
+use cel_policy::loop_breaker::LoopBreaker;
 use cel_policy::model::{Architecture, QModel};
 use cel_policy::nbv::NextBestView;
 use cel_policy::qnet::QNetwork;
@@ -119,18 +120,28 @@ fn serve<N: QModel>(
         Mode::Eval => {
             let mut scratch = net.scratch();
             let mut input = Box::new([0.0f32; POLICY_STATE_DIM]);
+            let mut loops = LoopBreaker::new(cfg.break_loops_after);
+            let mut episode: Option<(u64, u32)> = None;
             stage.run(&[&decisions], None, |wake| {
                 if wake != Wake::Input(0) {
                     return Ok(Flow::Continue);
                 }
                 if let Some(d) = decisions.take_latest()? {
                     stage.note_run(d.header.run_id);
+                    let key = (d.header.run_id, d.header.episode);
+                    if episode != Some(key) {
+                        loops.interrupt();
+                        episode = Some(key);
+                    }
                     let (action, source, q_value) = match imposed_action(&d) {
-                        Some((action, source)) => (action, source, 0.0),
+                        Some((action, source)) => {
+                            loops.interrupt();
+                            (action, source, 0.0)
+                        }
                         None => {
                             normalise_state(&d.policy_state, &mut input);
-                            let (best, q) = argmax(net.forward(&input[..], &mut scratch));
-                            (best as u8, action_source::POLICY, q)
+                            let (best, q) = loops.choose(net.forward(&input[..], &mut scratch));
+                            (best, action_source::POLICY, q)
                         }
                     };
                     actions.publish_derived(&d, |a| {
