@@ -27,7 +27,7 @@ pub mod track;
 
 pub use acm::{AcmFrame, AnomalyClass};
 pub use config::{CognitionConfig, ConfigError, RuleSet};
-pub use rules::{Notice, Phase, Plan, Route, RuleId, Waypoint};
+pub use rules::{Belief, Notice, ParticleView, Phase, Plan, Route, RuleId, Waypoint};
 pub use safety::{SafetyOutcome, WorldError, WorldSummary, WorldView};
 
 use acm::Acm;
@@ -189,6 +189,17 @@ impl Cognition {
     /// Forgets the world map (Rule 1 then falls back to the safe height).
     pub fn clear_world(&mut self) {
         self.world = None;
+    }
+
+    /// The two search beliefs as they stand after the last frame: Rule 1's watch's (while a
+    /// watch holds one) and the target gate's. For diagnostics (the stage's belief dump).
+    pub fn beliefs(&self) -> (Option<&rules::Belief>, Option<&rules::Belief>) {
+        let watch = self
+            .handler
+            .as_ref()
+            .and_then(|h| h.plan.watch())
+            .and_then(|w| w.belief.as_ref());
+        (watch, self.gate_belief.as_ref())
     }
 
     pub fn world(&self) -> Option<&WorldView> {

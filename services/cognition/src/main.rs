@@ -4,6 +4,54 @@ use cel_cognition::{Cognition, CognitionConfig, Notice, Transition};
 use cel_stage::{exit_with, CommonArgs, Flow, Input, Stage, StageError, StopReason, Wake};
 use clap::Parser;
 use shared_types::{Decision, FusedState, StageId, WorldMap};
+use std::io::Write;
+
+/// A diagnostic, off unless set: the directory the stage writes both search beliefs to, every
+/// particle every frame, one CSV per process (docs/cognition.md, "Looking at the beliefs").
+const BELIEF_DUMP_ENV: &str = "CEL_BELIEF_DUMP";
+
+/// The belief dump's file, opened when `CEL_BELIEF_DUMP` names a directory.
+fn open_belief_dump() -> Result<Option<std::io::BufWriter<std::fs::File>>, StageError> {
+    let Some(dir) = std::env::var_os(BELIEF_DUMP_ENV) else {
+        return Ok(None);
+    };
+    let path = std::path::Path::new(&dir).join(format!("beliefs-{}.csv", std::process::id()));
+    let io = |e: std::io::Error| {
+        StageError::Usage(format!("{BELIEF_DUMP_ENV}: {}: {e}", path.display()))
+    };
+    std::fs::create_dir_all(&dir).map_err(io)?;
+    let mut out = std::io::BufWriter::new(std::fs::File::create(&path).map_err(io)?);
+    writeln!(out, "run_id,episode,frame,belief,x,y,w,state,class").map_err(io)?;
+    cel_stage::info!("writing the beliefs to {}", path.display());
+    Ok(Some(out))
+}
+
+/// One frame's beliefs into the dump.
+fn dump_beliefs(
+    out: &mut impl Write,
+    cognition: &Cognition,
+    fused: &FusedState,
+) -> std::io::Result<()> {
+    let (watch, gate) = cognition.beliefs();
+    for (name, belief) in [("watch", watch), ("gate", gate)] {
+        let Some(b) = belief else { continue };
+        for q in b.particles(&fused.pose, &fused.camera, cognition.world()) {
+            writeln!(
+                out,
+                "{},{},{},{name},{:.3},{:.3},{:.6},{},{}",
+                fused.header.run_id,
+                fused.header.episode,
+                fused.header.frame_id,
+                q.x,
+                q.y,
+                q.w,
+                q.state,
+                q.class
+            )?;
+        }
+    }
+    Ok(())
+}
 
 #[derive(Parser)]
 #[command(about = "CEL cognition stage: ACM, RRM (Rule 1, Rule 2), AEM and the COF terms")]
@@ -48,6 +96,7 @@ fn run(args: &Args) -> Result<StopReason, StageError> {
     let world_in: Input<WorldMap> = stage.input()?;
     let decision_out = stage.output::<Decision>()?;
     let mut noticed: Vec<Notice> = Vec::new();
+    let mut belief_dump = open_belief_dump()?;
     stage.run(&[&fused_in, &world_in], None, |wake| {
         if !matches!(wake, Wake::Input(_)) {
             return Ok(Flow::Continue);
@@ -62,6 +111,12 @@ fn run(args: &Args) -> Result<StopReason, StageError> {
         decision_out.publish_derived(&fused, |d| result = Some(cognition.decide(&fused, d)))?;
         match result {
             Some(Ok(stats)) => {
+                if let Some(out) = belief_dump.as_mut() {
+                    if let Err(e) = dump_beliefs(out, &cognition, &fused) {
+                        cel_stage::warn!("{BELIEF_DUMP_ENV}: {e}; the dump stops here");
+                        belief_dump = None;
+                    }
+                }
                 if let Some(n) = stats.notice.filter(|n| !noticed.contains(n)) {
                     cel_stage::info!("{}", n.message());
                     noticed.push(n);

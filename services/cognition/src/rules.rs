@@ -17,7 +17,7 @@ mod belief;
 mod cover;
 mod rule_one;
 mod rule_two;
-pub use belief::{Belief, BeliefModel, MAX_BELIEF_PARTICLES};
+pub use belief::{Belief, BeliefModel, ParticleView, MAX_BELIEF_PARTICLES};
 pub use cover::{CoverPath, CoverSearch, MAX_COVER_POINTS};
 pub use rule_one::plan_rule_one;
 pub use rule_two::plan_rule_two;

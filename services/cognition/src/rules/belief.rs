@@ -216,6 +216,19 @@ impl Rng {
     }
 }
 
+/// One particle as a diagnostic sees it ([`Belief::particles`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ParticleView {
+    pub x: f32,
+    pub y: f32,
+    pub w: f32,
+    /// "paused", "cover" (walking along the known cover) or "free".
+    pub state: &'static str,
+    /// Where the belief's own model puts it from the camera: "out" of the image, "open" in
+    /// it, or "hidden" in it by an obstacle.
+    pub class: &'static str,
+}
+
 /// The belief over a hidden target's position.
 #[derive(Debug, Clone)]
 pub struct Belief {
@@ -481,6 +494,45 @@ impl Belief {
         });
         let even = 1.0 / n as f32;
         self.p[..n].iter_mut().for_each(|q| q.w = even);
+    }
+
+    /// Every particle with its state, and its class as seen from `pose` (a diagnostic: the
+    /// belief dump of the cognition stage, docs/cognition.md, "Looking at the beliefs").
+    pub fn particles<'a>(
+        &'a self,
+        pose: &'a UavPose,
+        cam: &'a CameraIntrinsics,
+        world: Option<&'a WorldView>,
+    ) -> impl Iterator<Item = ParticleView> + 'a {
+        let (w_px, h_px) = ((2.0 * cam.cx) as u32, (2.0 * cam.cy) as u32);
+        let camera = Camera::new(pose, cam);
+        let canopies = self.model.canopies;
+        self.p[..self.n].iter().map(move |q| {
+            let target = [q.x, q.y, TARGET_CENTRE_Z];
+            let in_image = camera
+                .world_to_pixel(&target.into())
+                .and_then(|px| pixel_to_block(px.x, px.y, w_px, h_px))
+                .is_some();
+            let class = match (in_image, hider(pose, target, world, canopies)) {
+                (false, _) => "out",
+                (true, None) => "open",
+                (true, Some(_)) => "hidden",
+            };
+            let state = if q.pause_s > 0.0 {
+                "paused"
+            } else if q.cover_s >= 0.0 {
+                "cover"
+            } else {
+                "free"
+            };
+            ParticleView {
+                x: q.x,
+                y: q.y,
+                w: q.w,
+                state,
+                class,
+            }
+        })
     }
 
     /// The belief's mass within `radius_m` of `at`.
@@ -782,6 +834,25 @@ mod tests {
             under_tree > 0.5,
             "what survives is under the tree: {under_tree}"
         );
+    }
+
+    #[test]
+    fn the_dump_view_names_each_particle_as_the_belief_sees_it() {
+        let (pose, cam) = overhead();
+        let tree = tree_beside();
+        let world = zeroed_world(&[tree]);
+        let b = Belief::new(model(false), (tree.cx, tree.cy), None, None, 0.0, 7);
+        let view: Vec<ParticleView> = b.particles(&pose, &cam, Some(&world)).collect();
+        assert_eq!(view.len(), MAX_BELIEF_PARTICLES);
+        let mass: f32 = view.iter().map(|q| q.w).sum();
+        assert!((mass - 1.0).abs() < 1e-4, "{mass}");
+        // Begun under the crown, in the image: every particle is hidden there.
+        assert!(view.iter().all(|q| q.class == "hidden"), "{:?}", view[0]);
+        // Behind the camera, out of the image.
+        let away = Belief::new(model(false), (-30.0, 0.0), None, None, 0.0, 7);
+        assert!(away
+            .particles(&pose, &cam, Some(&world))
+            .all(|q| q.class == "out" && ["free", "paused"].contains(&q.state)));
     }
 
     #[test]
