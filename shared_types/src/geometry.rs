@@ -470,7 +470,10 @@ mod tests {
             assert_eq!(a.inverse().inverse(), a);
             let back = a.inverse().apply(&a.apply(&p, &steps), &steps);
             let moved = (back.x - p.x).abs() + (back.y - p.y).abs() + (back.z - p.z).abs();
-            assert!(moved < 1e-5 && (back.yaw - p.yaw).abs() < 1e-6, "{a:?}: {back:?}");
+            assert!(
+                moved < 1e-5 && (back.yaw - p.yaw).abs() < 1e-6,
+                "{a:?}: {back:?}"
+            );
         }
     }
 }
