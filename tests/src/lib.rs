@@ -215,6 +215,18 @@ pub fn pid_alive(pid: u32) -> bool {
     }
 }
 
+/// Waits up to 10 s for every process in `stages` to end after their supervisor was killed,
+/// and asserts that each did.
+pub fn assert_stages_end_with_their_supervisor(stages: &[u32]) {
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
+    while stages.iter().any(|p| pid_alive(*p)) && std::time::Instant::now() < deadline {
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    for pid in stages {
+        assert!(!pid_alive(*pid), "stage {pid} outlived its supervisor");
+    }
+}
+
 /// The direct children of a process.
 pub fn children_of(pid: u32) -> Vec<u32> {
     cel_orchestrator::chaos::children_of(pid)

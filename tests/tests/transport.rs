@@ -269,13 +269,7 @@ fn a_supervisor_killed_with_sigkill_takes_every_child_with_it() {
     cel.signal(libc::SIGKILL);
     cel.wait_timeout(Duration::from_secs(10))
         .expect("SIGKILL did not end cel");
-    let deadline = std::time::Instant::now() + Duration::from_secs(10);
-    while children.iter().any(|p| pid_alive(*p)) && std::time::Instant::now() < deadline {
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    for pid in &children {
-        assert!(!pid_alive(*pid), "stage {pid} outlived its supervisor");
-    }
+    assert_stages_end_with_their_supervisor(&children);
     // Killed processes leave their files: `cel clean --domain` removes them (unless the start
     // of another test's `cel run` already swept this dead domain: that is the next test).
     let (status, stdout, stderr) = run_cel(&["clean", "--domain", &domain], &scratch, "clean", MIN);
@@ -301,13 +295,7 @@ fn the_next_run_removes_what_a_killed_supervisor_left_whatever_its_domain() {
     cel.signal(libc::SIGKILL);
     cel.wait_timeout(Duration::from_secs(10))
         .expect("SIGKILL did not end cel");
-    let children_gone = std::time::Instant::now() + Duration::from_secs(10);
-    while children.iter().any(|p| pid_alive(*p)) && std::time::Instant::now() < children_gone {
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    for pid in &children {
-        assert!(!pid_alive(*pid), "stage {pid} outlived its supervisor");
-    }
+    assert_stages_end_with_their_supervisor(&children);
     // A run in another domain sweeps it at its start.
     let other = unique_domain("sweeper");
     let pipeline = workspace().join("tests/pipelines/loop.toml");

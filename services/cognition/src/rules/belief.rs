@@ -382,10 +382,7 @@ impl Belief {
                 }
             }
             let target = [q.x, q.y, TARGET_CENTRE_Z];
-            let block = camera
-                .world_to_pixel(&target.into())
-                .and_then(|q| pixel_to_block(q.x, q.y, w_px, h_px));
-            if let Some((col, row)) = block {
+            if let Some((col, row)) = image_block(&camera, w_px, h_px, target) {
                 match hider(pose, target, world, model.canopies) {
                     None => {
                         q.hid_by = 0;
@@ -405,9 +402,9 @@ impl Belief {
                             q.hid_s = 0.0;
                         }
                         let obstacle = world.and_then(|w| w.obstacles().get(k));
-                        if let Some(o) = obstacle {
+                        if let (Some(v), Some(o)) = (model.dwell_mps, obstacle) {
                             if model.dwell_limit_s(pose, o).is_some_and(|l| q.hid_s > l) {
-                                q.leave(o, model.dwell_mps.unwrap_or(1.0), rng);
+                                q.leave(o, v, rng);
                             }
                         }
                     }
@@ -509,10 +506,7 @@ impl Belief {
         let canopies = self.model.canopies;
         self.p[..self.n].iter().map(move |q| {
             let target = [q.x, q.y, TARGET_CENTRE_Z];
-            let in_image = camera
-                .world_to_pixel(&target.into())
-                .and_then(|px| pixel_to_block(px.x, px.y, w_px, h_px))
-                .is_some();
+            let in_image = image_block(&camera, w_px, h_px, target).is_some();
             let class = match (in_image, hider(pose, target, world, canopies)) {
                 (false, _) => "out",
                 (true, None) => "open",
@@ -652,6 +646,13 @@ impl Belief {
     }
 }
 
+/// The block of the `w_px` x `h_px` image the point falls in, if it is in the image.
+fn image_block(camera: &Camera, w_px: u32, h_px: u32, p: [f32; 3]) -> Option<(usize, usize)> {
+    camera
+        .world_to_pixel(&p.into())
+        .and_then(|px| pixel_to_block(px.x, px.y, w_px, h_px))
+}
+
 /// The map is zero at (col, row) and its eight neighbours.
 fn empty_around(raw: &[f32; GRID_CELLS], col: usize, row: usize) -> bool {
     let (c0, c1) = (col.saturating_sub(1), (col + 1).min(GRID - 1));
@@ -669,8 +670,7 @@ fn hider(pose: &UavPose, p: [f32; 3], world: Option<&WorldView>, canopies: bool)
         .position(|o| hides(pose, p, o, canopies))
 }
 
-/// With `canopies`, a tree is the ball of its radius under its top (the simulator's canopy;
-/// its trunk hides nothing) and hides the point where the sight line passes through it.
+/// Some obstacle for which `counts` holds hides the point ([`hides`]).
 fn hidden_by(
     pose: &UavPose,
     p: [f32; 3],
@@ -687,7 +687,10 @@ fn hidden_by(
         .any(|o| hides(pose, p, o, canopies))
 }
 
-/// Obstacle `o` hides the point from the camera at `pose` ([`hidden_by`]'s model).
+/// Obstacle `o` hides the point from the camera at `pose`: the point is under its footprint,
+/// or its boundary circle's cylinder crosses the sight line below its top. With `canopies`, a
+/// tree is the ball of its radius under its top (the simulator's canopy; its trunk hides
+/// nothing) and hides the point where the sight line passes through it.
 fn hides(pose: &UavPose, p: [f32; 3], o: &shared_types::Obstacle, canopies: bool) -> bool {
     let (ax, ay, az) = (pose.x, pose.y, pose.z);
     let (dx, dy, dz) = (p[0] - ax, p[1] - ay, p[2] - az);
@@ -724,11 +727,12 @@ mod tests {
     use shared_types::geometry::intrinsics_for;
     use shared_types::Obstacle;
 
-    /// The tests' 200 m square world with `obstacles`, as cognition sees it.
+    /// Some obstacle hides the point ([`hider`]).
     fn hidden(pose: &UavPose, p: [f32; 3], world: Option<&WorldView>, canopies: bool) -> bool {
         hider(pose, p, world, canopies).is_some()
     }
 
+    /// The tests' 200 m square world with `obstacles`, as cognition sees it.
     fn zeroed_world(obstacles: &[Obstacle]) -> WorldView {
         WorldView::from_map(&crate::tests::world(obstacles))
             .expect("valid world")
