@@ -164,12 +164,24 @@ pub struct Acm {
     /// Track ids seen beside the confidently tracked target this episode (at most
     /// `MAX_DISTRACTORS`; `AcmConfig::distractor_separation_m`).
     distractors: Vec<u32>,
+    /// Tracks the gate refused on the frames before this one: (id, frames in a row, last
+    /// frame) (`AcmConfig::distractor_refused_frames`).
+    refused: Vec<(u32, u32, u64)>,
+    /// Where each known distractor was last seen: (id, x, y, frame)
+    /// (`AcmConfig::distractor_refused_frames`).
+    distractor_seen: Vec<(u32, f32, f32, u64)>,
     /// Running identity means per track id (`AcmConfig::identity_mean_frames`).
     identity_means: Vec<IdentityMean>,
 }
 
 /// How many known distractor ids an episode remembers; later ones are not added.
 const MAX_DISTRACTORS: usize = 64;
+
+/// A track younger than this, frames, that appears within `DISTRACTOR_RENUMBER_M` of where a
+/// known distractor was seen at most this many frames before, is that distractor renumbered
+/// (`AcmConfig::distractor_refused_frames`).
+const DISTRACTOR_RENUMBER_FRAMES: u64 = 60;
+const DISTRACTOR_RENUMBER_M: f32 = 2.0;
 
 /// How many tracks keep a running identity mean; the stalest is replaced past it.
 const MAX_IDENTITY_MEANS: usize = 32;
@@ -235,6 +247,8 @@ impl Acm {
             identity_reject_start: None,
             locked: None,
             distractors: Vec::with_capacity(MAX_DISTRACTORS),
+            refused: Vec::with_capacity(MAX_PEAKS),
+            distractor_seen: Vec::with_capacity(MAX_DISTRACTORS),
             identity_means: Vec::with_capacity(MAX_IDENTITY_MEANS),
             cfg,
         }
@@ -250,6 +264,8 @@ impl Acm {
         self.identity_reject_start = None;
         self.locked = None;
         self.distractors.clear();
+        self.refused.clear();
+        self.distractor_seen.clear();
         self.identity_means.clear();
     }
 
@@ -289,7 +305,8 @@ impl Acm {
         }
     }
 
-    /// Track ids this episode has seen beside the confidently tracked target.
+    /// Track ids this episode remembers as distractors: seen beside the confidently tracked
+    /// target, or refused by the gate on `distractor_refused_frames` frames in a row.
     pub fn known_distractors(&self) -> &[u32] {
         &self.distractors
     }
@@ -446,6 +463,39 @@ impl Acm {
         // restarted numbers its tracks anew, so the ids it had are forgotten.
         if f.history_restarted != 0 {
             self.distractors.clear();
+            self.refused.clear();
+            self.distractor_seen.clear();
+        }
+        if gate.is_some() && cfg.distractor_refused_frames > 0 {
+            // The memory numbers a track anew when its peak fades for a moment: a young track
+            // where a known distractor was just lost is that distractor.
+            for i in 0..n {
+                let id = cands[i].id;
+                let (x, y) = worlds[i];
+                if self.distractors.contains(&id) {
+                    match self.distractor_seen.iter().position(|d| d.0 == id) {
+                        Some(k) => self.distractor_seen[k] = (id, x, y, frame_id),
+                        None if self.distractor_seen.len() < MAX_DISTRACTORS => {
+                            self.distractor_seen.push((id, x, y, frame_id))
+                        }
+                        None => {}
+                    }
+                    continue;
+                }
+                let young = f.tracked[..n_tracked.min(MAX_PEAKS)]
+                    .iter()
+                    .find(|t| t.id == id)
+                    .is_some_and(|t| (t.age as u64) < DISTRACTOR_RENUMBER_FRAMES);
+                let renumbered = young
+                    && self.distractor_seen.iter().any(|d| {
+                        d.3 < frame_id
+                            && frame_id - d.3 <= DISTRACTOR_RENUMBER_FRAMES
+                            && (d.1 - x).hypot(d.2 - y) <= DISTRACTOR_RENUMBER_M
+                    });
+                if renumbered && self.distractors.len() < MAX_DISTRACTORS {
+                    self.distractors.push(id);
+                }
+            }
         }
         let distractors = &self.distractors;
         let pick = |identity_checked: bool| match gate {
@@ -484,6 +534,43 @@ impl Acm {
         out.target_leads = top.is_some() && target.map(|t| cands[t].id) == top.map(|t| cands[t].id);
         // Candidates are already above min_peak_cumulative.
         out.instant_dominant = top.is_some_and(|t| dominates(cfg, cands[t].value, second));
+        // A track the gate refuses frame after frame is something else, whatever the gate
+        // holds later.
+        if let Some(g) = gate.filter(|_| cfg.distractor_refused_frames > 0) {
+            self.refused.retain(|r| r.2 + 1 == frame_id);
+            for i in 0..n {
+                let id = cands[i].id;
+                if self.distractors.contains(&id) {
+                    continue;
+                }
+                let at = self.refused.iter().position(|r| r.0 == id);
+                if g.holds(worlds[i]) && !g.excludes(id) {
+                    if let Some(k) = at {
+                        self.refused.swap_remove(k);
+                    }
+                    continue;
+                }
+                let run = match at {
+                    Some(k) => {
+                        self.refused[k].1 += 1;
+                        self.refused[k].2 = frame_id;
+                        self.refused[k].1
+                    }
+                    None if self.refused.len() < MAX_PEAKS => {
+                        self.refused.push((id, 1, frame_id));
+                        1
+                    }
+                    None => 0,
+                };
+                if run >= cfg.distractor_refused_frames && self.distractors.len() < MAX_DISTRACTORS
+                {
+                    self.distractors.push(id);
+                    if let Some(k) = self.refused.iter().position(|r| r.0 == id) {
+                        self.refused.swap_remove(k);
+                    }
+                }
+            }
+        }
         // The target confidently tracked (inside the gate, leading, dominating the frame):
         // every other track far enough from it is something else.
         if let Some(t) = target.filter(|_| {

@@ -177,6 +177,13 @@ pub struct AcmConfig {
     /// never taken for the target again (the memory's track ids are stable). Needs the gate.
     /// Default 0: off.
     pub distractor_separation_m: f32,
+    /// Refused distractors (an addition to the paper, docs/cognition.md, "Refused look-alikes"):
+    /// a tracked peak the gate refuses (outside its circle, or where its belief has ruled the
+    /// target out) on this many frames in a row is remembered for the episode as a distractor,
+    /// as `distractor_separation_m` remembers one seen beside the target: the gate widening
+    /// later, or the belief walking onto it, does not make it the target. Needs the gate.
+    /// Default 0: off.
+    pub distractor_refused_frames: u32,
     /// The search belief of the gate (an addition to the paper, docs/cognition.md): from the
     /// frame after the last confident sighting, this many particles walk on from it as a
     /// pedestrian walks, and every frame that shows open ground with nothing found there thins
@@ -228,6 +235,7 @@ impl Default for AcmConfig {
             identity_window_frames: 1,
             identity_mean_frames: 0,
             distractor_separation_m: 0.0,
+            distractor_refused_frames: 0,
             target_gate_belief_particles: 0,
             target_gate_belief_m: 1.0,
             target_gate_belief_density: 0.1,

@@ -1379,6 +1379,76 @@ fn a_look_alike_seen_beside_the_target_is_never_taken_for_it_once_the_target_is_
     assert!(handed_back, "the new track was not taken for the target");
 }
 
+/// Refused distractors: a look-alike the gate refuses frame after frame while the target is
+/// hidden is remembered, so the widening gate does not take it for the target once it reaches
+/// it. Without the option it does. Numbered anew by the memory after a fade, where it was, it
+/// is still remembered. A track that appears only later, near the prediction, is still the
+/// target.
+#[test]
+fn a_look_alike_the_gate_refused_frame_after_frame_is_not_taken_for_the_target_when_the_gate_reaches_it(
+) {
+    let run = |refused_frames: u32| {
+        let mut cfg = test_config(RuleSet::RuleOne);
+        cfg.acm.target_gate_m = 3.0;
+        cfg.acm.target_gate_max_m = 15.0;
+        cfg.acm.distractor_refused_frames = refused_frames;
+        let mut scene = Scene::new(
+            cfg,
+            Some(world(&[building(20.0, 0.0, 5.0, 15.0)])),
+            start_pose(),
+        );
+        for _ in 0..20 {
+            scene.set_peaks(&[(1, 0.8, (14.0, 0.0))]);
+            scene.fused.landmark.x = 14.0;
+            scene.fused.landmark.y = 0.0;
+            scene.fused.landmark.valid = 1;
+            scene.step();
+            assert_eq!(scene.out.mode, mode::NORMAL);
+        }
+        // The target is hidden; a look-alike 10 m off is the only peak. The gate (3 m, widening
+        // 1.5 m/s) reaches it after about 4.7 s.
+        scene.fused.landmark.valid = 0;
+        let mut classes = Vec::new();
+        for _ in 0..300 {
+            scene.set_peaks(&[(2, 0.8, (14.0, 10.0))]);
+            classes.push(scene.step().class);
+        }
+        (scene, classes)
+    };
+    let (_, off) = run(0);
+    assert_eq!(off.last(), Some(&AnomalyClass::Normal), "{off:?}");
+    let (mut scene, on) = run(30);
+    assert!(
+        on[200..]
+            .iter()
+            .all(|&c| c == AnomalyClass::ProlongedOcclusion),
+        "{on:?}"
+    );
+    assert_eq!(scene.cog.acm().known_distractors(), &[2]);
+    // Its peak fades for a moment and the memory numbers it anew: still the distractor.
+    for _ in 0..5 {
+        scene.occlude();
+        scene.step();
+    }
+    for _ in 0..60 {
+        scene.set_peaks(&[(4, 0.8, (14.3, 10.4))]);
+        assert_eq!(scene.step().class, AnomalyClass::ProlongedOcclusion);
+    }
+    assert_eq!(scene.cog.acm().known_distractors(), &[2, 4]);
+    let mut found = false;
+    for _ in 0..60 {
+        scene.set_peaks(&[(3, 0.9, (14.5, 0.5)), (4, 0.8, (14.3, 10.4))]);
+        if scene.step().class == AnomalyClass::Normal {
+            found = true;
+            break;
+        }
+    }
+    assert!(
+        found,
+        "the new track near the prediction was not taken for the target"
+    );
+}
+
 /// With the gate, Rule 1 hands back only when a peak inside the gate leads again: a look-alike
 /// far off does not end the handling, the target reappearing near its predicted position does.
 #[test]
