@@ -152,6 +152,11 @@ pub struct AcmConfig {
     pub target_gate_growth_mps: f32,
     /// The gate never grows beyond this radius, metres. Default 15.
     pub target_gate_max_m: f32,
+    /// The gate's circle is moved along the target's velocity from its last confident
+    /// position (at most `rule_one.target_lead_max_m`). Off, it stays on that position: the
+    /// circle is then the ground the target can have reached, whatever way it turned.
+    /// Default true.
+    pub target_gate_lead: bool,
     /// Identity by similarity (an addition to the paper, docs/cognition.md, "What holds the
     /// lead when CEL(Rules) fails"): below `identity_max_altitude_m`, a tracked peak is the
     /// target only if the fused map at its image block (or a neighbour) is at least this.
@@ -230,6 +235,7 @@ impl Default for AcmConfig {
             target_gate_m: 0.0,
             target_gate_growth_mps: 1.5,
             target_gate_max_m: 15.0,
+            target_gate_lead: true,
             identity_min_similarity: 0.0,
             identity_max_altitude_m: 14.0,
             identity_window_frames: 1,

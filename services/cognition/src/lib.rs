@@ -647,7 +647,10 @@ impl Cognition {
         let c = self.last_confident?;
         let fps = self.cfg.frame_rate_hz;
         let dt = frame.saturating_sub(c.frame) as f32 / fps;
-        let (vx, vy) = self.target_velocity().unwrap_or((0.0, 0.0));
+        let (vx, vy) = self
+            .target_velocity()
+            .filter(|_| a.target_gate_lead)
+            .unwrap_or((0.0, 0.0));
         let (mut dx, mut dy) = (vx * dt, vy * dt);
         let lead = dx.hypot(dy);
         let cap = self.cfg.rule_one.target_lead_max_m;

@@ -1449,6 +1449,52 @@ fn a_look_alike_the_gate_refused_frame_after_frame_is_not_taken_for_the_target_w
     );
 }
 
+/// The gate's lead (`acm.target_gate_lead`): on, the circle moves on along the target's
+/// heading, so a target that turned back under cover is refused where it comes out behind its
+/// last sighting; off, the circle stays on the last sighting and takes it.
+#[test]
+fn without_the_lead_the_gate_takes_a_target_that_turned_back_under_cover() {
+    let run = |lead: bool| {
+        let mut cfg = test_config(RuleSet::RuleOne);
+        cfg.acm.target_gate_m = 3.0;
+        cfg.acm.target_gate_lead = lead;
+        let mut scene = Scene::new(
+            cfg,
+            Some(world(&[building(20.0, 0.0, 5.0, 15.0)])),
+            start_pose(),
+        );
+        // The target walks along +x at 1.2 m/s.
+        for k in 0..60 {
+            let x = 14.0 + 0.04 * k as f32;
+            scene.set_peaks(&[(1, 0.8, (x, 0.0))]);
+            scene.fused.landmark.x = x;
+            scene.fused.landmark.y = 0.0;
+            scene.fused.landmark.valid = 1;
+            scene.fused.landmark.frame_id = scene.frame;
+            scene.step();
+        }
+        // Hidden for 2 s; then a new track 4.4 m behind the last sighting.
+        scene.fused.landmark.valid = 0;
+        for _ in 0..60 {
+            scene.occlude();
+            scene.step();
+        }
+        let mut taken = false;
+        for _ in 0..15 {
+            scene.set_peaks(&[(3, 0.9, (12.0, 0.0))]);
+            if scene.step().class == AnomalyClass::Normal {
+                taken = true;
+            }
+        }
+        taken
+    };
+    assert!(!run(true), "the led gate took a track behind the target");
+    assert!(
+        run(false),
+        "the gate without lead refused the target that turned back"
+    );
+}
+
 /// With the gate, Rule 1 hands back only when a peak inside the gate leads again: a look-alike
 /// far off does not end the handling, the target reappearing near its predicted position does.
 #[test]
