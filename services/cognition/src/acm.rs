@@ -550,24 +550,23 @@ impl Acm {
                     }
                     continue;
                 }
-                let run = match at {
+                let k = match at {
                     Some(k) => {
                         self.refused[k].1 += 1;
                         self.refused[k].2 = frame_id;
-                        self.refused[k].1
+                        k
                     }
                     None if self.refused.len() < MAX_PEAKS => {
                         self.refused.push((id, 1, frame_id));
-                        1
+                        self.refused.len() - 1
                     }
-                    None => 0,
+                    None => continue,
                 };
-                if run >= cfg.distractor_refused_frames && self.distractors.len() < MAX_DISTRACTORS
+                if self.refused[k].1 >= cfg.distractor_refused_frames
+                    && self.distractors.len() < MAX_DISTRACTORS
                 {
                     self.distractors.push(id);
-                    if let Some(k) = self.refused.iter().position(|r| r.0 == id) {
-                        self.refused.swap_remove(k);
-                    }
+                    self.refused.swap_remove(k);
                 }
             }
         }

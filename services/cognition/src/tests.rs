@@ -1323,6 +1323,19 @@ fn a_look_alike_far_from_the_target_does_not_hide_its_occlusion_from_the_gated_a
     );
 }
 
+/// Rule 1 with the target gate (3 m) over a world with one building, configured further by
+/// `configure`.
+fn gated_scene(configure: impl FnOnce(&mut CognitionConfig)) -> Scene {
+    let mut cfg = test_config(RuleSet::RuleOne);
+    cfg.acm.target_gate_m = 3.0;
+    configure(&mut cfg);
+    Scene::new(
+        cfg,
+        Some(world(&[building(20.0, 0.0, 5.0, 15.0)])),
+        start_pose(),
+    )
+}
+
 /// Known distractors: a look-alike tracked beside the target is remembered, so when the target
 /// goes under cover and the look-alike, inside the widened gate, is the only peak, it is not
 /// taken for the target: the empty gate is prolonged occlusion. A track that appears only
@@ -1330,15 +1343,8 @@ fn a_look_alike_far_from_the_target_does_not_hide_its_occlusion_from_the_gated_a
 #[test]
 fn a_look_alike_seen_beside_the_target_is_never_taken_for_it_once_the_target_is_hidden() {
     let run = |separation_m: f32| {
-        let mut cfg = test_config(RuleSet::RuleOne);
-        cfg.acm.target_gate_m = 3.0;
-        cfg.acm.distractor_separation_m = separation_m;
-        let window = cfg.acm.occlusion_window_frames as usize;
-        let mut scene = Scene::new(
-            cfg,
-            Some(world(&[building(20.0, 0.0, 5.0, 15.0)])),
-            start_pose(),
-        );
+        let mut scene = gated_scene(|c| c.acm.distractor_separation_m = separation_m);
+        let window = scene.cog.config().acm.occlusion_window_frames as usize;
         // The target (id 1) leads; a weaker look-alike (id 2) walks 2.5 m beside it.
         for _ in 0..20 {
             scene.set_peaks(&[(1, 0.8, (14.0, 0.0)), (2, 0.3, (14.0, 2.5))]);
@@ -1388,15 +1394,10 @@ fn a_look_alike_seen_beside_the_target_is_never_taken_for_it_once_the_target_is_
 fn a_look_alike_the_gate_refused_frame_after_frame_is_not_taken_for_the_target_when_the_gate_reaches_it(
 ) {
     let run = |refused_frames: u32| {
-        let mut cfg = test_config(RuleSet::RuleOne);
-        cfg.acm.target_gate_m = 3.0;
-        cfg.acm.target_gate_max_m = 15.0;
-        cfg.acm.distractor_refused_frames = refused_frames;
-        let mut scene = Scene::new(
-            cfg,
-            Some(world(&[building(20.0, 0.0, 5.0, 15.0)])),
-            start_pose(),
-        );
+        let mut scene = gated_scene(|c| {
+            c.acm.target_gate_max_m = 15.0;
+            c.acm.distractor_refused_frames = refused_frames;
+        });
         for _ in 0..20 {
             scene.set_peaks(&[(1, 0.8, (14.0, 0.0))]);
             scene.fused.landmark.x = 14.0;
@@ -1455,14 +1456,7 @@ fn a_look_alike_the_gate_refused_frame_after_frame_is_not_taken_for_the_target_w
 #[test]
 fn without_the_lead_the_gate_takes_a_target_that_turned_back_under_cover() {
     let run = |lead: bool| {
-        let mut cfg = test_config(RuleSet::RuleOne);
-        cfg.acm.target_gate_m = 3.0;
-        cfg.acm.target_gate_lead = lead;
-        let mut scene = Scene::new(
-            cfg,
-            Some(world(&[building(20.0, 0.0, 5.0, 15.0)])),
-            start_pose(),
-        );
+        let mut scene = gated_scene(|c| c.acm.target_gate_lead = lead);
         // The target walks along +x at 1.2 m/s.
         for k in 0..60 {
             let x = 14.0 + 0.04 * k as f32;
