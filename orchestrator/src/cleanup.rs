@@ -157,6 +157,62 @@ pub fn clean_domain(domain: &Domain, config: &Config) -> CleanupReport {
     CleanupReport { dead_nodes, files }
 }
 
+/// What a patient cleanup did and what it could not remove.
+#[derive(Debug, Default, Clone, PartialEq, Eq)]
+pub struct PatientCleanup {
+    pub report: CleanupReport,
+    /// Files of the domain still present when it gave up (empty on success).
+    pub left: Vec<PathBuf>,
+    /// Live nodes of the domain when it gave up (their files are not ours to remove).
+    pub alive: usize,
+}
+
+/// How long a domain must stay without files before a patient cleanup calls it clean.
+const SETTLE: std::time::Duration = std::time::Duration::from_millis(100);
+
+/// Cleans `domain` again and again until none of its files has been there for a moment, or
+/// `patience` has passed. One pass is not always enough: another process may be cleaning the
+/// same dead domain at that moment (the start-of-run sweep of a `cel run` in another domain),
+/// and what it holds or has yet to finish is not gone when the first pass is done. A live node's
+/// files are never removed (`clean_domain` checks), so waiting on a live domain only waits.
+pub fn clean_domain_patiently(
+    domain: &Domain,
+    config: &Config,
+    patience: std::time::Duration,
+) -> PatientCleanup {
+    let start = std::time::Instant::now();
+    let mut total = CleanupReport::default();
+    let mut quiet_since: Option<std::time::Instant> = None;
+    loop {
+        let report = clean_domain(domain, config);
+        total.dead_nodes += report.dead_nodes;
+        total.files += report.files;
+        let left = domain_files(domain, config);
+        let now = std::time::Instant::now();
+        if left.is_empty() {
+            let since = *quiet_since.get_or_insert(now);
+            if now.duration_since(since) >= SETTLE {
+                return PatientCleanup {
+                    report: total,
+                    left,
+                    alive: 0,
+                };
+            }
+        } else {
+            quiet_since = None;
+        }
+        if now.duration_since(start) >= patience {
+            let (alive, _, _) = node_counts(config);
+            return PatientCleanup {
+                report: total,
+                left,
+                alive,
+            };
+        }
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+}
+
 /// Every domain with files under /dev/shm or the iceoryx2 root (`cel_<domain>_...`).
 pub fn domains_with_files() -> Vec<Domain> {
     let mut names = std::collections::BTreeSet::new();
@@ -296,5 +352,30 @@ mod tests {
             !names.contains(&new.as_str()),
             "a domain whose node may be being created is left alone: {names:?}"
         );
+    }
+
+    #[test]
+    fn a_patient_clean_also_removes_what_is_still_there_after_its_first_pass() {
+        let domain = Domain::new(&format!("t-patient-{}", std::process::id())).expect("domain");
+        let config = domain.iceoryx_config().expect("config");
+        let first = orphan_file(&domain, 0);
+        // Plays the other cleaner: once the first file is gone, a second one is still there.
+        let late = Path::new(SHM_DIR).join(format!("{}late.dynamic", domain.file_prefix()));
+        let writer = {
+            let late = late.clone();
+            std::thread::spawn(move || {
+                let end = std::time::Instant::now() + std::time::Duration::from_secs(5);
+                while first.exists() && std::time::Instant::now() < end {
+                    std::thread::sleep(std::time::Duration::from_millis(1));
+                }
+                std::fs::write(&late, [0u8; 8]).expect("write /dev/shm");
+            })
+        };
+        let done = clean_domain_patiently(&domain, &config, std::time::Duration::from_secs(3));
+        writer.join().expect("writer");
+        let _ = std::fs::remove_file(&late);
+        assert!(done.left.is_empty(), "{:?}", done.left);
+        assert_eq!(done.alive, 0);
+        assert!(done.report.files >= 2, "{:?}", done.report);
     }
 }

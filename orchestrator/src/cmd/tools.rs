@@ -84,6 +84,9 @@ fn print_status_tables(nodes: &[status::NodeRow], services: &[status::ServiceRow
     }
 }
 
+/// How long `cel clean --domain` keeps at a domain whose files another cleaner is removing.
+const CLEAN_PATIENCE: std::time::Duration = std::time::Duration::from_secs(3);
+
 /// `cel clean --domain D` (a domain without live nodes) or `cel clean --dead`.
 pub fn clean(domain: Option<&str>, dead: bool) -> ExitCode {
     match domain {
@@ -106,12 +109,29 @@ fn clean_domain(domain: &str) -> ExitCode {
         eprintln!("cel: domain '{domain}' has {alive} live nodes; stop them first (cel status --domain {domain})");
         return ExitCode::from(code::RUN_FAILED);
     }
-    let report = cleanup::clean_domain(&domain, &config);
+    let done = cleanup::clean_domain_patiently(&domain, &config, CLEAN_PATIENCE);
     println!(
         "domain '{domain}': removed {} dead nodes and {} files",
-        report.dead_nodes, report.files
+        done.report.dead_nodes, done.report.files
     );
-    ExitCode::from(code::OK)
+    if done.left.is_empty() {
+        return ExitCode::from(code::OK);
+    }
+    if done.alive > 0 {
+        eprintln!(
+            "cel: domain '{domain}' has {} live nodes again; {} of its files stay",
+            done.alive,
+            done.left.len()
+        );
+    } else {
+        eprintln!(
+            "cel: {} files of domain '{domain}' are still there after {:?}, e.g. {}",
+            done.left.len(),
+            CLEAN_PATIENCE,
+            done.left[0].display()
+        );
+    }
+    ExitCode::from(code::RUN_FAILED)
 }
 
 fn clean_dead() -> ExitCode {

@@ -566,8 +566,8 @@ impl Stopped<'_> {
     /// switches.json and makes the summary.
     pub(super) fn finish(self, config: &Config) -> RunSummary {
         let opts = self.opts;
-        let report = cleanup::clean_domain(&opts.domain, config);
-        let files_left = cleanup::domain_files(&opts.domain, config).len();
+        let done = cleanup::clean_domain_patiently(&opts.domain, config, Duration::from_secs(1));
+        let (report, files_left) = (done.report, done.left.len());
         let switches = self.gathered.switch_log.switches();
         if let Err(e) = std::fs::write(
             opts.run_dir.join("switches.json"),
