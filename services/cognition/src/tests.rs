@@ -1399,10 +1399,7 @@ fn a_look_alike_the_gate_refused_frame_after_frame_is_not_taken_for_the_target_w
             c.acm.distractor_refused_frames = refused_frames;
         });
         for _ in 0..20 {
-            scene.set_peaks(&[(1, 0.8, (14.0, 0.0))]);
-            scene.fused.landmark.x = 14.0;
-            scene.fused.landmark.y = 0.0;
-            scene.fused.landmark.valid = 1;
+            scene.see_target((14.0, 0.0), 0.8);
             scene.step();
             assert_eq!(scene.out.mode, mode::NORMAL);
         }
@@ -1459,12 +1456,7 @@ fn without_the_lead_the_gate_takes_a_target_that_turned_back_under_cover() {
         let mut scene = gated_scene(|c| c.acm.target_gate_lead = lead);
         // The target walks along +x at 1.2 m/s.
         for k in 0..60 {
-            let x = 14.0 + 0.04 * k as f32;
-            scene.set_peaks(&[(1, 0.8, (x, 0.0))]);
-            scene.fused.landmark.x = x;
-            scene.fused.landmark.y = 0.0;
-            scene.fused.landmark.valid = 1;
-            scene.fused.landmark.frame_id = scene.frame;
+            scene.see_target((14.0 + 0.04 * k as f32, 0.0), 0.8);
             scene.step();
         }
         // Hidden for 2 s; then a new track 4.4 m behind the last sighting.
