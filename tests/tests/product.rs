@@ -205,3 +205,67 @@ fn cel_bench_pin_stages_puts_each_stage_process_on_its_cpu_in_turn() {
         "{r:#}"
     );
 }
+
+/// Reads a CSV file of a run directory as rows of (header -> field).
+fn csv_rows(path: &std::path::Path) -> Vec<std::collections::HashMap<String, String>> {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let mut lines = text.lines();
+    let header: Vec<String> = lines
+        .next()
+        .unwrap_or_default()
+        .split(',')
+        .map(str::to_string)
+        .collect();
+    lines
+        .map(|l| {
+            header
+                .iter()
+                .cloned()
+                .zip(l.split(',').map(str::to_string))
+                .collect()
+        })
+        .collect()
+}
+
+#[test]
+fn the_perfect_perception_bound_shows_the_memory_the_seen_target_alone() {
+    let scratch = Scratch::new("perfect-perception");
+    let (s, _) = run_agent(
+        "pp",
+        &scratch,
+        "orchestrator/pipelines/cel-rules-perfect-perception.toml",
+        &["--episodes", "1", "--max-steps", "120", "--seed", "5"],
+    );
+    assert_eq!(s["episodes"], 1);
+    let out = scratch.path("run-pp");
+    let truth: std::collections::HashMap<String, _> = csv_rows(&out.join("trajectory.csv"))
+        .into_iter()
+        .map(|r| (r["frame"].clone(), r))
+        .collect();
+    let (mut seen, mut unseen) = (0, 0);
+    for d in csv_rows(&out.join("decisions.csv")) {
+        let Some(t) = truth.get(&d["frame"]) else {
+            continue;
+        };
+        let peaks: u32 = d["peaks"].parse().unwrap();
+        assert!(peaks <= 1, "more than the target on the map: {d:?}");
+        let visible: f32 = t["visible"].parse().unwrap();
+        if visible >= 0.4 && t["in_image"] == "1" {
+            seen += 1;
+            let col: f32 = d["lead_col"].parse().unwrap();
+            let row: f32 = d["lead_row"].parse().unwrap();
+            let bx: f32 = t["block_x"].parse().unwrap();
+            let by: f32 = t["block_y"].parse().unwrap();
+            assert!(
+                (col - 0.5 - bx).abs() <= 1.0 && (row - 0.5 - by).abs() <= 1.0,
+                "the memory's lead is not on the target's block: {d:?} against {t:?}"
+            );
+        } else {
+            unseen += 1;
+        }
+    }
+    assert!(
+        seen > 60,
+        "too few frames with the target seen: {seen} ({unseen} without)"
+    );
+}

@@ -19,6 +19,7 @@ mod features;
 pub mod ppm;
 pub mod sfc;
 pub mod synthetic;
+pub mod truth_map;
 pub mod wiring;
 
 pub use config::{ConfigError, FeatureKind, PerceptionConfig};
