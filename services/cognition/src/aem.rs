@@ -76,13 +76,21 @@ impl Cognition {
         } else {
             h.streak = 0;
         }
-        if frame.saturating_sub(h.handling_start) >= e.give_up_frames as u64 {
+        // A watch bringing a target it found again back down keeps its budgets for up to
+        // `return_grace_frames` more (a target found late is handed back, not given up).
+        let bringing_back = h.rule == RuleId::One && h.plan.watch().is_some_and(|w| w.reacquired);
+        let grace = if bringing_back {
+            e.return_grace_frames as u64
+        } else {
+            0
+        };
+        if frame.saturating_sub(h.handling_start) >= e.give_up_frames as u64 + grace {
             return Verdict::GiveUp;
         }
         let in_rule = frame.saturating_sub(h.rule_start);
         match h.rule {
             RuleId::One => {
-                let out_of_time = in_rule >= e.rule_one_max_frames as u64;
+                let out_of_time = in_rule >= e.rule_one_max_frames as u64 + grace;
                 let interference =
                     e.escalate_on_interference && a.class == AnomalyClass::IntenseInterference;
                 let can_escalate = e.escalate

@@ -522,6 +522,11 @@ pub struct AemConfig {
     /// After giving up, the policy flies for at least this many frames before a rule may
     /// take over again. Default 300 (10 s).
     pub cooldown_frames: u32,
+    /// While Rule 1's watch is bringing a target it has seen again back down to hand it back
+    /// (`rules::Watch::reacquired`), its budgets (`rule_one_max_frames`, `give_up_frames`) run
+    /// over by up to this many frames, so that a target found late is handed back at the
+    /// altitude the network flies, not given up at the watch's. Default 0: no grace.
+    pub return_grace_frames: u32,
 }
 
 impl Default for AemConfig {
@@ -535,6 +540,7 @@ impl Default for AemConfig {
             escalate: true,
             escalate_on_interference: true,
             cooldown_frames: 300,
+            return_grace_frames: 0,
         }
     }
 }

@@ -1279,6 +1279,55 @@ fn rule_one_watch_hands_back_only_after_bringing_the_uav_back_down() {
     );
 }
 
+/// `aem.return_grace_frames`: a target found again just before Rule 1's budgets run out is
+/// given up high up without the grace, and handed back once the watch has brought the UAV back
+/// down with it.
+#[test]
+fn a_watch_bringing_a_target_found_late_back_down_hands_it_back_within_its_grace() {
+    let run = |grace: u32| {
+        let mut cfg = test_config(RuleSet::RuleOne);
+        cfg.acm.occlusion_window_frames = 5;
+        cfg.rule_one.route = RouteChoice::Watch;
+        cfg.rule_one.watch_altitude_m = 20.0;
+        cfg.aem.rule_one_max_frames = 150;
+        cfg.aem.give_up_frames = 150;
+        cfg.aem.return_grace_frames = grace;
+        let tree = building(25.0, 0.0, 3.0, 6.0);
+        let mut scene = Scene::new(cfg, Some(world(&[tree])), start_pose());
+        let start_z = scene.pose().z;
+        track(&mut scene, (22.0, 0.0), 12);
+        for _ in 0..145 {
+            scene.occlude();
+            let s = scene.step();
+            assert_ne!(s.transition, Transition::GaveUp, "gave up while hidden");
+        }
+        assert!(
+            scene.pose().z > start_z + 5.0,
+            "climbed: {:?}",
+            scene.pose()
+        );
+        let mut end = None;
+        for _ in 0..400 {
+            scene.see_target((24.0, 1.0), 0.9);
+            let s = scene.step();
+            if matches!(s.transition, Transition::Recovered | Transition::GaveUp) {
+                end = Some(s.transition);
+                break;
+            }
+        }
+        (end, scene.pose().z - start_z)
+    };
+    let (without, height) = run(0);
+    assert_eq!(without, Some(Transition::GaveUp));
+    assert!(height > 1.0, "given up {height} m above the start");
+    let (with, height) = run(300);
+    assert_eq!(with, Some(Transition::Recovered));
+    assert!(
+        height <= 1.0 + 1e-3,
+        "handed back {height} m above the start"
+    );
+}
+
 /// The target gate: the target goes under cover while a look-alike far from it stays in view.
 /// Without the gate the look-alike takes the lead and the state stays normal; with it, the
 /// empty gate is prolonged occlusion and Rule 1 takes over.
