@@ -83,14 +83,7 @@ fn take_world(world_in: &Input<WorldMap>, cognition: &mut Cognition) -> Result<(
 fn run(args: &Args) -> Result<StopReason, StageError> {
     let stage = Stage::start(StageId::Cognition, StageId::Cognition.name(), &args.common)?;
     let config: CognitionConfig = stage.config_section("stage")?;
-    let mut cognition = Cognition::new(config).map_err(|e| StageError::Config {
-        path: args
-            .common
-            .config
-            .as_ref()
-            .map_or("<no config>".into(), |p| p.display().to_string()),
-        detail: e.to_string(),
-    })?;
+    let mut cognition = Cognition::new(config).map_err(|e| stage.config_error(e.to_string()))?;
     cel_stage::info!("rules: {:?}", cognition.config().rules);
     let fused_in: Input<FusedState> = stage.input()?;
     let world_in: Input<WorldMap> = stage.input()?;

@@ -30,15 +30,8 @@ fn run(args: &Args) -> Result<cel_stage::StopReason, StageError> {
         &args.common,
     )?;
     let config: PerceptionConfig = stage.config_section("stage")?;
-    let mut engine = SimilarityEngine::new(config).map_err(|e| StageError::Config {
-        path: args
-            .common
-            .config
-            .as_ref()
-            .map(|p| p.display().to_string())
-            .unwrap_or_else(|| "<no config>".into()),
-        detail: format!("[stage]: {e}"),
-    })?;
+    let mut engine =
+        SimilarityEngine::new(config).map_err(|e| stage.config_error(format!("[stage]: {e}")))?;
     let frames: Input<Frame> = stage.input()?;
     let templates: Input<Templates> = stage.input()?;
     let output: Output<SimilarityMap> = stage.output()?;

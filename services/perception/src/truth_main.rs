@@ -32,34 +32,22 @@ fn main() {
     exit_with(run(&args));
 }
 
-fn config_error(args: &Args, detail: String) -> StageError {
-    StageError::Config {
-        path: args
-            .common
-            .config
-            .as_ref()
-            .map(|p| p.display().to_string())
-            .unwrap_or_else(|| "<no config>".into()),
-        detail,
-    }
-}
-
 /// `[stage]` split into SFC's own configuration and the `truth` table.
-fn configs(stage: &Stage, args: &Args) -> Result<(PerceptionConfig, TruthMapConfig), StageError> {
+fn configs(stage: &Stage) -> Result<(PerceptionConfig, TruthMapConfig), StageError> {
     let mut table = match stage.config().get("stage") {
         Some(toml::Value::Table(t)) => t.clone(),
-        Some(_) => return Err(config_error(args, "[stage] is not a table".into())),
+        Some(_) => return Err(stage.config_error("[stage] is not a table")),
         None => toml::Table::new(),
     };
     let truth: TruthMapConfig = match table.remove("truth") {
         Some(v) => v
             .try_into()
-            .map_err(|e: toml::de::Error| config_error(args, format!("[stage.truth]: {e}")))?,
+            .map_err(|e: toml::de::Error| stage.config_error(format!("[stage.truth]: {e}")))?,
         None => TruthMapConfig::default(),
     };
     let sfc: PerceptionConfig = toml::Value::Table(table)
         .try_into()
-        .map_err(|e: toml::de::Error| config_error(args, format!("[stage]: {e}")))?;
+        .map_err(|e: toml::de::Error| stage.config_error(format!("[stage]: {e}")))?;
     Ok((sfc, truth))
 }
 
@@ -69,9 +57,9 @@ fn run(args: &Args) -> Result<cel_stage::StopReason, StageError> {
         StageId::Perception.name(),
         &args.common,
     )?;
-    let (sfc_config, truth_config) = configs(&stage, args)?;
+    let (sfc_config, truth_config) = configs(&stage)?;
     let mut engine = SimilarityEngine::new(sfc_config)
-        .map_err(|e| config_error(args, format!("[stage]: {e}")))?;
+        .map_err(|e| stage.config_error(format!("[stage]: {e}")))?;
     let frames: Input<Frame> = stage.input()?;
     let templates: Input<Templates> = stage.input()?;
     let truths: Input<Truth> = stage.observer_input()?;

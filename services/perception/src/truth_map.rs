@@ -1,7 +1,8 @@
 //! A similarity map made from the simulator's truth: a **diagnostic bound, never an agent's
 //! perception**. It answers one question of issue 13 (item 3, "what the agent's inputs allow"):
 //! how far would the memory, cognition and the policy get if perception were perfect? Run as the
-//! `cel-perception-truth` stage in place of `cel-perception` (pipelines `*-truth-*.toml`), it
+//! `cel-perception-truth` stage in place of `cel-perception` (pipelines
+//! `cel-rules-perfect-perception.toml` and `cel-rules-perception-misses-filled.toml`), it
 //! reads the `truth` service, which no evaluated stage may use (docs/perception-eval.md,
 //! "Perfect perception, as a bound").
 //!

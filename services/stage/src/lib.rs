@@ -294,6 +294,15 @@ impl Stage {
         self::section(&self.config, self.config_path.as_ref(), section)
     }
 
+    /// A configuration error of this stage's config file (its path, or `<no config>`), for
+    /// what the stage itself finds wrong with a section it has read.
+    pub fn config_error(&self, detail: impl Into<String>) -> StageError {
+        StageError::Config {
+            path: config_path_text(self.config_path.as_ref()),
+            detail: detail.into(),
+        }
+    }
+
     /// The supervisor's `[run]` section (all keys empty for a stage started by hand).
     pub fn run_section(&self) -> &shared_types::RunSection {
         &self.run
