@@ -17,6 +17,13 @@
 //! [stages.perception.config]      # written to the stage's --config file
 //! threshold = 0.6
 //! ```
+//!
+//! A file may extend another (`extends = "cel-rules.toml"`, relative to the extending file):
+//! it is read as the other file with its own keys laid over, table by table (a key it sets
+//! replaces the base's, a table it sets is merged into the base's), so a variant of an agent
+//! says only what it changes. Relative paths (commands with a '/', a policy's `weights`) are
+//! resolved against the file `cel` was given, not the base's, so keep a base and its
+//! variants in one directory (docs/supervisor.md, "Pipeline files").
 
 use cel_stage::toml_location::{field_at, line_col};
 use cel_stage::wait::{WaitStrategy, WaitStrategyError};
@@ -38,6 +45,8 @@ pub enum RestartPolicy {
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct PipelineFile {
+    /// The pipeline file this one is laid over (relative to this file).
+    extends: Option<toml::Spanned<String>>,
     name: Option<String>,
     description: Option<String>,
     #[serde(default)]
@@ -162,43 +171,27 @@ impl Pipeline {
         Self::parse(path, &text)
     }
 
-    /// Parses pipeline text as if it were the file `path`.
+    /// Parses pipeline text as if it were the file `path` (and reads the files it extends).
     pub fn parse(path: &Path, text: &str) -> Result<Pipeline, PipelineError> {
-        let src = Source { path, text };
-        let file: PipelineFile = toml::from_str(text).map_err(|e| {
-            let offset = e.span().map(|s| s.start);
-            let field = offset.and_then(|o| field_at(text, o));
-            src.error(offset, field, e.message().trim().to_string())
-        })?;
-        let base_dir = path.parent().unwrap_or(Path::new(".")).to_path_buf();
-        let mut stages = Vec::new();
-        for (name, stage) in &file.stages {
-            stages.push(src.stage(name, stage, &base_dir)?);
+        let src = Source {
+            path,
+            text,
+            located: true,
+        };
+        let file = src.typed()?;
+        if file.extends.is_none() {
+            return src.build(&file);
         }
-        for role in StageId::PIPELINE {
-            if !stages.iter().any(|s| s.role == role) {
-                return Err(src.error(
-                    None,
-                    Some(format!("stages.{}", role.name())),
-                    format!(
-                        "missing stage: the pipeline needs a [stages.{}] table",
-                        role.name()
-                    ),
-                ));
-            }
-        }
-        stages.sort_by_key(|s| s.role);
-        let name = file.name.clone().unwrap_or_else(|| {
-            path.file_stem()
-                .map(|s| s.to_string_lossy().into_owned())
-                .unwrap_or_else(|| "pipeline".into())
-        });
-        Ok(Pipeline {
-            path: path.to_path_buf(),
-            name,
-            description: file.description.clone().unwrap_or_default(),
-            stages,
-        })
+        // Laid over the files it extends: checked as one file, errors without a line.
+        let table = pipeline_table(path, text, &mut Vec::new())?;
+        let merged = toml::to_string(&table).map_err(|e| src.error(None, None, e.to_string()))?;
+        let src = Source {
+            path,
+            text: &merged,
+            located: false,
+        };
+        let file = src.typed()?;
+        src.build(&file)
     }
 
     /// Adds a scenario override (`KEY=VALUE`, as `--set`) to the simulator's
@@ -247,20 +240,143 @@ impl Pipeline {
     }
 }
 
+/// How many files a chain of `extends` may hold.
+const MAX_EXTENDS: usize = 8;
+
+/// The pipeline file `path` (text `text`) as a table, with the files it extends laid under it
+/// (`chain`: the files that extend it, to refuse a cycle). Every file is checked on its own
+/// text first, so its errors name its own line.
+fn pipeline_table(
+    path: &Path,
+    text: &str,
+    chain: &mut Vec<PathBuf>,
+) -> Result<toml::Table, PipelineError> {
+    let src = Source {
+        path,
+        text,
+        located: true,
+    };
+    let file = src.typed()?;
+    let mut own: toml::Table = toml::from_str(text).map_err(|e| {
+        src.error(
+            e.span().map(|s| s.start),
+            None,
+            e.message().trim().to_string(),
+        )
+    })?;
+    own.remove("extends");
+    let Some(base) = &file.extends else {
+        return Ok(own);
+    };
+    let at = Some(base.span().start);
+    let field = Some("extends".to_string());
+    let dir = path.parent().unwrap_or(Path::new("."));
+    let base_path = dir.join(base.get_ref());
+    let canonical = |p: &Path| std::fs::canonicalize(p).unwrap_or_else(|_| p.to_path_buf());
+    chain.push(canonical(path));
+    if chain.contains(&canonical(&base_path)) {
+        return Err(src.error(
+            at,
+            field,
+            format!(
+                "{} is already in the chain of files this one extends: a cycle",
+                base_path.display()
+            ),
+        ));
+    }
+    if chain.len() >= MAX_EXTENDS {
+        return Err(src.error(
+            at,
+            field,
+            format!("more than {MAX_EXTENDS} files extend one another"),
+        ));
+    }
+    let base_text = std::fs::read_to_string(&base_path).map_err(|e| {
+        src.error(
+            at,
+            field.clone(),
+            format!("cannot read {}: {e}", base_path.display()),
+        )
+    })?;
+    let mut table = pipeline_table(&base_path, &base_text, chain)?;
+    lay_over(&mut table, own);
+    Ok(table)
+}
+
+/// `over`'s keys laid over `base`: a table merged into the base's table of that name, any
+/// other value replacing the base's.
+fn lay_over(base: &mut toml::Table, over: toml::Table) {
+    for (key, value) in over {
+        match (base.get_mut(&key), value) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(o)) => lay_over(b, o),
+            (_, value) => {
+                base.insert(key, value);
+            }
+        }
+    }
+}
+
 /// Pipeline text and the file it is read as, for errors that name a line and a field.
 struct Source<'a> {
     path: &'a Path,
     text: &'a str,
+    /// The text is the file's own: errors name its line (not so for a pipeline laid over the
+    /// files it extends, whose text no file holds).
+    located: bool,
 }
 
 impl Source<'_> {
+    /// The text as a pipeline file, its errors located.
+    fn typed(&self) -> Result<PipelineFile, PipelineError> {
+        toml::from_str(self.text).map_err(|e| {
+            let offset = e.span().map(|s| s.start);
+            let field = offset.and_then(|o| field_at(self.text, o));
+            self.error(offset, field, e.message().trim().to_string())
+        })
+    }
+
+    /// The checked pipeline of `file` (parsed from this source).
+    fn build(&self, file: &PipelineFile) -> Result<Pipeline, PipelineError> {
+        let src = self;
+        let path = self.path;
+        let base_dir = path.parent().unwrap_or(Path::new(".")).to_path_buf();
+        let mut stages = Vec::new();
+        for (name, stage) in &file.stages {
+            stages.push(src.stage(name, stage, &base_dir)?);
+        }
+        for role in StageId::PIPELINE {
+            if !stages.iter().any(|s| s.role == role) {
+                return Err(src.error(
+                    None,
+                    Some(format!("stages.{}", role.name())),
+                    format!(
+                        "missing stage: the pipeline needs a [stages.{}] table",
+                        role.name()
+                    ),
+                ));
+            }
+        }
+        stages.sort_by_key(|s| s.role);
+        let name = file.name.clone().unwrap_or_else(|| {
+            path.file_stem()
+                .map(|s| s.to_string_lossy().into_owned())
+                .unwrap_or_else(|| "pipeline".into())
+        });
+        Ok(Pipeline {
+            path: path.to_path_buf(),
+            name,
+            description: file.description.clone().unwrap_or_default(),
+            stages,
+        })
+    }
+
     fn error(
         &self,
         offset: Option<usize>,
         field: Option<String>,
         message: String,
     ) -> PipelineError {
-        let (line, column) = match offset {
+        let (line, column) = match offset.filter(|_| self.located) {
             Some(o) => {
                 let (l, c) = line_col(self.text, o);
                 (Some(l), Some(c))
@@ -550,5 +666,100 @@ mod tests {
             Some("stages.policy.max_restarts"),
             "{e}"
         );
+    }
+
+    /// A fresh directory for pipeline files, removed when dropped.
+    struct Dir(PathBuf);
+
+    impl Dir {
+        fn new(tag: &str) -> Dir {
+            let d = std::env::temp_dir().join(format!("cel-pipeline-{tag}-{}", std::process::id()));
+            let _ = std::fs::remove_dir_all(&d);
+            std::fs::create_dir_all(&d).expect("temp dir");
+            Dir(d)
+        }
+
+        fn write(&self, name: &str, text: &str) -> PathBuf {
+            let p = self.0.join(name);
+            std::fs::write(&p, text).expect("write");
+            p
+        }
+    }
+
+    impl Drop for Dir {
+        fn drop(&mut self) {
+            let _ = std::fs::remove_dir_all(&self.0);
+        }
+    }
+
+    #[test]
+    fn a_file_that_extends_another_changes_only_what_it_says() {
+        let dir = Dir::new("extends");
+        let base = format!(
+            "name = \"base\"\ndescription = \"the base\"\n{}[stages.cognition.config]\nrules = \"both\"\n[stages.cognition.config.aem]\ntheta = 0.5\ngive_up_frames = 900\n",
+            full()
+        );
+        dir.write("base.toml", &base);
+        let variant = dir.write(
+            "variant.toml",
+            "extends = \"base.toml\"\nname = \"variant\"\n[stages.cognition.config.aem]\ngive_up_frames = 600\n[stages.memory]\nargs = [\"-v\"]\n",
+        );
+        let p = Pipeline::load(&variant).expect("loads");
+        assert_eq!(p.name, "variant");
+        assert_eq!(p.description, "the base");
+        assert_eq!(p.path, variant);
+        let roles: Vec<_> = p.stages.iter().map(|s| s.role).collect();
+        assert_eq!(roles, StageId::PIPELINE.to_vec());
+        let memory = &p.stages[2];
+        assert_eq!(
+            (memory.command_text.as_str(), memory.args.clone()),
+            (SH, vec!["-v".to_string()])
+        );
+        let cognition = &p.stages[3].config;
+        assert_eq!(cognition["rules"].as_str(), Some("both"));
+        let aem = cognition["aem"].as_table().expect("aem table");
+        assert_eq!(aem["give_up_frames"].as_integer(), Some(600));
+        assert_eq!(aem["theta"].as_float(), Some(0.5));
+    }
+
+    #[test]
+    fn a_chain_of_extends_that_comes_back_to_itself_is_refused_with_the_line() {
+        let dir = Dir::new("cycle");
+        dir.write("a.toml", "extends = \"b.toml\"\n");
+        let b = dir.write("b.toml", "name = \"b\"\nextends = \"a.toml\"\n");
+        let e = Pipeline::load(&b).unwrap_err();
+        assert_eq!(e.field.as_deref(), Some("extends"), "{e}");
+        assert!(e.message.contains("a cycle"), "{e}");
+        assert!(e.path.ends_with("a.toml"), "{e}");
+        assert_eq!(e.line, Some(1), "{e}");
+    }
+
+    #[test]
+    fn a_base_that_cannot_be_read_or_is_wrong_is_named_with_its_line() {
+        let dir = Dir::new("missing");
+        let v = dir.write("v.toml", "name = \"v\"\nextends = \"nowhere.toml\"\n");
+        let e = Pipeline::load(&v).unwrap_err();
+        assert_eq!(
+            (e.field.as_deref(), e.line),
+            (Some("extends"), Some(2)),
+            "{e}"
+        );
+        assert!(e.message.contains("nowhere.toml"), "{e}");
+        dir.write(
+            "bad.toml",
+            &full().replace("[stages.memory]\ncommand", "[stages.memory]\ncomand"),
+        );
+        let v = dir.write("v.toml", "extends = \"bad.toml\"\n");
+        let e = Pipeline::load(&v).unwrap_err();
+        assert!(e.path.ends_with("bad.toml"), "{e}");
+        assert_eq!(e.field.as_deref(), Some("stages.memory.comand"), "{e}");
+        assert_eq!(e.line, Some(6), "{e}");
+        // What only the merged pipeline gets wrong is named by its field, without a line.
+        dir.write("partial.toml", "[stages.memory]\ncommand = \"/bin/sh\"\n");
+        let v = dir.write("v.toml", "extends = \"partial.toml\"\n");
+        let e = Pipeline::load(&v).unwrap_err();
+        assert!(e.path.ends_with("v.toml"), "{e}");
+        assert_eq!(e.line, None, "{e}");
+        assert!(e.message.contains("missing stage"), "{e}");
     }
 }
