@@ -26,6 +26,9 @@ pub(crate) struct Handler {
     /// The rule in force changed once already (at most one switch per anomaly, so an
     /// escalation cannot ping-pong).
     pub(crate) switched: bool,
+    /// A descent (`aem.descend_after_give_up_frames`): Rule 1's watch bringing a target seen
+    /// after a give-up back down; it never escalates.
+    pub(crate) descent: bool,
 }
 
 pub(crate) enum Verdict {
@@ -75,6 +78,15 @@ impl Cognition {
             }
         } else {
             h.streak = 0;
+        }
+        if h.descent {
+            let lost = h.plan.watch().is_none_or(|w| !w.reacquired);
+            let spent = frame.saturating_sub(h.rule_start) >= e.descend_after_give_up_frames as u64;
+            return if lost || spent {
+                Verdict::GiveUp
+            } else {
+                Verdict::Continue
+            };
         }
         // A watch bringing a target it found again back down keeps its budgets for up to
         // `return_grace_frames` more (a target found late is handed back, not given up).

@@ -527,6 +527,15 @@ pub struct AemConfig {
     /// over by up to this many frames, so that a target found late is handed back at the
     /// altitude the network flies, not given up at the watch's. Default 0: no grace.
     pub return_grace_frames: u32,
+    /// After the AEM gave up on an anomaly a watch handled, while the policy flies more than
+    /// `rule_one.watch_return_tolerance_m` above the altitude that watch took over at: the
+    /// first frame the target is seen (normal, leading, inside the gate) Rule 1's watch takes
+    /// over again, keeps the target centred and brings the UAV back down to that altitude
+    /// before it hands back, as on a recovery; it gives up after this many frames, or once
+    /// the target is lost for `rule_one.watch_rearm_s`. A watch begun while the UAV is still
+    /// up there also returns to the altitude of the given-up one. Default 0: off (the
+    /// policy flies from wherever the give-up left the UAV).
+    pub descend_after_give_up_frames: u32,
 }
 
 impl Default for AemConfig {
@@ -541,6 +550,7 @@ impl Default for AemConfig {
             escalate_on_interference: true,
             cooldown_frames: 300,
             return_grace_frames: 0,
+            descend_after_give_up_frames: 0,
         }
     }
 }

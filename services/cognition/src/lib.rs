@@ -129,6 +129,9 @@ pub struct Cognition {
     /// The search belief of a watch that ended, walked and thinned on until the frame given
     /// (`rule_one.watch_belief_carry_share`).
     carried: Option<(rules::Belief, u64)>,
+    /// The altitude a given-up watch took over at, while the UAV may still be above it
+    /// (`aem.descend_after_give_up_frames`).
+    descend_to: Option<f32>,
 }
 
 fn finite_landmark(l: &Landmark) -> Option<Landmark> {
@@ -162,6 +165,7 @@ impl Cognition {
             gate_belief: None,
             last_gated: None,
             carried: None,
+            descend_to: None,
             cfg,
         })
     }
@@ -234,6 +238,7 @@ impl Cognition {
         self.gate_belief = None;
         self.last_gated = None;
         self.carried = None;
+        self.descend_to = None;
     }
 
     /// A watch ends (`plan` is dropped or replaced): its search belief is carried on
@@ -475,6 +480,11 @@ impl Cognition {
         if !a.class.is_anomalous() {
             self.given_up = None;
         }
+        let tolerance = self.cfg.rule_one.watch_return_tolerance_m;
+        if self.handler.is_none() && self.descend_to.is_some_and(|alt| p.z <= alt + tolerance) {
+            // Back at the altitude the network flies: nothing to bring down.
+            self.descend_to = None;
+        }
 
         // AEM for the rule in force, or the RRM taking over.
         if let Some(mut handler) = self.handler.take() {
@@ -487,6 +497,11 @@ impl Cognition {
                     self.cof.end(frame, true, delta);
                 }
                 Verdict::GiveUp => {
+                    if self.cfg.aem.descend_after_give_up_frames > 0 {
+                        if let Some(w) = handler.plan.watch() {
+                            self.descend_to = Some(w.return_altitude_m);
+                        }
+                    }
                     self.carry_from(&mut handler.plan, frame);
                     stats.transition = Transition::GaveUp;
                     self.aem_status = aem_status::GAVE_UP;
@@ -521,6 +536,10 @@ impl Cognition {
             if let Some(rule) = self.rule_for(a.class).filter(|_| !cooling) {
                 let (mut plan, notice) = self.make_plan(rule, fused, frame, landmark);
                 self.carry_into(&mut plan);
+                if let (Some(alt), Some(w)) = (self.descend_to, plan.watch_mut()) {
+                    // Begun high up after a give-up: hand back where the network flies.
+                    w.return_altitude_m = w.return_altitude_m.min(alt);
+                }
                 if self.cof.active_class().is_some_and(|c| c != a.class) {
                     self.cof.end(frame, false, 0.0);
                 }
@@ -537,11 +556,36 @@ impl Cognition {
                     plan,
                     streak: 0,
                     switched: false,
+                    descent: false,
                 });
                 stats.transition = Transition::Entered(rule);
                 stats.notice = notice;
                 self.aem_status = aem_status::HANDLING;
                 self.cof.start(a.class, a.onset_frame.unwrap_or(frame));
+            } else if let Some((alt, at)) = self.descent_due(&a, p.z) {
+                // The target seen again high up after a give-up: Rule 1's watch brings it back
+                // down as on a recovery (docs/cognition.md, "A descent after a give-up").
+                let (mut plan, notice) = self.make_plan(RuleId::One, fused, frame, landmark);
+                if let Some(w) = plan.watch_mut() {
+                    w.return_altitude_m = alt;
+                    w.sighted(at);
+                    self.handler = Some(Handler {
+                        rule: RuleId::One,
+                        anomaly: AnomalyClass::ProlongedOcclusion,
+                        handling_start: frame,
+                        rule_start: frame,
+                        // Handed back on the AEM's test against theta alone: the target is
+                        // already seen.
+                        s_before: 0.0,
+                        plan,
+                        streak: 0,
+                        switched: true,
+                        descent: true,
+                    });
+                    stats.transition = Transition::Entered(RuleId::One);
+                    stats.notice = notice;
+                    self.aem_status = aem_status::HANDLING;
+                }
             } else if a.class.is_anomalous() {
                 // Recognised, not handled (no rule for it, or cooling down): the COF still
                 // accounts for it.
@@ -681,6 +725,21 @@ impl Cognition {
             }
         }
         Some(gate)
+    }
+
+    /// A descent is due (`aem.descend_after_give_up_frames`): the UAV is above the altitude a
+    /// given-up watch took over at and the target is seen, as the AEM sees a recovery. The
+    /// altitude and where the target is.
+    fn descent_due(&self, a: &AcmFrame, z: f32) -> Option<(f32, (f32, f32))> {
+        let alt = self.descend_to?;
+        let on = self.cfg.aem.descend_after_give_up_frames > 0 && self.cfg.rules.has_rule_one();
+        let high = z > alt + self.cfg.rule_one.watch_return_tolerance_m;
+        let seen =
+            a.class == AnomalyClass::Normal && !a.map_zero && a.instant_dominant && a.target_leads;
+        if !(on && high && seen) {
+            return None;
+        }
+        a.target.and_then(|l| l.world).map(|at| (alt, at))
     }
 
     /// The target's velocity from the memory's sightings (`rule_one.heading_window_frames`),

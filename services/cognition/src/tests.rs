@@ -1328,6 +1328,63 @@ fn a_watch_bringing_a_target_found_late_back_down_hands_it_back_within_its_grace
     );
 }
 
+/// `aem.descend_after_give_up_frames`: a target seen after Rule 1 gave up high up is left to
+/// the policy up there without it; with it, Rule 1's watch takes over, keeps the target in view
+/// and brings the UAV back down to the altitude it took over at, then hands back.
+#[test]
+fn a_target_seen_after_a_give_up_high_up_is_brought_back_down_before_the_hand_back() {
+    let run = |descend: u32| {
+        let mut cfg = test_config(RuleSet::RuleOne);
+        cfg.acm.occlusion_window_frames = 5;
+        cfg.rule_one.route = RouteChoice::Watch;
+        cfg.rule_one.watch_altitude_m = 20.0;
+        cfg.aem.rule_one_max_frames = 150;
+        cfg.aem.give_up_frames = 150;
+        cfg.aem.descend_after_give_up_frames = descend;
+        let tree = building(25.0, 0.0, 3.0, 6.0);
+        let mut scene = Scene::new(cfg, Some(world(&[tree])), start_pose());
+        let start_z = scene.pose().z;
+        track(&mut scene, (22.0, 0.0), 12);
+        let mut gave_up = false;
+        for _ in 0..200 {
+            scene.occlude();
+            gave_up |= scene.step().transition == Transition::GaveUp;
+        }
+        assert!(gave_up, "the AEM gave up while the target was hidden");
+        let high = scene.pose().z - start_z;
+        assert!(high > 5.0, "given up {high} m above the start");
+        let mut transitions = Vec::new();
+        for _ in 0..400 {
+            scene.see_target((24.0, 1.0), 0.9);
+            let s = scene.step();
+            if s.transition != Transition::None {
+                transitions.push(s.transition);
+            }
+            if s.transition == Transition::Recovered {
+                break;
+            }
+        }
+        (transitions, scene.out.mode, scene.pose().z - start_z)
+    };
+    let (transitions, mode_now, height) = run(0);
+    assert!(transitions.is_empty(), "{transitions:?}");
+    assert_eq!(mode_now, mode::NORMAL);
+    assert!(
+        height > 5.0,
+        "left to the policy {height} m above the start"
+    );
+    let (transitions, mode_now, height) = run(300);
+    assert_eq!(
+        transitions,
+        [Transition::Entered(RuleId::One), Transition::Recovered]
+    );
+    assert_eq!(mode_now, mode::NORMAL);
+    assert!(
+        height <= 1.0 + 1e-3,
+        "handed back {height} m above the start"
+    );
+}
+
 /// The target gate: the target goes under cover while a look-alike far from it stays in view.
 /// Without the gate the look-alike takes the lead and the state stays normal; with it, the
 /// empty gate is prolonged occlusion and Rule 1 takes over.
