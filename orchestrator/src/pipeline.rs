@@ -23,7 +23,7 @@
 //! replaces the base's, a table it sets is merged into the base's), so a variant of an agent
 //! says only what it changes. Relative paths (commands with a '/', a policy's `weights`) are
 //! resolved against the file `cel` was given, not the base's, so keep a base and its
-//! variants in one directory (docs/supervisor.md, "Pipeline files").
+//! variants in one directory (docs/architecture.md, "Pipeline files").
 
 use cel_stage::toml_location::{field_at, line_col};
 use cel_stage::wait::{WaitStrategy, WaitStrategyError};
@@ -279,7 +279,7 @@ fn pipeline_table(
             at,
             field,
             format!(
-                "{} is already in the chain of files this one extends: a cycle",
+                "{} is already in the chain of files that extend this one: a cycle",
                 base_path.display()
             ),
         ));

@@ -532,9 +532,11 @@ pub struct AemConfig {
     /// first frame the target is seen (normal, leading, inside the gate) Rule 1's watch takes
     /// over again, keeps the target centred and brings the UAV back down to that altitude
     /// before it hands back, as on a recovery; it gives up after this many frames, or once
-    /// the target is lost for `rule_one.watch_rearm_s`. A watch begun while the UAV is still
-    /// up there also returns to the altitude of the given-up one. Default 0: off (the
-    /// policy flies from wherever the give-up left the UAV).
+    /// the target is lost for `rule_one.watch_rearm_s` (with a re-arm of 0, only the frames
+    /// end it). One descent per give-up, no cool-down after it. A watch begun while the UAV
+    /// is still up there also returns to the altitude of the given-up one. Only with
+    /// `rule_one.route = "watch"`. Default 0: off (the policy flies from wherever the give-up
+    /// left the UAV).
     pub descend_after_give_up_frames: u32,
 }
 

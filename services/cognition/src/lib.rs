@@ -491,10 +491,20 @@ impl Cognition {
             match self.evaluate(&mut handler, &a, frame, landmark, p.z) {
                 Verdict::Continue => self.handler = Some(handler),
                 Verdict::Recovered { delta } => {
+                    // Handed back at the altitude the network flies: nothing left to bring down.
+                    self.descend_to = None;
                     self.carry_from(&mut handler.plan, frame);
                     stats.transition = Transition::Recovered;
                     self.aem_status = aem_status::RECOVERED;
                     self.cof.end(frame, true, delta);
+                }
+                Verdict::GiveUp if handler.descent => {
+                    // One descent per give-up; it was no anomaly, so no cool-down and no
+                    // given-up class: a target that really goes under cover now is Rule 1's.
+                    self.descend_to = None;
+                    self.carry_from(&mut handler.plan, frame);
+                    stats.transition = Transition::GaveUp;
+                    self.aem_status = aem_status::GAVE_UP;
                 }
                 Verdict::GiveUp => {
                     if self.cfg.aem.descend_after_give_up_frames > 0 {
@@ -650,8 +660,12 @@ impl Cognition {
             }
         }
 
-        // COF.
-        let category = self.handler.as_ref().map_or(a.class, |h| h.anomaly);
+        // COF (a descent is no anomaly: its frames count as the ACM classes them).
+        let category = self
+            .handler
+            .as_ref()
+            .filter(|h| !h.descent)
+            .map_or(a.class, |h| h.anomaly);
         let np = (fused.peaks.n as usize).min(shared_types::MAX_PEAKS);
         let mut values = [0.0f32; shared_types::MAX_PEAKS];
         for (v, pk) in values.iter_mut().zip(&fused.peaks.peaks[..np]) {
@@ -732,7 +746,13 @@ impl Cognition {
     /// altitude and where the target is.
     fn descent_due(&self, a: &AcmFrame, z: f32) -> Option<(f32, (f32, f32))> {
         let alt = self.descend_to?;
-        let on = self.cfg.aem.descend_after_give_up_frames > 0 && self.cfg.rules.has_rule_one();
+        // Only Rule 1's watch can bring a target down; an anomaly the COF still has open
+        // (`unhandled`) is closed on this normal frame first, and the descent may begin on the
+        // next.
+        let on = self.cfg.aem.descend_after_give_up_frames > 0
+            && self.cfg.rules.has_rule_one()
+            && self.cfg.rule_one.route == config::RouteChoice::Watch
+            && self.unhandled.is_none();
         let high = z > alt + self.cfg.rule_one.watch_return_tolerance_m;
         let seen =
             a.class == AnomalyClass::Normal && !a.map_zero && a.instant_dominant && a.target_leads;

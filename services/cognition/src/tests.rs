@@ -1383,6 +1383,17 @@ fn a_target_seen_after_a_give_up_high_up_is_brought_back_down_before_the_hand_ba
         height <= 1.0 + 1e-3,
         "handed back {height} m above the start"
     );
+    // Too few frames to come down: one descent, given up high, and no second one after it.
+    let (transitions, mode_now, height) = run(20);
+    assert_eq!(
+        transitions,
+        [Transition::Entered(RuleId::One), Transition::GaveUp]
+    );
+    assert_eq!(mode_now, mode::NORMAL);
+    assert!(
+        height > 3.0,
+        "left to the policy {height} m above the start"
+    );
 }
 
 /// The target gate: the target goes under cover while a look-alike far from it stays in view.
