@@ -183,7 +183,7 @@ impl Pipeline {
             return src.build(&file);
         }
         // Laid over the files it extends: checked as one file, errors without a line.
-        let table = pipeline_table(path, text, &mut Vec::new())?;
+        let table = pipeline_table(&src, &file, &mut Vec::new())?;
         let merged = toml::to_string(&table).map_err(|e| src.error(None, None, e.to_string()))?;
         let src = Source {
             path,
@@ -243,21 +243,17 @@ impl Pipeline {
 /// How many files a chain of `extends` may hold.
 const MAX_EXTENDS: usize = 8;
 
-/// The pipeline file `path` (text `text`) as a table, with the files it extends laid under it
-/// (`chain`: the files that extend it, to refuse a cycle). Every file is checked on its own
-/// text first, so its errors name its own line.
+/// The pipeline file of `src` (`file`: its text, already checked as a pipeline file) as a
+/// table, with the files it extends laid under it (`chain`: the files that extend it, to
+/// refuse a cycle). Every base is checked on its own text first, so its errors name its own
+/// line.
 fn pipeline_table(
-    path: &Path,
-    text: &str,
+    src: &Source,
+    file: &PipelineFile,
     chain: &mut Vec<PathBuf>,
 ) -> Result<toml::Table, PipelineError> {
-    let src = Source {
-        path,
-        text,
-        located: true,
-    };
-    let file = src.typed()?;
-    let mut own: toml::Table = toml::from_str(text).map_err(|e| {
+    let path = src.path;
+    let mut own: toml::Table = toml::from_str(src.text).map_err(|e| {
         src.error(
             e.span().map(|s| s.start),
             None,
@@ -298,7 +294,13 @@ fn pipeline_table(
             format!("cannot read {}: {e}", base_path.display()),
         )
     })?;
-    let mut table = pipeline_table(&base_path, &base_text, chain)?;
+    let base_src = Source {
+        path: &base_path,
+        text: &base_text,
+        located: true,
+    };
+    let base_file = base_src.typed()?;
+    let mut table = pipeline_table(&base_src, &base_file, chain)?;
     lay_over(&mut table, own);
     Ok(table)
 }

@@ -146,6 +146,17 @@ pub struct AcmFrame {
     pub guarded: u32,
 }
 
+impl AcmFrame {
+    /// The target is seen this frame as the AEM's recovery test reads it: the state normal,
+    /// the map non-zero, one peak dominating, and the target (the gate's peak) leading.
+    pub fn target_seen(&self) -> bool {
+        self.class == AnomalyClass::Normal
+            && !self.map_zero
+            && self.instant_dominant
+            && self.target_leads
+    }
+}
+
 /// The anomaly cognition module: windows over the maps and the tracked peaks.
 #[derive(Debug, Clone)]
 pub struct Acm {

@@ -52,8 +52,7 @@ impl Cognition {
         let s_new = a.leader.map_or(0.0, |l| l.cumulative);
         let delta = cof::correction(h.s_before, s_new, e.theta);
         // Back to s_n: a peak dominates, M != 0, and delta(s, s_new) > 0.
-        let seen =
-            a.class == AnomalyClass::Normal && !a.map_zero && a.instant_dominant && a.target_leads;
+        let seen = a.target_seen();
         // Rule 1's watch hands back only once it has brought the UAV back down to the altitude
         // it took over at, following the target it sees again (docs/cognition.md). Rule 2's
         // watch follows the gate's peak through the interference too: telling it apart from

@@ -498,26 +498,24 @@ impl Cognition {
                     self.aem_status = aem_status::RECOVERED;
                     self.cof.end(frame, true, delta);
                 }
-                Verdict::GiveUp if handler.descent => {
-                    // One descent per give-up; it was no anomaly, so no cool-down and no
-                    // given-up class: a target that really goes under cover now is Rule 1's.
-                    self.descend_to = None;
-                    self.carry_from(&mut handler.plan, frame);
-                    stats.transition = Transition::GaveUp;
-                    self.aem_status = aem_status::GAVE_UP;
-                }
                 Verdict::GiveUp => {
-                    if self.cfg.aem.descend_after_give_up_frames > 0 {
-                        if let Some(w) = handler.plan.watch() {
-                            self.descend_to = Some(w.return_altitude_m);
-                        }
-                    }
                     self.carry_from(&mut handler.plan, frame);
                     stats.transition = Transition::GaveUp;
                     self.aem_status = aem_status::GAVE_UP;
-                    self.cooldown_until = Some(frame + self.cfg.aem.cooldown_frames as u64);
-                    self.given_up = Some(handler.anomaly);
-                    self.cof.end(frame, false, 0.0);
+                    if handler.descent {
+                        // One descent per give-up; it was no anomaly, so no cool-down and no
+                        // given-up class: a target that really goes under cover now is Rule 1's.
+                        self.descend_to = None;
+                    } else {
+                        if self.cfg.aem.descend_after_give_up_frames > 0 {
+                            if let Some(w) = handler.plan.watch() {
+                                self.descend_to = Some(w.return_altitude_m);
+                            }
+                        }
+                        self.cooldown_until = Some(frame + self.cfg.aem.cooldown_frames as u64);
+                        self.given_up = Some(handler.anomaly);
+                        self.cof.end(frame, false, 0.0);
+                    }
                 }
                 Verdict::Switch(to) => {
                     let (mut plan, notice) = self.make_plan(to, fused, frame, landmark);
@@ -754,9 +752,7 @@ impl Cognition {
             && self.cfg.rule_one.route == config::RouteChoice::Watch
             && self.unhandled.is_none();
         let high = z > alt + self.cfg.rule_one.watch_return_tolerance_m;
-        let seen =
-            a.class == AnomalyClass::Normal && !a.map_zero && a.instant_dominant && a.target_leads;
-        if !(on && high && seen) {
+        if !(on && high && a.target_seen()) {
             return None;
         }
         a.target.and_then(|l| l.world).map(|at| (alt, at))

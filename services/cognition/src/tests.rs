@@ -1279,23 +1279,31 @@ fn rule_one_watch_hands_back_only_after_bringing_the_uav_back_down() {
     );
 }
 
+/// Rule 1's watch (from 20 m) with budgets of 150 frames, configured further by `configure`,
+/// over a world with one tree the tracked target walks towards; the scene and its start
+/// altitude.
+fn budgeted_watch_scene(configure: impl FnOnce(&mut CognitionConfig)) -> (Scene, f32) {
+    let mut cfg = test_config(RuleSet::RuleOne);
+    cfg.acm.occlusion_window_frames = 5;
+    cfg.rule_one.route = RouteChoice::Watch;
+    cfg.rule_one.watch_altitude_m = 20.0;
+    cfg.aem.rule_one_max_frames = 150;
+    cfg.aem.give_up_frames = 150;
+    configure(&mut cfg);
+    let tree = building(25.0, 0.0, 3.0, 6.0);
+    let mut scene = Scene::new(cfg, Some(world(&[tree])), start_pose());
+    let start_z = scene.pose().z;
+    track(&mut scene, (22.0, 0.0), 12);
+    (scene, start_z)
+}
+
 /// `aem.return_grace_frames`: a target found again just before Rule 1's budgets run out is
 /// given up high up without the grace, and handed back once the watch has brought the UAV back
 /// down with it.
 #[test]
 fn a_watch_bringing_a_target_found_late_back_down_hands_it_back_within_its_grace() {
     let run = |grace: u32| {
-        let mut cfg = test_config(RuleSet::RuleOne);
-        cfg.acm.occlusion_window_frames = 5;
-        cfg.rule_one.route = RouteChoice::Watch;
-        cfg.rule_one.watch_altitude_m = 20.0;
-        cfg.aem.rule_one_max_frames = 150;
-        cfg.aem.give_up_frames = 150;
-        cfg.aem.return_grace_frames = grace;
-        let tree = building(25.0, 0.0, 3.0, 6.0);
-        let mut scene = Scene::new(cfg, Some(world(&[tree])), start_pose());
-        let start_z = scene.pose().z;
-        track(&mut scene, (22.0, 0.0), 12);
+        let (mut scene, start_z) = budgeted_watch_scene(|c| c.aem.return_grace_frames = grace);
         for _ in 0..145 {
             scene.occlude();
             let s = scene.step();
@@ -1334,17 +1342,8 @@ fn a_watch_bringing_a_target_found_late_back_down_hands_it_back_within_its_grace
 #[test]
 fn a_target_seen_after_a_give_up_high_up_is_brought_back_down_before_the_hand_back() {
     let run = |descend: u32| {
-        let mut cfg = test_config(RuleSet::RuleOne);
-        cfg.acm.occlusion_window_frames = 5;
-        cfg.rule_one.route = RouteChoice::Watch;
-        cfg.rule_one.watch_altitude_m = 20.0;
-        cfg.aem.rule_one_max_frames = 150;
-        cfg.aem.give_up_frames = 150;
-        cfg.aem.descend_after_give_up_frames = descend;
-        let tree = building(25.0, 0.0, 3.0, 6.0);
-        let mut scene = Scene::new(cfg, Some(world(&[tree])), start_pose());
-        let start_z = scene.pose().z;
-        track(&mut scene, (22.0, 0.0), 12);
+        let (mut scene, start_z) =
+            budgeted_watch_scene(|c| c.aem.descend_after_give_up_frames = descend);
         let mut gave_up = false;
         for _ in 0..200 {
             scene.occlude();
