@@ -121,12 +121,32 @@ fn main() -> ExitCode {
         Command::Chaos(args) => cmd::chaos::command(args),
         Command::Conformance(args) => cmd::harness::conformance(args),
         Command::Replay(args) => cmd::harness::replay(args),
-        Command::Contract { json } => tools::contract(json),
-        Command::Status { domain, json } => tools::status(&domain, json),
+        Command::Contract { json } => {
+            end_quietly_on_a_closed_pipe();
+            tools::contract(json)
+        }
+        Command::Status { domain, json } => {
+            end_quietly_on_a_closed_pipe();
+            tools::status(&domain, json)
+        }
         Command::Clean { domain, dead } => tools::clean(domain.as_deref(), dead),
         Command::Sim {
             command: SimCommand::Render(args),
         } => tools::sim_render(&args),
-        Command::Check { pipeline } => tools::check(&pipeline),
+        Command::Check { pipeline } => {
+            end_quietly_on_a_closed_pipe();
+            tools::check(&pipeline)
+        }
+    }
+}
+
+/// The commands that only print (`cel check | head -1`) end as any Unix tool does when the
+/// reader of their output goes away, instead of panicking in `println!`. Rust starts `main`
+/// with SIGPIPE ignored; the supervising commands keep it so, so that a closed pipe never
+/// kills a supervisor before it has ended its stages.
+fn end_quietly_on_a_closed_pipe() {
+    // SAFETY: called before any thread is started; restores the default action of one signal.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
     }
 }

@@ -633,3 +633,32 @@ fn a_negative_td_weight_stops_the_training_naming_the_setting() {
     assert!(domain_leftovers(&domain).is_empty());
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// `cel check P | head -1`: a reader that goes away ends the printing commands quietly, as any
+/// Unix tool, never with a panic trace.
+#[test]
+fn a_printing_command_whose_reader_went_away_ends_without_a_panic() {
+    use std::os::unix::process::ExitStatusExt;
+    let pipeline = workspace().join("orchestrator/pipelines/cel-rules.toml");
+    for args in [
+        vec!["check".to_string(), pipeline.display().to_string()],
+        vec!["contract".to_string()],
+    ] {
+        let mut child = cel()
+            .args(&args)
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        // The only reader closes before the first line is written.
+        drop(child.stdout.take());
+        let o = child.wait_with_output().unwrap();
+        let stderr = String::from_utf8_lossy(&o.stderr);
+        assert!(!stderr.contains("panicked"), "{args:?}: {stderr}");
+        assert!(
+            o.status.code() == Some(0) || o.status.signal() == Some(libc::SIGPIPE),
+            "{args:?}: {:?}",
+            o.status
+        );
+    }
+}
