@@ -134,6 +134,9 @@ pub struct AcmFrame {
     /// Length of the current run of frames without the target: an all-zero map, or (with a
     /// gate) no peak inside the gate. 0 when the target is seen.
     pub absent_run_frames: u64,
+    /// Frames of that run whose map was not zero: peaks were in view, none of them the
+    /// target (look-alikes the gate refused). 0 when the target is seen.
+    pub absent_run_seen_frames: u64,
     /// Window means of the leader and the runner-up.
     pub window_leader_mean: f32,
     pub window_runner_up_mean: f32,
@@ -168,6 +171,8 @@ pub struct Acm {
     zero_run_start: Option<u64>,
     nondominant_start: Option<u64>,
     absent_start: Option<u64>,
+    /// Frames of the current absent run with a non-zero map (`AcmFrame::absent_run_seen_frames`).
+    absent_seen: u64,
     /// First frame of the current run in which the identity check alone rejected the peak
     /// inside the gate.
     identity_reject_start: Option<u64>,
@@ -255,6 +260,7 @@ impl Acm {
             zero_run_start: None,
             nondominant_start: None,
             absent_start: None,
+            absent_seen: 0,
             identity_reject_start: None,
             locked: None,
             distractors: Vec::with_capacity(MAX_DISTRACTORS),
@@ -272,6 +278,7 @@ impl Acm {
         self.zero_run_start = None;
         self.nondominant_start = None;
         self.absent_start = None;
+        self.absent_seen = 0;
         self.identity_reject_start = None;
         self.locked = None;
         self.distractors.clear();
@@ -651,8 +658,13 @@ impl Acm {
         if absent {
             let start = *self.absent_start.get_or_insert(frame_id);
             out.absent_run_frames = frame_id.saturating_sub(start) + 1;
+            if !map_zero {
+                self.absent_seen += 1;
+            }
+            out.absent_run_seen_frames = self.absent_seen;
         } else {
             self.absent_start = None;
+            self.absent_seen = 0;
         }
         let target_id = target.map(|t| cands[t].id);
         let may_lock = gate.is_none() || (lead_id.is_some() && lead_id == target_id);

@@ -118,6 +118,7 @@ impl Cognition {
             }
             RuleId::Two => {
                 if a.class == AnomalyClass::ProlongedOcclusion
+                    && !self.lost_among_look_alikes(a)
                     && e.escalate
                     && !h.switched
                     && self.cfg.rules.has_rule_one()

@@ -479,6 +479,13 @@ pub struct RuleTwoConfig {
     pub search_sweep_step_deg: f32,
     /// Widest sweep, degrees either side. Default 180 (a full look around).
     pub search_sweep_max_deg: f32,
+    /// A prolonged absence of the target in which at least this share of the frames showed
+    /// peaks on the map, none of them the target (look-alikes the gate refused), is the
+    /// paper's "interfered with by similar distractors and eventually lost": Rule 2 takes it,
+    /// not Rule 1, and Rule 2 hands over to Rule 1 only once the share falls below it
+    /// (docs/cognition.md, "Rule 2 for a target lost among look-alikes"). 0 (default): off,
+    /// every prolonged absence is Rule 1's.
+    pub lost_among_look_alikes_share: f32,
 }
 
 impl Default for RuleTwoConfig {
@@ -491,6 +498,7 @@ impl Default for RuleTwoConfig {
             shortcut: true,
             search_sweep_step_deg: 30.0,
             search_sweep_max_deg: 180.0,
+            lost_among_look_alikes_share: 0.0,
         }
     }
 }
@@ -846,6 +854,10 @@ impl CognitionConfig {
             "rule_two.search_sweep_max_deg",
             t.search_sweep_max_deg,
             "must be in [search_sweep_step_deg, 180]",
+        )?;
+        share(
+            "rule_two.lost_among_look_alikes_share",
+            t.lost_among_look_alikes_share,
         )?;
         let e = &self.aem;
         non_negative("aem.theta", e.theta)?;

@@ -323,8 +323,21 @@ impl Cognition {
         }
     }
 
-    fn rule_for(&self, class: AnomalyClass) -> Option<RuleId> {
-        match class {
+    /// A prolonged absence of the target with look-alikes in view for at least
+    /// `rule_two.lost_among_look_alikes_share` of its frames: the target lost to interference,
+    /// Rule 2's anomaly (paper, Methods, Rule 2), though the ACM classes it by its absence.
+    pub(crate) fn lost_among_look_alikes(&self, a: &AcmFrame) -> bool {
+        let share = self.cfg.rule_two.lost_among_look_alikes_share;
+        share > 0.0
+            && self.cfg.rules.has_rule_two()
+            && a.class == AnomalyClass::ProlongedOcclusion
+            && a.absent_run_frames > 0
+            && a.absent_run_seen_frames as f32 >= share * a.absent_run_frames as f32
+    }
+
+    fn rule_for(&self, a: &AcmFrame) -> Option<RuleId> {
+        match a.class {
+            AnomalyClass::ProlongedOcclusion if self.lost_among_look_alikes(a) => Some(RuleId::Two),
             AnomalyClass::ProlongedOcclusion if self.cfg.rules.has_rule_one() => Some(RuleId::One),
             AnomalyClass::IntenseInterference
                 if self.cfg.rules.has_rule_two() && self.cfg.rule_two.on_interference =>
@@ -541,7 +554,7 @@ impl Cognition {
             }
         } else {
             let cooling = self.cooldown_until.is_some_and(|until| frame < until);
-            if let Some(rule) = self.rule_for(a.class).filter(|_| !cooling) {
+            if let Some(rule) = self.rule_for(&a).filter(|_| !cooling) {
                 let (mut plan, notice) = self.make_plan(rule, fused, frame, landmark);
                 self.carry_into(&mut plan);
                 if let (Some(alt), Some(w)) = (self.descend_to, plan.watch_mut()) {

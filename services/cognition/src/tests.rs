@@ -1395,6 +1395,17 @@ fn a_target_seen_after_a_give_up_high_up_is_brought_back_down_before_the_hand_ba
     );
 }
 
+/// A world with one building at (20, 0), the target tracked at (14, 0) for 20 frames.
+fn tracked_beside_a_building(cfg: CognitionConfig) -> Scene {
+    let mut scene = Scene::new(
+        cfg,
+        Some(world(&[building(20.0, 0.0, 5.0, 15.0)])),
+        start_pose(),
+    );
+    track(&mut scene, (14.0, 0.0), 20);
+    scene
+}
+
 /// The target gate: the target goes under cover while a look-alike far from it stays in view.
 /// Without the gate the look-alike takes the lead and the state stays normal; with it, the
 /// empty gate is prolonged occlusion and Rule 1 takes over.
@@ -1404,12 +1415,7 @@ fn a_look_alike_far_from_the_target_does_not_hide_its_occlusion_from_the_gated_a
         let mut cfg = test_config(RuleSet::Both);
         cfg.acm.target_gate_m = gate_m;
         let window = cfg.acm.occlusion_window_frames as usize;
-        let mut scene = Scene::new(
-            cfg,
-            Some(world(&[building(20.0, 0.0, 5.0, 15.0)])),
-            start_pose(),
-        );
-        track(&mut scene, (14.0, 0.0), 20);
+        let mut scene = tracked_beside_a_building(cfg);
         // The target is hidden; a look-alike 8 m to the side is the only peak.
         let mut classes = Vec::new();
         for _ in 0..window + 5 {
@@ -1437,6 +1443,66 @@ fn a_look_alike_far_from_the_target_does_not_hide_its_occlusion_from_the_gated_a
             .iter()
             .all(|&c| c == AnomalyClass::Normal)
     );
+}
+
+/// `rule_two.lost_among_look_alikes_share`: the target tracked at (14, 0) is gone from the
+/// gate for the occlusion window while `look_alike` says whether a look-alike 8 m to the side
+/// is the only peak (else the map is empty); returns the scene and every transition.
+fn gone_from_the_gate(rules: RuleSet, share: f32, look_alike: bool) -> (Scene, Vec<Transition>) {
+    let mut cfg = test_config(rules);
+    cfg.acm.target_gate_m = 3.0;
+    cfg.rule_two.on_interference = false;
+    cfg.rule_two.lost_among_look_alikes_share = share;
+    let window = cfg.acm.occlusion_window_frames as usize;
+    let mut scene = tracked_beside_a_building(cfg);
+    let mut transitions = Vec::new();
+    for _ in 0..window + 5 {
+        if look_alike {
+            scene.set_peaks(&[(2, 0.8, (14.0, 8.0))]);
+        } else {
+            scene.occlude();
+        }
+        transitions.push(scene.step().transition);
+    }
+    (scene, transitions)
+}
+
+/// Rule 2 for a target lost among look-alikes (docs/cognition.md): an absence of the target
+/// with only look-alikes on the map is Rule 2's, one with an empty map stays Rule 1's, and
+/// with the share at 0 every absence is Rule 1's, as before. Once the map has been empty for
+/// most of the absence, Rule 2 hands over to Rule 1.
+#[test]
+fn a_target_lost_among_look_alikes_is_rule_twos_and_one_lost_from_an_empty_map_rule_ones() {
+    let handled_by = |rules, share, look_alike| {
+        let (scene, _) = gone_from_the_gate(rules, share, look_alike);
+        (scene.out.mode, scene.out.rule)
+    };
+    let one = (mode::ANOMALY, rule::RULE_ONE);
+    let two = (mode::ANOMALY, rule::RULE_TWO);
+    assert_eq!(handled_by(RuleSet::Both, 0.5, true), two);
+    assert_eq!(handled_by(RuleSet::Both, 0.5, false), one);
+    assert_eq!(handled_by(RuleSet::Both, 0.0, true), one);
+    assert_eq!(handled_by(RuleSet::RuleTwo, 0.5, true), two);
+    // Without Rule 1, an absence from an empty map is left to the policy.
+    assert_eq!(
+        handled_by(RuleSet::RuleTwo, 0.5, false),
+        (mode::NORMAL, rule::NONE)
+    );
+
+    let (mut scene, _) = gone_from_the_gate(RuleSet::Both, 0.5, true);
+    let mut transitions = Vec::new();
+    for _ in 0..60 {
+        scene.occlude();
+        transitions.push(scene.step().transition);
+    }
+    let switched = Transition::Switched {
+        from: RuleId::Two,
+        to: RuleId::One,
+    };
+    let at = transitions.iter().position(|t| *t == switched);
+    // 35 frames among look-alikes, then the share falls below a half after 36 empty ones.
+    assert_eq!(at, Some(35), "{transitions:?}");
+    assert_eq!(scene.out.rule, rule::RULE_ONE);
 }
 
 /// Rule 1 with the target gate (3 m) over a world with one building, configured further by
