@@ -113,6 +113,12 @@ fn main() -> ExitCode {
         let Cli { command } = Cli::parse_from(["cel", "run"]);
         command.unwrap_or_else(|| unreachable!("parse_from always yields run"))
     });
+    if matches!(
+        command,
+        Command::Contract { .. } | Command::Status { .. } | Command::Check { .. }
+    ) {
+        end_quietly_on_a_closed_pipe();
+    }
     match command {
         Command::Run(args) => cmd::run::command(args),
         Command::Train(args) => cmd::train::command(args),
@@ -121,22 +127,13 @@ fn main() -> ExitCode {
         Command::Chaos(args) => cmd::chaos::command(args),
         Command::Conformance(args) => cmd::harness::conformance(args),
         Command::Replay(args) => cmd::harness::replay(args),
-        Command::Contract { json } => {
-            end_quietly_on_a_closed_pipe();
-            tools::contract(json)
-        }
-        Command::Status { domain, json } => {
-            end_quietly_on_a_closed_pipe();
-            tools::status(&domain, json)
-        }
+        Command::Contract { json } => tools::contract(json),
+        Command::Status { domain, json } => tools::status(&domain, json),
         Command::Clean { domain, dead } => tools::clean(domain.as_deref(), dead),
         Command::Sim {
             command: SimCommand::Render(args),
         } => tools::sim_render(&args),
-        Command::Check { pipeline } => {
-            end_quietly_on_a_closed_pipe();
-            tools::check(&pipeline)
-        }
+        Command::Check { pipeline } => tools::check(&pipeline),
     }
 }
 

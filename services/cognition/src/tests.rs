@@ -1447,24 +1447,23 @@ fn a_look_alike_far_from_the_target_does_not_hide_its_occlusion_from_the_gated_a
 
 /// `rule_two.lost_among_look_alikes_share`: the target tracked at (14, 0) is gone from the
 /// gate for the occlusion window while `look_alike` says whether a look-alike 8 m to the side
-/// is the only peak (else the map is empty); returns the scene and every transition.
-fn gone_from_the_gate(rules: RuleSet, share: f32, look_alike: bool) -> (Scene, Vec<Transition>) {
+/// is the only peak (else the map is empty).
+fn gone_from_the_gate(rules: RuleSet, share: f32, look_alike: bool) -> Scene {
     let mut cfg = test_config(rules);
     cfg.acm.target_gate_m = 3.0;
     cfg.rule_two.on_interference = false;
     cfg.rule_two.lost_among_look_alikes_share = share;
     let window = cfg.acm.occlusion_window_frames as usize;
     let mut scene = tracked_beside_a_building(cfg);
-    let mut transitions = Vec::new();
     for _ in 0..window + 5 {
         if look_alike {
             scene.set_peaks(&[(2, 0.8, (14.0, 8.0))]);
         } else {
             scene.occlude();
         }
-        transitions.push(scene.step().transition);
+        scene.step();
     }
-    (scene, transitions)
+    scene
 }
 
 /// Rule 2 for a target lost among look-alikes (docs/cognition.md): an absence of the target
@@ -1474,7 +1473,7 @@ fn gone_from_the_gate(rules: RuleSet, share: f32, look_alike: bool) -> (Scene, V
 #[test]
 fn a_target_lost_among_look_alikes_is_rule_twos_and_one_lost_from_an_empty_map_rule_ones() {
     let handled_by = |rules, share, look_alike| {
-        let (scene, _) = gone_from_the_gate(rules, share, look_alike);
+        let scene = gone_from_the_gate(rules, share, look_alike);
         (scene.out.mode, scene.out.rule)
     };
     let one = (mode::ANOMALY, rule::RULE_ONE);
@@ -1489,7 +1488,7 @@ fn a_target_lost_among_look_alikes_is_rule_twos_and_one_lost_from_an_empty_map_r
         (mode::NORMAL, rule::NONE)
     );
 
-    let (mut scene, _) = gone_from_the_gate(RuleSet::Both, 0.5, true);
+    let mut scene = gone_from_the_gate(RuleSet::Both, 0.5, true);
     let mut transitions = Vec::new();
     for _ in 0..60 {
         scene.occlude();
